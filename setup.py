@@ -1,0 +1,93 @@
+"""Build script for gmmkvs_ros (ament_python; also a plain pip-installable package)."""
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+package_name = "gmmkvs_ros"
+
+
+def _files(pattern):
+    return sorted(p for p in glob(pattern, recursive=True) if os.path.isfile(p))
+
+
+def _tree(top):
+    """data_files entries installing ``top`` under share/<pkg>/ with its sub-folders."""
+    entries = {}
+    for path in _files(os.path.join(top, "**", "*")):
+        dest = os.path.join("share", package_name, os.path.dirname(path))
+        entries.setdefault(dest, []).append(path)
+    return sorted(entries.items())
+
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "bench"]),
+    package_data={"gmmkvs_ros": ["py.typed"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        *_tree("config"),
+        *_tree("msg_samples"),
+    ],
+    python_requires=">=3.10",
+    install_requires=[
+        "numpy>=1.24,<3",
+        "scipy>=1.10,<2",
+        "scikit-learn>=1.3,<2",
+        "pin>=2.7,<5",
+        "rosbags>=0.11,<0.12",
+        "mcap>=1.2,<2",
+        "matplotlib>=3.7,<4",
+        "PyYAML>=6,<7",
+        "toppra>=0.6.3,<0.7",
+    ],
+    extras_require={
+        "ros": [
+            "ros-jazzy-rclpy[fastrtps]",
+            "ros-jazzy-common-interfaces",
+            "ros-jazzy-ament-index-python",
+        ],
+        "test": [
+            "pytest>=7",
+            "hypothesis>=6.80",
+            "mcap-ros2-support>=0.5",
+            "gmr>=1.6",
+            "movement-primitives>=0.7",
+            "pytransform3d>=3.6",
+        ],
+        "bench": [
+            "gmr>=1.6",
+            "movement-primitives>=0.7",
+            "pytransform3d>=3.6",
+            "threadpoolctl>=3",
+            "psutil>=5",
+        ],
+        "colcon": [
+            "colcon-core",
+            "colcon-ros",
+            "colcon-python-setup-py",
+            "colcon-bash",
+            "ros-jazzy-ament-package",
+            "setuptools<80",
+        ],
+    },
+    zip_safe=True,
+    maintainer="gmmkvs_ros developers",
+    maintainer_email="gmmkvs-dev@example.com",
+    description=(
+        "Learning robot-arm motions from kinesthetic demonstrations with a Gaussian "
+        "Mixture Model whose size is chosen by k-value selection (GMM-KVS), for ROS 2 Jazzy."
+    ),
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "gmmkvs = gmmkvs_ros.cli:main",
+            "recorder = gmmkvs_ros.nodes.recorder:main",
+            "learner = gmmkvs_ros.nodes.learner:main",
+            "generator = gmmkvs_ros.nodes.generator:main",
+            "sim_arm = gmmkvs_ros.nodes.sim_arm:main",
+        ],
+    },
+)
