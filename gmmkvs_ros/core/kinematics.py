@@ -1,0 +1,458 @@
+"""Kinematics of the AUBO-C5 arm on Pinocchio: forward kinematics, Jacobian, IK, limits.
+
+The model is built once per :class:`ArmKinematics` from ``config/aubo_c5.urdf`` (or any
+URDF path / XML string); a tool frame is added on top of the ``flange`` frame with a
+configurable offset, so a different tool never needs an edited URDF.
+
+IK is a Levenberg-Marquardt damped least-squares iteration (damping grows with the squared
+error, as in Sugihara 2011, so it is Gauss-Newton near the solution and heavily damped far
+from it or near a singularity), projected onto the joint limits after every step,
+warm-started from a seed, with an iteration cap, optional random restarts, an explicit
+success flag and the remaining residual. Pure numerics: no ROS imports here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+
+__all__ = [
+    "JOINT_NAMES",
+    "ArmKinematics",
+    "IKResult",
+    "KinematicsError",
+]
+
+#: The six AUBO-C5 joints in the driver's (and the trajectory controller's) order.
+JOINT_NAMES: tuple[str, ...] = (
+    "shoulder_joint",
+    "upperArm_joint",
+    "foreArm_joint",
+    "wrist1_joint",
+    "wrist2_joint",
+    "wrist3_joint",
+)
+
+FLANGE_FRAME = "flange"
+TOOL_FRAME = "tool"
+
+
+class KinematicsError(ValueError):
+    """A URDF, frame or argument problem the caller can fix (the message says how)."""
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Outcome of one inverse-kinematics solve.
+
+    Attributes
+    ----------
+    q : ndarray of shape (6,)
+        Best joint vector found (inside the joint limits), in :data:`JOINT_NAMES` order.
+        When ``success`` is False this is the closest the solver got; do not command it.
+    success : bool
+        True when both position and orientation errors are within the tolerances.
+    residual : float
+        Norm of the remaining 6-D error ``[position (m), orientation (rad)]``
+        (orientation part is zero for ``orientation="free"``).
+    iterations : int
+        Iterations used, summed over restarts.
+    position_error : float
+        Remaining position error (m).
+    orientation_error : float
+        Remaining orientation error (rad, angle of the rotation error); 0 when free.
+    """
+
+    q: np.ndarray
+    success: bool
+    residual: float
+    iterations: int
+    position_error: float
+    orientation_error: float
+
+
+def _as_se3(offset: np.ndarray | Sequence[float]) -> pin.SE3:
+    arr = np.asarray(offset, dtype=float)
+    if arr.shape == (3,):
+        return pin.SE3(np.eye(3), arr)
+    if arr.shape == (4, 4):
+        rot = arr[:3, :3]
+        if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
+            raise KinematicsError(
+                "tool_offset rotation is not a proper rotation matrix; pass a (3,) "
+                "translation or a (4, 4) homogeneous transform with an orthonormal rotation"
+            )
+        return pin.SE3(rot.copy(), arr[:3, 3].copy())
+    raise KinematicsError(
+        f"tool_offset must have shape (3,) or (4, 4), got {arr.shape}; pass the tool "
+        "point in the flange frame (metres) or a homogeneous transform"
+    )
+
+
+class ArmKinematics:
+    """Pinocchio model of the AUBO-C5 with a flange frame and a configurable tool frame.
+
+    Parameters
+    ----------
+    urdf : str or Path, optional
+        Path of a URDF file or the URDF XML itself. Default ``config/aubo_c5.urdf``.
+    tool_offset : array_like of shape (3,) or (4, 4), default (0, 0, 0)
+        Tool point (metres) or full transform of the tool frame in the flange frame.
+    joint_names : sequence of str, default :data:`JOINT_NAMES`
+        Joints, in the order used by every ``q`` argument and result.
+
+    Attributes
+    ----------
+    joint_names : tuple of str
+    lower, upper : ndarray of shape (6,)
+        Position limits (rad) from the URDF.
+    velocity_limits : ndarray of shape (6,)
+        Velocity limits (rad/s) from the URDF.
+    tool_offset : ndarray of shape (4, 4)
+        Transform flange -> tool.
+    model, data : pinocchio.Model, pinocchio.Data
+        Built once; not thread safe (use one ArmKinematics per thread).
+    """
+
+    def __init__(
+        self,
+        urdf: str | Path | None = None,
+        tool_offset: np.ndarray | Sequence[float] = (0.0, 0.0, 0.0),
+        joint_names: Sequence[str] = JOINT_NAMES,
+    ) -> None:
+        self.model = self._build_model(urdf)
+        self.joint_names = tuple(joint_names)
+        if len(self.joint_names) != self.model.nq:
+            raise KinematicsError(
+                f"the URDF has {self.model.nq} position variables but {len(self.joint_names)} "
+                "joint names were given; pass one name per actuated joint"
+            )
+        idx = []
+        for name in self.joint_names:
+            if not self.model.existJointName(name):
+                raise KinematicsError(
+                    f"joint {name!r} is not in the URDF (joints: "
+                    f"{list(self.model.names)[1:]}); use the driver's joint names"
+                )
+            jid = self.model.getJointId(name)
+            if self.model.nqs[jid] != 1:
+                raise KinematicsError(f"joint {name!r} is not a bounded 1-DOF joint")
+            idx.append(self.model.idx_qs[jid])
+        self._idx = np.asarray(idx, dtype=int)
+        # identity order is the normal case: skip the permutation then
+        self._identity_order = bool(np.array_equal(self._idx, np.arange(self.model.nq)))
+
+        if not self.model.existFrame(FLANGE_FRAME):
+            raise KinematicsError(
+                f"the URDF has no {FLANGE_FRAME!r} link; add a fixed joint from the last "
+                f"link to a link named {FLANGE_FRAME!r} (see config/aubo_c5.urdf)"
+            )
+        flange_id = self.model.getFrameId(FLANGE_FRAME)
+        flange = self.model.frames[flange_id]
+        self._tool_se3 = _as_se3(tool_offset)
+        placement = flange.placement * self._tool_se3
+        tool = pin.Frame(
+            TOOL_FRAME, flange.parentJoint, flange_id, placement, pin.FrameType.OP_FRAME
+        )
+        self.flange_frame_id = flange_id
+        self.tool_frame_id = self.model.addFrame(tool, False)
+        self.data = self.model.createData()
+
+        self.lower = self._from_model(self.model.lowerPositionLimit).copy()
+        self.upper = self._from_model(self.model.upperPositionLimit).copy()
+        self.velocity_limits = self._from_model(self.model.velocityLimit).copy()
+        if not (np.all(np.isfinite(self.lower)) and np.all(np.isfinite(self.upper))):
+            raise KinematicsError("the URDF joints need finite position limits")
+        self._lower_m = self._to_model(self.lower)
+        self._upper_m = self._to_model(self.upper)
+
+    # ------------------------------------------------------------------ model building
+    @staticmethod
+    def _build_model(urdf: str | Path | None) -> pin.Model:
+        if urdf is None:
+            from gmmkvs_ros.paths import config_path
+
+            urdf = config_path("aubo_c5.urdf")
+        text = str(urdf)
+        try:
+            if isinstance(urdf, Path) or "<robot" not in text:
+                path = Path(text)
+                if not path.is_file():
+                    raise KinematicsError(
+                        f"URDF file {path} does not exist; pass an existing path or the "
+                        "URDF XML as a string"
+                    )
+                return pin.buildModelFromUrdf(str(path))
+            return pin.buildModelFromXML(text)
+        except KinematicsError:
+            raise
+        except (RuntimeError, ValueError) as err:
+            raise KinematicsError(f"cannot parse the URDF ({err}); check the XML") from err
+
+    def _to_model(self, q: np.ndarray) -> np.ndarray:
+        if self._identity_order:
+            return q
+        out = np.empty(self.model.nq)
+        out[self._idx] = q
+        return out
+
+    def _from_model(self, q: np.ndarray) -> np.ndarray:
+        return np.asarray(q)[self._idx]
+
+    def _frame(self, frame: str | None) -> int:
+        if frame is None or frame == TOOL_FRAME:
+            return self.tool_frame_id
+        if frame == FLANGE_FRAME:
+            return self.flange_frame_id
+        if not self.model.existFrame(frame):
+            raise KinematicsError(
+                f"unknown frame {frame!r}; use 'tool', 'flange' or a link name of the URDF"
+            )
+        return self.model.getFrameId(frame)
+
+    def _check_q(self, q: np.ndarray | Sequence[float]) -> np.ndarray:
+        arr = np.asarray(q, dtype=float)
+        if arr.shape != (6,):
+            raise KinematicsError(
+                f"joint vector must have shape (6,) in order {self.joint_names}, got {arr.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise KinematicsError("joint vector contains NaN or inf")
+        return arr
+
+    @property
+    def tool_offset(self) -> np.ndarray:
+        """Transform flange -> tool, shape (4, 4)."""
+        return self._tool_se3.homogeneous.copy()
+
+    # ------------------------------------------------------------------ forward kinematics
+    def fk(self, q: np.ndarray | Sequence[float], frame: str | None = None) -> np.ndarray:
+        """Pose of a frame (default the tool frame) in the base frame.
+
+        Parameters
+        ----------
+        q : array_like of shape (6,)
+        frame : str, optional
+            ``"tool"`` (default), ``"flange"`` or a link name.
+
+        Returns
+        -------
+        ndarray of shape (4, 4)
+        """
+        qm = self._to_model(self._check_q(q))
+        fid = self._frame(frame)
+        pin.forwardKinematics(self.model, self.data, qm)
+        return pin.updateFramePlacement(self.model, self.data, fid).homogeneous
+
+    def fk_positions(self, Q: np.ndarray, frame: str | None = None) -> np.ndarray:
+        """Frame positions for many joint vectors.
+
+        Parameters
+        ----------
+        Q : array_like of shape (n, 6)
+
+        Returns
+        -------
+        ndarray of shape (n, 3), metres.
+        """
+        return self.fk_poses(Q, frame)[:, :3, 3].copy()
+
+    def fk_poses(self, Q: np.ndarray, frame: str | None = None) -> np.ndarray:
+        """Frame poses for many joint vectors: array of shape (n, 4, 4)."""
+        arr = np.asarray(Q, dtype=float)
+        if arr.ndim != 2 or arr.shape[1] != 6:
+            raise KinematicsError(f"Q must have shape (n, 6), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise KinematicsError("Q contains NaN or inf")
+        fid = self._frame(frame)
+        out = np.empty((arr.shape[0], 4, 4))
+        model, data = self.model, self.data
+        for i, q in enumerate(arr):
+            pin.forwardKinematics(model, data, self._to_model(q))
+            out[i] = pin.updateFramePlacement(model, data, fid).homogeneous
+        return out
+
+    def jacobian(self, q: np.ndarray | Sequence[float], frame: str | None = None) -> np.ndarray:
+        """Geometric Jacobian of a frame, expressed in the base-aligned frame at its origin.
+
+        Returns
+        -------
+        ndarray of shape (6, 6)
+            Rows: linear velocity (m/s) then angular velocity (rad/s) per joint rate;
+            columns in :attr:`joint_names` order.
+        """
+        qm = self._to_model(self._check_q(q))
+        J = pin.computeFrameJacobian(
+            self.model, self.data, qm, self._frame(frame), pin.LOCAL_WORLD_ALIGNED
+        )
+        return J[:, self._idx] if not self._identity_order else J.copy()
+
+    def manipulability(
+        self, q: np.ndarray | Sequence[float], frame: str | None = None, part: str = "full"
+    ) -> float:
+        """Yoshikawa manipulability ``sqrt(det(J J^T))``; 0 at a singularity.
+
+        Parameters
+        ----------
+        part : {"full", "position"}
+            Whole 6x6 Jacobian, or only its 3 translational rows.
+        """
+        J = self.jacobian(q, frame)
+        if part == "position":
+            J = J[:3]
+        elif part != "full":
+            raise KinematicsError(f"part must be 'full' or 'position', got {part!r}")
+        return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+
+    def within_limits(self, q: np.ndarray, margin: float = 0.0) -> bool:
+        """True when every joint is inside ``[lower + margin, upper - margin]``."""
+        q = np.asarray(q, dtype=float)
+        return bool(np.all(q >= self.lower + margin) and np.all(q <= self.upper - margin))
+
+    def random_configurations(
+        self, n: int, rng: np.random.Generator | int | None = None, margin: float = 0.0
+    ) -> np.ndarray:
+        """Uniform random joint vectors inside the limits (minus ``margin``), shape (n, 6)."""
+        gen = np.random.default_rng(rng)
+        return gen.uniform(self.lower + margin, self.upper - margin, size=(n, 6))
+
+    # ------------------------------------------------------------------ inverse kinematics
+    def ik(
+        self,
+        target: np.ndarray | Sequence[float],
+        q_seed: np.ndarray | Sequence[float],
+        *,
+        orientation: np.ndarray | str | None = None,
+        frame: str | None = None,
+        max_iterations: int = 100,
+        position_tolerance: float = 1e-6,
+        orientation_tolerance: float = 1e-5,
+        max_step: float = 0.5,
+        restarts: int = 0,
+        rng: np.random.Generator | int | None = None,
+    ) -> IKResult:
+        """Joint vector placing a frame at a target.
+
+        Parameters
+        ----------
+        target : array_like of shape (3,) or (4, 4)
+            Position (m) in the base frame, or a full pose (then ``orientation`` is ignored).
+        q_seed : array_like of shape (6,)
+            Warm start, typically the previous solution along a path.
+        orientation : None, "free" or array_like of shape (3, 3)
+            For a position target: ``None`` holds the seed's orientation (the default for
+            the transport task), a (3, 3) rotation holds that orientation, ``"free"``
+            solves for position only.
+        frame : str, optional
+            ``"tool"`` (default), ``"flange"`` or a link name.
+        max_iterations : int
+            Cap per attempt.
+        position_tolerance, orientation_tolerance : float
+            Success thresholds (m, rad).
+        max_step : float
+            Largest joint change per iteration (rad); keeps steps local.
+        restarts : int
+            Extra attempts from random configurations when the warm start fails.
+        rng : Generator or int, optional
+            Source of the restart configurations (deterministic with an int).
+
+        Returns
+        -------
+        IKResult
+        """
+        seed = self._check_q(q_seed)
+        fid = self._frame(frame)
+        tgt = np.asarray(target, dtype=float)
+        if not np.all(np.isfinite(tgt)):
+            raise KinematicsError("IK target contains NaN or inf")
+        if tgt.shape == (4, 4):
+            p_des, R_des = tgt[:3, 3].copy(), tgt[:3, :3].copy()
+        elif tgt.shape == (3,):
+            p_des = tgt.copy()
+            if orientation is None:
+                R_des = self.fk(seed, frame)[:3, :3].copy()
+            elif isinstance(orientation, str):
+                if orientation != "free":
+                    raise KinematicsError(
+                        f"orientation must be None, 'free' or a (3, 3) rotation, got {orientation!r}"
+                    )
+                R_des = None
+            else:
+                R_des = np.asarray(orientation, dtype=float)
+                if R_des.shape != (3, 3):
+                    raise KinematicsError(f"orientation must be (3, 3), got {R_des.shape}")
+        else:
+            raise KinematicsError(
+                f"IK target must be a (3,) position or a (4, 4) pose, got shape {tgt.shape}"
+            )
+        if max_iterations < 1:
+            raise KinematicsError("max_iterations must be >= 1")
+
+        gen = None
+        total_iters = 0
+        best: tuple[float, np.ndarray, float, float] | None = None
+        for attempt in range(restarts + 1):
+            if attempt == 0:
+                q0 = self._to_model(seed).copy()
+            else:
+                gen = gen if gen is not None else np.random.default_rng(rng)
+                q0 = gen.uniform(self._lower_m, self._upper_m)
+            q, ok, ep, er, it = self._solve(
+                q0, fid, p_des, R_des, max_iterations, position_tolerance,
+                orientation_tolerance, max_step,
+            )
+            total_iters += it
+            res = float(np.hypot(ep, er))
+            if best is None or res < best[0]:
+                best = (res, q, ep, er)
+            if ok:
+                return IKResult(self._from_model(q).copy(), True, res, total_iters, ep, er)
+        assert best is not None
+        res, q, ep, er = best
+        return IKResult(self._from_model(q).copy(), False, res, total_iters, ep, er)
+
+    def _solve(
+        self,
+        q: np.ndarray,
+        fid: int,
+        p_des: np.ndarray,
+        R_des: np.ndarray | None,
+        max_iterations: int,
+        tol_p: float,
+        tol_r: float,
+        max_step: float,
+    ) -> tuple[np.ndarray, bool, float, float, int]:
+        model, data = self.model, self.data
+        lo, hi = self._lower_m, self._upper_m
+        q = np.clip(q, lo, hi)
+        rows = 6 if R_des is not None else 3
+        eye = np.eye(6)
+        e = np.zeros(rows)
+        ep = er = np.inf
+        for it in range(1, max_iterations + 1):
+            J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
+            oMf = pin.updateFramePlacement(model, data, fid)
+            e[:3] = p_des - oMf.translation
+            ep = float(np.linalg.norm(e[:3]))
+            if R_des is not None:
+                # rotation error in the base frame: log(R_des R^T)
+                e[3:] = pin.log3(R_des @ oMf.rotation.T)
+                er = float(np.linalg.norm(e[3:]))
+            else:
+                er = 0.0
+            if ep <= tol_p and er <= tol_r:
+                return q, True, ep, er, it - 1
+            if it == max_iterations:
+                break
+            Jr = J[:rows]
+            # Levenberg-Marquardt damping ~ squared error (+ floor for singular J)
+            lam = float(e @ e) + 1e-9
+            dq = np.linalg.solve(Jr.T @ Jr + lam * eye, Jr.T @ e)
+            n = float(np.max(np.abs(dq)))
+            if n > max_step:
+                dq *= max_step / n
+            q = np.clip(q + dq, lo, hi)
+        return q, False, ep, er, max_iterations

@@ -1,0 +1,160 @@
+"""Tests of gmmkvs_ros.core.kinematics (Pinocchio model of the AUBO-C5); no ROS."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from gmmkvs_ros.core.kinematics import JOINT_NAMES, ArmKinematics, KinematicsError
+from gmmkvs_ros.paths import config_path
+
+
+@pytest.fixture(scope="module")
+def kin() -> ArmKinematics:
+    return ArmKinematics()
+
+
+def test_zero_pose_flange_position(kin):
+    T = kin.fk(np.zeros(6), frame="flange")
+    np.testing.assert_allclose(T[:3, 3], [0.0, -0.2155, 1.0085], atol=1e-4)
+    # tool frame with zero offset is the flange
+    np.testing.assert_allclose(kin.fk(np.zeros(6)), T, atol=1e-12)
+
+
+def test_urdf_names_and_limits_match_the_facts(kin):
+    assert kin.joint_names == JOINT_NAMES == (
+        "shoulder_joint", "upperArm_joint", "foreArm_joint",
+        "wrist1_joint", "wrist2_joint", "wrist3_joint",
+    )
+    np.testing.assert_allclose(kin.lower, -3.05)
+    np.testing.assert_allclose(kin.upper, 3.05)
+    # stricter velocity of driver (2.5964/3.1105) and aubo_description (2.566/3.107)
+    np.testing.assert_allclose(kin.velocity_limits, [2.566] * 3 + [3.107] * 3)
+    root = ET.parse(config_path("aubo_c5.urdf")).getroot()
+    masses = {
+        link.get("name"): float(link.find("inertial/mass").get("value"))
+        for link in root.findall("link") if link.find("inertial") is not None
+    }
+    assert masses["upperArm_Link"] == pytest.approx(10.836)
+    assert masses["wrist3_Link"] == pytest.approx(0.198)
+    assert len(masses) == 7
+
+
+def test_urdf_xml_string_and_tool_offset(kin):
+    xml = config_path("aubo_c5.urdf").read_text()
+    k2 = ArmKinematics(xml, tool_offset=(0.0, 0.0, 0.1))
+    q = np.array([0.2, -0.4, 1.1, 0.3, -0.7, 0.5])
+    T_flange = kin.fk(q, frame="flange")
+    # tool point is 0.1 m along the flange z axis
+    np.testing.assert_allclose(k2.fk(q)[:3, 3], T_flange[:3, 3] + 0.1 * T_flange[:3, 2], atol=1e-12)
+    np.testing.assert_allclose(k2.fk(q, frame="flange"), T_flange, atol=1e-12)
+
+
+def test_batch_fk_matches_single(kin):
+    Q = kin.random_configurations(20, rng=3)
+    P = kin.fk_positions(Q)
+    assert P.shape == (20, 3)
+    for q, p in zip(Q, P):
+        np.testing.assert_allclose(kin.fk(q)[:3, 3], p, atol=1e-14)
+
+
+def test_jacobian_matches_finite_differences(kin):
+    q = np.array([0.3, -0.2, 1.0, 0.4, 1.2, -0.3])
+    J = kin.jacobian(q)
+    h = 1e-6
+    T0 = kin.fk(q)
+    for j in range(6):
+        dq = np.zeros(6)
+        dq[j] = h
+        T1 = kin.fk(q + dq)
+        np.testing.assert_allclose((T1[:3, 3] - T0[:3, 3]) / h, J[:3, j], atol=1e-5)
+        dR = T1[:3, :3] @ T0[:3, :3].T  # ~ I + [w]x h
+        w = np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0], dR[1, 0] - dR[0, 1]]) / (2 * h)
+        np.testing.assert_allclose(w, J[3:, j], atol=1e-5)
+
+
+def test_manipulability_zero_at_stretched_arm(kin):
+    # all zeros: upper arm and forearm aligned (elbow singularity)
+    assert kin.manipulability(np.zeros(6)) < 1e-12
+    assert kin.manipulability(np.array([0, 0.3, 1.2, 0.3, 1.57, 0])) > 1e-2
+
+
+def test_fk_ik_round_trip_1000_poses(kin):
+    """1000 random reachable full poses, warm start 0.3 rad (std) away: >= 99 % success."""
+    rng = np.random.default_rng(12345)
+    Q = kin.random_configurations(1000, rng)
+    ok = 0
+    for q in Q:
+        T = kin.fk(q)
+        seed = np.clip(q + rng.normal(0.0, 0.3, 6), kin.lower, kin.upper)
+        res = kin.ik(T, seed)
+        if res.success:
+            ok += 1
+            assert np.linalg.norm(kin.fk(res.q)[:3, 3] - T[:3, 3]) < 1e-4
+            assert kin.within_limits(res.q)
+    assert ok / len(Q) >= 0.99, ok
+
+
+def test_ik_restarts_from_random_seed(kin):
+    rng = np.random.default_rng(7)
+    q = np.array([0.5, -0.3, 1.4, -0.2, 1.0, 0.4])
+    res = kin.ik(kin.fk(q), rng.uniform(kin.lower, kin.upper), restarts=30, rng=1)
+    assert res.success
+    np.testing.assert_allclose(kin.fk(res.q), kin.fk(q), atol=1e-5)
+
+
+def test_ik_position_with_orientation_held(kin):
+    q0 = np.array([0.1, -0.3, 1.3, 0.2, 1.5, 0.0])
+    T0 = kin.fk(q0)
+    target = T0[:3, 3] + np.array([0.05, -0.03, 0.02])
+    res = kin.ik(target, q0)  # orientation None -> the seed's orientation is held
+    assert res.success and res.orientation_error <= 1e-5
+    T = kin.fk(res.q)
+    np.testing.assert_allclose(T[:3, 3], target, atol=1e-5)
+    np.testing.assert_allclose(T[:3, :3], T0[:3, :3], atol=1e-4)
+    free = kin.ik(target + np.array([0.0, 0.0, 0.05]), q0, orientation="free")
+    assert free.success and free.orientation_error == 0.0
+
+
+def test_ik_unreachable_target_reports_failure(kin):
+    res = kin.ik(np.array([2.0, 0.0, 0.5]), np.zeros(6) + 0.1, restarts=2, rng=0)
+    assert not res.success
+    assert res.position_error > 0.5
+    assert kin.within_limits(res.q)
+
+
+def test_ik_honours_joint_limits(kin):
+    # a pose only reachable with shoulder beyond +3.05 rad: the result must stay inside
+    q_out = np.array([3.12, -0.3, 1.3, 0.2, 1.5, 0.0])
+    res = kin.ik(kin.fk(q_out), np.array([3.0, -0.3, 1.3, 0.2, 1.5, 0.0]))
+    assert kin.within_limits(res.q)
+
+
+def test_bad_inputs_raise_actionable_errors(kin):
+    with pytest.raises(KinematicsError, match="shape"):
+        kin.fk(np.zeros(5))
+    with pytest.raises(KinematicsError, match="NaN"):
+        kin.fk(np.full(6, np.nan))
+    with pytest.raises(KinematicsError, match="target"):
+        kin.ik(np.zeros(4), np.zeros(6))
+    with pytest.raises(KinematicsError, match="frame"):
+        kin.fk(np.zeros(6), frame="nope")
+    with pytest.raises(KinematicsError, match="does not exist"):
+        ArmKinematics("/no/such/file.urdf")
+    with pytest.raises(KinematicsError, match="tool_offset"):
+        ArmKinematics(tool_offset=(1.0, 2.0))
+    bad = config_path("aubo_c5.urdf").read_text().replace("wrist3_joint", "w3")
+    with pytest.raises(KinematicsError, match="wrist3_joint"):
+        ArmKinematics(bad)
+
+
+def test_core_kinematics_imports_no_ros():
+    code = (
+        "import sys, gmmkvs_ros.core.kinematics; "
+        "bad = [m for m in sys.modules if m.startswith('rclpy') or m.endswith('_msgs')]; "
+        "assert not bad, bad"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
