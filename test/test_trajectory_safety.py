@@ -1,0 +1,209 @@
+"""Trajectory safety properties (issue 7 item 3), CI profile.
+
+1. The independent oracle (test/safety_oracle.py) is itself tested: it passes a motion
+   built to be within limits and flags each kind of injected violation, so a green
+   property test means something.
+2. Hypothesis property: for random trained models (normal and adversarial) and random
+   start states, whatever ``MotionSkill.plan`` returns passes the oracle, and every
+   refusal is a ``PlanningError`` with a reason. ``validate_joint_trajectory`` is
+   checked against the oracle on the same trajectories (the gate must not be laxer).
+
+The CI profile runs a few dozen examples; bench/trajectory_safety.py runs >= 1000.
+Set GMMKVS_SAFETY_EXAMPLES to change the CI count.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+from safety_oracle import DRIVER_JOINTS, OracleLimits, check_trajectory, load_oracle_limits
+
+hyp = pytest.importorskip("hypothesis")
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+settings.register_profile(
+    "gmmkvs-ci",
+    max_examples=int(os.environ.get("GMMKVS_SAFETY_EXAMPLES", "40")),
+    deadline=None,
+    derandomize=True,  # CI must be reproducible: a failure names its example every run
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    database=None,
+)
+
+LIM = OracleLimits(
+    lower=np.full(6, -3.05),
+    upper=np.full(6, 3.05),
+    velocity=np.array([2.566, 2.566, 2.566, 3.107, 3.107, 3.107]),
+    acceleration=np.full(6, 5.0),
+)
+
+
+def _min_jerk_traj(q0, q1, T, period=0.01):
+    """A min-jerk motion sampled with exact velocities and accelerations."""
+    t = np.arange(0.0, T + 1e-12, period)
+    t[-1] = T
+    s = t / T
+    d = (q1 - q0)[None, :]
+    p = q0 + d * (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None]
+    v = d * ((30 * s**2 - 60 * s**3 + 30 * s**4) / T)[:, None]
+    a = d * ((60 * s - 180 * s**2 + 120 * s**3) / T**2)[:, None]
+    return t, p, v, a
+
+
+Q0 = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
+Q1 = Q0 + np.array([0.5, 0.3, -0.4, 0.2, -0.1, 0.6])
+
+
+def _check(t, p, v, a, q_now=Q0, vs=1.0, as_=1.0, margin=0.0, names=DRIVER_JOINTS):
+    return check_trajectory(names, t, p, v, a, q_now, LIM, velocity_scaling=vs,
+                            acceleration_scaling=as_, position_margin=margin)
+
+
+# ---------------------------------------------------------------- oracle self-tests
+@pytest.mark.parametrize("with_acc", [False, True])
+def test_oracle_accepts_a_motion_within_limits(with_acc):
+    t, p, v, a = _min_jerk_traj(Q0, Q1, 3.0)
+    verdict = _check(t, p, v, a if with_acc else None)
+    assert verdict.ok, verdict.violations
+    # min-jerk peak speed is 1.875 * distance / T: the oracle must see it
+    expected = np.max(1.875 * np.abs(Q1 - Q0) / 3.0 / LIM.velocity)
+    assert verdict.max_velocity_ratio == pytest.approx(expected, rel=1e-3)
+
+
+def test_oracle_flags_too_fast_for_the_scaling():
+    t, p, v, a = _min_jerk_traj(Q0, Q1, 3.0)
+    verdict = _check(t, p, v, a, vs=0.1)
+    assert not verdict.ok and any("velocity" in r for r in verdict.violations)
+
+
+def test_oracle_flags_acceleration_between_waypoints():
+    # waypoints every 0.5 s: positions fine, but the cubic between them accelerates hard
+    t, p, v, _ = _min_jerk_traj(Q0, Q1, 0.6, period=0.3)
+    verdict = _check(t, p, v, None, as_=0.2)
+    assert not verdict.ok and any("acceleration" in r for r in verdict.violations)
+
+
+def test_oracle_flags_overshoot_between_waypoints():
+    # two waypoints just inside the limit with a large velocity: the cubic overshoots it
+    q_a = Q0.copy()
+    q_a[0] = 2.95
+    q_b = q_a.copy()
+    q_b[0] = 3.0
+    t = np.array([0.0, 1.0, 2.0])
+    p = np.vstack([q_a, q_b, q_b])
+    v = np.zeros((3, 6))
+    v[1, 0] = 0.4  # moving outward at the waypoint 3.0: overshoots 3.05 before stopping
+    verdict = _check(t, p, v, None, q_now=q_a, vs=1.0, as_=10.0)
+    assert not verdict.ok and any("position leaves" in r for r in verdict.violations)
+
+
+def test_oracle_flags_the_jump_from_the_current_state():
+    t, p, v, a = _min_jerk_traj(Q0, Q1, 3.0)
+    far = Q0 + 0.2  # the arm is somewhere else: first point at t=0 is a jump
+    verdict = _check(t, p, v, a, q_now=far)
+    assert not verdict.ok and any("jump" in r for r in verdict.violations)
+    # the same offset reached by an approach segment that is too short: velocity violated
+    t2 = t + 0.05
+    verdict2 = _check(t2, p, v, a, q_now=far)
+    assert not verdict2.ok and any("velocity" in r for r in verdict2.violations)
+
+
+def test_oracle_flags_nonzero_final_velocity_nan_and_names():
+    t, p, v, a = _min_jerk_traj(Q0, Q1, 3.0)
+    v2 = v.copy()
+    v2[-1, 3] = 0.01
+    assert any("final velocity" in r for r in _check(t, p, v2, None).violations)
+    p2 = p.copy()
+    p2[10, 2] = np.nan
+    assert any("non-finite" in r for r in _check(t, p2, v, a).violations)
+    bad_names = ("a", "b", "c", "d", "e", "f")
+    assert not _check(t, p, v, a, names=bad_names).ok
+    t3 = t.copy()
+    t3[5] = t3[4]
+    assert any("strictly increasing" in r for r in _check(t3, p, v, a).violations)
+
+
+def test_oracle_reorders_joints_by_name():
+    t, p, v, a = _min_jerk_traj(Q0, Q1, 3.0)
+    perm = [5, 4, 3, 2, 1, 0]
+    names = tuple(DRIVER_JOINTS[i] for i in perm)
+    verdict = _check(t, p[:, perm], v[:, perm], a[:, perm], names=names)
+    assert verdict.ok, verdict.violations
+
+
+def test_oracle_reads_the_shipped_limits():
+    from safety_oracle import LIMITS_YAML
+
+    if not LIMITS_YAML.exists():
+        pytest.skip("config/joint_limits.yaml not there yet (kinematics helper)")
+    lim = load_oracle_limits()
+    assert np.allclose(lim.lower, -3.05) and np.allclose(lim.upper, 3.05)
+    assert np.all(lim.velocity <= np.array([2.566] * 3 + [3.107] * 3) + 1e-12)
+    assert np.all(lim.acceleration > 0) and np.all(np.isfinite(lim.acceleration))
+
+
+# ------------------------------------------------------- property over the planner
+skill_mod = None
+
+
+def _require_planner():
+    global skill_mod
+    skill_mod = pytest.importorskip("gmmkvs_ros.core.skill")
+    pytest.importorskip("gmmkvs_ros.core.timing")
+    from safety_oracle import LIMITS_YAML
+
+    if not LIMITS_YAML.exists():
+        pytest.skip("config/joint_limits.yaml not there yet")
+
+
+MODEL_SEEDS = st.integers(0, 2)  # few distinct models in CI: each fit is cached
+
+
+@settings(settings.get_profile("gmmkvs-ci"))
+@given(
+    seed=MODEL_SEEDS,
+    kind=st.sampled_from(["normal", "few_points", "fast", "target_near_limit"]),
+    space=st.sampled_from(["joint", "cartesian"]),
+    start_kind=st.sampled_from(["demo_region", "near_limit", "singular", "anywhere", "outside_limits"]),
+    start_seed=st.integers(0, 2**16),
+    vs=st.sampled_from([0.1, 0.5, 1.0]),
+    as_=st.sampled_from([0.1, 0.5, 1.0]),
+)
+def test_whatever_the_planner_returns_is_safe(seed, kind, space, start_kind, start_seed, vs, as_):
+    _require_planner()
+    from safety_cases import ModelSpec, run_case
+
+    spec = ModelSpec(seed=seed, kind=kind, space=space, n_components=3 if seed % 2 else "kvs")
+    res = run_case(spec, start_kind, start_seed, vs, as_)
+    assert res.outcome in ("passed", "rejected", "train_rejected"), (spec, start_kind, start_seed, res)
+    if start_kind == "outside_limits":
+        assert res.outcome != "passed", "a start outside the hard limits must be refused"
+
+
+def test_gate_is_not_laxer_than_the_oracle():
+    """Trajectories the oracle rejects are also rejected by validate_joint_trajectory."""
+    _require_planner()
+    from gmmkvs_ros.core import timing
+
+    limits = timing.load_joint_limits()
+    t, p, v, a = _min_jerk_traj(Q0, Q1, 3.0)
+    base = timing.JointTrajectory(joint_names=DRIVER_JOINTS, times=t, positions=p, velocities=v,
+                                  accelerations=a)
+    assert timing.validate_joint_trajectory(base, limits, Q0).ok
+    bad = []
+    v2 = v.copy()
+    v2[-1, 0] = 0.05
+    bad.append(("final velocity", timing.JointTrajectory(DRIVER_JOINTS, t, p, v2, a)))
+    t3, p3, v3, a3 = _min_jerk_traj(Q0, Q1, 0.2)
+    bad.append(("too fast", timing.JointTrajectory(DRIVER_JOINTS, t3, p3, v3, a3)))
+    bad.append(("jump", timing.JointTrajectory(DRIVER_JOINTS, t, p + 0.3, v, a)))
+    p4 = p.copy()
+    p4[50, 1] = np.inf
+    bad.append(("inf", timing.JointTrajectory(DRIVER_JOINTS, t, p4, v, a)))
+    for label, tr in bad:
+        rep = timing.validate_joint_trajectory(tr, limits, Q0)
+        assert not rep.ok, label
+        assert rep.reasons and all(isinstance(r, str) and r for r in rep.reasons), label
