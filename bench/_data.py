@@ -53,41 +53,24 @@ def spiral_demos(d: int, n_demos: int = 8, n_points: int = 400, duration: float 
 
 
 def paper_system_demos(system: int = 1, n_demos: int = 8,
-                       seed: int = 0) -> tuple[list[np.ndarray], list[np.ndarray], dict[str, Any]] | None:
-    """Demonstrations of the paper's system from ``gmmkvs_ros.core.systems``, if available.
+                       learned_only: bool = True
+                       ) -> tuple[list[np.ndarray], list[np.ndarray], dict[str, Any]] | None:
+    """The protocol's demonstrations of the paper's system (``gmmkvs_ros.core.systems``).
 
-    Returns None when the module (reproduction helper) or the function is missing, so
-    the caller can fall back and say so in its output.
+    Returns
+    -------
+    (positions, times, meta) or None
+        positions: list of (n, 2) arrays; times: list of (n,) arrays; meta["source"]
+        says where they came from. None when the reproduction helper's module is
+        missing, so the caller can fall back and say so.
     """
     try:
         from gmmkvs_ros.core import systems  # noqa: PLC0415
     except ImportError:
         return None
-    for fname in ("demonstrations", "make_demonstrations", "generate_demonstrations"):
-        fn = getattr(systems, fname, None)
-        if fn is None:
-            continue
-        try:
-            out = fn(system) if fname != "generate_demonstrations" else fn(system)
-        except TypeError:
-            continue
-        pos, times = _unpack_demos(out)
-        if pos is not None:
-            return pos[:n_demos], times[:n_demos], {"source": f"gmmkvs_ros.core.systems.{fname}({system})"}
-    return None
-
-
-def _unpack_demos(out: Any) -> tuple[list[np.ndarray] | None, list[np.ndarray] | None]:
-    # Accept (positions, times), an object with .positions/.times, or a list of such.
-    if isinstance(out, tuple) and len(out) >= 2 and isinstance(out[0], list):
-        return [np.asarray(p, float) for p in out[0]], [np.asarray(t, float) for t in out[1]]
-    if hasattr(out, "positions") and hasattr(out, "times"):
-        return list(out.positions), list(out.times)
-    if isinstance(out, list) and out and hasattr(out[0], "positions"):
-        return [np.asarray(o.positions, float) for o in out], [np.asarray(o.times, float) for o in out]
-    if isinstance(out, list) and out and hasattr(out[0], "x") and hasattr(out[0], "t"):
-        return [np.asarray(o.x, float) for o in out], [np.asarray(o.t, float) for o in out]
-    return None, None
+    times, positions = systems.demonstrations(system, learned_only=learned_only)
+    return (positions[:n_demos], times[:n_demos],
+            {"source": f"gmmkvs_ros.core.systems.demonstrations({system}, learned_only={learned_only})"})
 
 
 def random_mixture(n: int = 5000, d: int = 4, k: int = 6, seed: int = 0,

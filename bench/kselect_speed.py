@@ -1,0 +1,155 @@
+"""k selection speed: ``select_k`` vs the naive scikit-learn loop, k = 1..15, 5,000 x 4 points.
+
+Figures (issue 8 item 2), on two data sets of 5,000 rows x 4 columns:
+
+* ``system1``: the paper's System 1 demonstrations (``gmmkvs_ros.core.systems``),
+  [x1, x2, x1dot, x2dot] rows, 5,000 evenly spaced of all samples;
+* ``mixture``: a seeded random 6-component full-covariance Gaussian mixture in 4-D.
+
+``kselect_kvs_{set}``: ``select_k(X, 15, "kvs", random_state=s)`` vs the naive loop
+``KMeans(n_clusters=k, n_init=10, random_state=s)`` for k = 1..15 followed by the
+SAME rule (same column scaling, same θ = "auto" rule, the core's own ``smp_log`` and
+min / slope rule). Targets: <= 0.5 s, >= 3x, and the chosen k agrees with the naive
+loop's for >= 9 of 10 seeds. The seeds are the repeats: each seed is timed once for
+both, interleaved.
+
+``kselect_bic_{set}``: ``select_k(X, 15, "bic")`` vs the naive loop
+``GaussianMixture(k, covariance_type="full").fit(Xs).bic(Xs)`` for k = 1..15 on the
+same scaled data. BIC is expensive (EM per k); by default 5 seeds on both sets
+(10 with ``--full``).
+
+Run: ``.venv/bin/python bench/kselect_speed.py [--seeds N] [--bic-seeds N] [--full] [--quick]``
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+import warnings
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import numpy as np  # noqa: E402
+
+from _common import Target, base_parser, emit, log, make_result, make_skipped  # noqa: E402
+from _data import random_mixture, state_features  # noqa: E402
+
+K_MAX = 15
+N_ROWS = 5000
+
+
+def datasets(quick: bool) -> dict[str, tuple[np.ndarray, str]]:
+    from gmmkvs_ros.core import systems
+
+    n = 1000 if quick else N_ROWS
+    times, positions = systems.demonstrations(1, learned_only=False)
+    X = state_features(positions, times)
+    idx = np.linspace(0, len(X) - 1, n).round().astype(int)
+    xm, _ = random_mixture(n=n, d=4, k=6, seed=0)
+    return {
+        "system1": (X[idx], f"paper System 1, 8 demos, [x, xdot] rows, {n} of {len(X)} evenly spaced"),
+        "mixture": (xm, f"random 6-component Gaussian mixture, {n} x 4, seed 0"),
+    }
+
+
+def naive_kvs(X: np.ndarray, seed: int, sel_ref) -> int:
+    """Plain sklearn loop + the core's own rule (scaling, θ, S_MP in log domain, rule)."""
+    from sklearn.cluster import KMeans
+    from gmmkvs_ros.core import kselect
+
+    scale = getattr(sel_ref, "scale", "standard")
+    Xs = kselect.standardize(X)[0] if scale == "standard" else X
+    sse = []
+    for k in range(1, K_MAX + 1):
+        km = KMeans(n_clusters=k, n_init=10, random_state=seed).fit(Xs)
+        lab = km.labels_
+        r = Xs - km.cluster_centers_[lab]
+        sse.append(np.bincount(lab, weights=np.einsum("ij,ij->i", r, r), minlength=k))
+    divisor = getattr(kselect, "DEFAULT_THETA_DIVISOR", 8.0)
+    theta = float(sse[0].sum() / divisor)
+    log_scores = np.array([kselect.smp_log(s, theta) for s in sse])
+    rule = getattr(sel_ref, "rule", "min") or "min"
+    if rule == "slope":
+        return int(kselect.slope_rule_log(log_scores)) + 1
+    return int(np.argmin(log_scores)) + 1
+
+
+def naive_bic(X: np.ndarray, seed: int, sel_ref) -> int:
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.mixture import GaussianMixture
+    from gmmkvs_ros.core import kselect
+
+    scale = getattr(sel_ref, "scale", "standard")
+    Xs = kselect.standardize(X)[0] if scale == "standard" else X
+    bics = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        for k in range(1, K_MAX + 1):
+            gm = GaussianMixture(n_components=k, covariance_type="full", reg_covar=1e-6,
+                                 random_state=seed).fit(Xs)
+            bics.append(gm.bic(Xs))
+    return int(np.argmin(bics)) + 1
+
+
+def compare(method: str, X: np.ndarray, desc: str, set_name: str, seeds: int) -> dict:
+    from gmmkvs_ros.core.kselect import select_k
+
+    naive = naive_kvs if method == "kvs" else naive_bic
+    t_ours, t_naive, k_ours, k_naive = [], [], [], []
+    for s in range(seeds):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            t0 = time.perf_counter()
+            sel = select_k(X, k_max=K_MAX, method=method, random_state=s)
+            t1 = time.perf_counter()
+            kn = naive(X, s, sel)
+            t2 = time.perf_counter()
+        t_ours.append(t1 - t0)
+        t_naive.append(t2 - t1)
+        k_ours.append(int(sel.k))
+        k_naive.append(kn)
+        log(f"kselect {method} {set_name} seed {s}: ours k={sel.k} {t1 - t0:.2f} s, "
+            f"naive k={kn} {t2 - t1:.2f} s")
+    agree = int(sum(a == b for a, b in zip(k_ours, k_naive)))
+    naive_name = ("sklearn KMeans(n_init=10) per k=1..15 + the same S_MP rule" if method == "kvs"
+                  else "sklearn GaussianMixture(k).fit + bic per k=1..15")
+    targets = [Target("value", "<=", 0.5, "s"), Target("ratio", ">=", 3.0),
+               Target("agreement", ">=", 0.9 * seeds, f"same k as the naive loop for >= 9/10 seeds")]
+    return make_result(
+        f"kselect_{method}_{set_name}", "s", t_ours,
+        description=f"select_k(X, k_max=15, method={method!r}) on {desc}",
+        competitor=naive_name, competitor_samples=t_naive, targets=targets,
+        extra={"rows": int(X.shape[0]), "cols": int(X.shape[1]), "seeds": seeds,
+               "k_ours": k_ours, "k_naive": k_naive, "agreement": agree,
+               "agreement_text": f"{agree}/{seeds}",
+               "theta_rule": "auto", "note": "each seed timed once for both (interleaved); "
+                                             "seeds are the repeats"})
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = base_parser(__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=10, help="seeds for kvs (default 10)")
+    p.add_argument("--bic-seeds", type=int, default=5, help="seeds for bic (default 5; 10 with --full)")
+    p.add_argument("--full", action="store_true", help="10 seeds for bic as well")
+    p.add_argument("--methods", default="kvs,bic")
+    args = p.parse_args(argv)
+    t0 = time.perf_counter()
+    results: list[dict] = []
+    try:
+        import gmmkvs_ros.core.kselect  # noqa: F401
+        sets = datasets(args.quick)
+    except ImportError as err:
+        emit("kselect_speed", [make_skipped("kselect", f"module missing: {err}")], t0, args.out)
+        return 0
+    kvs_seeds = 5 if args.quick else args.seeds
+    bic_seeds = 10 if args.full else (2 if args.quick else args.bic_seeds)
+    for method in [m.strip() for m in args.methods.split(",") if m.strip()]:
+        for name, (X, desc) in sets.items():
+            results.append(compare(method, X, desc, name, kvs_seeds if method == "kvs" else bic_seeds))
+    emit("kselect_speed", results, t0, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
