@@ -1,0 +1,108 @@
+"""Builders of good and bad demonstration bags for the bad-input tests.
+
+Bags are written with rosbags' own rosbag2 writer (version 9, MCAP), not with the
+project's writer, so the reader under test meets files it did not produce itself.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+JOINTS = (
+    "shoulder_joint",
+    "upperArm_joint",
+    "foreArm_joint",
+    "wrist1_joint",
+    "wrist2_joint",
+    "wrist3_joint",
+)
+READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
+PLACE = np.array([0.6, -0.1, 1.5, 0.2, 1.4, 0.3])
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def motion(seed: int = 0, duration: float = 3.0, rate: float = 100.0, still: bool = False,
+           start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A min-jerk demonstration towards PLACE: times (n,), positions (n, 6)."""
+    rng = np.random.default_rng(seed)
+    n = int(round(duration * rate)) + 1
+    t = np.linspace(0.0, duration, n)
+    q0 = READY + rng.normal(0.0, 0.2, 6) if start is None else np.asarray(start, float)
+    if still:
+        return t, np.repeat(q0[None, :], n, axis=0) + rng.normal(0.0, 1e-5, (n, 6))
+    s = t / duration
+    b = 10 * s**3 - 15 * s**4 + 6 * s**5
+    return t, q0 + (PLACE - q0) * b[:, None]
+
+
+def write_joint_bag(bag_dir: Path, times: np.ndarray, positions: np.ndarray,
+                    names: Sequence[str] = JOINTS, topic: str = "/joint_states",
+                    t0_ns: int = 1_700_000_000_000_000_000) -> Path:
+    """Write sensor_msgs/JointState messages (header stamp = log time) as a rosbag2 MCAP bag."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    ts = _typestore()
+    JointState = ts.types["sensor_msgs/msg/JointState"]
+    Header = ts.types["std_msgs/msg/Header"]
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    bag_dir = Path(bag_dir)
+    with Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection(topic, JointState.__msgtype__, typestore=ts)
+        for t, q in zip(times, positions):
+            ns = t0_ns + int(round(float(t) * 1e9))
+            msg = JointState(
+                header=Header(stamp=Time(sec=ns // 10**9, nanosec=ns % 10**9), frame_id=""),
+                name=list(names),
+                position=np.ascontiguousarray(q, dtype=np.float64),
+                velocity=np.zeros(0),
+                effort=np.zeros(0),
+            )
+            w.write(conn, ns, ts.serialize_cdr(msg, JointState.__msgtype__))
+    return bag_dir
+
+
+def write_string_bag(bag_dir: Path, topic: str = "/joint_states", n: int = 20) -> Path:
+    """A bag whose /joint_states carries std_msgs/String (wrong type)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    ts = _typestore()
+    String = ts.types["std_msgs/msg/String"]
+    with Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection(topic, String.__msgtype__, typestore=ts)
+        for i in range(n):
+            w.write(conn, 1_700_000_000_000_000_000 + i * 10_000_000,
+                    ts.serialize_cdr(String(data=f"hello {i}"), String.__msgtype__))
+    return bag_dir
+
+
+def mcap_of(bag_dir: Path) -> Path:
+    files = sorted(Path(bag_dir).glob("*.mcap"))
+    assert files, f"no .mcap in {bag_dir}"
+    return files[0]
+
+
+def tree_digest(root: Path) -> dict[str, str]:
+    """sha256 of every file under root (relative path -> hex): 'nothing lost or changed'."""
+    root = Path(root)
+    out = {}
+    if not root.exists():
+        return out
+    for dirpath, _dirs, files in os.walk(root):
+        for f in files:
+            p = Path(dirpath) / f
+            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def file_digest(path: Path) -> str | None:
+    path = Path(path)
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
