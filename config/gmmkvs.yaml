@@ -1,0 +1,41 @@
+# Parameters of the gmmkvs_ros nodes: `ros2 run gmmkvs_ros <node> --ros-args --params-file gmmkvs.yaml`.
+# Each node has its own section (no `/**:` wildcard, so `-p name:=value` on the command
+# line still overrides these values). `ros2 param describe` shows ranges and meaning.
+
+recorder:
+  ros__parameters:
+    joint_states_topic: /joint_states
+    qos_reliability: reliable        # reliable | best_effort (match the publisher)
+    qos_depth: 1000                  # deep queue: nothing dropped while a chunk is written
+    joint_names: [shoulder_joint, upperArm_joint, foreArm_joint, wrist1_joint, wrist2_joint, wrist3_joint]
+    demo_dir: ~/gmmkvs_demos         # every bag is written under this directory
+    demo_name: ""                    # next bag's name relative to demo_dir; "" = <name_prefix>_NNNN
+    name_prefix: demo
+    segmentation: manual             # manual (~/start, ~/stop) | auto (joint speed)
+    speed_threshold: 0.05            # rad/s, largest joint speed that counts as moving (auto)
+    still_time: 0.6                  # s still before an auto demonstration ends
+    min_duration: 1.0                # s; shorter auto segments (blips) are discarded
+    pre_roll: 0.2                    # s of data kept from before the motion started (auto)
+    max_duration: 600.0              # s; a recording is stopped and saved after this long
+    gap_factor: 1.5                  # a stamp gap > gap_factor * median period counts as drops
+    chunk_size: 32768                # bytes per MCAP chunk; a crash loses at most one chunk
+    flush_period: 0.5                # s; a partly filled chunk is written out at least this often
+    fsync: true                      # fsync after each chunk (crash-safe on power loss too)
+    recover_on_start: true           # rebuild partial bags left by a crash at start-up
+    status_period: 1.0               # s between /diagnostics and ~/status updates
+
+sim_arm:
+  ros__parameters:
+    joint_names: [shoulder_joint, upperArm_joint, foreArm_joint, wrist1_joint, wrist2_joint, wrist3_joint]
+    # Ready pose (rad): elbow bent, wrist2 at 90 deg; tool about (0.55, -0.12, 0.27) m,
+    # manipulability 0.083 (all zeros is the stretched, singular pose: 1e-49).
+    initial_positions: [0.0, -0.26, 1.74, 0.43, 1.57, 0.0]
+    publish_rate: 200.0              # Hz of /joint_states (the AUBO driver's controller rate)
+    joint_states_topic: /joint_states
+    trajectory_topic: /joint_trajectory_controller/joint_trajectory
+    check_limits: true               # count/log samples outside the URDF limits
+    hand_guided_bag: ""              # demonstration bag ~/hand_guide plays; "" = msg_samples/demos/demo_01
+    hand_guided_speed: 1.0           # playback speed factor of the hand-guided demonstration
+    hand_guided_approach_time: 0.0   # s to move to the demo's first pose; 0 = place it there at once
+    hand_guided_hold_before: 0.5     # s still at the first pose before the drag starts
+    hand_guided_hold_after: 1.0      # s still at the last pose before ~/hand_guide reports done

@@ -1,0 +1,479 @@
+"""Shared plumbing of the gmmkvs_ros nodes: parameters, diagnostics and ``main()``.
+
+Every node describes its parameters once, in a table of :class:`ParamSpec`. From that
+table :class:`ParameterBinding`
+
+* declares each parameter with a ``ParameterDescriptor`` (description, integer or
+  floating-point range, allowed choices, read-only flag),
+* validates the start-up values and raises :class:`ParameterError` (a ``ValueError``)
+  naming every bad parameter and the accepted values, before the node creates any
+  publisher or subscription,
+* reads the values into the node's frozen settings dataclass, and
+* rejects bad ``ros2 param set`` calls with the same messages, then hands the node a
+  fresh settings object through ``on_change``.
+
+:func:`run_node` is the body of every node's ``main()``: a bad parameter prints its
+message and exits 2, SIGINT/SIGTERM end the process with exit status 0.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Mapping, Sequence, TypeVar
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterUninitializedException,
+)
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+__all__ = [
+    "ParamSpec",
+    "ParameterError",
+    "ParameterBinding",
+    "DiagnosticsPublisher",
+    "OK",
+    "WARN",
+    "ERROR",
+    "STALE",
+    "run_node",
+]
+
+S = TypeVar("S")
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+STALE = DiagnosticStatus.STALE
+
+_KINDS: dict[str, tuple[int, Parameter.Type]] = {
+    "bool": (ParameterType.PARAMETER_BOOL, Parameter.Type.BOOL),
+    "int": (ParameterType.PARAMETER_INTEGER, Parameter.Type.INTEGER),
+    "float": (ParameterType.PARAMETER_DOUBLE, Parameter.Type.DOUBLE),
+    "str": (ParameterType.PARAMETER_STRING, Parameter.Type.STRING),
+    "float_list": (ParameterType.PARAMETER_DOUBLE_ARRAY, Parameter.Type.DOUBLE_ARRAY),
+    "int_list": (ParameterType.PARAMETER_INTEGER_ARRAY, Parameter.Type.INTEGER_ARRAY),
+    "str_list": (ParameterType.PARAMETER_STRING_ARRAY, Parameter.Type.STRING_ARRAY),
+    "bool_list": (ParameterType.PARAMETER_BOOL_ARRAY, Parameter.Type.BOOL_ARRAY),
+}
+
+
+class ParameterError(ValueError):
+    """A node parameter has a value the node cannot work with.
+
+    The message names each offending parameter, the value given and what is accepted,
+    so the user can fix the params file or the ``-p name:=value`` override.
+    """
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One node parameter: name, default, documentation and constraints.
+
+    Parameters
+    ----------
+    name : str
+        Parameter name (also the field name of the node's settings dataclass).
+    default : Any
+        Default value; its Python type fixes the ROS parameter type unless ``kind``
+        is given (required for empty-list defaults).
+    description : str
+        Shown by ``ros2 param describe``.
+    kind : str, optional
+        One of ``bool, int, float, str, float_list, int_list, str_list, bool_list``.
+    min, max : float, optional
+        Inclusive bounds, published as IntegerRange / FloatingPointRange (scalars) or
+        checked per element (lists).
+    choices : sequence of str, optional
+        Allowed values of a string parameter.
+    length : int, optional
+        Required length of a list parameter.
+    read_only : bool
+        Only settable at start-up (topic names, QoS, paths opened once).
+    check : callable, optional
+        ``check(value) -> str | None``; a returned string is the reason the value is
+        rejected (for constraints ranges cannot express, e.g. strictly positive).
+    """
+
+    name: str
+    default: Any
+    description: str
+    kind: str | None = None
+    min: float | None = None
+    max: float | None = None
+    choices: Sequence[str] | None = None
+    length: int | None = None
+    read_only: bool = False
+    check: Callable[[Any], str | None] | None = None
+
+    def resolved_kind(self) -> str:
+        """The parameter's kind (explicit, or inferred from the default)."""
+        if self.kind is not None:
+            if self.kind not in _KINDS:
+                raise ValueError(
+                    f"parameter {self.name!r}: unknown kind {self.kind!r}; use one of {sorted(_KINDS)}"
+                )
+            return self.kind
+        d = self.default
+        if isinstance(d, bool):
+            return "bool"
+        if isinstance(d, int):
+            return "int"
+        if isinstance(d, float):
+            return "float"
+        if isinstance(d, str):
+            return "str"
+        if isinstance(d, (list, tuple)) and d:
+            first = d[0]
+            if isinstance(first, bool):
+                return "bool_list"
+            if isinstance(first, int):
+                return "int_list"
+            if isinstance(first, float):
+                return "float_list"
+            if isinstance(first, str):
+                return "str_list"
+        raise ValueError(f"parameter {self.name!r}: give kind= for default {d!r}")
+
+    def descriptor(self) -> ParameterDescriptor:
+        """The ``ParameterDescriptor`` advertised for this parameter."""
+        kind = self.resolved_kind()
+        desc = ParameterDescriptor(
+            name=self.name,
+            type=_KINDS[kind][0],
+            description=self.description,
+            read_only=self.read_only,
+        )
+        notes = []
+        if kind == "int" and (self.min is not None or self.max is not None):
+            lo = int(self.min) if self.min is not None else -(2**63)
+            hi = int(self.max) if self.max is not None else 2**63 - 1
+            desc.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=1)]
+        elif kind == "float" and (self.min is not None or self.max is not None):
+            lo = float(self.min) if self.min is not None else -sys.float_info.max
+            hi = float(self.max) if self.max is not None else sys.float_info.max
+            desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+        elif kind.endswith("_list") and (self.min is not None or self.max is not None):
+            notes.append(f"each element in [{self.min}, {self.max}]")
+        if self.choices:
+            notes.append("one of: " + ", ".join(self.choices))
+        if self.length is not None:
+            notes.append(f"exactly {self.length} elements")
+        desc.additional_constraints = "; ".join(notes)
+        return desc
+
+    def validate(self, value: Any) -> str | None:
+        """Return why ``value`` is not acceptable, or None if it is."""
+        kind = self.resolved_kind()
+        if kind in ("int", "float"):
+            if kind == "float" and not math.isfinite(value):
+                return f"{self.name}={value!r} is not a finite number"
+            if self.min is not None and value < self.min:
+                return f"{self.name}={value!r} is below the minimum {self.min}"
+            if self.max is not None and value > self.max:
+                return f"{self.name}={value!r} is above the maximum {self.max}"
+        if kind.endswith("_list"):
+            if self.length is not None and len(value) != self.length:
+                return f"{self.name} has {len(value)} elements; give exactly {self.length}"
+            for i, v in enumerate(value):
+                if kind == "float_list" and not math.isfinite(v):
+                    return f"{self.name}[{i}]={v!r} is not a finite number"
+                if self.min is not None and v < self.min:
+                    return f"{self.name}[{i}]={v!r} is below the minimum {self.min}"
+                if self.max is not None and v > self.max:
+                    return f"{self.name}[{i}]={v!r} is above the maximum {self.max}"
+        if self.choices is not None and value not in self.choices:
+            return f"{self.name}={value!r} is not allowed; use one of: {', '.join(self.choices)}"
+        if self.check is not None:
+            return self.check(value)
+        return None
+
+
+def positive(name: str) -> Callable[[Any], str | None]:
+    """A ``ParamSpec.check`` accepting only values strictly greater than zero."""
+
+    def _check(value: Any) -> str | None:
+        return None if value > 0 else f"{name}={value!r} must be greater than 0"
+
+    return _check
+
+
+def _as_python(kind: str, value: Any) -> Any:
+    if value is None:
+        return [] if kind.endswith("_list") else None
+    if kind.endswith("_list"):
+        return list(value)
+    return value
+
+
+class ParameterBinding:
+    """Declare, validate and keep the parameters of a node in a frozen settings object.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node that owns the parameters.
+    specs : iterable of ParamSpec
+        The node's parameter table.
+    settings_cls : type
+        Frozen dataclass whose fields are (a subset of, or all) the parameter names.
+    cross_check : callable, optional
+        ``cross_check(values: dict) -> str | None`` for constraints between parameters.
+    on_change : callable, optional
+        Called with the new settings object after an accepted runtime change.
+
+    Raises
+    ------
+    ParameterError
+        A start-up value is out of range, of the wrong type or rejected by a check.
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        specs: Iterable[ParamSpec],
+        settings_cls: type[S],
+        *,
+        cross_check: Callable[[Mapping[str, Any]], str | None] | None = None,
+        on_change: Callable[[S], None] | None = None,
+    ) -> None:
+        self._node = node
+        self.specs: dict[str, ParamSpec] = {s.name: s for s in specs}
+        self._cls = settings_cls
+        self._cross_check = cross_check
+        self._on_change = on_change
+        self._lock = threading.Lock()
+        values = self._declare_all()
+        problems = [p for p in (spec.validate(values[n]) for n, spec in self.specs.items()) if p]
+        if not problems and cross_check is not None:
+            extra = cross_check(values)
+            if extra:
+                problems.append(extra)
+        if problems:
+            raise ParameterError(_format_problems(node.get_name(), problems))
+        self._values = values
+        self.settings: S = self._build(values)
+        node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._after_set)
+
+    def _declare_all(self) -> dict[str, Any]:
+        values: dict[str, Any] = {}
+        problems: list[str] = []
+        for name, spec in self.specs.items():
+            kind = spec.resolved_kind()
+            default = spec.default
+            if isinstance(default, tuple):
+                default = list(default)
+            initial = _KINDS[kind][1] if (kind.endswith("_list") and not default) else default
+            try:
+                self._node.declare_parameter(name, initial, spec.descriptor())
+            except InvalidParameterTypeException as err:
+                problems.append(
+                    f"{name} has the wrong type ({err}); give a {kind.replace('_', ' of ')} value"
+                )
+                continue
+            except InvalidParameterValueException as err:
+                problems.append(f"{name}: {_strip_reason(err)}; {_accepted(spec)}")
+                continue
+            try:
+                values[name] = _as_python(kind, self._node.get_parameter(name).value)
+            except ParameterUninitializedException:
+                values[name] = [] if kind.endswith("_list") else None
+        if problems:
+            raise ParameterError(_format_problems(self._node.get_name(), problems))
+        return values
+
+    def _build(self, values: Mapping[str, Any]) -> S:
+        fields = {f.name for f in dataclasses.fields(self._cls)}  # type: ignore[arg-type]
+        kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in values.items() if k in fields}
+        return self._cls(**kwargs)
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        with self._lock:
+            candidate = dict(self._values)
+            problems = []
+            for p in params:
+                spec = self.specs.get(p.name)
+                if spec is None:
+                    continue  # not ours (e.g. use_sim_time)
+                kind = spec.resolved_kind()
+                expected = _KINDS[kind][1]
+                if p.type_ != expected:
+                    problems.append(
+                        f"{p.name} must be of type {expected.name}, got {p.type_.name}"
+                    )
+                    continue
+                value = _as_python(kind, p.value)
+                reason = spec.validate(value)
+                if reason:
+                    problems.append(reason)
+                candidate[p.name] = value
+            if not problems and self._cross_check is not None:
+                extra = self._cross_check(candidate)
+                if extra:
+                    problems.append(extra)
+        if problems:
+            return SetParametersResult(successful=False, reason="; ".join(problems))
+        return SetParametersResult(successful=True)
+
+    def _after_set(self, params: list[Parameter]) -> None:
+        with self._lock:
+            changed = False
+            for p in params:
+                spec = self.specs.get(p.name)
+                if spec is not None:
+                    self._values[p.name] = _as_python(spec.resolved_kind(), p.value)
+                    changed = True
+            if not changed:
+                return
+            self.settings = self._build(self._values)
+            settings = self.settings
+        if self._on_change is not None:
+            self._on_change(settings)
+
+
+def _strip_reason(err: Exception) -> str:
+    text = str(err)
+    marker = "Reason: "
+    return text.split(marker, 1)[1] if marker in text else text
+
+
+def _accepted(spec: ParamSpec) -> str:
+    return f"accepted: [{spec.min}, {spec.max}]" if (spec.min is not None or spec.max is not None) else "see the parameter description"
+
+
+def _format_problems(node_name: str, problems: Sequence[str]) -> str:
+    lines = "\n  ".join(problems)
+    return (
+        f"node {node_name!r}: bad parameter value(s):\n  {lines}\n"
+        "Fix the params file (config/gmmkvs.yaml) or the -p name:=value override."
+    )
+
+
+class DiagnosticsPublisher:
+    """Publish the node's state on ``/diagnostics`` (diagnostic_msgs/DiagnosticArray).
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        Owner of the publisher and timer.
+    status_fn : callable
+        ``status_fn() -> (level, message, values)`` with level one of OK/WARN/ERROR/STALE
+        (bytes as in DiagnosticStatus) and values a mapping of key -> value (str()-ed).
+    period : float
+        Seconds between publications (rosdiagnostics convention: 1 s).
+    hardware_id : str
+        Identifies what the status describes (e.g. ``aubo_c5_sim``).
+    """
+
+    def __init__(
+        self,
+        node: Node,
+        status_fn: Callable[[], tuple[int | bytes, str, Mapping[str, Any]]],
+        *,
+        period: float = 1.0,
+        hardware_id: str = "",
+        callback_group=None,
+    ) -> None:
+        self._node = node
+        self._status_fn = status_fn
+        self._hardware_id = hardware_id
+        self.publisher = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.timer = node.create_timer(period, self.publish, callback_group=callback_group)
+
+    def status(self) -> DiagnosticStatus:
+        """The current status as a message (also useful in tests and responses)."""
+        level, message, values = self._status_fn()
+        if isinstance(level, int):
+            level = bytes([level])
+        return DiagnosticStatus(
+            level=level,
+            name=f"gmmkvs_ros: {self._node.get_fully_qualified_name()}",
+            message=message,
+            hardware_id=self._hardware_id,
+            values=[KeyValue(key=str(k), value=_kv_str(v)) for k, v in values.items()],
+        )
+
+    def publish(self) -> None:
+        """Publish one DiagnosticArray now."""
+        msg = DiagnosticArray()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.status = [self.status()]
+        self.publisher.publish(msg)
+
+
+def _kv_str(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return str(v)
+
+
+def run_node(
+    node_factory: Callable[[], Node],
+    args: Sequence[str] | None = None,
+    *,
+    multithreaded: bool = False,
+    num_threads: int | None = None,
+) -> int:
+    """Body of a node's ``main()``: init, spin, clean shutdown; returns the exit status.
+
+    Parameters
+    ----------
+    node_factory : callable
+        Builds the node (usually the Node subclass itself).
+    args : sequence of str, optional
+        Command line (``--ros-args ...``); None means ``sys.argv``.
+    multithreaded : bool
+        Spin on a MultiThreadedExecutor (nodes with long callbacks in their own group).
+    num_threads : int, optional
+        Threads of the MultiThreadedExecutor (default: rclpy's choice).
+
+    Returns
+    -------
+    int
+        0 after SIGINT/SIGTERM or a normal end, 2 when a parameter was rejected at
+        start-up (the message is printed to stderr).
+    """
+    rclpy.init(args=list(args) if args is not None else None)
+    node: Node | None = None
+    if multithreaded:
+        executor = MultiThreadedExecutor(num_threads=num_threads)
+    else:
+        executor = SingleThreadedExecutor()
+    status = 0
+    try:
+        node = node_factory()
+        executor.add_node(node)
+        executor.spin()
+    except ParameterError as err:
+        print(f"error: {err}", file=sys.stderr, flush=True)
+        status = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown(timeout_sec=5.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+def monotonic() -> float:
+    """Seconds on a monotonic clock (for rates and timeouts, never for stamps)."""
+    return time.monotonic()
