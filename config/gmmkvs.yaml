@@ -39,3 +39,39 @@ sim_arm:
     hand_guided_approach_time: 0.0   # s to move to the demo's first pose; 0 = place it there at once
     hand_guided_hold_before: 0.5     # s still at the first pose before the drag starts
     hand_guided_hold_after: 1.0      # s still at the last pose before ~/hand_guide reports done
+
+learner:
+  ros__parameters:
+    demo_dir: ~/gmmkvs_demos         # every bag under it is a demonstration (the recorder's demo_dir)
+    # bag_paths: [/path/demo_01, /path/more_demos]   # bags/folders to use instead of demo_dir
+    topic: /joint_states             # JointState topic inside the bags
+    space: cartesian                 # cartesian (tool position, IK) | joint
+    k_method: kvs                    # kvs (the paper's S_MP) | elbow | bic | fixed
+    n_components: 7                  # k when k_method is fixed
+    k_max: 15                        # k = 1..k_max is tried
+    theta: auto                      # S_MP theta: auto or a positive number as text, e.g. "0.5"
+    stabilize: true                  # rollouts provably converge to the target
+    random_state: 0
+    tool_offset: [0.0, 0.0, 0.0]     # m, tool point in the flange frame
+    model_path: ~/gmmkvs_models/skill.json   # written atomically after each training
+    plot_dir: ""                     # PNG plots; "" = the model's folder
+    write_plots: true
+    min_demos: 1
+    use_header_stamp: true           # JointState header stamps rather than bag receive times
+    diagnostics_period: 1.0          # s
+
+generator:
+  ros__parameters:
+    model_path: ~/gmmkvs_models/skill.json   # loaded at start-up if present
+    model_topic: /learner/model      # latched announcements of new models
+    joint_states_topic: /joint_states
+    trajectory_topic: /joint_trajectory_controller/joint_trajectory
+    frame_id: base_link              # frame of the previewed tool path
+    joint_limits_path: ""            # "" = the package's config/joint_limits.yaml
+    max_state_age: 0.5               # s; an older /joint_states is not planned from
+    dry_run: false                   # true: preview only, nothing sent to the controller
+    velocity_scaling: 0.5            # fraction of the joint velocity limits, (0, 1]
+    acceleration_scaling: 0.5        # fraction of the joint acceleration limits, (0, 1]
+    waypoint_period: 0.01            # s between trajectory points
+    stop_duration: 0.2               # s; time_from_start of the ~/stop hold point
+    diagnostics_period: 1.0          # s

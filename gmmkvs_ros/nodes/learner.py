@@ -71,7 +71,8 @@ class LearnerConfig:
     demo_dir : str
         Folder searched (recursively by ``read_demonstrations``) for demonstration bags.
     bag_paths : tuple of str
-        When not empty, exactly these bags/folders are used instead of ``demo_dir``.
+        When not empty, exactly these bags/folders are used instead of ``demo_dir``
+        (empty strings are ignored).
     topic : str
         Topic holding sensor_msgs/JointState in the bags.
     space : {"cartesian", "joint"}
@@ -104,7 +105,7 @@ class LearnerConfig:
         Seconds between /diagnostics messages.
     """
 
-    demo_dir: str = "~/.ros/gmmkvs/demos"
+    demo_dir: str = "~/gmmkvs_demos"
     bag_paths: tuple[str, ...] = ()
     topic: str = "/joint_states"
     space: str = "cartesian"
@@ -115,7 +116,7 @@ class LearnerConfig:
     stabilize: bool = True
     random_state: int = 0
     tool_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    model_path: str = "~/.ros/gmmkvs/model.json"
+    model_path: str = "~/gmmkvs_models/skill.json"
     plot_dir: str = ""
     write_plots: bool = True
     min_demos: int = 1
@@ -147,10 +148,8 @@ class LearnerConfig:
             )
         if not self.model_path.strip():
             errors.append("model_path is empty; set it to the model file to write")
-        if not self.bag_paths and not self.demo_dir.strip():
+        if not self.bag_list and not self.demo_dir.strip():
             errors.append("demo_dir is empty and no bag_paths are given; set one of them")
-        if any(not p.strip() for p in self.bag_paths):
-            errors.append("bag_paths holds an empty entry; remove it")
         if self.min_demos < 1:
             errors.append(f"min_demos={self.min_demos} must be >= 1")
         if not self.topic.startswith("/"):
@@ -169,10 +168,15 @@ class LearnerConfig:
     def plot_folder(self) -> Path:
         return Path(os.path.expanduser(self.plot_dir)) if self.plot_dir else self.model_file.parent
 
+    @property
+    def bag_list(self) -> list[str]:
+        """``bag_paths`` without empty entries (``[""]`` is how some tools write "none")."""
+        return [p for p in self.bag_paths if p.strip()]
+
     def sources(self) -> list[str]:
         """Bag paths or folders the training reads."""
-        if self.bag_paths:
-            return [os.path.expanduser(p) for p in self.bag_paths]
+        if self.bag_list:
+            return [os.path.expanduser(p) for p in self.bag_list]
         return [os.path.expanduser(self.demo_dir)]
 
     def n_components_arg(self) -> str | int:
@@ -490,7 +494,7 @@ def _theta_check(value: str) -> str | None:
 
 
 PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("demo_dir", "~/.ros/gmmkvs/demos",
+    ParamSpec("demo_dir", "~/gmmkvs_demos",
               "Folder of demonstration bags (searched recursively); used when bag_paths is empty"),
     ParamSpec("bag_paths", (), "Bags or folders to train from instead of demo_dir", kind="str_list"),
     ParamSpec("topic", "/joint_states", "sensor_msgs/JointState topic inside the bags"),
@@ -509,7 +513,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("random_state", 0, "Seed of k-means and EM", min=0, max=2**31 - 1),
     ParamSpec("tool_offset", (0.0, 0.0, 0.0), "Tool point in the flange frame [x, y, z], metres",
               kind="float_list", length=3, min=-1.0, max=1.0),
-    ParamSpec("model_path", "~/.ros/gmmkvs/model.json",
+    ParamSpec("model_path", "~/gmmkvs_models/skill.json",
               "Model file written atomically after each successful training"),
     ParamSpec("plot_dir", "", "Folder of the PNG plots (empty: the model's folder)"),
     ParamSpec("write_plots", True, "Write PNG plots (k-selection curve, rollouts) after training"),
