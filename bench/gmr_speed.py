@@ -70,6 +70,9 @@ def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
     max_abs_diff = float(np.max(np.abs(v_ours - v_gmr)))
     v_stab = model.predict_velocity(xb)
     stab_change = float(np.max(np.abs(v_stab - v_gmr)))
+    # How much stabilization moves the velocity ON the demonstrated points (should be small).
+    v_scale = float(np.max(np.abs(gmm.predict(idx, allx))))
+    stab_change_data = float(np.max(np.abs(model.predict_velocity(allx) - gmm.predict(idx, allx))))
 
     dt = float(np.median(np.diff(times[0])))
     x0 = np.asarray(positions[0][0], float)
@@ -91,6 +94,13 @@ def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
     # (rollout may stop early once within tol of the target).
     t_ours, t_gmr = paired(ours_rollout, gmr_rollout, repeats=repeats)
     steps = int(np.median(steps_done)) if steps_done else n_ours
+    plain_steps = []
+
+    def plain_rollout() -> None:
+        plain_steps.append(len(plain.rollout(x0, dt, n_steps=n_ours)) - 1)
+
+    t_plain, _ = paired(plain_rollout, lambda: None, repeats=repeats)
+    plain_per_step_us = float(np.median(t_plain) / max(1, int(np.median(plain_steps))) * 1e6)
     if steps <= 0:
         raise RuntimeError("TrajectoryModel.rollout returned only x0; cannot time a step")
     per_ours = t_ours / steps
@@ -98,7 +108,9 @@ def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
 
     common = {"k": K, "d": d, "data": source, "dt": dt, "same_mixture_as_gmr": same_mixture,
               "max_abs_diff_vs_gmr_stabilize_false": max_abs_diff,
-              "max_abs_diff_vs_gmr_stabilize_true": stab_change}
+              "max_abs_diff_vs_gmr_stabilize_true_box": stab_change,
+              "max_abs_diff_vs_gmr_stabilize_true_on_demos": stab_change_data,
+              "max_abs_velocity_on_demos": v_scale}
     out = [make_result(
         f"gmr_rollout_step_d{d}", "us/step", per_ours, scale=1e6,
         description=f"TrajectoryModel.rollout per step (stabilize=True) vs Euler rollout "
@@ -106,7 +118,8 @@ def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
         competitor="gmr.GMM.predict(indices, x[None]) + Euler step",
         competitor_samples=per_gmr,
         targets=[Target("value", "<=", 10.0, "µs/step"), Target("ratio", ">=", 100.0)],
-        extra={**common, "steps_ours": steps, "steps_gmr": n_gmr})]
+        extra={**common, "steps_ours": steps, "steps_gmr": n_gmr,
+               "ours_stabilize_false_us_per_step_median": plain_per_step_us})]
 
     x1 = x0[None, :]
     n_calls = 200 if quick else 2000
@@ -120,17 +133,20 @@ def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
         competitor="gmr.GMM.predict(indices, x[None])", competitor_samples=t1_gmr,
         extra=common))
 
-    tb_ours, tb_gmr = paired(lambda: model.predict_velocity(xb), lambda: gmm.predict(idx, xb),
+    # Headline batch figure: the identical computation (stabilize=False, outputs equal to gmr's
+    # within max_abs_diff); the stabilized batch is reported beside it.
+    tb_ours, tb_gmr = paired(lambda: plain.predict_velocity(xb), lambda: gmm.predict(idx, xb),
                              repeats=repeats)
-    tbp_ours, _ = paired(lambda: plain.predict_velocity(xb), lambda: None, repeats=repeats)
+    tbs_ours, _ = paired(lambda: model.predict_velocity(xb), lambda: None, repeats=repeats)
     out.append(make_result(
         f"gmr_batch_10k_d{d}", "ms", tb_ours, scale=1e3,
-        description=f"TrajectoryModel.predict_velocity on 10,000 points (stabilize=True) vs "
-                    f"gmr vectorised predict, k={K}, d={d}",
+        description=f"TrajectoryModel.predict_velocity on 10,000 points (stabilize=False: same "
+                    f"outputs as gmr) vs gmr vectorised predict, k={K}, d={d}",
         competitor="gmr.GMM.predict(indices, X[10000])", competitor_samples=tb_gmr,
         targets=[Target("ratio", ">=", 2.0)],
         extra={**common, "n_points": 10_000,
-               "ours_stabilize_false_ms_median": float(np.median(tbp_ours) * 1e3)}))
+               "ours_stabilize_true_ms_median": float(np.median(tbs_ours) * 1e3),
+               "ratio_stabilize_true": float(np.median(tb_gmr) / np.median(tbs_ours))}))
     return out
 
 

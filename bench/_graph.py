@@ -1,0 +1,343 @@
+"""Real-graph plumbing for the node benchmarks: node processes, a client node, load.
+
+Every node under test runs as its own process (``python -m gmmkvs_ros.nodes.NAME
+--ros-args --params-file ...``), so its CPU and peak RSS are its own; the benchmark
+process holds one client node (service calls, a /joint_states publisher, a
+subscription to the controller topic). All processes use loopback-only DDS
+(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) and a bench-specific ROS_DOMAIN_ID: call
+:func:`GraphClient` only after :func:`_common.force_ros_env`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from _common import REPO_ROOT, ros_env
+
+try:
+    import psutil
+except ImportError:  # pragma: no cover - psutil is in the bench extra
+    psutil = None
+
+
+# --------------------------------------------------------------------------- processes
+class NodeProcess:
+    """One node in its own process, with its RSS and CPU sampled in the background.
+
+    Parameters
+    ----------
+    module : str
+        Node module under ``gmmkvs_ros.nodes`` (e.g. ``"generator"``).
+    params : dict
+        ROS parameters, written to a params file under the ``/**`` wildcard.
+    domain_id : int
+        ROS_DOMAIN_ID of the process.
+    workdir : str
+        Folder for the params file and the process's log.
+    sample_period : float
+        Seconds between RSS samples.
+    """
+
+    def __init__(self, module: str, params: dict[str, Any], domain_id: int, workdir: str,
+                 sample_period: float = 0.05) -> None:
+        self.module = module
+        self.params = params
+        self.domain_id = domain_id
+        self.workdir = workdir
+        self.sample_period = sample_period
+        self.proc: subprocess.Popen | None = None
+        self.rss_samples: list[tuple[float, int]] = []
+        self._stop_sampling = threading.Event()
+        self._sampler: threading.Thread | None = None
+        self.returncode: int | None = None
+        self.log_path = os.path.join(workdir, f"{module}.log")
+
+    def start(self) -> "NodeProcess":
+        import yaml
+
+        os.makedirs(self.workdir, exist_ok=True)
+        pfile = os.path.join(self.workdir, f"{self.module}_params.yaml")
+        with open(pfile, "w", encoding="utf-8") as f:
+            yaml.safe_dump({"/**": {"ros__parameters": self.params}}, f)
+        cmd = [sys.executable, "-m", f"gmmkvs_ros.nodes.{self.module}",
+               "--ros-args", "--params-file", pfile]
+        self._log = open(self.log_path, "w", encoding="utf-8")
+        self.proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env=ros_env(self.domain_id),
+                                     stdout=self._log, stderr=subprocess.STDOUT)
+        self._sampler = threading.Thread(target=self._sample, daemon=True)
+        self._sampler.start()
+        return self
+
+    def _sample(self) -> None:
+        if psutil is None or self.proc is None:
+            return
+        try:
+            p = psutil.Process(self.proc.pid)
+        except psutil.Error:
+            return
+        while not self._stop_sampling.is_set():
+            try:
+                self.rss_samples.append((time.perf_counter(), p.memory_info().rss))
+            except psutil.Error:
+                return
+            self._stop_sampling.wait(self.sample_period)
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    def cpu_seconds(self) -> float:
+        """User + system CPU seconds used by the process so far."""
+        if psutil is None or not self.alive():
+            return float("nan")
+        t = psutil.Process(self.proc.pid).cpu_times()
+        return float(t.user + t.system)
+
+    def rss(self) -> int:
+        if psutil is None or not self.alive():
+            return 0
+        return int(psutil.Process(self.proc.pid).memory_info().rss)
+
+    def peak_rss_mib(self, since: float | None = None) -> float:
+        s = [r for (t, r) in self.rss_samples if since is None or t >= since]
+        return float(max(s) / 2**20) if s else float("nan")
+
+    def stop(self, timeout: float = 10.0) -> int | None:
+        """SIGINT, wait; SIGKILL if it does not exit (and say so in the return code)."""
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self._stop_sampling.set()
+        if self._sampler is not None:
+            self._sampler.join(2)
+        self.returncode = self.proc.returncode
+        self._log.close()
+        return self.returncode
+
+    def log_tail(self, n: int = 1500) -> str:
+        try:
+            with open(self.log_path, encoding="utf-8", errors="replace") as f:
+                return f.read()[-n:]
+        except OSError:
+            return ""
+
+
+def clean_shm() -> None:
+    """Remove Fast DDS shared-memory files left by killed processes (fastdds shm clean)."""
+    exe = os.path.join(os.path.dirname(sys.executable), "fastdds")
+    if os.path.exists(exe):
+        subprocess.run([exe, "shm", "clean"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                       timeout=30, check=False)
+
+
+# --------------------------------------------------------------------------- client
+class GraphClient:
+    """A client node spun on a background executor, for service calls and topics."""
+
+    def __init__(self, name: str = "bench_client") -> None:
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor
+
+        if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
+            raise RuntimeError("refusing to start rclpy without ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST")
+        self.rclpy = rclpy
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = rclpy.create_node(name, context=self.ctx)
+        self.executor = MultiThreadedExecutor(num_threads=3, context=self.ctx)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+        self._clients: dict[str, Any] = {}
+
+    def trigger_client(self, service: str):
+        from std_srvs.srv import Trigger
+
+        if service not in self._clients:
+            self._clients[service] = self.node.create_client(Trigger, service)
+        return self._clients[service]
+
+    def wait_for_service(self, service: str, timeout: float = 20.0) -> bool:
+        return bool(self.trigger_client(service).wait_for_service(timeout_sec=timeout))
+
+    def call_trigger(self, service: str, timeout: float = 60.0) -> tuple[bool, str, float]:
+        """Call a std_srvs/Trigger service; returns (success, message, seconds)."""
+        from std_srvs.srv import Trigger
+
+        client = self.trigger_client(service)
+        done = threading.Event()
+        t0 = time.perf_counter()
+        fut = client.call_async(Trigger.Request())
+        fut.add_done_callback(lambda _f: done.set())
+        if not done.wait(timeout):
+            client.remove_pending_request(fut)
+            return False, f"no answer from {service} within {timeout:.0f} s", time.perf_counter() - t0
+        dt = time.perf_counter() - t0
+        res = fut.result()
+        return bool(res.success), str(res.message), dt
+
+    def close(self) -> None:
+        try:
+            self.executor.shutdown(timeout_sec=5)
+        finally:
+            self._thread.join(5)
+            self.node.destroy_node()
+            self.rclpy.try_shutdown(context=self.ctx)
+
+
+def parse_fields(message: str) -> dict[str, Any]:
+    """JSON fields of a Trigger message ("headline | {json}"), {} when there are none."""
+    try:
+        from gmmkvs_ros.conversions import parse_trigger_message
+        return parse_trigger_message(message)
+    except ImportError:
+        if " | " not in message:
+            return {}
+        try:
+            v = json.loads(message.rsplit(" | ", 1)[1])
+        except json.JSONDecodeError:
+            return {}
+        return v if isinstance(v, dict) else {}
+
+
+# --------------------------------------------------------------------------- load
+class JointStatePublisher:
+    """Publishes sensor_msgs/JointState at a fixed rate from its own thread.
+
+    Deadlines are absolute (t0 + i / rate), so the average rate holds even when one
+    sleep overshoots; ``count`` is the number of messages actually published.
+
+    Parameters
+    ----------
+    client : GraphClient
+    rate : float
+        Messages per second.
+    positions : callable or ndarray, shape (6,)
+        Fixed pose, or ``f(t) -> (6,)`` for a moving one.
+    depth : int
+        Publisher history depth (reliable); deep so nothing is dropped at the source.
+    """
+
+    def __init__(self, client: GraphClient, rate: float, positions: Any, topic: str = "/joint_states",
+                 depth: int = 1000, joint_names: tuple[str, ...] | None = None) -> None:
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        if joint_names is None:
+            from gmmkvs_ros.core.kinematics import JOINT_NAMES
+            joint_names = tuple(JOINT_NAMES)
+        self.client = client
+        self.rate = float(rate)
+        self.positions = positions
+        self.joint_names = list(joint_names)
+        qos = QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE)
+        self.pub = client.node.create_publisher(JointState, topic, qos)
+        self._msg_type = JointState
+        self.count = 0
+        self.late = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._limit: int | None = None
+        self.finished = threading.Event()
+
+    def wait_for_subscribers(self, n: int = 1, timeout: float = 20.0) -> bool:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            if self.pub.get_subscription_count() >= n:
+                return True
+            time.sleep(0.05)
+        return False
+
+    def start(self, n_messages: int | None = None) -> None:
+        self._limit = n_messages
+        self._stop.clear()
+        self.finished.clear()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        period = 1.0 / self.rate
+        t0 = time.perf_counter()
+        i = 0
+        msg = self._msg_type()
+        msg.name = self.joint_names
+        msg.velocity = [0.0] * len(self.joint_names)
+        clock = self.client.node.get_clock()
+        while not self._stop.is_set() and (self._limit is None or i < self._limit):
+            deadline = t0 + i * period
+            now = time.perf_counter()
+            if deadline > now:
+                time.sleep(deadline - now)
+            elif now - deadline > period:
+                self.late += 1
+            t = time.perf_counter() - t0
+            q = self.positions(t) if callable(self.positions) else self.positions
+            msg.header.stamp = clock.now().to_msg()
+            msg.position = [float(v) for v in q]
+            self.pub.publish(msg)
+            i += 1
+            self.count = i
+        self.finished.set()
+
+    def stop(self) -> int:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(10)
+        return self.count
+
+
+class Collector:
+    """Subscription that stores (arrival perf_counter time, message) pairs."""
+
+    def __init__(self, client: GraphClient, msg_type: Any, topic: str, depth: int = 100,
+                 reliable: bool = True, latched: bool = False) -> None:
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        qos = QoSProfile(depth=depth, history=HistoryPolicy.KEEP_LAST,
+                         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+        self.items: list[tuple[float, Any]] = []
+        self._cond = threading.Condition()
+        self.sub = client.node.create_subscription(msg_type, topic, self._cb, qos)
+
+    def _cb(self, msg: Any) -> None:
+        with self._cond:
+            self.items.append((time.perf_counter(), msg))
+            self._cond.notify_all()
+
+    def wait_count(self, n: int, timeout: float) -> bool:
+        with self._cond:
+            return self._cond.wait_for(lambda: len(self.items) >= n, timeout)
+
+
+def summary_ms(samples_s: list[float] | np.ndarray) -> dict[str, float]:
+    """Median / p95 / max of latencies given in seconds, in milliseconds."""
+    a = np.asarray(samples_s, float) * 1e3
+    if a.size == 0:
+        return {"n": 0}
+    return {"n": int(a.size), "median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
+            "min_ms": float(a.min()), "max_ms": float(a.max())}
+
+
+def wait_until(pred: Callable[[], bool], timeout: float, period: float = 0.05) -> bool:
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if pred():
+            return True
+        time.sleep(period)
+    return bool(pred())
