@@ -58,6 +58,9 @@ learner:
     write_plots: true
     min_demos: 1
     use_header_stamp: true           # JointState header stamps rather than bag receive times
+    motion_threshold: 0.01           # rad; idle start/end samples within this are trimmed
+    resample_rate: 100.0             # Hz common grid (0 = keep the recorded samples)
+    smoothing_window: 0.0            # s of Savitzky-Golay smoothing (0 = none)
     diagnostics_period: 1.0          # s
 
 generator:
@@ -69,6 +72,7 @@ generator:
     frame_id: base_link              # frame of the previewed tool path
     joint_limits_path: ""            # "" = the package's config/joint_limits.yaml
     max_state_age: 0.5               # s; an older /joint_states is not planned from
+    max_start_speed: 0.01            # rad/s; plans start only from an arm at rest
     dry_run: false                   # true: preview only, nothing sent to the controller
     velocity_scaling: 0.5            # fraction of the joint velocity limits, (0, 1]
     acceleration_scaling: 0.5        # fraction of the joint acceleration limits, (0, 1]

@@ -25,7 +25,6 @@ Nothing reaches the controller topic without passing
 """
 from __future__ import annotations
 
-import inspect
 import json
 import math
 import os
@@ -90,6 +89,7 @@ class GeneratorConfig:
     frame_id: str = "base_link"
     joint_limits_path: str = ""
     max_state_age: float = 0.5
+    max_start_speed: float = 0.01
     dry_run: bool = False
     velocity_scaling: float = 0.5
     acceleration_scaling: float = 0.5
@@ -127,6 +127,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("max_state_age", 0.5,
               "Oldest /joint_states (seconds since it was received) a plan may start from",
               min=0.001, max=10.0),
+    ParamSpec("max_start_speed", 0.01,
+              "rad/s; a plan starts only when every measured joint speed is below this",
+              min=0.0, max=1.0, check=_positive("max_start_speed")),
     ParamSpec("dry_run", False, "Plan and publish the preview only; nothing to the controller"),
     ParamSpec("velocity_scaling", 0.5, "Fraction of the joint velocity limits, in (0, 1]",
               min=0.0, max=1.0, check=_positive("velocity_scaling")),
@@ -139,17 +142,6 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
               min=0.05, max=60.0, read_only=True),
 )
-
-
-def _supported_kwargs(func: Any, candidates: Mapping[str, Any]) -> dict[str, Any]:
-    """The subset of ``candidates`` that ``func`` accepts as keyword arguments."""
-    try:
-        params = inspect.signature(func).parameters
-    except (TypeError, ValueError):
-        return {}
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        return dict(candidates)
-    return {k: v for k, v in candidates.items() if k in params}
 
 
 class GeneratorNode(Node):
@@ -177,7 +169,8 @@ class GeneratorNode(Node):
         self._skill: Any = None
         self._model_info: dict[str, Any] = {"loaded": False}
         self._model_error = ""
-        self._state: tuple[float, np.ndarray] | None = None  # (monotonic receive time, q (6,))
+        # (monotonic receive time, q (6,), v (6,)); v is zero when the driver sends none
+        self._state: tuple[float, np.ndarray, np.ndarray] | None = None
         self._state_error = ""
         self._last: dict[str, Any] = {"result": "nothing generated yet"}
         self._n_published = 0
@@ -231,8 +224,9 @@ class GeneratorNode(Node):
             with self._lock:
                 self._state_error = str(err)
             return
+        vel = sample.velocities if sample.velocities is not None else np.zeros_like(sample.positions)
         with self._lock:
-            self._state = (time.monotonic(), sample.positions)
+            self._state = (time.monotonic(), sample.positions, vel)
             self._state_error = ""
 
     def _on_model_announcement(self, msg: String) -> None:
@@ -269,8 +263,8 @@ class GeneratorNode(Node):
         self.get_logger().info(f"loaded model {path} (k={info['k']}, space {info['space']}; {reason})")
         return True
 
-    def latest_state(self) -> np.ndarray:
-        """The newest measured joint positions (6,), checked for age and values.
+    def latest_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The newest measured joint positions (6,) and velocities (6,), checked.
 
         Raises
         ------
@@ -290,21 +284,21 @@ class GeneratorNode(Node):
             raise GenerationError(
                 f"latest {topic} is {age:.3f} s old (max_state_age {self.config.max_state_age} s); "
                 "check that the driver publishes joint states")
-        q = state[1]
+        q, v = state[1], state[2]
         if not np.all(np.isfinite(q)):
             raise GenerationError(f"latest {topic} holds non-finite positions {q.tolist()}")
-        return q.copy()
+        if not np.all(np.isfinite(v)):
+            raise GenerationError(f"latest {topic} holds non-finite velocities {v.tolist()}")
+        return q.copy(), v.copy()
 
     # -- planning ---------------------------------------------------------------------
-    def _validate(self, traj: Any, q_now: np.ndarray) -> None:
+    def _validate(self, traj: Any, q_now: np.ndarray, v_now: np.ndarray) -> None:
         from gmmkvs_ros.core.timing import validate_joint_trajectory
 
         cfg = self.config
-        kwargs = _supported_kwargs(validate_joint_trajectory, {
-            "velocity_scaling": cfg.velocity_scaling,
-            "acceleration_scaling": cfg.acceleration_scaling,
-        })
-        report = validate_joint_trajectory(traj, self._limits, q_now, **kwargs)
+        report = validate_joint_trajectory(
+            traj, self._limits, q_now, current_velocities=v_now,
+            velocity_scaling=cfg.velocity_scaling, acceleration_scaling=cfg.acceleration_scaling)
         if not report.ok:
             raise GenerationError("trajectory rejected by validation: " + "; ".join(report.reasons))
 
@@ -320,7 +314,11 @@ class GeneratorNode(Node):
             extra = f" ({model_error})" if model_error else ""
             raise GenerationError(
                 f"no model loaded{extra}; train one (call /learner/train) or set model_path")
-        q0 = self.latest_state()
+        q0, v0 = self.latest_state()
+        if np.max(np.abs(v0)) > cfg.max_start_speed:
+            raise GenerationError(
+                f"the arm is moving (largest joint speed {np.max(np.abs(v0)):.3f} rad/s > "
+                f"max_start_speed {cfg.max_start_speed}); wait until it is at rest or call ~/stop")
         t0 = time.perf_counter()
         try:
             plan = skill.plan(q0, velocity_scaling=cfg.velocity_scaling,
@@ -356,7 +354,7 @@ class GeneratorNode(Node):
             if not cfg.dry_run:
                 # The only gate: validate against the newest state, right before sending.
                 t0 = time.perf_counter()
-                self._validate(traj, self.latest_state())
+                self._validate(traj, *self.latest_state())
                 msg = trajectory_to_msg(traj)
                 timings["final_validation"] = time.perf_counter() - t0
                 t0 = time.perf_counter()
@@ -406,15 +404,16 @@ class GeneratorNode(Node):
         from gmmkvs_ros.core.timing import JointTrajectory
 
         try:
-            q = self.latest_state()
+            q, v = self.latest_state()
+            duration = self.stop_time(v)
             hold = JointTrajectory(
                 joint_names=tuple(JOINT_NAMES),
-                times=np.array([self.config.stop_duration]),
+                times=np.array([duration]),
                 positions=q[None, :],
                 velocities=np.zeros((1, q.shape[0])),
                 accelerations=np.zeros((1, q.shape[0])),
             )
-            self._validate(hold, q)
+            self._validate(hold, q, v)
             self._traj_pub.publish(trajectory_to_msg(hold))
         except (GenerationError, ValueError) as err:
             response.success = False
@@ -425,10 +424,20 @@ class GeneratorNode(Node):
             self._last = {"result": "stopped", "hold": q.tolist()}
         response.success = True
         response.message = trigger_message(
-            "holding the current position", {"positions": q.tolist(),
-                                             "time_from_start": self.config.stop_duration})
+            f"holding the current position (braking over {duration:.3f} s)",
+            {"positions": q.tolist(), "time_from_start": duration})
         self.get_logger().info(f"stop: holding {np.round(q, 4).tolist()}")
         return response
+
+    def stop_time(self, v: np.ndarray) -> float:
+        """time_from_start of the hold point so braking stays within the acceleration limits.
+
+        The controller interpolates a cubic from (q, v) to (q, 0) over T; its largest
+        acceleration is 4 |v| / T, so T >= 4 |v| / (scaled acceleration limit).
+        """
+        amax = np.asarray(self._limits.acceleration, float) * self.config.acceleration_scaling
+        need = float(np.max(4.0 * np.abs(v) / amax)) * 1.05
+        return max(self.config.stop_duration, need)
 
     # -- diagnostics ------------------------------------------------------------------
     def _status(self) -> tuple[int, str, dict[str, Any]]:

@@ -101,6 +101,12 @@ class LearnerConfig:
         Fewer usable demonstrations than this fail the training.
     use_header_stamp : bool
         Prefer JointState header stamps over bag receive times.
+    motion_threshold : float
+        rad; idle samples at the start and end closer than this to the end poses are trimmed.
+    resample_rate : float
+        Hz of the common resampling grid; 0 keeps the recorded samples.
+    smoothing_window : float
+        Seconds of the Savitzky-Golay smoothing window; 0 means no smoothing.
     diagnostics_period : float
         Seconds between /diagnostics messages.
     """
@@ -121,6 +127,9 @@ class LearnerConfig:
     write_plots: bool = True
     min_demos: int = 1
     use_header_stamp: bool = True
+    motion_threshold: float = 0.01
+    resample_rate: float = 100.0
+    smoothing_window: float = 0.0
     diagnostics_period: float = 1.0
 
     def validate(self) -> "LearnerConfig":
@@ -154,6 +163,12 @@ class LearnerConfig:
             errors.append(f"min_demos={self.min_demos} must be >= 1")
         if not self.topic.startswith("/"):
             errors.append(f"topic={self.topic!r} must be an absolute topic name like /joint_states")
+        if not (math.isfinite(self.motion_threshold) and 0.0 < self.motion_threshold <= 0.5):
+            errors.append(f"motion_threshold={self.motion_threshold} must be in (0, 0.5] rad")
+        if not (math.isfinite(self.resample_rate) and 0.0 <= self.resample_rate <= 10000.0):
+            errors.append(f"resample_rate={self.resample_rate} must be in [0, 10000] Hz (0: keep)")
+        if not (math.isfinite(self.smoothing_window) and 0.0 <= self.smoothing_window <= 10.0):
+            errors.append(f"smoothing_window={self.smoothing_window} must be in [0, 10] s (0: none)")
         if not (math.isfinite(self.diagnostics_period) and 0.05 <= self.diagnostics_period <= 60):
             errors.append(f"diagnostics_period={self.diagnostics_period} must be in [0.05, 60] s")
         if errors:
@@ -284,7 +299,7 @@ def load_training_demos(cfg: LearnerConfig) -> tuple[list, list[dict], list[str]
             f"demonstration path(s) not found: {', '.join(missing)}; record demonstrations "
             "first or fix demo_dir / bag_paths"
         )
-    raw = read_demonstrations(paths)
+    raw = read_demonstrations(paths, topic=cfg.topic, use_header_stamp=cfg.use_header_stamp)
     if len(raw) < cfg.min_demos:
         raise TrainingError(
             f"found {len(raw)} demonstration(s) in {', '.join(paths)}, need at least "
@@ -292,7 +307,12 @@ def load_training_demos(cfg: LearnerConfig) -> tuple[list, list[dict], list[str]
         )
     demos, reports, sources = [], [], []
     for demo in raw:
-        clean, report = preprocess(demo)
+        clean, report = preprocess(
+            demo,
+            motion_threshold=cfg.motion_threshold,
+            rate=cfg.resample_rate if cfg.resample_rate > 0 else None,
+            smoothing_window=cfg.smoothing_window if cfg.smoothing_window > 0 else None,
+        )
         demos.append(clean)
         reports.append(_jsonable(report))
         sources.append(str(getattr(demo, "source", None) or ""))
@@ -520,6 +540,13 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("min_demos", 1, "Fewest demonstrations a training accepts", min=1, max=10000),
     ParamSpec("use_header_stamp", True,
               "Use JointState header stamps rather than bag receive times"),
+    ParamSpec("motion_threshold", 0.01,
+              "rad; idle start/end samples closer than this to the end poses are trimmed",
+              min=1e-6, max=0.5),
+    ParamSpec("resample_rate", 100.0, "Hz of the common resampling grid (0: keep the samples)",
+              min=0.0, max=10000.0),
+    ParamSpec("smoothing_window", 0.0, "Seconds of Savitzky-Golay smoothing (0: none)",
+              min=0.0, max=10.0),
     ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
               min=0.05, max=60.0, read_only=True),
 )
