@@ -272,7 +272,7 @@ def saved_model(tmp_path_factory):
         t = np.linspace(0, 2, 120)
         s = t / 2
         b = 10 * s**3 - 15 * s**4 + 6 * s**5
-        pos.append(x0[None, :] * (1 - b)[:, None])
+        pos.append(x0[None, :] * (1 - b)[:, None] + rng.normal(0.0, 1e-3, (120, 3)))
         tim.append(t)
     m = model_mod.TrajectoryModel(n_components=3, random_state=0).fit(pos, tim)
     path = d / "model.json"
@@ -303,10 +303,34 @@ def _crafted(kind: str, good: bytes, tmp: Path, sentinel: Path) -> bytes:
     raise ValueError(kind)
 
 
-def _mutate_json(good: bytes, fn) -> bytes:
-    doc = json.loads(good)
-    fn(doc)
+def _load_any(good: bytes) -> tuple[str, dict]:
+    """The model file as ("npz", {name: array}) or ("json", doc), whatever format it uses."""
+    if good[:2] == b"PK":
+        with np.load(io.BytesIO(good), allow_pickle=False) as z:
+            return "npz", {k: z[k] for k in z.files}
+    return "json", json.loads(good)
+
+
+def _dump_any(kind: str, doc) -> bytes:
+    if kind == "npz":
+        buf = io.BytesIO()
+        np.savez(buf, **doc)
+        return buf.getvalue()
     return json.dumps(doc).encode()
+
+
+def _json_entries(kind, doc):
+    """(setter, parsed JSON) for every JSON document inside the file."""
+    if kind == "json":
+        yield (lambda new: new), doc
+        return
+    for k, v in doc.items():
+        if v.dtype.kind == "U" and v.ndim == 0:
+            try:
+                parsed = json.loads(str(v))
+            except ValueError:
+                continue
+            yield k, parsed
 
 
 def _find_keys(doc, pred, path=()):
@@ -324,30 +348,42 @@ def _set(doc, keypath, value):
 
 
 def _other_version(good: bytes) -> bytes:
-    def fn(doc):
-        keys = list(_find_keys(doc, lambda k, v: "version" in str(k).lower() and isinstance(v, (int, float, str))))
-        assert keys, "model file has no version field: cannot tell future formats apart"
+    kind, doc = _load_any(good)
+    n = 0
+    for key, parsed in list(_json_entries(kind, doc)):
+        keys = list(_find_keys(parsed, lambda k, v: str(k).lower() in ("version", "format_version", "file_version")))
         for kp in keys:
-            _set(doc, kp, 999)
-    return _mutate_json(good, fn)
+            _set(parsed, kp, 999)
+            n += 1
+        if kind == "npz":
+            doc[key] = np.array(json.dumps(parsed))
+    assert n, "model file has no version field: cannot tell future formats apart"
+    return _dump_any(kind, doc)
+
+
+def _set_array(good: bytes, name: str, value) -> bytes:
+    kind, doc = _load_any(good)
+    if kind == "npz":
+        keys = [k for k in doc if k.rstrip("_") == name]
+        assert keys, f"model file has no {name}"
+        for k in keys:
+            doc[k] = np.asarray(value, dtype=float)
+    else:
+        keys = list(_find_keys(doc, lambda k, v: str(k).rstrip("_") == name))
+        assert keys, f"model file has no {name}"
+        for kp in keys:
+            _set(doc, kp, np.asarray(value, dtype=float).tolist())
+    return _dump_any(kind, doc)
 
 
 def _wrong_dimension(good: bytes) -> bytes:
-    def fn(doc):
-        keys = list(_find_keys(doc, lambda k, v: str(k) in ("means", "means_")))
-        assert keys, "model file has no means"
-        for kp in keys:
-            _set(doc, kp, [[0.0, 1.0]])
-    return _mutate_json(good, fn)
+    return _set_array(good, "means", [[0.0, 1.0]])
 
 
 def _nan_weights(good: bytes) -> bytes:
-    def fn(doc):
-        keys = list(_find_keys(doc, lambda k, v: str(k) in ("weights", "weights_")))
-        assert keys, "model file has no weights"
-        for kp in keys:
-            _set(doc, kp, "NaN")
-    return _mutate_json(good, fn)
+    kind, doc = _load_any(good)
+    k = len(doc["weights"]) if kind == "npz" and "weights" in doc else 3
+    return _set_array(good, "weights", [np.nan] * k)
 
 
 MODEL_CASES = {

@@ -1,0 +1,463 @@
+"""Bad-input matrix over the real rclpy graph (issue 7 item 1): generator, learner, recorder.
+
+One process per node for the whole module (started once, shared by the cases, in a
+private ROS domain on loopback). Every case asserts a clear refusal (Trigger
+success=False with a message naming the problem, or a rejected parameter set with its
+reason), that the node is still alive and serving, and that nothing was lost or
+overwritten (sha256 of the model file and every bag before/after). The generator cases
+also assert that nothing reached the controller topic; the one good plan at the end is
+checked by the independent oracle (test/safety_oracle.py).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.ros
+pytest.importorskip("rclpy")
+rg = pytest.importorskip("rosgraph")
+
+from bad_bags import JOINTS, READY, file_digest, mcap_of, motion, tree_digest, write_joint_bag  # noqa: E402
+
+NODES = Path(__file__).resolve().parent.parent / "gmmkvs_ros" / "nodes"
+
+
+def _need(module: str) -> None:
+    if not (NODES / f"{module}.py").exists():
+        pytest.skip(f"gmmkvs_ros.nodes.{module} has not landed yet")
+
+
+def _need_core(*mods: str) -> None:
+    for m in mods:
+        pytest.importorskip(f"gmmkvs_ros.core.{m}")
+
+
+def _text(resp) -> str:
+    return resp.message
+
+
+def _alive(proc: "rg.NodeProcess", probe: "rg.Probe", node: str) -> None:
+    """The node process runs and answers a parameter query."""
+    assert proc.alive(), f"{node} died:\n{proc.output()[-3000:]}"
+    got = probe.get_parameters(node, ["use_sim_time"], timeout=10.0)
+    assert "use_sim_time" in got
+
+
+# ---------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def domain():
+    d = rg.allocate_domain_id()
+    yield d
+    rg.release_domain_id(d)
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    return tmp_path_factory.mktemp("bad_input_nodes")
+
+
+@pytest.fixture(scope="module")
+def probe(domain):
+    p = rg.Probe(domain, "bad_input_probe")
+    yield p
+    p.close()
+
+
+class StatePublisher:
+    """Publishes a JointState from the probe at a fixed rate until changed or stopped."""
+
+    def __init__(self, probe: "rg.Probe") -> None:
+        from sensor_msgs.msg import JointState
+
+        self._JointState = JointState
+        self.pub = probe.publisher(JointState, "/joint_states", 10)
+        self._node = probe.node
+        self._lock = threading.Lock()
+        self._names: list[str] | None = None
+        self._q: list[float] | None = None
+        self._timer = probe.node.create_timer(0.02, self._tick)
+
+    def set(self, q, names=JOINTS) -> None:
+        with self._lock:
+            self._q = [float(v) for v in q]
+            self._names = list(names)
+
+    def silence(self) -> None:
+        with self._lock:
+            self._q = None
+
+    def once(self, q, names=JOINTS) -> None:
+        self.silence()
+        self._publish(list(names), [float(v) for v in q])
+
+    def _publish(self, names, q) -> None:
+        msg = self._JointState()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.name = names
+        msg.position = q
+        self.pub.publish(msg)
+
+    def _tick(self) -> None:
+        with self._lock:
+            names, q = self._names, self._q
+        if q is not None:
+            self._publish(names, q)
+
+
+@pytest.fixture(scope="module")
+def states(probe):
+    return StatePublisher(probe)
+
+
+# =========================================================================== generator
+MODEL_TOPIC = "/bad_input/model"
+TRAJ_TOPIC = "/bad_input/joint_trajectory"
+
+
+@pytest.fixture(scope="module")
+def skill_files(work):
+    """A good Cartesian model file, a truncated one and one with an unreachable target."""
+    _need_core("skill", "timing", "kinematics")
+    from gmmkvs_ros.core.skill import MotionSkill
+
+    times, pos = [], []
+    for seed in range(4):
+        t, q = motion(seed=seed, duration=2.5, rate=40.0)
+        times.append(t)
+        pos.append(q)
+    skill = MotionSkill(space="cartesian", n_components=3, random_state=0).fit(times, pos)
+    good = work / "gen_model.json"
+    skill.save(good)
+    trunc = work / "gen_model_truncated.json"
+    trunc.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    unreachable = work / "gen_model_unreachable.json"
+    doc = json.loads(good.read_text())
+    n = 0
+
+    def retarget(d):
+        nonlocal n
+        if isinstance(d, dict):
+            for k in list(d):
+                if str(k).rstrip("_") == "target" and isinstance(d[k], list) and len(d[k]) == 3:
+                    d[k] = [2.0, 2.0, 2.0]  # 3.5 m from the base: outside the 0.9 m reach
+                    n += 1
+                else:
+                    retarget(d[k])
+
+    retarget(doc)
+    if n == 0:
+        unreachable = None
+    else:
+        unreachable.write_text(json.dumps(doc))
+    return {"good": good, "truncated": trunc, "unreachable": unreachable}
+
+
+@pytest.fixture(scope="module")
+def generator(domain, work, probe):
+    _need("generator")
+    _need_core("skill", "timing")
+    proc = rg.NodeProcess(
+        "generator", domain,
+        params={"model_path": str(work / "no_model_here.json"), "model_topic": MODEL_TOPIC,
+                "trajectory_topic": TRAJ_TOPIC, "max_state_age": 0.3},
+        log_dir=work / "logs",
+    )
+    try:
+        probe.client(__import__("std_srvs.srv", fromlist=["Trigger"]).Trigger, "/generator/generate",
+                     timeout=20.0)
+    except TimeoutError:
+        proc.close()
+        raise AssertionError(f"generator did not come up:\n{proc.output()}")
+    yield proc
+    rc = proc.terminate()
+    assert rc == 0, proc.output()[-3000:]
+
+
+@pytest.fixture(scope="module")
+def traj_seen(probe):
+    from trajectory_msgs.msg import JointTrajectory
+
+    return probe.subscribe(JointTrajectory, TRAJ_TOPIC, 10)
+
+
+@pytest.fixture(scope="module")
+def announcer(probe):
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pub = probe.publisher(String, MODEL_TOPIC, qos)
+
+    def announce(path: Path, seq: int):
+        pub.publish(String(data=json.dumps({"model_path": str(path), "sequence": seq})))
+
+    return announce
+
+
+def _generate_until(probe, pattern: str, timeout: float = 10.0):
+    """Call ~/generate until its message matches ``pattern`` (the graph delivered the input)."""
+    last = []
+
+    def attempt():
+        r = probe.trigger("/generator/generate", timeout=15.0)
+        last.append(r)
+        return r if re.search(pattern, r.message, re.IGNORECASE) else None
+
+    try:
+        return rg.wait_until(attempt, timeout, f"generate answer matching {pattern!r}", interval=0.05)
+    except TimeoutError:
+        raise AssertionError(f"no answer matched {pattern!r}; last: {last[-1].message if last else None}")
+
+
+Q_OUT = READY.copy()
+Q_OUT[0] = 3.3  # beyond the +-3.05 rad driver limit
+
+# (case, what to do before calling, regex of the refusal). Order matters: a shared node.
+GEN_CASES = [
+    ("no_model", None, r"no model"),
+    ("model_file_truncated", "announce_truncated", r"no model.*could not load|could not load"),
+    ("missing_joint_states", "announce_good", r"no /joint_states received"),
+    ("joint_missing_in_state", "state_5_joints", r"wrist3_joint|missing"),
+    ("nan_in_state", "state_nan", r"non-finite|nan"),
+    ("stale_joint_states", "state_once", r"s old|stale|max_state_age"),
+    ("start_outside_limits", "state_outside", r"limit"),
+    ("unreachable_target", "announce_unreachable", r"unreach|reach|ik|workspace|could not load"),
+]
+
+
+@pytest.mark.parametrize("case,setup,pattern", GEN_CASES, ids=[c[0] for c in GEN_CASES])
+def test_generator_refuses(case, setup, pattern, generator, probe, states, announcer, skill_files,
+                           traj_seen, work):
+    digests = {k: file_digest(v) for k, v in skill_files.items() if v}
+    n_traj = len(traj_seen)
+    if setup == "announce_truncated":
+        announcer(skill_files["truncated"], 1)
+    elif setup == "announce_good":
+        states.silence()
+        announcer(skill_files["good"], 2)
+    elif setup == "state_5_joints":
+        states.set(READY[:5], JOINTS[:5])
+    elif setup == "state_nan":
+        q = READY.copy()
+        q[2] = math.nan
+        states.set(q)
+    elif setup == "state_once":
+        states.once(READY)
+    elif setup == "state_outside":
+        states.set(Q_OUT)
+    elif setup == "announce_unreachable":
+        if skill_files["unreachable"] is None:
+            pytest.skip("model file has no target field to make unreachable")
+        states.set(READY)
+        announcer(skill_files["unreachable"], 3)
+    resp = _generate_until(probe, pattern, timeout=10.0)
+    assert not resp.success, resp.message
+    assert resp.message.startswith("not generated:"), resp.message
+    assert len(traj_seen) == n_traj, "a refused plan still reached the controller topic"
+    _alive(generator, probe, "generator")
+    assert {k: file_digest(v) for k, v in skill_files.items() if v} == digests
+
+
+GEN_PARAM_CASES = [
+    ("velocity_scaling", 1.5),
+    ("velocity_scaling", 0.0),
+    ("velocity_scaling", -0.5),
+    ("velocity_scaling", float("nan")),
+    ("acceleration_scaling", 2.0),
+    ("max_state_age", 100.0),
+    ("waypoint_period", 0.0),
+    ("velocity_scaling", "fast"),
+    ("trajectory_topic", "/elsewhere"),
+]
+
+
+@pytest.mark.parametrize("name,value", GEN_PARAM_CASES, ids=[f"{n}={v}" for n, v in GEN_PARAM_CASES])
+def test_generator_rejects_parameter_at_run_time(name, value, generator, probe):
+    before = probe.get_parameters("generator", [name])[name]
+    (res,) = probe.set_parameters("generator", {name: value})
+    assert not res.successful, f"{name}={value!r} was accepted"
+    assert res.reason, "rejection without a reason"
+    after = probe.get_parameters("generator", [name])[name]
+    assert after == before or (isinstance(before, float) and math.isnan(before) and math.isnan(after))
+    _alive(generator, probe, "generator")
+
+
+def test_generator_still_plans_safely_after_the_bad_inputs(generator, probe, states, announcer,
+                                                          skill_files, traj_seen):
+    """The same node, after every refusal above: a good request gives a safe trajectory."""
+    from safety_oracle import check_trajectory, load_oracle_limits
+    from safety_cases import gate_settings
+
+    states.set(READY)
+    announcer(skill_files["good"], 4)
+    n0 = len(traj_seen)
+    resp = _generate_until(probe, r"^sent trajectory", timeout=15.0)
+    assert resp.success, resp.message
+    msg = traj_seen.wait_for(n0 + 1, timeout=10.0)[-1]
+    t = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points])
+    P = np.array([p.positions for p in msg.points])
+    V = np.array([p.velocities for p in msg.points])
+    A = np.array([p.accelerations for p in msg.points]) if len(msg.points[0].accelerations) else None
+    params = probe.get_parameters("generator", ["velocity_scaling", "acceleration_scaling"])
+    g = gate_settings()
+    verdict = check_trajectory(
+        tuple(msg.joint_names), t, P, V, A, READY, load_oracle_limits(),
+        velocity_scaling=params["velocity_scaling"],
+        acceleration_scaling=params["acceleration_scaling"],
+        position_margin=g["position_margin"], start_tolerance=g["start_tolerance"])
+    assert verdict.ok, verdict.violations
+    assert msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 0
+
+
+# ============================================================================= learner
+@pytest.fixture(scope="module")
+def learner_dirs(work):
+    d = work / "learner"
+    (d / "demos").mkdir(parents=True)
+    return d
+
+
+@pytest.fixture(scope="module")
+def learner(domain, learner_dirs, probe):
+    _need("learner")
+    _need_core("skill", "demos")
+    proc = rg.NodeProcess(
+        "learner", domain,
+        params={"demo_dir": str(learner_dirs / "missing_demos"),
+                "model_path": str(learner_dirs / "model.json"),
+                "space": "joint", "k_max": 5, "write_plots": False},
+        log_dir=learner_dirs / "logs",
+    )
+    try:
+        probe.client(__import__("std_srvs.srv", fromlist=["Trigger"]).Trigger, "/learner/train", timeout=20.0)
+    except TimeoutError:
+        proc.close()
+        raise AssertionError(f"learner did not come up:\n{proc.output()}")
+    yield proc
+    rc = proc.terminate()
+    assert rc == 0, proc.output()[-3000:]
+
+
+def _add_good_demos(folder: Path, n=3):
+    for seed in range(n):
+        t, q = motion(seed=10 + seed, duration=2.5, rate=50.0)
+        write_joint_bag(folder / f"good_{seed}", t, q)
+
+
+def _train(probe):
+    return probe.trigger("/learner/train", timeout=60.0)
+
+
+def test_learner_missing_demo_dir(learner, probe, learner_dirs):
+    resp = _train(probe)
+    assert not resp.success
+    assert "missing_demos" in resp.message and re.search(r"not found", resp.message), resp.message
+    assert not (learner_dirs / "model.json").exists()
+    _alive(learner, probe, "learner")
+
+
+def test_learner_empty_demo_dir(learner, probe, learner_dirs):
+    (res,) = probe.set_parameters("learner", {"demo_dir": str(learner_dirs / "demos")})
+    assert res.successful, res.reason
+    resp = _train(probe)
+    assert not resp.success and re.search(r"0 demonstration|no demonstration|no .*bag|found 0", resp.message, re.I), resp.message
+    assert not (learner_dirs / "model.json").exists()
+    _alive(learner, probe, "learner")
+
+
+def test_learner_good_training_works(learner, probe, learner_dirs):
+    _add_good_demos(learner_dirs / "demos")
+    resp = _train(probe)
+    assert resp.success, resp.message
+    assert (learner_dirs / "model.json").is_file()
+
+
+def _corrupt_bag(folder: Path) -> Path:
+    t, q = motion(seed=99)
+    bag = write_joint_bag(folder / "zz_corrupt", t, q)
+    f = mcap_of(bag)
+    data = bytearray(f.read_bytes())
+    data[40:] = bytes((b * 7 + 3) % 256 for b in data[40:])
+    f.write_bytes(bytes(data))
+    return bag
+
+
+def _nan_bag(folder: Path) -> Path:
+    t, q = motion(seed=98)
+    q[40:60, 1] = np.nan
+    return write_joint_bag(folder / "zz_nan", t, q)
+
+
+def _still_bag(folder: Path) -> Path:
+    t, q = motion(seed=97, still=True)
+    return write_joint_bag(folder / "zz_still", t, q)
+
+
+LEARNER_BAD_DEMOS = [("corrupt_bag", _corrupt_bag), ("nan_demo", _nan_bag), ("still_demo", _still_bag)]
+
+
+@pytest.mark.parametrize("case,make", LEARNER_BAD_DEMOS, ids=[c[0] for c in LEARNER_BAD_DEMOS])
+def test_learner_bad_demo_keeps_previous_model(case, make, learner, probe, learner_dirs):
+    model = learner_dirs / "model.json"
+    assert model.is_file(), "needs the good training first"
+    bad = make(learner_dirs / "demos")
+    before_model = file_digest(model)
+    before_bags = tree_digest(learner_dirs / "demos")
+    try:
+        resp = _train(probe)
+        assert not resp.success, f"trained despite {case}: {resp.message}"
+        assert bad.name in resp.message, f"the message does not name {bad.name}: {resp.message}"
+        assert file_digest(model) == before_model, "previous model changed"
+        assert tree_digest(learner_dirs / "demos") == before_bags, "a bag changed"
+        _alive(learner, probe, "learner")
+    finally:
+        shutil.rmtree(bad)
+
+
+LEARNER_PARAM_CASES = [
+    ("theta", 0.0), ("theta", -1.0), ("theta", float("nan")), ("theta", "big"),
+    ("k_max", 0), ("k_max", 10_000), ("k_method", "silhouette"), ("space", "polar"),
+    ("tool_offset", [0.0, 0.0, 5.0]), ("k_max", "many"),
+]
+
+
+@pytest.mark.parametrize("name,value", LEARNER_PARAM_CASES, ids=[f"{n}={v}" for n, v in LEARNER_PARAM_CASES])
+def test_learner_rejects_parameter_at_run_time(name, value, learner, probe):
+    before = probe.get_parameters("learner", [name])[name]
+    (res,) = probe.set_parameters("learner", {name: value})
+    assert not res.successful, f"{name}={value!r} accepted"
+    assert res.reason
+    assert probe.get_parameters("learner", [name])[name] == before
+    _alive(learner, probe, "learner")
+
+
+def test_learner_k_max_above_the_data(learner, probe, learner_dirs, work):
+    """k_max larger than the points of a tiny demonstration set: refused, old model kept."""
+    tiny = work / "tiny_demos"
+    t, q = motion(seed=5, duration=1.5, rate=8.0)  # 13 points
+    write_joint_bag(tiny / "tiny_0", t, q)
+    model = learner_dirs / "model.json"
+    before = file_digest(model)
+    (res,) = probe.set_parameters("learner", {"bag_paths": [str(tiny)], "k_max": 50})
+    assert res.successful, res.reason
+    try:
+        resp = _train(probe)
+        assert not resp.success, resp.message
+        assert re.search(r"k_max|points|few|short", resp.message, re.I), resp.message
+        assert file_digest(model) == before
+    finally:
+        (res,) = probe.set_parameters(
+            "learner", {"bag_paths": [str(learner_dirs / "demos")], "k_max": 5})
+        assert res.successful, res.reason
+    _alive(learner, probe, "learner")
