@@ -219,5 +219,5 @@ def test_recover_nothing_readable(tmp_path):
     assert not report.ok and report.action == "failed"
     assert not (bag / "metadata.yaml").exists()
     assert "no channel or message" in report.notes[0]
-    with pytest.raises(BagError, match="no .mcap"):
+    with pytest.raises(BagError, match="no .mcap data file"):
         recover_bag(tmp_path)

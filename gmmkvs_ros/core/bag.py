@@ -47,6 +47,7 @@ __all__ = [
     "Rosbag2McapWriter",
     "find_partial_bags",
     "is_partial_bag",
+    "bag_data_files",
     "jazzy_typestore",
     "message_definition",
     "default_qos_profile",
@@ -737,15 +738,47 @@ def _scan_mcap(path: Path) -> _ScanResult:
     return _ScanResult(schemas, channels, messages, complete, used, error)
 
 
+def bag_data_files(bag_dir: str | os.PathLike[str], suffix: str = ".mcap") -> list[Path]:
+    """Data files that belong to the bag directory ``bag_dir`` (sorted).
+
+    A rosbag2 data file is named after its directory: ``NAME_0.mcap`` (ros2 bag) or
+    ``NAME.mcap`` (rosbags).  A temporary directory name such as ``NAME.partial`` is
+    matched by its part before the first dot.  Loose ``.mcap`` files with other names
+    in a folder of bags are not part of a bag.
+    """
+    p = Path(bag_dir)
+    if not p.is_dir():
+        return []
+    meta = p / "metadata.yaml"
+    if meta.is_file():  # a complete bag says which files are its own (renamed bags too)
+        try:
+            info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+            listed = [p / f for f in info.get("relative_file_paths") or []]
+        except (OSError, yaml.YAMLError, KeyError, TypeError):
+            listed = []
+        listed = [f for f in listed if f.name.endswith(suffix) and f.is_file()]
+        if listed:
+            return listed
+    stem = p.name.split(".")[0]
+    out = []
+    for f in sorted(p.glob(f"*{suffix}")):
+        base = f.name[: -len(suffix)]
+        if base == stem or base.split(".")[0] == stem or (
+            base.startswith(stem + "_") and base[len(stem) + 1:].isdigit()
+        ):
+            out.append(f)
+    return out
+
+
 def is_partial_bag(bag_dir: str | os.PathLike[str]) -> bool:
-    """True if ``bag_dir`` holds MCAP data but no ``metadata.yaml`` (a writer was killed).
+    """True if ``bag_dir`` holds its MCAP data but no ``metadata.yaml`` (a writer was killed).
 
     Parameters
     ----------
     bag_dir : str or Path
     """
     p = Path(bag_dir)
-    return p.is_dir() and not (p / "metadata.yaml").exists() and any(p.glob("*.mcap"))
+    return p.is_dir() and not (p / "metadata.yaml").exists() and bool(bag_data_files(p))
 
 
 def find_partial_bags(root: str | os.PathLike[str]) -> list[Path]:
@@ -803,9 +836,12 @@ def recover_bag(
     bag = Path(bag_dir)
     if not bag.is_dir():
         raise BagError(f"{bag} is not a bag directory; pass the folder that holds the .mcap file")
-    data_files = sorted(bag.glob("*.mcap"))
+    data_files = bag_data_files(bag)
     if not data_files:
-        raise BagError(f"{bag} holds no .mcap file: nothing to recover")
+        raise BagError(
+            f"{bag} holds no .mcap data file of its own (expected {bag.name.split('.')[0]}_0.mcap): "
+            "nothing to recover"
+        )
     report = RecoveryReport(bag_dir=str(bag), ok=False, action="failed")
     scans = [(f, _scan_mcap(f)) for f in data_files]
     if (bag / "metadata.yaml").exists() and all(s.complete and s.error is None for _, s in scans):
