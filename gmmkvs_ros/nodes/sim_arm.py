@@ -1,0 +1,465 @@
+"""sim_arm: a SIMULATED AUBO-C5 driver for demos and tests (no hardware is touched).
+
+It stands in for the AUBO ROS 2 driver + ``joint_trajectory_controller`` (JTC):
+
+* publishes ``/joint_states`` (sensor_msgs/JointState, positions and velocities of the
+  six joints in driver order) at ``publish_rate`` (200 Hz like the driver's
+  controller_manager);
+* subscribes ``/joint_trajectory_controller/joint_trajectory`` and follows trajectories
+  the way JTC does: ``header.stamp`` 0 means "start now"; the segment from the current
+  state to the first point takes that point's ``time_from_start``; segments are
+  interpolated linearly (positions only), with cubic Hermite splines (positions +
+  velocities) or quintic splines (positions + velocities + accelerations); a new
+  message replaces the running trajectory; after the last point the arm holds it;
+* rejects what JTC rejects (empty names or points, wrong joint count, unknown or
+  repeated joint, sizes that differ, ``time_from_start`` not strictly increasing, last
+  point with non-zero velocity, non-zero stamp whose end lies in the past) plus
+  non-finite values, logging the reason, counting it in ``/diagnostics`` and
+  publishing it on ``~/events``;
+* ``~/hand_guide`` (std_srvs/Trigger) plays the demonstration bag ``hand_guided_bag``
+  as if a person dragged the arm (the real driver has no such service: there the
+  operator switches the arm to hand-guiding on the pendant). While hand-guided, the
+  arm ignores (rejects) controller trajectories, like a real arm in drag-teach mode.
+  ``~/hand_guide_cancel`` stops the playback where it is.
+
+``~/events`` (std_msgs/String, JSON, reliable, depth 100) reports ``accepted``,
+``rejected`` (with ``reason``), ``finished``, ``hand_guide_started`` and
+``hand_guide_done`` events so tests and scripts can wait for them.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
+
+from gmmkvs_ros.conversions import joint_state_msg, seconds_from_duration, trigger_message
+from gmmkvs_ros.core.kinematics import JOINT_NAMES
+from gmmkvs_ros.nodes._common import OK, WARN, DiagnosticsPublisher, ParameterBinding, ParamSpec, run_node
+
+__all__ = ["READY_POSE", "SimArm", "Spline", "check_trajectory_msg", "main"]
+
+#: Default start pose (rad): elbow bent, wrist2 at 90 deg, tool about (0.55, -0.12, 0.27) m;
+#: manipulability 0.083, whereas all zeros is the stretched singular pose of this arm.
+READY_POSE: tuple[float, ...] = (0.0, -0.26, 1.74, 0.43, 1.57, 0.0)
+
+
+def _check_names(names: Sequence[str]) -> str | None:
+    if len(names) != 6 or sorted(names) != sorted(JOINT_NAMES):
+        return f"give the six joints {list(JOINT_NAMES)} (in any order); got {list(names)}"
+    return None
+
+
+SPECS = (
+    ParamSpec("joint_names", list(JOINT_NAMES), "Joint names in driver order (controller joints).",
+              kind="str_list", length=6, read_only=True,
+              check=lambda v: _check_names(v)),
+    ParamSpec("initial_positions", list(READY_POSE),
+              "Start pose (rad) in joint_names order; default: non-singular ready pose.",
+              kind="float_list", length=6, min=-3.05, max=3.05),
+    ParamSpec("publish_rate", 200.0, "Rate of /joint_states (Hz).", min=1.0, max=1000.0,
+              read_only=True),
+    ParamSpec("joint_states_topic", "/joint_states", "Topic of the simulated joint states.",
+              read_only=True),
+    ParamSpec("trajectory_topic", "/joint_trajectory_controller/joint_trajectory",
+              "Topic the simulated joint_trajectory_controller follows.", read_only=True),
+    ParamSpec("check_limits", True, "Count and log commanded positions outside the URDF limits."),
+    ParamSpec("hand_guided_bag", "",
+              "Demonstration bag ~/hand_guide plays; empty = msg_samples/demos/demo_01."),
+    ParamSpec("hand_guided_speed", 1.0, "Playback speed factor of the hand-guided demonstration.",
+              min=0.05, max=20.0),
+    ParamSpec("hand_guided_approach_time", 0.0,
+              "Seconds to move to the demonstration's first pose; 0 places the arm there at once "
+              "(a simulator shortcut).", min=0.0, max=60.0),
+    ParamSpec("hand_guided_hold_before", 0.5, "Seconds still at the first pose before the drag.",
+              min=0.0, max=60.0),
+    ParamSpec("hand_guided_hold_after", 1.0,
+              "Seconds still at the last pose before hand_guide_done is reported.",
+              min=0.0, max=60.0),
+)
+
+
+@dataclass(frozen=True)
+class SimArmSettings:
+    """Validated parameters of :class:`SimArm`."""
+
+    joint_names: tuple[str, ...]
+    initial_positions: tuple[float, ...]
+    publish_rate: float
+    joint_states_topic: str
+    trajectory_topic: str
+    check_limits: bool
+    hand_guided_bag: str
+    hand_guided_speed: float
+    hand_guided_approach_time: float
+    hand_guided_hold_before: float
+    hand_guided_hold_after: float
+
+
+class Spline:
+    """Piecewise polynomial through knots, per segment of the best order the data allow.
+
+    Linear when an end lacks velocities, cubic Hermite with velocities at both ends,
+    quintic with velocities and accelerations at both ends (as JTC interpolates).
+
+    Parameters
+    ----------
+    times : ndarray, shape (m,)
+        Strictly increasing knot times (s), first knot at 0 (the current state).
+    positions : ndarray, shape (m, d)
+    velocities : ndarray, shape (m, d); rows of NaN mean "not given"
+    accelerations : ndarray, shape (m, d); rows of NaN mean "not given"
+    """
+
+    def __init__(self, times: np.ndarray, positions: np.ndarray, velocities: np.ndarray,
+                 accelerations: np.ndarray) -> None:
+        self.times = np.asarray(times, float)
+        self.q = np.asarray(positions, float)
+        self.v = np.asarray(velocities, float)
+        self.a = np.asarray(accelerations, float)
+        self.duration = float(self.times[-1])
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity, acceleration (each (d,)) at time ``t`` (held past the end)."""
+        if t >= self.duration:
+            d = self.q.shape[1]
+            return self.q[-1].copy(), np.zeros(d), np.zeros(d)
+        if t <= self.times[0]:
+            t = float(self.times[0])
+        i = int(np.searchsorted(self.times, t, side="right")) - 1
+        i = min(max(i, 0), len(self.times) - 2)
+        T = self.times[i + 1] - self.times[i]
+        s = t - self.times[i]
+        q0, q1 = self.q[i], self.q[i + 1]
+        v0, v1 = self.v[i], self.v[i + 1]
+        a0, a1 = self.a[i], self.a[i + 1]
+        if np.isnan(v0).any() or np.isnan(v1).any():
+            return q0 + (q1 - q0) * (s / T), (q1 - q0) / T, np.zeros_like(q0)
+        if np.isnan(a0).any() or np.isnan(a1).any():
+            c = _cubic(q0, v0, q1, v1, T)
+        else:
+            c = _quintic(q0, v0, a0, q1, v1, a1, T)
+        return _poly(c, s)
+
+
+def _cubic(q0, v0, q1, v1, T):
+    h = q1 - q0
+    c2 = (3 * h - (2 * v0 + v1) * T) / T**2
+    c3 = (-2 * h + (v0 + v1) * T) / T**3
+    z = np.zeros_like(q0)
+    return [q0, v0, c2, c3, z, z]
+
+
+def _quintic(q0, v0, a0, q1, v1, a1, T):
+    h = q1 - q0
+    c3 = (20 * h - (8 * v1 + 12 * v0) * T - (3 * a0 - a1) * T**2) / (2 * T**3)
+    c4 = (-30 * h + (14 * v1 + 16 * v0) * T + (3 * a0 - 2 * a1) * T**2) / (2 * T**4)
+    c5 = (12 * h - 6 * (v1 + v0) * T + (a1 - a0) * T**2) / (2 * T**5)
+    return [q0, v0, a0 / 2, c3, c4, c5]
+
+
+def _poly(c, s):
+    q = c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5]))))
+    v = c[1] + s * (2 * c[2] + s * (3 * c[3] + s * (4 * c[4] + s * 5 * c[5])))
+    a = 2 * c[2] + s * (6 * c[3] + s * (12 * c[4] + s * 20 * c[5]))
+    return q, v, a
+
+
+def check_trajectory_msg(msg: JointTrajectoryMsg, joint_names: Sequence[str], now_s: float) -> str | None:
+    """Why joint_trajectory_controller (Jazzy, partial goals off) would reject ``msg``.
+
+    Returns None when the message is acceptable. ``now_s`` is the current time (s),
+    used for messages with a non-zero ``header.stamp``.
+    """
+    names = list(msg.joint_names)
+    n = len(joint_names)
+    if not names:
+        return "empty joint_names"
+    if not msg.points:
+        return ("empty trajectory (no points); JTC rejects it since 4.5 and it does NOT stop "
+                "the arm: send one point at the current position instead")
+    if len(set(names)) != len(names):
+        return f"repeated joint names in {names}"
+    unknown = [j for j in names if j not in joint_names]
+    if unknown:
+        return f"unknown joint(s) {unknown}; the controller's joints are {list(joint_names)}"
+    if len(names) != n:
+        return (f"{len(names)} joints given, the controller has {n} and partial goals are "
+                f"not allowed: give all of {list(joint_names)}")
+    prev = -math.inf
+    for i, p in enumerate(msg.points):
+        if len(p.positions) != n:
+            return f"point {i} has {len(p.positions)} positions for {n} joints"
+        if len(p.velocities) not in (0, n):
+            return f"point {i} has {len(p.velocities)} velocities for {n} joints"
+        if len(p.accelerations) not in (0, n):
+            return f"point {i} has {len(p.accelerations)} accelerations for {n} joints"
+        values = list(p.positions) + list(p.velocities) + list(p.accelerations)
+        if not all(math.isfinite(x) for x in values):
+            return f"point {i} has a NaN or infinite value (simulator check; JTC does not test)"
+        t = seconds_from_duration(p.time_from_start)
+        if t <= prev:
+            return (f"time_from_start of point {i} ({t:.9f} s) is not strictly greater than "
+                    f"that of point {i - 1} ({prev:.9f} s)")
+        prev = t
+    last = msg.points[-1]
+    if last.velocities and any(v != 0.0 for v in last.velocities):
+        return "the last point has a non-zero velocity; a trajectory must end at rest"
+    stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+    if stamp != 0.0 and stamp + prev < now_s:
+        return (f"header.stamp {stamp:.3f} + duration {prev:.3f} s ends in the past "
+                f"(now {now_s:.3f}); use stamp 0 to start now")
+    return None
+
+
+class SimArm(Node):
+    """Simulated AUBO-C5: /joint_states publisher + JTC-like trajectory follower."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("sim_arm", **kwargs)
+        self._params = ParameterBinding(self, SPECS, SimArmSettings)
+        s = self._params.settings
+        self._names = tuple(s.joint_names)
+        # Controller joints follow the configured order; the state is kept in that order.
+        self._q = np.asarray(s.initial_positions, float)
+        self._v = np.zeros(6)
+        self._a = np.zeros(6)
+        self._lower, self._upper = self._limits()
+        self._spline: Spline | None = None
+        self._spline_start = 0.0
+        self._mode = "holding"  # holding | executing | hand_guided
+        self._guide: Spline | None = None
+        self._guide_start = 0.0
+        self._guide_name = ""
+        self.counters = {"received": 0, "accepted": 0, "rejected": 0, "finished": 0,
+                         "hand_guided": 0, "trajectories_outside_limits": 0,
+                         "states_outside_limits": 0}
+        self._last_rejection = ""
+
+        qos_ctrl = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                              history=HistoryPolicy.KEEP_LAST)
+        self._pub = self.create_publisher(JointState, s.joint_states_topic, 100)
+        self._events = self.create_publisher(String, "~/events", 100)
+        self.create_subscription(JointTrajectoryMsg, s.trajectory_topic, self._on_trajectory, qos_ctrl)
+        self.create_service(Trigger, "~/hand_guide", self._on_hand_guide)
+        self.create_service(Trigger, "~/hand_guide_cancel", self._on_hand_guide_cancel)
+        self._diag = DiagnosticsPublisher(self, self._status, hardware_id="aubo_c5_simulated")
+        self._timer = self.create_timer(1.0 / s.publish_rate, self._tick)
+        self.get_logger().info(
+            f"SIMULATED AUBO-C5 at {np.round(self._q, 3).tolist()}; /joint_states at "
+            f"{s.publish_rate:g} Hz on {s.joint_states_topic}, following {s.trajectory_topic}"
+        )
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _limits(self) -> tuple[np.ndarray, np.ndarray]:
+        from gmmkvs_ros.core.kinematics import ArmKinematics
+
+        kin = ArmKinematics()
+        index = [list(kin.joint_names).index(n) for n in self._names]
+        return np.asarray(kin.lower)[index], np.asarray(kin.upper)[index]
+
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _event(self, kind: str, **fields) -> None:
+        self._events.publish(String(data=json.dumps({"event": kind, **fields}, default=str)))
+
+    def _status(self):
+        values = {"mode": self._mode, **self.counters, "last_rejection": self._last_rejection,
+                  "positions": np.round(self._q, 4).tolist()}
+        if self.counters["states_outside_limits"] or self.counters["trajectories_outside_limits"]:
+            return WARN, "SIMULATED arm: commanded positions outside the joint limits", values
+        if self._mode == "hand_guided":
+            return OK, f"SIMULATED arm: hand-guided ({self._guide_name})", values
+        return OK, f"SIMULATED arm: {self._mode}", values
+
+    # -- trajectory following ---------------------------------------------------------------
+    def _on_trajectory(self, msg: JointTrajectoryMsg) -> None:
+        self.counters["received"] += 1
+        now = self._now()
+        reason = check_trajectory_msg(msg, self._names, now)
+        if reason is None and self._mode == "hand_guided":
+            reason = "the arm is being hand-guided; trajectories are ignored until the drag ends"
+        if reason is not None:
+            self.counters["rejected"] += 1
+            self._last_rejection = reason
+            self.get_logger().error(f"trajectory rejected: {reason}")
+            self._event("rejected", reason=reason, count=self.counters["rejected"])
+            return
+        names = list(msg.joint_names)
+        index = [names.index(n) for n in self._names]
+        m = len(msg.points)
+        times = np.empty(m + 1)
+        q = np.empty((m + 1, 6))
+        v = np.full((m + 1, 6), np.nan)
+        a = np.full((m + 1, 6), np.nan)
+        q0, v0, a0 = self._sample(now)
+        times[0], q[0], v[0], a[0] = 0.0, q0, v0, a0
+        for i, p in enumerate(msg.points, start=1):
+            times[i] = seconds_from_duration(p.time_from_start)
+            q[i] = np.asarray(p.positions)[index]
+            if p.velocities:
+                v[i] = np.asarray(p.velocities)[index]
+            if p.accelerations:
+                a[i] = np.asarray(p.accelerations)[index]
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        start = now if stamp == 0.0 else stamp
+        if times[1] <= 0.0:
+            # time_from_start 0 on the first point: JTC applies it at once (a jump).
+            self._q, self._v = q[1].copy(), np.nan_to_num(v[1])
+            times, q, v, a = times[1:], q[1:], v[1:], a[1:]
+            if len(times) == 1:
+                times = np.array([0.0, 1e-9])
+                q, v, a = np.vstack([q, q]), np.vstack([v, v]), np.vstack([a, a])
+        self._spline = Spline(times, q, v, a)
+        self._spline_start = start
+        self._mode = "executing"
+        self.counters["accepted"] += 1
+        if self._params.settings.check_limits:
+            outside = np.any((q < self._lower - 1e-9) | (q > self._upper + 1e-9))
+            if outside:
+                self.counters["trajectories_outside_limits"] += 1
+                self.get_logger().warning("trajectory commands positions outside the joint limits")
+        self.get_logger().info(f"trajectory accepted: {m} points, {self._spline.duration:.3f} s")
+        self._event("accepted", points=m, duration=self._spline.duration,
+                    count=self.counters["accepted"])
+
+    def _sample(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """State at ``now`` from the active motion (without changing the mode)."""
+        if self._mode == "executing" and self._spline is not None:
+            return self._spline.sample(max(0.0, now - self._spline_start))
+        if self._mode == "hand_guided" and self._guide is not None:
+            return self._guide.sample(max(0.0, now - self._guide_start))
+        return self._q.copy(), np.zeros(6), np.zeros(6)
+
+    def _tick(self) -> None:
+        now = self._now()
+        q, v, a = self._sample(now)
+        self._q, self._v, self._a = q, v, a
+        if self._mode == "executing" and now - self._spline_start >= self._spline.duration:
+            self._mode = "holding"
+            self._v[:] = 0.0
+            self.counters["finished"] += 1
+            self._event("finished", positions=self._q.tolist(), count=self.counters["finished"])
+        elif self._mode == "hand_guided" and now - self._guide_start >= self._guide.duration:
+            self._mode = "holding"
+            self._v[:] = 0.0
+            self.counters["hand_guided"] += 1
+            self._event("hand_guide_done", bag=self._guide_name, positions=self._q.tolist())
+        if self._params.settings.check_limits and (
+            np.any(self._q < self._lower - 1e-6) or np.any(self._q > self._upper + 1e-6)
+        ):
+            self.counters["states_outside_limits"] += 1
+        self._pub.publish(joint_state_msg(self._q, self._v, self._names, stamp=now))
+
+    # -- hand guiding -----------------------------------------------------------------------
+    def _on_hand_guide(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        s = self._params.settings
+        if self._mode == "hand_guided":
+            response.success = False
+            response.message = f"already hand-guided ({self._guide_name}); wait for hand_guide_done or call ~/hand_guide_cancel"
+            return response
+        try:
+            guide, info = self._build_guide(s)
+        except (ValueError, OSError) as err:  # DemoError is a ValueError
+            response.success = False
+            response.message = f"cannot play the demonstration: {err}"
+            self.get_logger().error(response.message)
+            return response
+        now = self._now()
+        self._guide = guide
+        self._guide_start = now
+        self._guide_name = info["bag"]
+        self._spline = None
+        self._mode = "hand_guided"
+        self._event("hand_guide_started", **info)
+        response.success = True
+        response.message = trigger_message(
+            f"hand-guiding the SIMULATED arm through {Path(info['bag']).name}: "
+            f"{info['duration']:.2f} s in total", info)
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_hand_guide_cancel(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self._mode != "hand_guided":
+            response.success = False
+            response.message = "not hand-guided: nothing to cancel"
+            return response
+        self._q, _, _ = self._sample(self._now())
+        self._mode = "holding"
+        self._guide = None
+        self._event("hand_guide_done", bag=self._guide_name, cancelled=True, positions=self._q.tolist())
+        response.success = True
+        response.message = f"hand-guiding cancelled; holding {np.round(self._q, 4).tolist()}"
+        return response
+
+    def _build_guide(self, s: SimArmSettings) -> tuple[Spline, dict]:
+        from gmmkvs_ros.core.demos import read_demonstration
+        from gmmkvs_ros.paths import samples_dir
+
+        bag = Path(s.hand_guided_bag).expanduser() if s.hand_guided_bag else samples_dir() / "demos" / "demo_01"
+        demo = read_demonstration(bag, joint_names=self._names)
+        t = np.asarray(demo.times, float)
+        q = np.asarray(demo.positions, float)
+        if len(t) < 2:
+            raise ValueError(f"{bag} holds {len(t)} joint states; a drag needs at least 2")
+        t = (t - t[0]) / s.hand_guided_speed
+        if demo.velocities is not None and np.all(np.isfinite(demo.velocities)):
+            v = np.asarray(demo.velocities, float) * s.hand_guided_speed
+        else:
+            v = np.gradient(q, t, axis=0)
+        nan = np.full((1, 6), np.nan)
+        rest = np.zeros((1, 6))
+        q_now = self._sample(self._now())[0]
+        parts_t, parts_q, parts_v, parts_a = [], [], [], []
+        t0 = 0.0
+        if s.hand_guided_approach_time > 0:
+            # quintic rest-to-rest move to the first pose, then hold
+            parts_t += [np.array([0.0])]
+            parts_q += [q_now[None]]
+            parts_v += [rest]
+            parts_a += [rest]
+            t0 = s.hand_guided_approach_time
+        else:
+            self._q = q[0].copy()  # simulator shortcut: the arm is placed at the first pose
+        hold_b = max(s.hand_guided_hold_before, 1e-3)
+        parts_t += [np.array([t0]), t0 + hold_b + t]
+        parts_q += [q[:1], q]
+        parts_v += [rest, v]
+        # demo samples are interpolated by cubic Hermite (no accelerations given)
+        parts_a += [rest, np.full_like(q, np.nan)]
+        end = t0 + hold_b + t[-1]
+        if s.hand_guided_hold_after > 0:
+            parts_t += [np.array([end + s.hand_guided_hold_after])]
+            parts_q += [q[-1:]]
+            parts_v += [rest]
+            parts_a += [nan]
+        times = np.concatenate(parts_t)
+        qq = np.vstack(parts_q)
+        vv = np.vstack(parts_v)
+        aa = np.vstack(parts_a)
+        vv[-1] = 0.0  # the drag ends at rest whatever the recorded last velocity was
+        keep = np.concatenate([[True], np.diff(times) > 1e-9])
+        guide = Spline(times[keep], qq[keep], vv[keep], aa[keep])
+        info = {"bag": str(bag), "samples": int(len(t)), "duration": guide.duration,
+                "drag_start": t0 + hold_b, "drag_end": end}
+        return guide, info
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """``ros2 run gmmkvs_ros sim_arm``: run the simulated arm until SIGINT/SIGTERM."""
+    return run_node(SimArm, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,299 @@
+"""sim_arm: interpolation and JTC rejection rules (no graph), then the node over a real graph."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from builtin_interfaces.msg import Duration, Time
+from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
+from trajectory_msgs.msg import JointTrajectoryPoint
+
+from gmmkvs_ros.core.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.nodes.sim_arm import READY_POSE, Spline, check_trajectory_msg
+
+import rosgraph
+
+NAN6 = np.full(6, np.nan)
+
+
+# ----------------------------------------------------------------------------- no graph
+def test_ready_pose_is_not_singular():
+    kin = ArmKinematics()
+    assert kin.manipulability(np.array(READY_POSE)) > 1e3 * kin.manipulability(np.zeros(6))
+    assert kin.manipulability(np.array(READY_POSE)) > 0.05
+
+
+def test_spline_cubic_and_quintic_meet_boundary_conditions():
+    rng = np.random.default_rng(1)
+    q = rng.normal(size=(3, 6))
+    v = rng.normal(size=(3, 6))
+    a = rng.normal(size=(3, 6))
+    t = np.array([0.0, 0.7, 1.5])
+    eps = 1e-6
+    for acc in (np.full((3, 6), np.nan), a):
+        sp = Spline(t, q, v, acc)
+        for i, ti in enumerate(t[:-1]):
+            qi, vi, ai = sp.sample(ti)
+            np.testing.assert_allclose(qi, q[i], atol=1e-12)
+            np.testing.assert_allclose(vi, v[i], atol=1e-12)
+            if not np.isnan(acc).any():
+                np.testing.assert_allclose(ai, a[i], atol=1e-9)
+            # left limit at the next knot equals that knot's values
+            ql, vl, al = sp.sample(t[i + 1] - eps)
+            np.testing.assert_allclose(ql, q[i + 1], atol=1e-4)
+            np.testing.assert_allclose(vl, v[i + 1], atol=1e-3)
+            # the velocity is the derivative of the position
+            qp, _, _ = sp.sample(ti + 0.1 + eps)
+            qm, vm, _ = sp.sample(ti + 0.1 - eps)
+            np.testing.assert_allclose((qp - qm) / (2 * eps), vm, atol=1e-4)
+    # past the end: hold the last position at rest
+    qe, ve, _ = Spline(t, q, v, a).sample(5.0)
+    np.testing.assert_array_equal(qe, q[-1])
+    assert not ve.any()
+
+
+def test_spline_linear_without_velocities():
+    q = np.array([np.zeros(6), np.ones(6)])
+    sp = Spline(np.array([0.0, 2.0]), q, np.array([np.zeros(6), NAN6]), np.array([NAN6, NAN6]))
+    qm, vm, _ = sp.sample(0.5)
+    np.testing.assert_allclose(qm, 0.25)
+    np.testing.assert_allclose(vm, 0.5)
+
+
+def _msg(times=(0.5, 1.0), names=JOINT_NAMES, vel=True, acc=False, last_vel=0.0, n=6):
+    msg = JointTrajectoryMsg()
+    msg.joint_names = list(names)
+    for i, t in enumerate(times):
+        p = JointTrajectoryPoint(positions=[0.1 * i] * n,
+                                 time_from_start=Duration(sec=int(t), nanosec=int(round((t % 1) * 1e9))))
+        if vel:
+            p.velocities = [last_vel if i == len(times) - 1 else 0.2] * n
+        if acc:
+            p.accelerations = [0.0] * n
+        msg.points.append(p)
+    return msg
+
+
+def _bad(kind):
+    if kind == "empty names":
+        return _msg(names=[]), "empty joint_names"
+    if kind == "no points":
+        return _msg(times=()), "empty trajectory"
+    if kind == "five joints":
+        return _msg(names=JOINT_NAMES[:5], n=5), "partial goals are not allowed"
+    if kind == "unknown joint":
+        return _msg(names=JOINT_NAMES[:5] + ("elbow_joint",)), "unknown joint"
+    if kind == "repeated joint":
+        return _msg(names=JOINT_NAMES[:5] + ("shoulder_joint",)), "repeated joint"
+    if kind == "moving at the end":
+        return _msg(last_vel=0.3), "non-zero velocity"
+    if kind == "equal times":
+        return _msg(times=(0.5, 0.5)), "not strictly greater"
+    if kind == "decreasing times":
+        return _msg(times=(1.0, 0.5)), "not strictly greater"
+    if kind == "short positions":
+        m = _msg()
+        m.points[1].positions = [0.0] * 5
+        return m, "5 positions for 6 joints"
+    if kind == "short velocities":
+        m = _msg()
+        m.points[0].velocities = [0.0] * 4
+        return m, "4 velocities for 6 joints"
+    if kind == "short accelerations":
+        m = _msg(acc=True)
+        m.points[0].accelerations = [0.0] * 3
+        return m, "3 accelerations for 6 joints"
+    if kind == "nan position":
+        m = _msg()
+        m.points[0].positions[2] = float("nan")
+        return m, "NaN or infinite"
+    if kind == "stamp in the past":
+        m = _msg()
+        m.header.stamp = Time(sec=100)
+        return m, "ends in the past"
+    raise AssertionError(kind)
+
+
+BAD_KINDS = ["empty names", "no points", "five joints", "unknown joint", "repeated joint",
+             "moving at the end", "equal times", "decreasing times", "short positions",
+             "short velocities", "short accelerations", "nan position", "stamp in the past"]
+
+
+@pytest.mark.parametrize("kind", BAD_KINDS)
+def test_check_rejects_what_jtc_rejects(kind):
+    msg, reason = _bad(kind)
+    got = check_trajectory_msg(msg, JOINT_NAMES, now_s=1000.0)
+    assert got is not None and reason in got
+
+
+def test_check_accepts_reordered_and_positions_only():
+    assert check_trajectory_msg(_msg(names=JOINT_NAMES[::-1]), JOINT_NAMES, 1000.0) is None
+    assert check_trajectory_msg(_msg(vel=False), JOINT_NAMES, 1000.0) is None
+    future = _msg()
+    future.header.stamp = Time(sec=1001)
+    assert check_trajectory_msg(future, JOINT_NAMES, 1000.0) is None
+
+
+# ----------------------------------------------------------------------------- graph
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory):
+    dom = rosgraph.allocate_domain_id()
+    logs = tmp_path_factory.mktemp("sim_arm_logs")
+    arm = rosgraph.NodeProcess("sim_arm", dom, log_dir=logs)
+    bad = rosgraph.NodeProcess("sim_arm", dom, params={"publish_rate": 0.5}, log_dir=logs)
+    probe = rosgraph.Probe(dom, "sim_arm_probe")
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    states = probe.subscribe(JointState, "/joint_states", 1000)
+    events = probe.subscribe(String, "/sim_arm/events", 100)
+    pub = probe.publisher(JointTrajectoryMsg, "/joint_trajectory_controller/joint_trajectory", 10)
+    try:
+        yield {"arm": arm, "bad": bad, "probe": probe, "states": states, "events": events,
+               "pub": pub, "dom": dom}
+    finally:
+        probe.close()
+        rc = arm.terminate()
+        bad.close()
+        rosgraph.release_domain_id(dom)
+    assert rc == 0, arm.output()
+
+
+def _events(col, kind):
+    return [json.loads(m.data) for m in col.messages if json.loads(m.data)["event"] == kind]
+
+
+def _wait_event(col, kind, n=1, timeout=15.0):
+    return col.wait_for(lambda msgs: len(_events(col, kind)) >= n, timeout, f"{n} {kind} event(s)")
+
+
+def test_bad_publish_rate_is_refused_at_startup(graph):
+    rc = graph["bad"].wait(30)
+    out = graph["bad"].output()
+    assert rc == 2, out
+    assert "publish_rate" in out and "1000.0" in out
+
+
+def test_publishes_joint_states_at_200_hz_from_ready_pose(graph):
+    states = graph["states"]
+    states.wait_for(1, 30, "first /joint_states")
+    first = len(states)
+    states.wait_for(first + 200, 30, "200 more /joint_states")
+    msgs = states.messages[first:first + 200]
+    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
+    rate = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+    print(f"sim_arm /joint_states rate from stamps: {rate:.1f} Hz")
+    assert 150.0 < rate < 230.0
+    assert list(msgs[0].name) == list(JOINT_NAMES)
+    np.testing.assert_allclose(msgs[0].position, READY_POSE, atol=1e-12)
+    assert len(msgs[0].velocity) == 6
+
+
+def _traj(q_from, q_to, duration, n=5, acc=False):
+    msg = JointTrajectoryMsg()
+    msg.joint_names = list(JOINT_NAMES)
+    s = np.linspace(0, 1, n + 1)[1:]
+    for k, sk in enumerate(s):
+        blend = 3 * sk**2 - 2 * sk**3
+        dblend = (6 * sk - 6 * sk**2) / duration
+        q = q_from + (q_to - q_from) * blend
+        v = (q_to - q_from) * dblend
+        t = duration * sk
+        p = JointTrajectoryPoint(positions=q.tolist(), velocities=v.tolist(),
+                                 time_from_start=Duration(sec=int(t), nanosec=int(round((t % 1) * 1e9))))
+        if acc:
+            p.accelerations = [0.0] * 6
+        msg.points.append(p)
+    msg.points[-1].velocities = [0.0] * 6
+    return msg
+
+
+def _current(states):
+    return np.array(states.last().position)
+
+
+def test_follows_trajectory_and_new_message_replaces_old(graph):
+    probe, states, events, pub = graph["probe"], graph["states"], graph["events"], graph["pub"]
+    probe.wait_for_subscribers(pub)
+    states.wait_for(1)
+    q0 = _current(states)
+    far = q0 + np.array([0.5, -0.3, 0.2, 0.4, -0.4, 0.6])
+    n_acc = len(_events(events, "accepted"))
+    n_fin = len(_events(events, "finished"))
+    pub.publish(_traj(q0, far, 20.0))  # long: replaced before it ends
+    _wait_event(events, "accepted", n_acc + 1)
+    mark = len(states)
+    states.wait_for(mark + 20)  # the arm starts moving toward `far`
+    moved = _current(states)
+    assert np.linalg.norm(moved - q0) > 0
+    near = q0 + np.array([0.1, 0.1, -0.1, 0.0, 0.1, -0.1])
+    pub.publish(_traj(moved, near, 0.6, acc=True))
+    _wait_event(events, "accepted", n_acc + 2)
+    _wait_event(events, "finished", n_fin + 1, timeout=20)
+    fin = _events(events, "finished")[-1]
+    np.testing.assert_allclose(fin["positions"], near, atol=1e-9)
+    mark = len(states)
+    states.wait_for(mark + 5)
+    np.testing.assert_allclose(_current(states), near, atol=1e-9)
+    # the path between was smooth: no step larger than max speed * period
+    qs = np.array([m.position for m in states.messages[-150:]])
+    assert np.abs(np.diff(qs, axis=0)).max() < 0.05
+    assert len(_events(events, "finished")) == n_fin + 1  # the replaced one never finished
+
+
+def test_rejections_are_logged_counted_and_do_not_move(graph):
+    probe, states, events, pub = graph["probe"], graph["states"], graph["events"], graph["pub"]
+    probe.wait_for_subscribers(pub)
+    states.wait_for(1)
+    before = _current(states)
+    n0 = len(_events(events, "rejected"))
+    kinds = ["no points", "five joints", "moving at the end", "equal times", "stamp in the past"]
+    for kind in kinds:
+        pub.publish(_bad(kind)[0])
+    _wait_event(events, "rejected", n0 + len(kinds))
+    reasons = [e["reason"] for e in _events(events, "rejected")[n0:]]
+    for kind, reason in zip(kinds, reasons):
+        assert _bad(kind)[1] in reason
+    mark = len(states)
+    states.wait_for(mark + 5)
+    np.testing.assert_allclose(_current(states), before, atol=1e-12)
+    assert "trajectory rejected: empty trajectory" in graph["arm"].output()
+
+
+def test_bad_parameter_set_is_rejected_with_reason(graph):
+    probe = graph["probe"]
+    res = probe.set_parameters("sim_arm", {"hand_guided_speed": -1.0})
+    assert not res[0].successful and "hand_guided_speed" in res[0].reason
+    res = probe.set_parameters("sim_arm", {"publish_rate": 100.0})
+    assert not res[0].successful  # read-only after start
+    res = probe.set_parameters("sim_arm", {"hand_guided_speed": 2.0})
+    assert res[0].successful
+    assert probe.get_parameters("sim_arm", ["hand_guided_speed"])["hand_guided_speed"] == 2.0
+
+
+def test_hand_guided_plays_the_demonstration(graph, tmp_path):
+    from gmmkvs_ros.core.demos import Demonstration, write_demonstration
+
+    probe, states, events = graph["probe"], graph["states"], graph["events"]
+    t = np.arange(0, 1.5, 0.005)
+    q = np.array(READY_POSE) + 0.3 * np.sin(np.pi * t / t[-1])[:, None] * np.linspace(1, -1, 6)
+    bag = tmp_path / "drag"
+    write_demonstration(Demonstration(times=t, joint_names=JOINT_NAMES, positions=q), bag)
+    res = probe.set_parameters("sim_arm", {"hand_guided_bag": str(bag), "hand_guided_speed": 1.0,
+                                           "hand_guided_hold_before": 0.2,
+                                           "hand_guided_hold_after": 0.2})
+    assert all(r.successful for r in res)
+    n_done = len(_events(events, "hand_guide_done"))
+    mark = len(states)
+    resp = probe.trigger("/sim_arm/hand_guide")
+    assert resp.success, resp.message
+    again = probe.trigger("/sim_arm/hand_guide")
+    assert not again.success and "already hand-guided" in again.message
+    _wait_event(events, "hand_guide_done", n_done + 1, timeout=30)
+    states.wait_for(len(states) + 3)  # the state of the done tick follows its event
+    played = np.array([m.position for m in states.messages[mark:]])
+    # every demo sample is reproduced: the published path passes through the demo's poses
+    for qi in q[::20]:
+        assert np.min(np.linalg.norm(played - qi, axis=1)) < 0.01
+    np.testing.assert_allclose(played[-1], q[-1], atol=1e-9)
