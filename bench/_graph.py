@@ -341,3 +341,89 @@ def wait_until(pred: Callable[[], bool], timeout: float, period: float = 0.05) -
             return True
         time.sleep(period)
     return bool(pred())
+
+
+# --------------------------------------------------------------------------- bags
+def count_bag_messages(bag_dir: str, topic: str = "/joint_states") -> int:
+    """Messages on ``topic`` in every .mcap file of a bag directory (mcap's own reader).
+
+    The non-seeking stream reader is used so a bag without a summary section still counts.
+    """
+    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Message
+
+    total = 0
+    files = sorted(os.path.join(bag_dir, f) for f in os.listdir(bag_dir) if f.endswith(".mcap")) \
+        if os.path.isdir(bag_dir) else [bag_dir]
+    for path in files:
+        channels: dict[int, str] = {}
+        with open(path, "rb") as f:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec.topic
+                elif isinstance(rec, Message) and channels.get(rec.channel_id) == topic:
+                    total += 1
+    return total
+
+
+def find_bag(demo_dir: str, fields: dict[str, Any], before: set[str]) -> str | None:
+    """The bag a recorder ~/stop answered about: by the path/name in its fields, else the new one."""
+    for key in ("path", "bag", "bag_path", "bag_dir"):
+        v = fields.get(key)
+        if isinstance(v, str) and os.path.exists(os.path.expanduser(v)):
+            return os.path.expanduser(v)
+    name = fields.get("name")
+    if isinstance(name, str) and os.path.isdir(os.path.join(demo_dir, name)):
+        return os.path.join(demo_dir, name)
+    new = sorted(set(os.listdir(demo_dir)) - before) if os.path.isdir(demo_dir) else []
+    new = [n for n in new if os.path.isdir(os.path.join(demo_dir, n)) and not n.startswith(".")]
+    return os.path.join(demo_dir, new[-1]) if new else None
+
+
+def record_once(client: "GraphClient", recorder: NodeProcess, demo_dir: str, rate: float,
+                duration: float, drain: float = 1.0,
+                during: Callable[[], Any] | None = None) -> dict[str, Any]:
+    """One demonstration: ~/start, publish /joint_states at ``rate`` for ``duration`` s, ~/stop.
+
+    ``during`` (optional) is called once the publishing has started (e.g. a ~/train call)
+    and its return value is stored under "during".
+
+    Returns
+    -------
+    dict
+        published, recorded, lost, achieved publish rate, recorder CPU % of one core over
+        the publishing window, RSS before/after (MiB), the bag path and the service answers.
+    """
+    before = set(os.listdir(demo_dir)) if os.path.isdir(demo_dir) else set()
+    ok, msg, _ = client.call_trigger("/recorder/start", timeout=10)
+    if not ok:
+        raise RuntimeError(f"recorder ~/start failed: {msg}")
+    pub = JointStatePublisher(
+        client, rate, lambda t: 0.3 * np.sin(2 * np.pi * 0.2 * t + np.arange(6)) + np.array(
+            [0.0, -0.26, 1.74, 0.43, 1.57, 0.0]))
+    if not pub.wait_for_subscribers(1, 15):
+        raise RuntimeError("recorder did not subscribe /joint_states within 15 s")
+    rss0 = recorder.rss()
+    cpu0 = recorder.cpu_seconds()
+    t0 = time.perf_counter()
+    pub.start(n_messages=int(round(rate * duration)))
+    during_result = during() if during is not None else None
+    pub.finished.wait(duration * 3 + 10)
+    published = pub.stop()
+    t_pub = time.perf_counter() - t0
+    cpu_pub = recorder.cpu_seconds() - cpu0
+    time.sleep(drain)  # let the last messages arrive before stopping (reliable, deep queue)
+    ok, stop_msg, stop_dt = client.call_trigger("/recorder/stop", timeout=60)
+    if not ok:
+        raise RuntimeError(f"recorder ~/stop failed: {stop_msg}")
+    fields = parse_fields(stop_msg)
+    bag = find_bag(demo_dir, fields, before)
+    recorded = count_bag_messages(bag) if bag else -1
+    client.node.destroy_publisher(pub.pub)
+    return {"rate_hz": rate, "duration_s": duration, "published": published, "recorded": recorded,
+            "lost": published - recorded if recorded >= 0 else None,
+            "achieved_rate_hz": published / t_pub if t_pub > 0 else None, "late_sends": pub.late,
+            "recorder_cpu_percent": 100.0 * cpu_pub / t_pub if t_pub > 0 else None,
+            "rss_before_mib": rss0 / 2**20, "rss_after_mib": recorder.rss() / 2**20,
+            "bag": bag, "stop_response": stop_msg[:400], "stop_latency_s": stop_dt,
+            "during": during_result}
