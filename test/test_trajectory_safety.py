@@ -185,25 +185,45 @@ def test_whatever_the_planner_returns_is_safe(seed, kind, space, start_kind, sta
 
 def test_gate_is_not_laxer_than_the_oracle():
     """Trajectories the oracle rejects are also rejected by validate_joint_trajectory."""
-    _require_planner()
+    pytest.importorskip("gmmkvs_ros.core.timing")
     from gmmkvs_ros.core import timing
 
     limits = timing.load_joint_limits()
     t, p, v, a = _min_jerk_traj(Q0, Q1, 3.0)
+    t = t + 0.01  # the gate also refuses a first point at 0 s (stricter than the oracle)
+    full = dict(velocity_scaling=1.0, acceleration_scaling=1.0)
     base = timing.JointTrajectory(joint_names=DRIVER_JOINTS, times=t, positions=p, velocities=v,
                                   accelerations=a)
-    assert timing.validate_joint_trajectory(base, limits, Q0).ok
+    assert timing.validate_joint_trajectory(base, limits, Q0, **full).ok
+    lim = load_oracle_limits()
     bad = []
     v2 = v.copy()
     v2[-1, 0] = 0.05
     bad.append(("final velocity", timing.JointTrajectory(DRIVER_JOINTS, t, p, v2, a)))
     t3, p3, v3, a3 = _min_jerk_traj(Q0, Q1, 0.2)
-    bad.append(("too fast", timing.JointTrajectory(DRIVER_JOINTS, t3, p3, v3, a3)))
-    bad.append(("jump", timing.JointTrajectory(DRIVER_JOINTS, t, p + 0.3, v, a)))
+    bad.append(("too fast", timing.JointTrajectory(DRIVER_JOINTS, t3 + 0.01, p3, v3, a3)))
+    bad.append(("jump", timing.JointTrajectory(DRIVER_JOINTS, t - 0.01, p + 0.3, v, a)))
     p4 = p.copy()
     p4[50, 1] = np.inf
     bad.append(("inf", timing.JointTrajectory(DRIVER_JOINTS, t, p4, v, a)))
+    # between-waypoint overshoot past the margin (waypoints themselves inside)
+    q_a = Q0.copy()
+    q_a[0] = 2.95
+    q_b = q_a.copy()
+    q_b[0] = 3.02
+    v5 = np.zeros((3, 6))
+    v5[1, 0] = 0.4
+    bad.append(("overshoot", timing.JointTrajectory(
+        DRIVER_JOINTS, np.array([1.0, 2.0, 3.0]), np.vstack([q_a, q_b, q_b]), v5, None)))
+    # too short an approach from a distant current state
+    bad.append(("approach", timing.JointTrajectory(DRIVER_JOINTS, t, p + 0.2, v, a)))
     for label, tr in bad:
-        rep = timing.validate_joint_trajectory(tr, limits, Q0)
+        q_now = q_a if label == "overshoot" else Q0
+        oracle = check_trajectory(tr.joint_names, tr.times, tr.positions, tr.velocities,
+                                  tr.accelerations, q_now, lim, velocity_scaling=1.0,
+                                  acceleration_scaling=1.0, position_margin=limits.position_margin,
+                                  start_tolerance=limits.start_tolerance)
+        assert not oracle.ok, f"oracle passed the {label} case"
+        rep = timing.validate_joint_trajectory(tr, limits, q_now, **full)
         assert not rep.ok, label
         assert rep.reasons and all(isinstance(r, str) and r for r in rep.reasons), label
