@@ -1,0 +1,741 @@
+"""Time parameterisation of joint paths and the gate every trajectory passes before the arm.
+
+Two parts, no ROS imports:
+
+* :func:`time_parameterize` turns a geometric joint path (m, 6) into a
+  :class:`JointTrajectory` sampled every ``waypoint_period`` seconds, with positions,
+  velocities and accelerations at every point (so joint_trajectory_controller interpolates
+  quintic, not linear), within the velocity limits x ``velocity_scaling`` and acceleration
+  limits x ``acceleration_scaling``, starting and ending at rest (final velocity and
+  acceleration exactly zero). An optional approach segment goes from the measured state to
+  the first path point. Default method ``"spline"``: a cubic spline through the waypoints
+  over joint-space arc length, and a time-optimal speed profile along it computed by a
+  forward/backward pass on a dense grid with a conservative split of the acceleration
+  budget between path acceleration and curvature. ``"toppra"`` uses the toppra library
+  (TOPP-RA) on the same spline; docs/kinematics.md compares the two.
+* :func:`validate_joint_trajectory` re-derives what the controller will execute (cubic
+  Hermite per segment with positions+velocities, quintic with accelerations, plus the
+  segment from the measured state to the first point) and checks it densely. It is the
+  only gate to the controller: it returns every reason it rejects.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from .kinematics import JOINT_NAMES
+
+__all__ = [
+    "JointLimits",
+    "JointTrajectory",
+    "TimingError",
+    "ValidationReport",
+    "load_joint_limits",
+    "time_parameterize",
+    "validate_joint_trajectory",
+]
+
+_METHODS = ("spline", "toppra")
+
+
+class TimingError(ValueError):
+    """Bad input to time parameterisation or limit loading (the message says what to fix)."""
+
+
+# ---------------------------------------------------------------------------- limits
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint limits, arrays of shape (6,) in ``joint_names`` order.
+
+    Attributes
+    ----------
+    lower, upper : ndarray (6,)
+        Position limits (rad).
+    velocity : ndarray (6,)
+        Velocity limits (rad/s).
+    acceleration : ndarray (6,)
+        Acceleration limits (rad/s^2).
+    joint_names : tuple of str
+    velocity_scaling, acceleration_scaling : float
+        Defaults in (0, 1] used when a caller passes none.
+    position_margin : float
+        Distance (rad) waypoints keep from every position limit.
+    start_tolerance : float
+        Largest per-joint distance (rad) of the first point from the measured state.
+    waypoint_period : float
+        Default resampling period (s).
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    joint_names: tuple[str, ...] = JOINT_NAMES
+    velocity_scaling: float = 0.3
+    acceleration_scaling: float = 0.3
+    position_margin: float = 0.02
+    start_tolerance: float = 0.01
+    waypoint_period: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("lower", "upper", "velocity", "acceleration"):
+            arr = np.asarray(getattr(self, name), dtype=float)
+            if arr.shape != (len(self.joint_names),) or not np.all(np.isfinite(arr)):
+                raise TimingError(
+                    f"JointLimits.{name} must be {len(self.joint_names)} finite numbers, got {arr!r}"
+                )
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "joint_names", tuple(self.joint_names))
+        if np.any(self.lower >= self.upper):
+            raise TimingError("every lower position limit must be below the upper one")
+        if np.any(self.velocity <= 0) or np.any(self.acceleration <= 0):
+            raise TimingError("velocity and acceleration limits must be positive")
+        _check_scaling("velocity_scaling", self.velocity_scaling)
+        _check_scaling("acceleration_scaling", self.acceleration_scaling)
+        if not (self.position_margin >= 0 and self.start_tolerance >= 0 and self.waypoint_period > 0):
+            raise TimingError(
+                "position_margin and start_tolerance must be >= 0 and waypoint_period > 0"
+            )
+
+    def scaled(self, velocity_scaling: float | None = None,
+               acceleration_scaling: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled (velocity (6,), acceleration (6,)) limits; None means this object's default."""
+        vs = self.velocity_scaling if velocity_scaling is None else velocity_scaling
+        as_ = self.acceleration_scaling if acceleration_scaling is None else acceleration_scaling
+        _check_scaling("velocity_scaling", vs)
+        _check_scaling("acceleration_scaling", as_)
+        return self.velocity * vs, self.acceleration * as_
+
+
+def _check_scaling(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 < value <= 1.0):
+        raise TimingError(f"{name} must be in (0, 1], got {value!r}")
+
+
+def load_joint_limits(path: str | Path | None = None, urdf: str | Path | None = None) -> JointLimits:
+    """Limits from ``config/joint_limits.yaml`` and the URDF.
+
+    Position and velocity limits come from the URDF (the YAML's ``max_velocity`` is used
+    only where it is stricter); acceleration limits, scaling defaults, margin, start
+    tolerance and waypoint period from the YAML.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        YAML file (MoveIt ``joint_limits`` layout). Default ``config/joint_limits.yaml``.
+    urdf : str or Path, optional
+        URDF path or XML. Default ``config/aubo_c5.urdf``.
+    """
+    import yaml
+
+    from .kinematics import ArmKinematics
+
+    if path is None:
+        from gmmkvs_ros.paths import config_path
+
+        path = config_path("joint_limits.yaml")
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except OSError as err:
+        raise TimingError(f"cannot read joint limits file {path}: {err}") from err
+    except yaml.YAMLError as err:
+        raise TimingError(f"{path} is not valid YAML ({err}); fix the syntax") from err
+    if not isinstance(doc, dict) or not isinstance(doc.get("joint_limits"), dict):
+        raise TimingError(f"{path} needs a 'joint_limits:' mapping with one entry per joint")
+    kin = ArmKinematics(urdf)
+    table = doc["joint_limits"]
+    vel = kin.velocity_limits.copy()
+    acc = np.empty(6)
+    for i, name in enumerate(kin.joint_names):
+        entry = table.get(name)
+        if not isinstance(entry, dict) or "max_acceleration" not in entry:
+            raise TimingError(
+                f"{path}: joint {name!r} has no max_acceleration; add "
+                f"'joint_limits: {name}: max_acceleration: <rad/s^2>'"
+            )
+        acc[i] = float(entry["max_acceleration"])
+        if entry.get("max_velocity") is not None:
+            vel[i] = min(vel[i], float(entry["max_velocity"]))
+    kwargs = {}
+    for key, field_name in (
+        ("default_velocity_scaling_factor", "velocity_scaling"),
+        ("default_acceleration_scaling_factor", "acceleration_scaling"),
+        ("position_margin", "position_margin"),
+        ("start_tolerance", "start_tolerance"),
+        ("waypoint_period", "waypoint_period"),
+    ):
+        if doc.get(key) is not None:
+            kwargs[field_name] = float(doc[key])
+    try:
+        return JointLimits(kin.lower, kin.upper, vel, acc, kin.joint_names, **kwargs)
+    except TimingError as err:
+        raise TimingError(f"{path}: {err}") from err
+
+
+# ---------------------------------------------------------------------------- trajectory
+@dataclass
+class JointTrajectory:
+    """A joint trajectory as the controller receives it.
+
+    Attributes
+    ----------
+    joint_names : tuple of str
+    times : ndarray (n,)
+        ``time_from_start`` of each point (s), strictly increasing, first > 0.
+    positions, velocities : ndarray (n, 6)
+    accelerations : ndarray (n, 6) or None
+    """
+
+    joint_names: tuple[str, ...]
+    times: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    accelerations: np.ndarray | None = None
+
+    @property
+    def duration(self) -> float:
+        """``time_from_start`` of the last point (s)."""
+        return float(self.times[-1]) if len(self.times) else 0.0
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+
+# ---------------------------------------------------------------------------- timing core
+def _clean_path(path: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+    """Drop consecutive duplicates (a converged rollout creeps; arc length must increase)."""
+    keep = [0]
+    for i in range(1, len(path)):
+        if np.linalg.norm(path[i] - path[keep[-1]]) > eps:
+            keep.append(i)
+    if len(keep) > 1 and keep[-1] != len(path) - 1:
+        keep[-1] = len(path) - 1  # always end exactly on the last point
+    return path[keep]
+
+
+def _spline(path: np.ndarray) -> tuple[CubicSpline, np.ndarray]:
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    bc = "natural" if len(path) > 2 else "not-a-knot"
+    return CubicSpline(s, path, bc_type=bc, axis=0), s
+
+
+def _grid(knots: np.ndarray, min_points: int = 400) -> np.ndarray:
+    """Knots refined so a sparse path is still checked between its waypoints."""
+    r = max(1, int(math.ceil(min_points / max(len(knots) - 1, 1))))
+    if r == 1:
+        return knots
+    frac = np.linspace(0.0, 1.0, r, endpoint=False)
+    g = (knots[:-1, None] + np.diff(knots)[:, None] * frac[None, :]).ravel()
+    return np.concatenate([g, knots[-1:]])
+
+
+def _profile_spline(sp: CubicSpline, s: np.ndarray, vmax: np.ndarray, amax: np.ndarray):
+    """Speed profile along the path: grid (N,), path speed sd (N,), times t (N,)."""
+    g = _grid(s)
+    d1 = np.abs(sp(g, 1))
+    d2 = np.abs(sp(g, 2))
+    tiny = 1e-12
+    # sd^2 bounded by velocity limits and by half the acceleration budget for curvature
+    x_v = np.min((vmax / np.maximum(d1, tiny)) ** 2, axis=1)
+    x_c = np.min(amax / (2.0 * np.maximum(d2, tiny)), axis=1)
+    x_lim = np.minimum(x_v, x_c)
+    # the rest of the budget bounds the path acceleration |sdd|
+    sdd = np.min((amax - d2 * x_lim[:, None]) / np.maximum(d1, tiny), axis=1)
+    sdd = np.maximum(sdd, 0.0)
+    ds = np.diff(g)
+    step = 2.0 * ds * np.minimum(sdd[:-1], sdd[1:])
+    n = len(g)
+    x = x_lim.copy()
+    x[0] = x[-1] = 0.0
+    xl = x.tolist()
+    st = step.tolist()
+    for k in range(n - 1):  # forward: accelerate as hard as allowed
+        v = xl[k] + st[k]
+        if v < xl[k + 1]:
+            xl[k + 1] = v
+    for k in range(n - 2, -1, -1):  # backward: brake in time
+        v = xl[k + 1] + st[k]
+        if v < xl[k]:
+            xl[k] = v
+    sd = np.sqrt(np.maximum(np.asarray(xl), 0.0))
+    denom = sd[:-1] + sd[1:]
+    if np.any(denom <= 0):
+        raise TimingError("the path cannot be timed: zero admissible speed (check the limits)")
+    dt = 2.0 * ds / denom
+    t = np.concatenate([[0.0], np.cumsum(dt)])
+    return g, sd, t
+
+
+def _sample_spline(sp, g, sd, t, period, stretch=1.0):
+    """Resample the profile every ``period`` s, time-stretched to a whole number of periods."""
+    T = float(t[-1])
+    n = max(1, int(math.ceil(stretch * T / period - 1e-9)))
+    c = n * period / T  # >= 1: slowing down uniformly keeps every limit
+    tt = np.arange(n + 1) * period / c
+    tt[-1] = T
+    k = np.clip(np.searchsorted(t, tt, side="right") - 1, 0, len(g) - 2)
+    ds = g[k + 1] - g[k]
+    sdd_seg = (sd[k + 1] ** 2 - sd[k] ** 2) / (2.0 * ds)
+    tau = tt - t[k]
+    s = np.minimum(g[k] + sd[k] * tau + 0.5 * sdd_seg * tau**2, g[-1])
+    sdot = np.maximum(sd[k] + sdd_seg * tau, 0.0)
+    d1, d2 = sp(s, 1), sp(s, 2)
+    pos = sp(s)
+    vel = d1 * (sdot / c)[:, None]
+    acc = d1 * (sdd_seg / c**2)[:, None] + d2 * ((sdot / c) ** 2)[:, None]
+    return np.arange(n + 1) * period, pos, vel, acc
+
+
+def _toppra_profile(path, vmax, amax):
+    import toppra as ta
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+
+    logging.getLogger("toppra").setLevel(logging.ERROR)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    ss = s / s[-1]
+    geo = ta.SplineInterpolator(ss, path)
+    vlim = np.vstack([-vmax, vmax]).T
+    alim = np.vstack([-amax, amax]).T
+    inst = algo.TOPPRA(
+        [constraint.JointVelocityConstraint(vlim), constraint.JointAccelerationConstraint(alim)],
+        geo, parametrizer="ParametrizeConstAccel",
+    )
+    traj = inst.compute_trajectory(0.0, 0.0)
+    if traj is None:
+        raise TimingError("toppra found no feasible time parameterisation for this path")
+    return traj
+
+
+def _sample_toppra(traj, period, stretch=1.0):
+    T = float(traj.duration)
+    n = max(1, int(math.ceil(stretch * T / period - 1e-9)))
+    c = n * period / T
+    tt = np.arange(n + 1) * period / c
+    tt[-1] = T
+    return (np.arange(n + 1) * period, traj(tt), traj(tt, 1) / c, traj(tt, 2) / c**2)
+
+
+def _segment_profile(path: np.ndarray, vmax, amax, method):
+    """Rest-to-rest timing law of one path (sampled later, possibly slowed down)."""
+    path = _clean_path(path)
+    if len(path) == 1:
+        return ("point", path)
+    if method == "toppra":
+        return ("toppra", path, _toppra_profile(path, vmax, amax))
+    sp, s = _spline(path)
+    return ("spline", path, sp, *_profile_spline(sp, s, vmax * _HEADROOM, amax * _HEADROOM))
+
+
+def _sample_segment(prof, period, stretch):
+    """(t (n,), pos (n,6), vel (n,6), acc (n,6)) with t[0] = 0, at rest at both ends."""
+    if prof[0] == "point":
+        z = np.zeros((1, prof[1].shape[1]))
+        return np.zeros(1), prof[1].copy(), z, z.copy()
+    if prof[0] == "toppra":
+        t, pos, vel, acc = _sample_toppra(prof[2], period, stretch)
+    else:
+        t, pos, vel, acc = _sample_spline(*prof[2:], period, stretch)
+    path = prof[1]
+    # exact rest at both ends and exact end points (the controller checks the final velocity)
+    pos[0], pos[-1] = path[0], path[-1]
+    vel[0] = vel[-1] = 0.0
+    acc[0] = acc[-1] = 0.0
+    return t, pos, vel, acc
+
+
+#: Fraction of the scaled limits the planner uses: room for the controller's quintic
+#: between samples (the validator checks the full limits on the interpolated motion).
+_HEADROOM = 0.95
+
+
+def time_parameterize(
+    path: np.ndarray,
+    limits: JointLimits,
+    velocity_scaling: float | None = None,
+    acceleration_scaling: float | None = None,
+    waypoint_period: float | None = None,
+    *,
+    approach_from: np.ndarray | None = None,
+    start_delay: float | None = None,
+    method: str = "spline",
+) -> JointTrajectory:
+    """Time a joint path within scaled limits, rest to rest, resampled at a fixed period.
+
+    Parameters
+    ----------
+    path : array_like of shape (m, 6)
+        Joint positions (rad) in ``limits.joint_names`` order, m >= 1.
+    limits : JointLimits
+    velocity_scaling, acceleration_scaling : float in (0, 1], optional
+        Fractions of the limits; default ``limits.velocity_scaling`` etc.
+    waypoint_period : float, optional
+        Spacing (s) of the output points; default ``limits.waypoint_period``.
+    approach_from : array_like of shape (6,), optional
+        Measured current joint positions. When they differ from ``path[0]`` a straight
+        joint-space approach segment (rest to rest, same limits) is prepended, so the
+        trajectory starts where the arm is.
+    start_delay : float, optional
+        ``time_from_start`` of the first point (a hold at the start), default one period;
+        it must be > 0 (a first point at 0 is applied as a jump by the controller).
+    method : {"spline", "toppra"}
+
+    Returns
+    -------
+    JointTrajectory
+        Points every ``waypoint_period`` (after ``start_delay``), positions, velocities and
+        accelerations (n, 6); final velocity and acceleration exactly zero.
+    """
+    if method not in _METHODS:
+        raise TimingError(f"method must be one of {_METHODS}, got {method!r}")
+    P = np.asarray(path, dtype=float)
+    if P.ndim != 2 or P.shape[1] != len(limits.joint_names) or P.shape[0] < 1:
+        raise TimingError(
+            f"path must have shape (m, {len(limits.joint_names)}) with m >= 1, got {P.shape}"
+        )
+    if not np.all(np.isfinite(P)):
+        raise TimingError("path contains NaN or inf; fix the planner output before timing it")
+    vmax, amax = limits.scaled(velocity_scaling, acceleration_scaling)
+    period = limits.waypoint_period if waypoint_period is None else float(waypoint_period)
+    if not (math.isfinite(period) and period > 0):
+        raise TimingError(f"waypoint_period must be > 0 s, got {waypoint_period!r}")
+    delay = period if start_delay is None else float(start_delay)
+    if not (math.isfinite(delay) and delay > 0):
+        raise TimingError("start_delay must be > 0 s (a first point at 0 s is a jump)")
+
+    profiles = []
+    if approach_from is not None:
+        q_now = np.asarray(approach_from, dtype=float)
+        if q_now.shape != (P.shape[1],) or not np.all(np.isfinite(q_now)):
+            raise TimingError("approach_from must be 6 finite joint positions")
+        if np.max(np.abs(q_now - P[0])) > 1e-9:
+            profiles.append(_segment_profile(np.vstack([q_now, P[0]]), vmax, amax, method))
+    profiles.append(_segment_profile(P, vmax, amax, method))
+
+    # The profile is exact at the samples, but the controller's quintic between samples
+    # rounds off acceleration steps (up to ~1.3x at a bang-bang switch): measure the
+    # interpolated motion and slow the whole trajectory down uniformly until it fits.
+    stretch = 1.0
+    for _ in range(_MAX_STRETCH_ROUNDS):
+        traj = _assemble(profiles, period, stretch, delay, limits.joint_names)
+        vr, ar, _ = _interpolated_peaks(traj, traj.positions[0], np.zeros(P.shape[1]),
+                                        vmax, amax, 16)
+        worst = max(vr, math.sqrt(max(ar, 0.0)))
+        if worst <= 1.0:
+            return traj
+        stretch *= worst * 1.01
+    raise TimingError(
+        "could not time the path within the limits (interpolated peaks still above the "
+        "limits after slowing down); the path is probably not smooth: resample it densely"
+    )
+
+
+_MAX_STRETCH_ROUNDS = 6
+
+
+def _assemble(profiles, period, stretch, delay, joint_names) -> JointTrajectory:
+    pieces = [_sample_segment(p, period, stretch) for p in profiles]
+    times, pos, vel, acc = [pieces[0][0]], [pieces[0][1]], [pieces[0][2]], [pieces[0][3]]
+    for t, p, v, a in pieces[1:]:
+        # junction point is shared (both at rest there): keep one copy
+        times.append(t[1:] + times[-1][-1])
+        pos.append(p[1:])
+        vel.append(v[1:])
+        acc.append(a[1:])
+    return JointTrajectory(
+        joint_names=tuple(joint_names),
+        times=np.concatenate(times) + delay,
+        positions=np.vstack(pos),
+        velocities=np.vstack(vel),
+        accelerations=np.vstack(acc),
+    )
+
+
+def _interpolated_peaks(traj, q_now, v_now, vmax, amax, n_sub):
+    """(velocity ratio, acceleration ratio, min position samples) of the executed motion."""
+    t, P, V, A = traj.times, traj.positions, traj.velocities, traj.accelerations
+    h0 = np.array([t[0]])
+    segs = [_cubic_coeffs(q_now[None], v_now[None], P[:1], V[:1], h0)]
+    hs = [h0]
+    if A is not None:
+        segs.append(_quintic_coeffs(q_now[None], v_now[None], np.zeros((1, P.shape[1])),
+                                    P[:1], V[:1], A[:1], h0))
+        hs.append(h0)
+    if len(t) > 1:
+        h = np.diff(t)
+        segs.append(_cubic_coeffs(P[:-1], V[:-1], P[1:], V[1:], h) if A is None
+                    else _quintic_coeffs(P[:-1], V[:-1], A[:-1], P[1:], V[1:], A[1:], h))
+        hs.append(h)
+    vpeak = np.abs(V).max(axis=0)
+    apeak = np.zeros(P.shape[1])
+    for c, h in zip(segs, hs):
+        _, v, a = _eval_poly(c, h, n_sub)
+        vpeak = np.maximum(vpeak, np.abs(v).max(axis=(0, 1)))
+        apeak = np.maximum(apeak, np.abs(a).max(axis=(0, 1)))
+    return float(np.max(vpeak / vmax)), float(np.max(apeak / amax)), None
+
+
+# ---------------------------------------------------------------------------- validation
+@dataclass
+class ValidationReport:
+    """Verdict of :func:`validate_joint_trajectory`.
+
+    Attributes
+    ----------
+    ok : bool
+    reasons : list of str
+        Every problem found, each starting with a short code (``joint_names:``,
+        ``shape:``, ``non_finite:``, ``times:``, ``final_velocity:``,
+        ``final_acceleration:``, ``start:``, ``position_limit:``, ``velocity_limit:``,
+        ``acceleration_limit:``) followed by what is wrong and what to do.
+    max_velocity_ratio, max_acceleration_ratio : float
+        Largest |v| / scaled limit and |a| / scaled limit on the interpolated motion.
+    min_limit_distance : float
+        Closest approach (rad) of the interpolated motion to a position limit.
+    """
+
+    ok: bool
+    reasons: list[str] = field(default_factory=list)
+    max_velocity_ratio: float = float("nan")
+    max_acceleration_ratio: float = float("nan")
+    min_limit_distance: float = float("nan")
+
+    @property
+    def codes(self) -> set[str]:
+        """The set of reason codes (text before the first colon)."""
+        return {r.split(":", 1)[0] for r in self.reasons}
+
+    def __bool__(self) -> bool:
+        return self.ok
+
+
+def _cubic_coeffs(p0, v0, p1, v1, h):
+    h = h[:, None]
+    c2 = (3.0 * (p1 - p0) / h - 2.0 * v0 - v1) / h
+    c3 = (2.0 * (p0 - p1) / h + v0 + v1) / (h * h)
+    return [p0, v0, c2, c3]
+
+
+def _quintic_coeffs(p0, v0, a0, p1, v1, a1, h):
+    h = h[:, None]
+    d = p1 - p0
+    c3 = (20.0 * d - (8.0 * v1 + 12.0 * v0) * h - (3.0 * a0 - a1) * h**2) / (2.0 * h**3)
+    c4 = (-30.0 * d + (14.0 * v1 + 16.0 * v0) * h + (3.0 * a0 - 2.0 * a1) * h**2) / (2.0 * h**4)
+    c5 = (12.0 * d - 6.0 * (v1 + v0) * h - (a0 - a1) * h**2) / (2.0 * h**5)
+    return [p0, v0, 0.5 * a0, c3, c4, c5]
+
+
+def _eval_poly(coeffs, h, n_sub):
+    """Positions, velocities, accelerations at n_sub+1 points of each segment: (seg, n, 6)."""
+    tau = (h[:, None] * np.linspace(0.0, 1.0, n_sub + 1)[None, :])[:, :, None]
+    deg = len(coeffs) - 1
+    C = [c[:, None, :] for c in coeffs]
+    p = C[deg]
+    v = deg * C[deg]
+    a = deg * (deg - 1) * C[deg]
+    for k in range(deg - 1, -1, -1):  # Horner for p, v, a together
+        p = p * tau + C[k]
+        if k >= 1:
+            v = v * tau + k * C[k]
+        if k >= 2:
+            a = a * tau + k * (k - 1) * C[k]
+    return p, v, a
+
+
+def validate_joint_trajectory(
+    traj: JointTrajectory,
+    limits: JointLimits,
+    current_positions: np.ndarray,
+    *,
+    current_velocities: np.ndarray | None = None,
+    velocity_scaling: float | None = None,
+    acceleration_scaling: float | None = None,
+    position_margin: float | None = None,
+    start_tolerance: float | None = None,
+    samples_per_segment: int = 48,
+    rel_tol: float = 1e-6,
+) -> ValidationReport:
+    """Check a trajectory as the controller will execute it from the measured state.
+
+    The controller interpolates from the current state to the first point over its
+    ``time_from_start``, then between points: cubic Hermite with positions+velocities,
+    quintic with accelerations. Both are sampled ``samples_per_segment`` times per
+    segment (the first segment with both interpolants, since a driver may report no
+    acceleration state) and checked against the scaled limits.
+
+    Parameters
+    ----------
+    traj : JointTrajectory
+    limits : JointLimits
+    current_positions : array_like (6,)
+        Measured joint positions in ``limits.joint_names`` order.
+    current_velocities : array_like (6,), optional
+        Measured joint velocities (default zero).
+    velocity_scaling, acceleration_scaling : float in (0, 1], optional
+        Default ``limits.velocity_scaling`` / ``limits.acceleration_scaling``.
+    position_margin, start_tolerance : float, optional
+        Default from ``limits``.
+    samples_per_segment : int
+    rel_tol : float
+        Relative slack on the velocity/acceleration limits for rounding.
+
+    Returns
+    -------
+    ValidationReport
+        ``ok`` and all reasons it rejects.
+    """
+    reasons: list[str] = []
+    vmax, amax = limits.scaled(velocity_scaling, acceleration_scaling)
+    margin = limits.position_margin if position_margin is None else float(position_margin)
+    start_tol = limits.start_tolerance if start_tolerance is None else float(start_tolerance)
+    want = tuple(limits.joint_names)
+    nj = len(want)
+
+    names = tuple(traj.joint_names) if traj.joint_names is not None else ()
+    if len(names) != nj or sorted(names) != sorted(want) or len(set(names)) != nj:
+        reasons.append(
+            f"joint_names: {names} must name exactly the {nj} joints {want}, each once "
+            "(the controller refuses partial or unknown joints)"
+        )
+        return ValidationReport(False, reasons)
+    order = [names.index(n) for n in want]
+
+    def arr(x, label):
+        if x is None:
+            return None
+        a = np.asarray(x, dtype=float)
+        return a
+
+    t = arr(traj.times, "times")
+    P = arr(traj.positions, "positions")
+    V = arr(traj.velocities, "velocities")
+    A = arr(traj.accelerations, "accelerations")
+    n = 0 if t is None else (t.shape[0] if t.ndim == 1 else -1)
+    if n <= 0:
+        reasons.append("shape: times must be a non-empty 1-D array (an empty trajectory does not stop the arm)")
+        return ValidationReport(False, reasons)
+    if V is None:
+        reasons.append(
+            "shape: velocities are missing; the controller would interpolate linearly "
+            "(velocity jumps): give velocities at every point"
+        )
+    for label, a in (("positions", P), ("velocities", V), ("accelerations", A)):
+        if a is not None and a.shape != (n, nj):
+            reasons.append(f"shape: {label} has shape {a.shape}, expected ({n}, {nj})")
+    if reasons:
+        return ValidationReport(False, reasons)
+    P, V = P[:, order], V[:, order]
+    A = A[:, order] if A is not None else None
+    q_now = np.asarray(current_positions, dtype=float).reshape(-1)
+    v_now = (np.zeros(nj) if current_velocities is None
+             else np.asarray(current_velocities, dtype=float).reshape(-1))
+    if q_now.shape != (nj,) or v_now.shape != (nj,):
+        reasons.append(f"shape: current state must have {nj} positions and velocities")
+        return ValidationReport(False, reasons)
+
+    bad = [lab for lab, a in (("times", t), ("positions", P), ("velocities", V),
+                              ("accelerations", A), ("current state", np.r_[q_now, v_now]))
+           if a is not None and not np.all(np.isfinite(a))]
+    if bad:
+        reasons.append(f"non_finite: NaN or inf in {', '.join(bad)}")
+        return ValidationReport(False, reasons)
+
+    if t[0] <= 0.0:
+        reasons.append(
+            f"times: first time_from_start is {t[0]:.6g} s; it must be > 0 (a point at 0 s "
+            "is applied as a jump)"
+        )
+    dts = np.diff(t)
+    if np.any(dts <= 0.0):
+        i = int(np.argmax(dts <= 0.0))
+        reasons.append(f"times: time_from_start not strictly increasing at point {i + 1}")
+    if np.any(V[-1] != 0.0):
+        reasons.append(
+            f"final_velocity: last point velocity {np.max(np.abs(V[-1])):.3g} rad/s is not "
+            "zero (the controller rejects it); end the trajectory at rest"
+        )
+    if A is not None and np.any(A[-1] != 0.0):
+        reasons.append(
+            f"final_acceleration: last point acceleration {np.max(np.abs(A[-1])):.3g} rad/s^2 "
+            "is not zero; end the trajectory at rest"
+        )
+    if np.any(q_now < limits.lower) or np.any(q_now > limits.upper):
+        j = int(np.argmax(np.maximum(limits.lower - q_now, q_now - limits.upper)))
+        reasons.append(
+            f"start: measured {want[j]} = {q_now[j]:.4f} rad is outside its limits "
+            f"[{limits.lower[j]}, {limits.upper[j]}]; move the arm back inside by hand first"
+        )
+    dev = np.abs(P[0] - q_now)
+    if np.max(dev) > start_tol:
+        j = int(np.argmax(dev))
+        reasons.append(
+            f"start: first point is {dev[j]:.4f} rad from the measured {want[j]} "
+            f"(tolerance {start_tol}); plan from the measured state or add an approach segment"
+        )
+
+    # --- what the controller executes: current state -> point 0 -> ... -> point n-1
+    lo, hi = limits.lower + margin, limits.upper - margin
+    vr = ar = 0.0
+    pos_worst = -np.inf
+    min_dist = np.inf
+    vpeak = np.zeros(nj)
+    apeak = np.zeros(nj)
+    if not any(r.startswith("times:") for r in reasons):
+        segs = []
+        h0 = np.array([t[0]])
+        first = [_cubic_coeffs(q_now[None], v_now[None], P[:1], V[:1], h0)]
+        if A is not None:
+            first.append(_quintic_coeffs(q_now[None], v_now[None], np.zeros((1, nj)),
+                                         P[:1], V[:1], A[:1], h0))
+        for c in first:
+            segs.append((c, h0, True))
+        if n > 1:
+            h = dts
+            if A is None:
+                c = _cubic_coeffs(P[:-1], V[:-1], P[1:], V[1:], h)
+            else:
+                c = _quintic_coeffs(P[:-1], V[:-1], A[:-1], P[1:], V[1:], A[1:], h)
+            segs.append((c, h, False))
+        for coeffs, h, is_first in segs:
+            p, v, a = _eval_poly(coeffs, h, samples_per_segment)
+            vpeak = np.maximum(vpeak, np.abs(v).max(axis=(0, 1)))
+            apeak = np.maximum(apeak, np.abs(a).max(axis=(0, 1)))
+            pp = p.reshape(-1, nj)
+            min_dist = min(min_dist, float(np.min(np.minimum(pp - limits.lower, limits.upper - pp))))
+            if is_first:
+                # the approach from the measured state may start inside the margin, but
+                # must not go further out than where the arm already is
+                hi_eff, lo_eff = np.maximum(hi, q_now), np.minimum(lo, q_now)
+            else:
+                hi_eff, lo_eff = hi, lo
+            pos_worst = max(pos_worst, float(np.max(np.maximum(pp - hi_eff, lo_eff - pp))))
+        vpeak = np.maximum(vpeak, np.abs(V).max(axis=0))
+        vr = float(np.max(vpeak / vmax))
+        ar = float(np.max(apeak / amax))
+        if vr > 1.0 + rel_tol:
+            j = int(np.argmax(vpeak / vmax))
+            reasons.append(
+                f"velocity_limit: {want[j]} reaches {vpeak[j]:.4g} rad/s = {vr:.3f} x the "
+                f"scaled limit {vmax[j]:.4g}; re-time the path or lower velocity_scaling"
+            )
+        if ar > 1.0 + rel_tol:
+            j = int(np.argmax(apeak / amax))
+            reasons.append(
+                f"acceleration_limit: {want[j]} reaches {apeak[j]:.4g} rad/s^2 = {ar:.3f} x "
+                f"the scaled limit {amax[j]:.4g}; re-time the path or lower acceleration_scaling"
+            )
+    wp_worst = float(np.max(np.maximum(P - hi, lo - P)))
+    pos_worst = max(pos_worst, wp_worst)
+    if pos_worst > 1e-9:
+        reasons.append(
+            f"position_limit: the motion leaves [lower + {margin}, upper - {margin}] by "
+            f"{pos_worst:.4g} rad; keep the path away from the joint limits"
+        )
+    return ValidationReport(not reasons, reasons, vr, ar, min_dist)
