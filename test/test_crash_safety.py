@@ -1,0 +1,274 @@
+"""Crash safety (issue 7 item 2): SIGKILL the recorder mid-demonstration, the learner mid-training.
+
+Recorder: the demonstration finished before the kill is byte-identical afterwards; the
+killed one is found as partial; ``gmmkvs recover DIR`` turns it into a valid bag that
+rosbags and our reader read, losing at most the last second of what was published
+before the kill; a second kill is recovered automatically by the recorder's next start.
+Learner: a kill during training leaves the previous model file byte-identical (or, if
+the kill came after the rename, a complete new model), never a torn file.
+Fast DDS shared-memory files of killed processes are cleaned (NodeProcess.kill).
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.ros
+pytest.importorskip("rclpy")
+rg = pytest.importorskip("rosgraph")
+
+from bad_bags import JOINTS, READY, file_digest, motion, tree_digest, write_joint_bag  # noqa: E402
+
+NODES = Path(__file__).resolve().parent.parent / "gmmkvs_ros" / "nodes"
+RATE = 200.0
+
+
+def _need(module: str) -> None:
+    if not (NODES / f"{module}.py").exists():
+        pytest.skip(f"gmmkvs_ros.nodes.{module} has not landed yet")
+
+
+@pytest.fixture(scope="module")
+def domain():
+    d = rg.allocate_domain_id()
+    yield d
+    rg.release_domain_id(d)
+    rg.fastdds_shm_clean()
+
+
+@pytest.fixture(scope="module")
+def probe(domain):
+    p = rg.Probe(domain, "crash_probe")
+    yield p
+    p.close()
+
+
+class Streamer:
+    """Publishes /joint_states at RATE Hz from a thread; remembers every stamp it sent."""
+
+    def __init__(self, probe: "rg.Probe") -> None:
+        from sensor_msgs.msg import JointState
+
+        self._JS = JointState
+        self.pub = probe.publisher(JointState, "/joint_states", 100)
+        self.clock = probe.node.get_clock()
+        self.sent: list[int] = []  # header stamps (ns) in publish order
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        i = 0
+        t_next = time.monotonic()
+        while not self._stop.is_set():
+            i += 1
+            msg = self._JS()
+            now = self.clock.now()
+            msg.header.stamp = now.to_msg()
+            msg.name = list(JOINTS)
+            phase = 0.5 * np.sin(0.5 * i / RATE)
+            msg.position = [float(v) for v in READY + phase]
+            msg.velocity = [0.0] * 6
+            self.pub.publish(msg)
+            with self._lock:
+                self.sent.append(now.nanoseconds)
+            t_next += 1.0 / RATE
+            delay = t_next - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)  # pacing of the stream, not synchronisation
+
+    def mark(self) -> int:
+        with self._lock:
+            return len(self.sent)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread:
+            self._thread.join(5.0)
+
+
+def _recorder(domain, demo_dir: Path, log_dir: Path) -> "rg.NodeProcess":
+    proc = rg.NodeProcess("recorder", domain, params={"demo_dir": str(demo_dir)}, log_dir=log_dir)
+    return proc
+
+
+def _wait_service(probe, name, proc):
+    from std_srvs.srv import Trigger
+
+    try:
+        probe.client(Trigger, name, timeout=20.0)
+    except TimeoutError:
+        raise AssertionError(f"{name} not available:\n{proc.output()[-3000:]}")
+
+
+def _bag_stamps(bag: Path) -> list[int]:
+    """Header stamps of every /joint_states message, read with rosbags' AnyReader."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    out = []
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        conns = [c for c in reader.connections if c.topic == "/joint_states"]
+        for conn, _t, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            out.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+    return out
+
+
+def _entries(d: Path) -> set[str]:
+    return {p.name for p in d.iterdir()} if d.exists() else set()
+
+
+def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
+    _need("recorder")
+    from gmmkvs_ros.core.bag import find_partial_bags, is_partial_bag
+    from gmmkvs_ros.core.demos import read_demonstration
+
+    demo_dir = tmp_path / "demos"
+    demo_dir.mkdir()
+    stream = Streamer(probe)
+    rec = _recorder(domain, demo_dir, tmp_path / "logs")
+    try:
+        _wait_service(probe, "/recorder/start", rec)
+        probe.wait_for_subscribers(stream.pub, 1)
+        stream.start()
+        # 1) a finished demonstration
+        r = probe.trigger("/recorder/start")
+        assert r.success, r.message
+        a0 = stream.mark()
+        rg.wait_until(lambda: stream.mark() - a0 >= int(1.5 * RATE), 10.0, "1.5 s of data")
+        r = probe.trigger("/recorder/stop")
+        assert r.success, r.message
+        finished = _entries(demo_dir)
+        assert finished, "no bag after stop"
+        digest_finished = tree_digest(demo_dir)
+
+        # 2) a demonstration killed in the middle
+        r = probe.trigger("/recorder/start")
+        assert r.success, r.message
+        b0 = stream.mark()
+        rg.wait_until(lambda: stream.mark() - b0 >= int(3.2 * RATE), 15.0, "3.2 s of data")
+        k = stream.mark()
+        kill_stamp = stream.sent[k - 1]
+        rec.kill()  # SIGKILL + fastdds shm clean
+        published = stream.sent[b0:k]
+    finally:
+        stream.stop()
+        rec.close()
+    new = _entries(demo_dir) - finished
+    assert len(new) == 1, f"expected one partial bag, found {new}"
+    partial = demo_dir / new.pop()
+    assert is_partial_bag(partial), f"{partial} is not recognised as partial"
+    assert partial in find_partial_bags(demo_dir)
+    # the finished demo is untouched by the crash
+    assert {k_: v for k_, v in tree_digest(demo_dir).items() if k_.split(os.sep)[0] in finished} == digest_finished
+
+    # 3) recover with the CLI
+    proc = rg.run_command(["recover", str(demo_dir)], domain, timeout=120.0)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert partial.name in (proc.stdout + proc.stderr)
+    recovered = [demo_dir / n for n in _entries(demo_dir) - finished]
+    recovered = [p for p in recovered if p.is_dir() and (p / "metadata.yaml").exists()]
+    assert len(recovered) == 1, _entries(demo_dir)
+    bag = recovered[0]
+    stamps = _bag_stamps(bag)
+    demo = read_demonstration(bag)
+    assert len(demo.times) == len(stamps) or len(demo.times) > 0
+    got = set(stamps)
+    lost = [s for s in published if s not in got]
+    # everything lost must be from the last second before the kill
+    assert all(s >= kill_stamp - 1_000_000_000 for s in lost), (
+        f"lost {len(lost)} messages, oldest {(kill_stamp - min(lost)) / 1e9:.2f} s before the kill")
+    assert len(stamps) >= len(published) - int(1.0 * RATE) - 5, (len(stamps), len(published))
+    # the finished demo is still byte-identical after recovery
+    assert {k_: v for k_, v in tree_digest(demo_dir).items() if k_.split(os.sep)[0] in finished} == digest_finished
+    print(f"\nrecorder SIGKILL: published {len(published)}, recovered {len(stamps)}, "
+          f"lost {len(lost)} ({len(lost) / RATE:.3f} s)")
+
+
+def test_recorder_start_recovers_automatically(domain, probe, tmp_path):
+    _need("recorder")
+    from gmmkvs_ros.core.bag import find_partial_bags
+
+    demo_dir = tmp_path / "demos"
+    demo_dir.mkdir()
+    stream = Streamer(probe)
+    rec = _recorder(domain, demo_dir, tmp_path / "logs")
+    try:
+        _wait_service(probe, "/recorder/start", rec)
+        probe.wait_for_subscribers(stream.pub, 1)
+        stream.start()
+        assert probe.trigger("/recorder/start").success
+        b0 = stream.mark()
+        rg.wait_until(lambda: stream.mark() - b0 >= int(2.0 * RATE), 15.0, "2 s of data")
+        rec.kill()
+    finally:
+        stream.stop()
+        rec.close()
+    assert len(find_partial_bags(demo_dir)) == 1
+    rec2 = _recorder(domain, demo_dir, tmp_path / "logs2")
+    try:
+        _wait_service(probe, "/recorder/start", rec2)
+        rg.wait_until(lambda: not find_partial_bags(demo_dir), 20.0, "automatic recovery")
+        bags = [p for p in demo_dir.iterdir() if (p / "metadata.yaml").exists()]
+        assert len(bags) == 1
+        assert len(_bag_stamps(bags[0])) >= int(1.0 * RATE)
+    finally:
+        assert rec2.terminate() == 0, rec2.output()[-3000:]
+
+
+def test_learner_sigkill_during_training_keeps_previous_model(domain, probe, tmp_path):
+    _need("learner")
+    pytest.importorskip("gmmkvs_ros.core.skill")
+    from std_srvs.srv import Trigger
+
+    from gmmkvs_ros.core.skill import MotionSkill
+
+    demos = tmp_path / "demos"
+    for seed in range(6):
+        t, q = motion(seed=seed, duration=3.0, rate=200.0)
+        write_joint_bag(demos / f"demo_{seed}", t, q)
+    model = tmp_path / "model.json"
+    params = {"demo_dir": str(demos), "model_path": str(model), "write_plots": False,
+              "k_max": 15, "space": "cartesian"}
+    outcomes = []
+    for attempt, delay in enumerate((0.0, 0.15, 0.4, 0.8)):
+        proc = rg.NodeProcess("learner", domain, params=params, log_dir=tmp_path / f"logs{attempt}")
+        try:
+            _wait_service(probe, "/learner/train", proc)
+            if attempt == 0:  # the previous model
+                r = probe.trigger("/learner/train", timeout=120.0)
+                assert r.success, r.message
+                continue
+            before = model.read_bytes()
+            cli = probe.client(Trigger, "/learner/train")
+            fut = cli.call_async(Trigger.Request())
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < delay and not fut.done():
+                time.sleep(0.005)  # the kill's moment is the variable under test
+            done_before_kill = fut.done()
+            proc.kill()
+            after = model.read_bytes()
+            if after == before:
+                outcomes.append("previous kept")
+            else:
+                MotionSkill.load(str(model))  # a replaced model must be complete
+                outcomes.append("new complete")
+            MotionSkill.load(str(model))
+        finally:
+            proc.close()
+    rg.fastdds_shm_clean()
+    assert outcomes and all(o in ("previous kept", "new complete") for o in outcomes), outcomes
+    print(f"\nlearner SIGKILL outcomes: {outcomes}")
