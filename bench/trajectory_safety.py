@@ -1,0 +1,136 @@
+"""Trajectory safety property, long run (issue 7 item 3): >= 1000 hypothesis cases.
+
+Same property as test/test_trajectory_safety.py (which runs a few dozen cases in CI):
+random trained models (normal and adversarial: few points, huge velocities, targets
+near the joint limits; joint and Cartesian space; KVS-chosen or fixed k) and random
+start states (in the demonstrated region, near limits, near singularities, anywhere,
+outside the limits). Every trajectory ``MotionSkill.plan`` returns is checked by the
+independent oracle in test/safety_oracle.py; every refusal must carry a reason.
+
+Prints one JSON document (bench/_common.py format) with the counts: tried, passed,
+rejected_with_reason, train_rejected, violations, crashes, and the reasons seen.
+
+    .venv/bin/python bench/trajectory_safety.py            # 1000 cases
+    .venv/bin/python bench/trajectory_safety.py --cases 3000
+    .venv/bin/python bench/trajectory_safety.py --quick    # 100 cases
+"""
+from __future__ import annotations
+
+import collections
+import os
+import re
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(os.path.dirname(HERE), "test"))
+
+from _common import base_parser, emit, log, make_result, make_skipped  # noqa: E402
+
+
+def _reason_class(text: str) -> str:
+    """A short class of a refusal reason, for the histogram (first clause, numbers masked)."""
+    head = re.split(r"[:;(]", text, maxsplit=1)[0]
+    head = re.sub(r"[-+]?\d+(\.\d+)?(e[-+]?\d+)?", "#", head)
+    return head.strip()[:80]
+
+
+def main(argv=None) -> int:
+    p = base_parser(__doc__.splitlines()[0])
+    p.add_argument("--cases", type=int, default=1000, help="hypothesis examples to run (>= 1000)")
+    p.add_argument("--model-seeds", type=int, default=10, help="distinct model seeds per kind")
+    args = p.parse_args(argv)
+    n_cases = 100 if args.quick else args.cases
+    t_start = time.perf_counter()
+    try:
+        import hypothesis  # noqa: F401
+        from gmmkvs_ros.core import skill as _skill  # noqa: F401
+    except ImportError as err:
+        emit("trajectory_safety", [make_skipped("trajectory_safety", f"not importable: {err}")], t_start,
+             args.out)
+        return 0
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from safety_cases import MODEL_KINDS, START_KINDS, ModelSpec, fitted_skill, run_case
+
+    outcomes: list = []
+    times: list[float] = []
+    reasons = collections.Counter()
+    train_reasons = collections.Counter()
+    violations: list[dict] = []
+    crashes: list[dict] = []
+    by_start = collections.defaultdict(collections.Counter)
+    by_model = collections.defaultdict(collections.Counter)
+
+    @settings(max_examples=n_cases, deadline=None, database=None, derandomize=True,
+              suppress_health_check=list(HealthCheck), phases=[hypothesis.Phase.generate])
+    @given(
+        seed=st.integers(0, args.model_seeds - 1),
+        kind=st.sampled_from(MODEL_KINDS),
+        space=st.sampled_from(["joint", "cartesian"]),
+        kvs=st.booleans(),
+        start_kind=st.sampled_from(START_KINDS),
+        start_seed=st.integers(0, 2**31 - 1),
+        vs=st.floats(0.05, 1.0),
+        as_=st.floats(0.05, 1.0),
+    )
+    def case(seed, kind, space, kvs, start_kind, start_seed, vs, as_):
+        spec = ModelSpec(seed=seed, kind=kind, space=space, n_components="kvs" if kvs else 3)
+        t0 = time.perf_counter()
+        res = run_case(spec, start_kind, start_seed, vs, as_)
+        times.append(time.perf_counter() - t0)
+        outcomes.append(res.outcome)
+        by_start[start_kind][res.outcome] += 1
+        by_model[f"{kind}/{space}"][res.outcome] += 1
+        row = {"model": vars(spec) if hasattr(spec, "__dict__") else str(spec), "start_kind": start_kind,
+               "start_seed": start_seed, "velocity_scaling": vs, "acceleration_scaling": as_,
+               "detail": res.detail}
+        if res.outcome == "rejected":
+            reasons[_reason_class(res.detail)] += 1
+            if start_kind == "outside_limits":
+                pass
+        elif res.outcome == "train_rejected":
+            train_reasons[_reason_class(res.detail)] += 1
+        elif res.outcome == "violation":
+            violations.append(row)
+        elif res.outcome == "crash":
+            crashes.append(row)
+        elif res.outcome == "passed" and start_kind == "outside_limits":
+            violations.append({**row, "detail": "planned from a start outside the hard limits"})
+        if len(outcomes) % 50 == 0:
+            c = collections.Counter(outcomes)
+            log(f"{len(outcomes)} cases: {dict(c)} ({time.perf_counter() - t_start:.0f} s, "
+                f"{fitted_skill.cache_info().currsize} models)")
+
+    case()
+    counts = collections.Counter(outcomes)
+    tried = len(outcomes)
+    summary = {
+        "tried": tried,
+        "passed": counts["passed"],
+        "rejected_with_reason": counts["rejected"],
+        "train_rejected_with_reason": counts["train_rejected"],
+        "violations": len(violations),
+        "crashes": len(crashes),
+        "models_fitted": fitted_skill.cache_info().currsize,
+    }
+    log(f"done: {summary}")
+    result = make_result(
+        "trajectory_safety_case_time", "s/case", times,
+        description="plan + independent check per hypothesis case (model fit cached per spec)",
+        extra={**summary,
+               "rejection_reasons": dict(reasons.most_common()),
+               "training_rejection_reasons": dict(train_reasons.most_common()),
+               "by_start_kind": {k: dict(v) for k, v in by_start.items()},
+               "by_model_kind": {k: dict(v) for k, v in by_model.items()},
+               "violation_examples": violations[:20],
+               "crash_examples": crashes[:20]},
+    )
+    emit("trajectory_safety", [result], t_start, args.out, counts=summary)
+    return 0 if not violations and not crashes else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
