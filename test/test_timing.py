@@ -290,3 +290,30 @@ def test_injected_violations_rejected_for_the_right_reason(wps, kind, where, joi
     assert rep.codes & expected, (kind, rep.reasons)
     if kind in ("nan", "final_velocity"):
         assert rep.codes == expected, rep.reasons
+
+
+@PROPS
+@given(seed=st.integers(0, 10_000), quintic=st.booleans())
+def test_segment_bounds_enclose_dense_sampling(seed, quintic):
+    """The gate's closed-form/enclosure bounds are never below a 2000-point dense sampling."""
+    from gmmkvs_ros.core import timing as tm
+
+    rng = np.random.default_rng(seed)
+    S = 30
+    h = rng.uniform(0.005, 0.5, S)
+    p0, p1 = rng.normal(0, 1, (S, 6)), rng.normal(0, 1, (S, 6))
+    v0, v1 = rng.normal(0, 1, (S, 6)), rng.normal(0, 1, (S, 6))
+    if quintic:
+        c = tm._quintic_coeffs(p0, v0, rng.normal(0, 3, (S, 6)), p1, v1, rng.normal(0, 3, (S, 6)), h)
+    else:
+        c = tm._cubic_coeffs(p0, v0, p1, v1, h)
+    vb, ab, plo, phi = tm._segment_bounds(c, h, -np.full(6, 0.5), np.full(6, 0.5),
+                                          np.full(6, 0.5), 48)
+    tau = h[:, None] * np.linspace(0, 1, 2001)[None, :]
+    C = [x[:, None, :] for x in c]
+    T = tau[:, :, None]
+    p, v, a = (tm._polyval(C, T, d) for d in (0, 1, 2))
+    assert np.all(ab >= np.abs(a).max(axis=1) - 1e-9)
+    assert np.all(ab <= np.abs(a).max(axis=1) * (1 + 1e-3) + 1e-9)  # exact, not loose
+    assert np.all(vb >= np.abs(v).max(axis=1) - 1e-9)
+    assert np.all(phi >= p.max(axis=1) - 1e-9) and np.all(plo <= p.min(axis=1) + 1e-9)

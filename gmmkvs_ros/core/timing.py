@@ -425,8 +425,7 @@ def time_parameterize(
     stretch = 1.0
     for _ in range(_MAX_STRETCH_ROUNDS):
         traj = _assemble(profiles, period, stretch, delay, limits.joint_names)
-        vr, ar, _ = _interpolated_peaks(traj, traj.positions[0], np.zeros(P.shape[1]),
-                                        vmax, amax, 16)
+        vr, ar = _interpolated_peaks(traj, traj.positions[0], np.zeros(P.shape[1]), vmax, amax)
         worst = max(vr, math.sqrt(max(ar, 0.0)))
         if worst <= 1.0:
             return traj
@@ -458,28 +457,13 @@ def _assemble(profiles, period, stretch, delay, joint_names) -> JointTrajectory:
     )
 
 
-def _interpolated_peaks(traj, q_now, v_now, vmax, amax, n_sub):
-    """(velocity ratio, acceleration ratio, min position samples) of the executed motion."""
-    t, P, V, A = traj.times, traj.positions, traj.velocities, traj.accelerations
-    h0 = np.array([t[0]])
-    segs = [_cubic_coeffs(q_now[None], v_now[None], P[:1], V[:1], h0)]
-    hs = [h0]
-    if A is not None:
-        segs.append(_quintic_coeffs(q_now[None], v_now[None], np.zeros((1, P.shape[1])),
-                                    P[:1], V[:1], A[:1], h0))
-        hs.append(h0)
-    if len(t) > 1:
-        h = np.diff(t)
-        segs.append(_cubic_coeffs(P[:-1], V[:-1], P[1:], V[1:], h) if A is None
-                    else _quintic_coeffs(P[:-1], V[:-1], A[:-1], P[1:], V[1:], A[1:], h))
-        hs.append(h)
-    vpeak = np.abs(V).max(axis=0)
-    apeak = np.zeros(P.shape[1])
-    for c, h in zip(segs, hs):
-        _, v, a = _eval_poly(c, h, n_sub)
-        vpeak = np.maximum(vpeak, np.abs(v).max(axis=(0, 1)))
-        apeak = np.maximum(apeak, np.abs(a).max(axis=(0, 1)))
-    return float(np.max(vpeak / vmax)), float(np.max(apeak / amax)), None
+def _interpolated_peaks(traj, q_now, v_now, vmax, amax):
+    """(velocity ratio, acceleration ratio) of the executed motion."""
+    nj = traj.positions.shape[1]
+    big = np.full(nj, np.inf)
+    vpeak, apeak, _, _ = _motion_bounds(traj.times, traj.positions, traj.velocities,
+                                        traj.accelerations, q_now, v_now, -big, big, vmax, 48)
+    return float(np.max(vpeak / vmax)), float(np.max(apeak / amax))
 
 
 # ---------------------------------------------------------------------------- validation
@@ -532,21 +516,115 @@ def _quintic_coeffs(p0, v0, a0, p1, v1, a1, h):
     return [p0, v0, 0.5 * a0, c3, c4, c5]
 
 
-def _eval_poly(coeffs, h, n_sub):
-    """Positions, velocities, accelerations at n_sub+1 points of each segment: (seg, n, 6)."""
-    tau = (h[:, None] * np.linspace(0.0, 1.0, n_sub + 1)[None, :])[:, :, None]
+def _polyval(coeffs, tau, der):
+    """Derivative ``der`` of sum c_k tau^k; coeffs (S,6) each, tau broadcastable to (S,6)."""
+    out = np.zeros_like(coeffs[0])
+    for k in range(len(coeffs) - 1, der - 1, -1):
+        f = math.factorial(k) / math.factorial(k - der)
+        out = out * tau + f * coeffs[k]
+    return out
+
+
+def _max_abs_quadratic(q0, q1, q2, h):
+    """max |q0 + q1 tau + q2 tau^2| on [0, h] (arrays (S,6), h (S,1)): exact."""
+    m = np.maximum(np.abs(q0), np.abs(q0 + q1 * h + q2 * h * h))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tv = -q1 / (2.0 * q2)
+    inside = np.isfinite(tv) & (tv > 0) & (tv < h)
+    tv = np.where(inside, tv, 0.0)
+    return np.where(inside, np.maximum(m, np.abs(q0 + q1 * tv + q2 * tv * tv)), m)
+
+
+def _sampled_max(coeffs, h, der, n_sub, rows):
+    """Largest sampled value and smallest, on ``rows`` segments: arrays (r,6)."""
+    C = [c[rows][:, None, :] for c in coeffs]
+    tau = (h[rows] * np.linspace(0.0, 1.0, n_sub + 1)[None, :])[:, :, None]
+    vals = _polyval(C, tau, der)
+    return vals.max(axis=1), vals.min(axis=1)
+
+
+def _segment_bounds(coeffs, h, p_lo_ok, p_hi_ok, vmax, n_sub):
+    """Rigorous bounds of one batch of polynomial segments (S segments, 6 joints).
+
+    Acceleration: exact (its extrema are at the ends or at roots of the quadratic jerk).
+    Velocity and position: a cheap enclosure from the neighbouring derivative bound; only
+    segments whose enclosure touches a limit are sampled, with the sampling error bound
+    ``max|f''| (h/n)^2 / 8`` added, so the result is never below the true extreme.
+    Returns vmax_seg, amax_seg, p_lo, p_hi, each (S, 6).
+    """
+    hh = h[:, None]
     deg = len(coeffs) - 1
-    C = [c[:, None, :] for c in coeffs]
-    p = C[deg]
-    v = deg * C[deg]
-    a = deg * (deg - 1) * C[deg]
-    for k in range(deg - 1, -1, -1):  # Horner for p, v, a together
-        p = p * tau + C[k]
-        if k >= 1:
-            v = v * tau + k * C[k]
-        if k >= 2:
-            a = a * tau + k * (k - 1) * C[k]
-    return p, v, a
+    c = coeffs
+    if deg == 3:
+        a0, a1 = 2.0 * c[2], 2.0 * c[2] + 6.0 * c[3] * hh
+        A = np.maximum(np.abs(a0), np.abs(a1))
+        J = np.abs(6.0 * c[3])
+    else:
+        # jerk j = 6c3 + 24c4 t + 60c5 t^2; acceleration extrema at j = 0 or the ends
+        A = np.maximum(np.abs(2.0 * c[2]), np.abs(_polyval(c, hh, 2)))
+        q0, q1, q2 = 6.0 * c[3], 24.0 * c[4], 60.0 * c[5]
+        disc = q1 * q1 - 4.0 * q2 * q0
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            roots = [(-q1 + sq) / (2.0 * q2), (-q1 - sq) / (2.0 * q2),
+                     np.where(q2 == 0.0, -q0 / q1, np.nan)]
+        for r in roots:
+            ok = np.isfinite(r) & (r > 0) & (r < hh) & (disc >= 0)
+            if np.any(ok):
+                A = np.where(ok, np.maximum(A, np.abs(_polyval(c, np.where(ok, r, 0.0), 2))), A)
+        J = _max_abs_quadratic(q0, q1, q2, hh)
+    delta2 = (hh / n_sub) ** 2 / 8.0
+    v0, v1 = np.abs(c[1]), np.abs(_polyval(c, hh, 1))
+    Vb = 0.5 * (v0 + v1 + A * hh)
+    rows = np.nonzero(np.any(Vb > vmax, axis=1))[0]
+    if rows.size:
+        vhi, vlo = _sampled_max(c, h[:, None], 1, n_sub, rows)
+        est = np.maximum(np.abs(vhi), np.abs(vlo)) + J[rows] * delta2[rows]
+        Vb[rows] = np.minimum(Vb[rows], est)
+    p0, p1 = c[0], _polyval(c, hh, 0)
+    mid = 0.5 * (p0 + p1)
+    p_hi = mid + 0.5 * Vb * hh
+    p_lo = mid - 0.5 * Vb * hh
+    # never beyond the endpoint enclosure from the linear bounds either
+    rows = np.nonzero(np.any((p_hi > p_hi_ok) | (p_lo < p_lo_ok), axis=1))[0]
+    if rows.size:
+        phi, plo = _sampled_max(c, h[:, None], 0, n_sub, rows)
+        corr = A[rows] * delta2[rows]
+        p_hi[rows] = np.minimum(p_hi[rows], phi + corr)
+        p_lo[rows] = np.maximum(p_lo[rows], plo - corr)
+    return Vb, A, p_lo, p_hi
+
+
+def _motion_bounds(t, P, V, A, q_now, v_now, lo, hi, vmax, n_sub):
+    """Peaks of the controller's motion: vpeak (6,), apeak (6,), worst position excess
+    beyond [lo, hi] (the first segment may stay where the arm already is), and the
+    closest approach to [lo, hi]'s outside as (p_lo_min (6,), p_hi_max (6,))."""
+    nj = P.shape[1]
+    h0 = np.array([t[0]])
+    batches = [(_cubic_coeffs(q_now[None], v_now[None], P[:1], V[:1], h0), h0, True)]
+    if A is not None:
+        batches.append((_quintic_coeffs(q_now[None], v_now[None], np.zeros((1, nj)),
+                                        P[:1], V[:1], A[:1], h0), h0, True))
+    if len(t) > 1:
+        h = np.diff(t)
+        c = (_cubic_coeffs(P[:-1], V[:-1], P[1:], V[1:], h) if A is None
+             else _quintic_coeffs(P[:-1], V[:-1], A[:-1], P[1:], V[1:], A[1:], h))
+        batches.append((c, h, False))
+    vpeak = np.abs(V).max(axis=0)
+    apeak = np.zeros(nj)
+    excess = -np.inf
+    p_min = P.min(axis=0)
+    p_max = P.max(axis=0)
+    for coeffs, h, first in batches:
+        hi_eff = np.maximum(hi, q_now) if first else hi
+        lo_eff = np.minimum(lo, q_now) if first else lo
+        vb, ab, plo, phi = _segment_bounds(coeffs, h, lo_eff, hi_eff, vmax, n_sub)
+        vpeak = np.maximum(vpeak, vb.max(axis=0))
+        apeak = np.maximum(apeak, ab.max(axis=0))
+        excess = max(excess, float(np.max(np.maximum(phi - hi_eff, lo_eff - plo))))
+        p_min = np.minimum(p_min, plo.min(axis=0))
+        p_max = np.maximum(p_max, phi.max(axis=0))
+    return vpeak, apeak, excess, (p_min, p_max)
 
 
 def validate_joint_trajectory(
@@ -607,16 +685,11 @@ def validate_joint_trajectory(
         return ValidationReport(False, reasons)
     order = [names.index(n) for n in want]
 
-    def arr(x, label):
-        if x is None:
-            return None
-        a = np.asarray(x, dtype=float)
-        return a
+    def arr(x):
+        return None if x is None else np.asarray(x, dtype=float)
 
-    t = arr(traj.times, "times")
-    P = arr(traj.positions, "positions")
-    V = arr(traj.velocities, "velocities")
-    A = arr(traj.accelerations, "accelerations")
+    t, P = arr(traj.times), arr(traj.positions)
+    V, A = arr(traj.velocities), arr(traj.accelerations)
     n = 0 if t is None else (t.shape[0] if t.ndim == 1 else -1)
     if n <= 0:
         reasons.append("shape: times must be a non-empty 1-D array (an empty trajectory does not stop the arm)")
@@ -682,41 +755,14 @@ def validate_joint_trajectory(
 
     # --- what the controller executes: current state -> point 0 -> ... -> point n-1
     lo, hi = limits.lower + margin, limits.upper - margin
-    vr = ar = 0.0
-    pos_worst = -np.inf
-    min_dist = np.inf
-    vpeak = np.zeros(nj)
-    apeak = np.zeros(nj)
+    vr = ar = float("nan")
+    min_dist = float("nan")
+    pos_worst = float(np.max(np.maximum(P - hi, lo - P)))
     if not any(r.startswith("times:") for r in reasons):
-        segs = []
-        h0 = np.array([t[0]])
-        first = [_cubic_coeffs(q_now[None], v_now[None], P[:1], V[:1], h0)]
-        if A is not None:
-            first.append(_quintic_coeffs(q_now[None], v_now[None], np.zeros((1, nj)),
-                                         P[:1], V[:1], A[:1], h0))
-        for c in first:
-            segs.append((c, h0, True))
-        if n > 1:
-            h = dts
-            if A is None:
-                c = _cubic_coeffs(P[:-1], V[:-1], P[1:], V[1:], h)
-            else:
-                c = _quintic_coeffs(P[:-1], V[:-1], A[:-1], P[1:], V[1:], A[1:], h)
-            segs.append((c, h, False))
-        for coeffs, h, is_first in segs:
-            p, v, a = _eval_poly(coeffs, h, samples_per_segment)
-            vpeak = np.maximum(vpeak, np.abs(v).max(axis=(0, 1)))
-            apeak = np.maximum(apeak, np.abs(a).max(axis=(0, 1)))
-            pp = p.reshape(-1, nj)
-            min_dist = min(min_dist, float(np.min(np.minimum(pp - limits.lower, limits.upper - pp))))
-            if is_first:
-                # the approach from the measured state may start inside the margin, but
-                # must not go further out than where the arm already is
-                hi_eff, lo_eff = np.maximum(hi, q_now), np.minimum(lo, q_now)
-            else:
-                hi_eff, lo_eff = hi, lo
-            pos_worst = max(pos_worst, float(np.max(np.maximum(pp - hi_eff, lo_eff - pp))))
-        vpeak = np.maximum(vpeak, np.abs(V).max(axis=0))
+        vpeak, apeak, excess, (p_min, p_max) = _motion_bounds(
+            t, P, V, A, q_now, v_now, lo, hi, vmax * (1.0 + rel_tol), samples_per_segment)
+        pos_worst = max(pos_worst, excess)
+        min_dist = float(min(np.min(p_min - limits.lower), np.min(limits.upper - p_max)))
         vr = float(np.max(vpeak / vmax))
         ar = float(np.max(apeak / amax))
         if vr > 1.0 + rel_tol:
@@ -731,8 +777,6 @@ def validate_joint_trajectory(
                 f"acceleration_limit: {want[j]} reaches {apeak[j]:.4g} rad/s^2 = {ar:.3f} x "
                 f"the scaled limit {amax[j]:.4g}; re-time the path or lower acceleration_scaling"
             )
-    wp_worst = float(np.max(np.maximum(P - hi, lo - P)))
-    pos_worst = max(pos_worst, wp_worst)
     if pos_worst > 1e-9:
         reasons.append(
             f"position_limit: the motion leaves [lower + {margin}, upper - {margin}] by "
