@@ -542,11 +542,13 @@ def write_demonstration(
     topic: str = "/joint_states",
     frame_id: str = "",
     start_time_ns: int | None = None,
+    log_times_ns: np.ndarray | None = None,
     fsync: bool = True,
 ) -> Path:
     """Write a demonstration as a rosbag2 MCAP bag of ``sensor_msgs/msg/JointState``.
 
-    Header stamps and log times are equal (as a recorder on the robot sees them).
+    Header stamps come from the demonstration; the bag's log (receive) times equal them
+    unless ``log_times_ns`` is given.
 
     Parameters
     ----------
@@ -558,6 +560,8 @@ def write_demonstration(
     start_time_ns : int, optional
         Stamp of the first sample; default ``demo.stamps_ns`` if set, else
         ``demo.stats["start_time_ns"]``, else 0.
+    log_times_ns : ndarray of int64, shape (n,), optional
+        Receive times to store as the bag's message times (e.g. stamp + latency).
     fsync : bool, default True
 
     Returns
@@ -575,6 +579,10 @@ def write_demonstration(
     else:
         t0 = start_time_ns if start_time_ns is not None else int(demo.stats.get("start_time_ns", 0))
         stamps = t0 + np.round(demo.times * 1e9).astype(np.int64)
+    if log_times_ns is not None:
+        log_times_ns = np.asarray(log_times_ns, dtype=np.int64)
+        if log_times_ns.shape != (demo.n_samples,):
+            raise DemoError(f"log_times_ns must have shape ({demo.n_samples},), got {log_times_ns.shape}")
     names = list(demo.joint_names)
     empty = np.zeros(0)
     try:
@@ -590,7 +598,8 @@ def write_demonstration(
                     velocity=demo.velocities[i] if demo.velocities is not None else empty,
                     effort=empty,
                 )
-                writer.write_raw(topic, ts.serialize_cdr(msg, JOINT_STATE_TYPE), s)
+                log = s if log_times_ns is None else int(log_times_ns[i])
+                writer.write_raw(topic, ts.serialize_cdr(msg, JOINT_STATE_TYPE), log)
     except BagError as err:
         raise DemoError(f"cannot write demonstration to {bag_dir}: {err}") from err
     return Path(bag_dir)
