@@ -1,0 +1,505 @@
+"""Choice of the number of Gaussian components: the paper's KVS criterion, elbow and BIC.
+
+The paper (eq. 7, Algorithm 1) scores every k-means clustering with k = 1..k_max by
+
+    S_MP(k) = sum_i exp(SSE_i / theta) + exp(max_i SSE_i / theta)
+
+where SSE_i is the within-cluster sum of squared distances of cluster i, and picks
+K_op at "the maximum difference between adjacent slopes" of the S_MP line chart.
+``exp`` overflows float64 once SSE_i / theta > 709, so everything here is evaluated in
+the log domain (``logsumexp``); a literal evaluation is kept (:func:`smp_literal`) so
+tests can show both choose the same k wherever the literal one is finite.
+
+The paper gives neither theta nor the data scaling; both are explicit parameters here
+(see docs/kselect.md for the rule, the reasons and a sensitivity study).
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import math
+import numbers
+import warnings
+from typing import Any
+
+import numpy as np
+from scipy.special import logsumexp
+from sklearn.cluster import KMeans
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.mixture import GaussianMixture
+from threadpoolctl import threadpool_limits
+
+__all__ = [
+    "KSelection",
+    "SelectionInputError",
+    "select_k",
+    "smp_literal",
+    "smp_log",
+    "slope_rule",
+    "slope_rule_log",
+    "standardize",
+    "METHODS",
+    "RULES",
+    "SCALES",
+    "DEFAULT_THETA_DIVISOR",
+]
+
+METHODS = ("kvs", "elbow", "bic")
+RULES = ("min", "slope")
+SCALES = ("standard", "none")
+#: theta = SSE(k=1) / DEFAULT_THETA_DIVISOR when theta="auto" (see docs/kselect.md).
+DEFAULT_THETA_DIVISOR = 8.0
+
+
+class SelectionInputError(ValueError):
+    """Bad input to :func:`select_k`; the message names the problem and the fix."""
+
+
+@dataclasses.dataclass(frozen=True)
+class KSelection:
+    """Result of :func:`select_k`.
+
+    Attributes
+    ----------
+    k : int
+        The chosen number of components.
+    ks : ndarray of int, shape (K,)
+        Candidate values 1..k_max.
+    scores : ndarray, shape (K,)
+        The criterion curve: S_MP (kvs; ``inf`` where it overflows float64, use
+        ``log_scores``), total SSE (elbow) or BIC (bic).
+    sse_total : ndarray, shape (K,)
+        Total k-means SSE for each k, in the scaled space the clustering ran in.
+    sse_per_cluster : tuple of K ndarrays, shapes (1,), (2,), ..., (k_max,)
+        SSE_i of every cluster for each k.
+    method : str
+        "kvs", "elbow" or "bic".
+    theta : float or None
+        The resolved theta (kvs only).
+    rule : str or None
+        "min" or "slope" for kvs, "slope" for elbow, None for bic.
+    scale : str
+        How columns were scaled before clustering ("standard" or "none").
+    log_scores : ndarray, shape (K,) or None
+        log S_MP for kvs (always finite), None otherwise.
+    centers : ndarray, shape (k, p)
+        k-means centres of the chosen clustering, in the units of X.
+    labels : ndarray of int, shape (n,)
+        k-means labels of the chosen clustering (not part of :meth:`to_dict`).
+    """
+
+    k: int
+    ks: np.ndarray
+    scores: np.ndarray
+    sse_total: np.ndarray
+    sse_per_cluster: tuple
+    method: str
+    theta: float | None
+    rule: str | None
+    scale: str
+    log_scores: np.ndarray | None = None
+    centers: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    labels: np.ndarray | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable summary (non-finite scores become ``None``)."""
+
+        def flist(a):
+            return [float(v) if math.isfinite(v) else None for v in np.asarray(a, float)]
+
+        return {
+            "k": int(self.k),
+            "ks": [int(v) for v in self.ks],
+            "scores": flist(self.scores),
+            "log_scores": None if self.log_scores is None else flist(self.log_scores),
+            "sse_total": flist(self.sse_total),
+            "sse_per_cluster": [flist(s) for s in self.sse_per_cluster],
+            "method": self.method,
+            "theta": None if self.theta is None else float(self.theta),
+            "rule": self.rule,
+            "scale": self.scale,
+            "centers": None if self.centers is None else np.asarray(self.centers).tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "KSelection":
+        """Inverse of :meth:`to_dict` (labels are not restored)."""
+        log_scores = None if d.get("log_scores") is None else np.asarray(d["log_scores"], float)
+
+        def arr(v):
+            return np.asarray([np.inf if x is None else x for x in v], float)
+
+        if d["method"] == "kvs" and log_scores is not None:
+            with np.errstate(over="ignore"):
+                scores = np.exp(log_scores)
+        else:
+            scores = arr(d["scores"])
+        return cls(
+            k=int(d["k"]),
+            ks=np.asarray(d["ks"], int),
+            scores=scores,
+            sse_total=arr(d["sse_total"]),
+            sse_per_cluster=tuple(arr(s) for s in d["sse_per_cluster"]),
+            method=str(d["method"]),
+            theta=None if d.get("theta") is None else float(d["theta"]),
+            rule=d.get("rule"),
+            scale=str(d.get("scale", "standard")),
+            log_scores=log_scores,
+            centers=None if d.get("centers") is None else np.asarray(d["centers"], float),
+        )
+
+
+# --------------------------------------------------------------------------- criteria
+
+
+def smp_literal(sse_per_cluster: np.ndarray, theta: float) -> float:
+    """S_MP exactly as eq. 7 writes it (overflows to ``inf`` for SSE_i/theta > 709).
+
+    Parameters
+    ----------
+    sse_per_cluster : ndarray, shape (k,)
+    theta : float
+
+    Returns
+    -------
+    float
+    """
+    s = np.asarray(sse_per_cluster, float)
+    with np.errstate(over="ignore"):
+        return float(np.sum(np.exp(s / theta)) + np.exp(np.max(s) / theta))
+
+
+def smp_log(sse_per_cluster: np.ndarray, theta: float) -> float:
+    """log S_MP evaluated with logsumexp: finite for any finite SSE and theta > 0.
+
+    Parameters
+    ----------
+    sse_per_cluster : ndarray, shape (k,)
+    theta : float
+
+    Returns
+    -------
+    float
+    """
+    a = np.asarray(sse_per_cluster, float) / theta
+    return float(logsumexp(np.append(a, a.max())))
+
+
+def slope_rule(curve: np.ndarray) -> int:
+    """Index of the maximum difference between adjacent slopes (Algorithm 1, line 10).
+
+    With unit spacing the slope of segment j is ``curve[j+1] - curve[j]``; the
+    difference between the slopes meeting at point j (1 <= j <= K-2) is
+    ``curve[j+1] - 2 curve[j] + curve[j-1]``. The first maximum wins ties.
+
+    Parameters
+    ----------
+    curve : ndarray, shape (K,), K >= 3, finite
+
+    Returns
+    -------
+    int
+        Index into ``curve`` (so k = index + 1 when the curve starts at k = 1).
+    """
+    c = np.asarray(curve, float)
+    second = c[2:] - 2.0 * c[1:-1] + c[:-2]
+    return int(np.argmax(second)) + 1
+
+
+def slope_rule_log(log_curve: np.ndarray) -> int:
+    """:func:`slope_rule` of ``exp(log_curve)`` without overflow.
+
+    The curve is divided by ``exp(max(log_curve))`` first; a positive factor does not
+    move the argmax, so the result equals the literal one wherever that is finite.
+    """
+    lc = np.asarray(log_curve, float)
+    return slope_rule(np.exp(lc - lc.max()))
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def standardize(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-column z-score; constant columns keep unit scale.
+
+    Returns
+    -------
+    Xs : ndarray, shape (n, p)
+    mean : ndarray, shape (p,)
+    scale : ndarray, shape (p,)
+    """
+    mean = X.mean(axis=0)
+    std = X.std(axis=0)
+    std = np.where(std > 1e-12 * max(1.0, float(np.abs(mean).max(initial=0.0))), std, 1.0)
+    return (X - mean) / std, mean, std
+
+
+def _validate_X(X: Any, k_max: Any) -> tuple[np.ndarray, int]:
+    try:
+        X = np.asarray(X, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise SelectionInputError(
+            f"X must be a numeric (n_samples, n_features) array, could not convert: {err}"
+        ) from err
+    if X.ndim != 2:
+        raise SelectionInputError(
+            f"X must be 2-D (n_samples, n_features), got shape {X.shape}; "
+            "reshape a single feature with X.reshape(-1, 1)"
+        )
+    if X.shape[0] < 2:
+        raise SelectionInputError(
+            f"X has {X.shape[0]} row(s); k selection needs at least 2 samples, pass more data"
+        )
+    if X.shape[1] < 1:
+        raise SelectionInputError("X has no columns; pass at least one feature")
+    if not np.all(np.isfinite(X)):
+        bad = int(np.count_nonzero(~np.isfinite(X).all(axis=1)))
+        raise SelectionInputError(
+            f"X contains NaN or inf in {bad} row(s); remove or interpolate them first"
+        )
+    if isinstance(k_max, bool) or not isinstance(k_max, numbers.Integral) or k_max < 1:
+        raise SelectionInputError(f"k_max must be an integer >= 1, got {k_max!r}")
+    k_max = int(k_max)
+    n_distinct = np.unique(X, axis=0).shape[0]
+    if k_max > n_distinct:
+        raise SelectionInputError(
+            f"k_max={k_max} exceeds the {n_distinct} distinct points in X; "
+            f"lower k_max to at most {n_distinct} or provide more distinct data"
+        )
+    return X, k_max
+
+
+def _validate_theta(theta: Any) -> float | str:
+    if isinstance(theta, str):
+        if theta != "auto":
+            raise SelectionInputError(f"theta must be 'auto' or a positive number, got {theta!r}")
+        return theta
+    if isinstance(theta, bool) or not isinstance(theta, numbers.Real):
+        raise SelectionInputError(f"theta must be 'auto' or a positive number, got {theta!r}")
+    theta = float(theta)
+    if not (math.isfinite(theta) and theta > 0.0):
+        raise SelectionInputError(
+            f"theta must be a finite number > 0, got {theta!r}; use theta='auto' for the "
+            "scale-invariant default"
+        )
+    return theta
+
+
+def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> str:
+    if value not in allowed:
+        raise SelectionInputError(
+            f"unknown {name} {value!r}; choose one of {', '.join(map(repr, allowed))}"
+        )
+    return value
+
+
+def _kmeans_path(Xs: np.ndarray, k_max: int, random_state: int, n_init: int, max_iter: int):
+    """k-means for k = 1..k_max; returns per-k SSE_i arrays, centres and labels."""
+    sse, centers, labels = [], [], []
+    for k in range(1, k_max + 1):
+        km = KMeans(
+            n_clusters=k, n_init=n_init if k > 1 else 1, max_iter=max_iter,
+            random_state=random_state, algorithm="lloyd",
+        )
+        with warnings.catch_warnings():
+            # Duplicate points can leave fewer distinct clusters than k: still a valid SSE.
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            km.fit(Xs)
+        lab = km.labels_
+        d2 = np.einsum("ij,ij->i", Xs - km.cluster_centers_[lab], Xs - km.cluster_centers_[lab])
+        sse.append(np.bincount(lab, weights=d2, minlength=k))
+        centers.append(km.cluster_centers_)
+        labels.append(lab)
+    return sse, centers, labels
+
+
+# --------------------------------------------------------------------------- API
+
+
+def select_k(
+    X: Any,
+    k_max: int = 15,
+    method: str = "kvs",
+    theta: float | str = "auto",
+    random_state: int | None = 0,
+    *,
+    rule: str = "min",
+    scale: str = "standard",
+    theta_divisor: float = DEFAULT_THETA_DIVISOR,
+    n_init: int = 3,
+    max_iter: int = 300,
+    reg_covar: float = 1e-6,
+    max_threads: int | None = 1,
+) -> KSelection:
+    """Choose the number of mixture components for the rows of X.
+
+    Parameters
+    ----------
+    X : array_like, shape (n, p)
+        Data the mixture will be fitted to (e.g. [x, xdot] in state mode).
+    k_max : int
+        Candidates are k = 1..k_max; must not exceed the number of distinct rows.
+    method : {"kvs", "elbow", "bic"}
+        "kvs": the paper's S_MP criterion; "elbow": the slope rule on total SSE;
+        "bic": minimum BIC of a full-covariance GaussianMixture.
+    theta : "auto" or float > 0
+        KVS scaling weight. "auto" = SSE(k=1) / ``theta_divisor`` (in the scaled
+        space), which is invariant to the units of X and to the number of points.
+    random_state : int or None
+        Seed of k-means / EM.
+    rule : {"min", "slope"}
+        How K_op is read off the S_MP curve (kvs only): "min" = argmin S_MP (the
+        default, see docs/kselect.md); "slope" = the literal Algorithm 1 line 10
+        (maximum difference between adjacent slopes).
+    scale : {"standard", "none"}
+        "standard": z-score every column before clustering (the paper does not say;
+        this makes positions and velocities comparable); "none": raw units.
+    theta_divisor : float > 0
+        Used by theta="auto".
+    n_init : int >= 1
+        k-means restarts (greedy k-means++ seeding) per k. sklearn's default loop uses
+        10; 3 chooses the same k in the benchmark (bench/kselect_speed.py).
+    max_iter : int
+        k-means iteration cap.
+    reg_covar : float
+        Covariance regularisation of the BIC mixtures.
+    max_threads : int or None
+        OpenMP/BLAS threads while clustering (None: library default). One thread is
+        the default because k-means on a few thousand points is dominated by thread
+        start-up and, on a loaded 2-core machine, 10-40x slower with more threads.
+
+    Returns
+    -------
+    KSelection
+
+    Raises
+    ------
+    SelectionInputError
+        For bad X, k_max, theta, method, rule or scale (a ValueError subclass).
+    """
+    method = _choice("method", method, METHODS)
+    rule = _choice("rule", rule, RULES)
+    scale = _choice("scale", scale, SCALES)
+    X, k_max = _validate_X(X, k_max)
+    theta = _validate_theta(theta)
+    if isinstance(n_init, bool) or not isinstance(n_init, numbers.Integral) or n_init < 1:
+        raise SelectionInputError(f"n_init must be an integer >= 1, got {n_init!r}")
+    if not (isinstance(theta_divisor, numbers.Real) and math.isfinite(theta_divisor)
+            and theta_divisor > 0):
+        raise SelectionInputError(f"theta_divisor must be a finite number > 0, got {theta_divisor!r}")
+    uses_slope = method == "elbow" or (method == "kvs" and rule == "slope")
+    if uses_slope and k_max < 3:
+        raise SelectionInputError(
+            f"the slope rule needs k_max >= 3 (two adjacent slopes), got k_max={k_max}; "
+            "raise k_max or use rule='min'"
+        )
+
+    if scale == "standard":
+        Xs, mean, std = standardize(X)
+    else:
+        Xs, mean, std = X, np.zeros(X.shape[1]), np.ones(X.shape[1])
+
+    with limit_threads(max_threads):
+        return _select(X, Xs, mean, std, k_max, method, theta, random_state, rule, scale,
+                       theta_divisor, int(n_init), max_iter, reg_covar)
+
+
+def limit_threads(max_threads: int | None):
+    """Context manager capping OpenMP/BLAS threads (no-op for None)."""
+    if max_threads is None:
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=int(max_threads))
+
+
+def _select(X, Xs, mean, std, k_max, method, theta, random_state, rule, scale,
+            theta_divisor, n_init, max_iter, reg_covar) -> KSelection:
+    sse, centers, labels = _kmeans_path(Xs, k_max, random_state, n_init, max_iter)
+    sse_total = np.array([s.sum() for s in sse])
+    ks = np.arange(1, k_max + 1)
+    theta_used: float | None = None
+    log_scores = None
+
+    if method == "kvs":
+        if theta == "auto":
+            theta_used = float(sse_total[0] / theta_divisor)
+            if theta_used <= 0.0:  # every row identical after scaling: nothing to cluster
+                theta_used = 1.0
+        else:
+            theta_used = float(theta)
+        log_scores = np.array([smp_log(s, theta_used) for s in sse])
+        with np.errstate(over="ignore"):
+            scores = np.exp(log_scores)
+        idx = int(np.argmin(log_scores)) if rule == "min" else slope_rule_log(log_scores)
+        used_rule: str | None = rule
+    elif method == "elbow":
+        scores = sse_total.copy()
+        idx = slope_rule(scores)
+        used_rule = "slope"
+    else:
+        scores = np.empty(k_max)
+        for i, k in enumerate(ks):
+            # Initialise EM from the k-means run above, as the model itself does.
+            gm = _gmm_from_kmeans(Xs, labels[i], centers[i], reg_covar, random_state)
+            scores[i] = gm.bic(Xs)
+        idx = int(np.argmin(scores))
+        used_rule = None
+
+    return KSelection(
+        k=int(ks[idx]),
+        ks=ks,
+        scores=scores,
+        sse_total=sse_total,
+        sse_per_cluster=tuple(sse),
+        method=method,
+        theta=theta_used,
+        rule=used_rule,
+        scale=scale,
+        log_scores=log_scores,
+        centers=centers[idx] * std + mean,
+        labels=labels[idx],
+    )
+
+
+def kmeans_init_params(
+    Xs: np.ndarray, labels: np.ndarray, centers: np.ndarray, reg_covar: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """GMM initial parameters from a k-means clustering (the paper's initialisation).
+
+    Returns
+    -------
+    weights : ndarray, shape (k,)
+        Cluster fractions.
+    means : ndarray, shape (k, p)
+        Centroids.
+    precisions : ndarray, shape (k, p, p)
+        Inverses of the per-cluster covariances (+ reg_covar I).
+    """
+    k, p = centers.shape
+    counts = np.bincount(labels, minlength=k).astype(float)
+    weights = np.maximum(counts, 1.0)
+    weights /= weights.sum()
+    precisions = np.empty((k, p, p))
+    fallback = np.cov(Xs, rowvar=False).reshape(p, p) if Xs.shape[0] > 1 else np.eye(p)
+    for j in range(k):
+        pts = Xs[labels == j]
+        if pts.shape[0] > p:
+            diff = pts - centers[j]
+            cov = diff.T @ diff / pts.shape[0]
+        else:  # too few points for a covariance: borrow the global one, shrunk
+            cov = fallback / max(k, 1)
+        cov = cov + reg_covar * np.eye(p)
+        precisions[j] = np.linalg.inv(cov)
+    return weights, centers.copy(), precisions
+
+
+def _gmm_from_kmeans(Xs, labels, centers, reg_covar, random_state, max_iter=100) -> GaussianMixture:
+    w, m, prec = kmeans_init_params(Xs, labels, centers, reg_covar)
+    gm = GaussianMixture(
+        n_components=centers.shape[0], covariance_type="full", reg_covar=reg_covar,
+        weights_init=w, means_init=m, precisions_init=prec, random_state=random_state,
+        max_iter=max_iter,
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        gm.fit(Xs)
+    return gm

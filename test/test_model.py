@@ -1,0 +1,267 @@
+"""Tests of gmmkvs_ros.core.model.TrajectoryModel: fit, GMR, rollout, files, bad input."""
+import json
+import os
+import pickle
+import zipfile
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from gmmkvs_ros.core.kselect import KSelection
+from gmmkvs_ros.core.model import (
+    ModelFileError,
+    ModelInputError,
+    NotFittedError,
+    TrajectoryModel,
+    estimate_velocity,
+)
+
+
+def system1(t, x):
+    return [-x[0] + 2 * x[0] ** 2 * x[1], -x[1]]
+
+
+STARTS = [(0.5, 0.6), (-0.5, 0.6), (0.8, -0.5), (-0.8, -0.5), (0.3, 0.9), (-0.9, 0.1)]
+T = np.arange(0.0, 6.0, 0.02)
+
+
+def demos(starts=STARTS, t=T):
+    return [solve_ivp(system1, (t[0], t[-1]), s, t_eval=t, rtol=1e-10, atol=1e-12).y.T
+            for s in starts], [t.copy() for _ in starts]
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    P, Ts = demos()
+    return TrajectoryModel(k_max=10).fit(P, Ts), P, Ts
+
+
+def test_constructor_only_stores_and_fit_returns_self():
+    m = TrajectoryModel(n_components=3, k_max=4)
+    assert not [a for a in vars(m) if a.endswith("_")]
+    P, Ts = demos()
+    assert m.fit(P, Ts) is m
+    assert m.n_components_ == 3 and m.selection_ is None
+
+
+def test_learned_attributes_state_mode(fitted):
+    m, P, _ = fitted
+    k = m.n_components_
+    assert isinstance(m.selection_, KSelection) and m.selection_.k == k
+    assert m.weights_.shape == (k,) and m.means_.shape == (k, 4)
+    assert m.covariances_.shape == (k, 4, 4) and m.n_features_in_ == 2
+    assert np.isclose(m.weights_.sum(), 1.0)
+    assert np.allclose(m.target_, np.mean([p[-1] for p in P], axis=0))
+    # data units: the mixture mean equals the mean of [x, xdot] of the data
+    Z = np.concatenate([np.hstack([p, np.gradient(p, T, axis=0)]) for p in P])
+    assert np.allclose(m.weights_ @ m.means_, Z.mean(axis=0), atol=2e-3)
+
+
+def test_state_mode_reproduces_demonstrated_flow(fitted):
+    m, P, Ts = fitted
+    x0 = (0.4, 0.5)
+    true = solve_ivp(system1, (0, 6), x0, t_eval=T, rtol=1e-10).y.T
+    roll = m.rollout(x0, dt=0.02, n_steps=len(T) - 1, tol=0.0)
+    assert roll.shape == true.shape and np.array_equal(roll[0], x0)
+    assert np.mean(np.linalg.norm(roll - true, axis=1)) < 0.03
+
+
+def test_rollout_stops_within_tol(fitted):
+    m, _, _ = fitted
+    r = m.rollout((0.5, 0.5), dt=0.02, tol=1e-2)
+    assert np.linalg.norm(r[-1] - m.target_) <= 1e-2
+    assert np.linalg.norm(r[-2] - m.target_) > 1e-2
+    assert len(m.rollout((0.5, 0.5), dt=0.02, n_steps=5, tol=0)) == 6
+
+
+def test_predict_velocity_raw_vs_stabilised(fitted):
+    m, P, _ = fitted
+    X = np.concatenate(P)[::7]
+    raw = m.predict_velocity(X, raw=True)
+    stab = m.predict_velocity(X)
+    assert raw.shape == stab.shape == X.shape
+    true = np.array([system1(0, x) for x in X])
+    assert np.median(np.linalg.norm(raw - true, axis=1)) < 0.05
+
+
+def test_time_mode_predicts_mean_demonstration():
+    t = np.linspace(0, 2, 200)
+    rng = np.random.default_rng(0)
+    P = [np.column_stack([np.sin(t) + 0.01 * rng.normal(), np.cos(t)]) for _ in range(4)]
+    m = TrajectoryModel(n_components="kvs", k_max=8, mode="time").fit(P, [t] * 4)
+    y = m.predict(t)
+    assert y.shape == (200, 2)
+    assert np.max(np.abs(y - np.mean(P, axis=0))) < 0.05
+    assert m.means_.shape == (m.n_components_, 3) and m.stabilizer_ is None
+    with pytest.raises(ModelInputError, match="mode='state'"):
+        m.rollout((0, 1), 0.01)
+    with pytest.raises(ModelInputError, match="mode='state'"):
+        m.predict_velocity([[0, 1]])
+
+
+def test_velocity_estimate_is_robust_to_encoder_noise():
+    rng = np.random.default_rng(0)
+    t = np.arange(0, 3, 1 / 200)
+    x = np.column_stack([np.sin(2 * t), 0.5 * np.cos(3 * t)])
+    v_true = np.column_stack([2 * np.cos(2 * t), -1.5 * np.sin(3 * t)])
+    noisy = x + rng.normal(scale=2e-4, size=x.shape)
+    err_sg = np.abs(estimate_velocity(t, noisy) - v_true)[20:-20].mean()
+    err_fd = np.abs(np.gradient(noisy, t, axis=0) - v_true)[20:-20].mean()
+    assert err_sg < err_fd / 5
+    # irregular stamps fall back to gradient with the real stamps
+    ti = np.sort(rng.uniform(0, 3, 300))
+    xi = np.column_stack([ti ** 2])
+    assert np.allclose(estimate_velocity(ti, xi)[5:-5, 0], 2 * ti[5:-5], atol=1e-6)
+
+
+def test_save_load_round_trip_identical(tmp_path, fitted):
+    m, P, _ = fitted
+    path = tmp_path / "model.npz"
+    m.save(path, metadata={"space": "joint", "names": ["a", "b"], "n": 3})
+    assert sorted(os.listdir(tmp_path)) == ["model.npz"]  # no temp file left
+    m2 = TrajectoryModel.load(path)
+    assert m2.metadata_ == {"space": "joint", "names": ["a", "b"], "n": 3}
+    X = np.concatenate(P)[::5]
+    assert np.array_equal(m.predict_velocity(X), m2.predict_velocity(X))
+    assert np.array_equal(m.rollout((0.6, -0.2), 0.02), m2.rollout((0.6, -0.2), 0.02))
+    assert m2.get_params() == m.get_params()
+    assert m2.selection_.k == m.selection_.k
+    assert np.array_equal(m2.selection_.log_scores, m.selection_.log_scores)
+    assert np.array_equal(m2.selection_.sse_total, m.selection_.sse_total)
+    for a in ("weights_", "means_", "covariances_", "target_"):
+        assert np.array_equal(getattr(m, a), getattr(m2, a))
+
+
+def test_time_mode_round_trip(tmp_path):
+    t = np.linspace(0, 1, 100)
+    P = [np.column_stack([t ** 2, t, np.sin(t)]) + 0.01 * i for i in range(3)]
+    m = TrajectoryModel(n_components=4, mode="time").fit(P, [t] * 3)
+    m.save(tmp_path / "m")
+    assert np.array_equal(TrajectoryModel.load(tmp_path / "m").predict(t), m.predict(t))
+
+
+def _rewrite(src, dst, change):
+    with np.load(src, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    change(data)
+    with open(dst, "wb") as fh:
+        np.savez(fh, **data)
+
+
+class _Boom:
+    def __reduce__(self):
+        return (open, ("/tmp/gmmkvs_pickle_executed", "w"))
+
+
+def test_bad_files_raise_model_file_error(tmp_path, fitted):
+    m, _, _ = fitted
+    good = tmp_path / "good.npz"
+    m.save(good)
+    bad = tmp_path / "bad.npz"
+
+    def header(fn):
+        def change(d):
+            h = json.loads(str(d["header"]))
+            fn(h)
+            d["header"] = np.array(json.dumps(h))
+        return change
+
+    cases = {
+        "missing": None,
+        "text": lambda: bad.write_text("hello"),
+        "truncated": lambda: bad.write_bytes(good.read_bytes()[:300]),
+        "version": lambda: _rewrite(good, bad, header(lambda h: h.update(version=99))),
+        "format": lambda: _rewrite(good, bad, header(lambda h: h.update(format="other"))),
+        "shape": lambda: _rewrite(good, bad, lambda d: d.update(means=d["means"][:, :3])),
+        "nan": lambda: _rewrite(good, bad, lambda d: d.update(target=np.array([np.nan, 0.0]))),
+        "weights": lambda: _rewrite(good, bad, lambda d: d.update(weights=d["weights"] * 2)),
+        "no_pd": lambda: _rewrite(good, bad, lambda d: d.update(covariances=-d["covariances"])),
+        "params": lambda: _rewrite(good, bad, header(lambda h: h["params"].update(evil=1))),
+        "badmode": lambda: _rewrite(good, bad, header(lambda h: h["params"].update(mode="x"))),
+        "missing_key": lambda: _rewrite(good, bad, lambda d: d.pop("weights")),
+        "stab_P": lambda: _rewrite(good, bad, lambda d: d.update(stabilizer_P=-np.eye(2))),
+    }
+    for name, make in cases.items():
+        if bad.exists():
+            bad.unlink()
+        if make is not None:
+            make()
+        with pytest.raises(ModelFileError) as info:
+            TrajectoryModel.load(bad)
+        assert str(bad) in str(info.value), name
+        assert isinstance(info.value, ValueError)
+
+
+def test_crafted_pickle_is_never_executed(tmp_path):
+    marker = "/tmp/gmmkvs_pickle_executed"
+    if os.path.exists(marker):
+        os.unlink(marker)
+    path = tmp_path / "evil.npz"
+    with zipfile.ZipFile(path, "w") as zf:
+        with zf.open("header.npy", "w") as fh:
+            np.lib.format.write_array(fh, np.array([_Boom()], dtype=object), allow_pickle=True)
+        zf.writestr("pickled.pkl", pickle.dumps(_Boom()))
+    with pytest.raises(ModelFileError):
+        TrajectoryModel.load(path)
+    assert not os.path.exists(marker)
+
+
+def test_metadata_must_be_json(tmp_path, fitted):
+    m, _, _ = fitted
+    with pytest.raises(ModelInputError, match="JSON"):
+        m.save(tmp_path / "x.npz", metadata={"a": object()})
+    with pytest.raises(ModelInputError, match="JSON"):
+        m.save(tmp_path / "x.npz", metadata={"a": float("nan")})
+    assert not list(tmp_path.iterdir())
+
+
+P0, T0 = demos(STARTS[:3], T[:60])
+
+
+@pytest.mark.parametrize(
+    "kwargs,positions,times,match",
+    [
+        (dict(mode="joint"), P0, T0, "mode"),
+        (dict(n_components="aic"), P0, T0, "n_components"),
+        (dict(n_components=0), P0, T0, "n_components"),
+        (dict(n_components=10_000), P0, T0, "n_components"),
+        (dict(k_max=0), P0, T0, "k_max"),
+        (dict(k_max=10_000), P0, T0, "k_max"),
+        (dict(reg_covar=-1.0), P0, T0, "reg_covar"),
+        (dict(theta=0.0), P0, T0, "theta"),
+        (dict(velocity_window=0), P0, T0, "velocity_window"),
+        (dict(stabilize="yes"), P0, T0, "stabilize"),
+        ({}, [], [], "no demonstrations"),
+        ({}, P0, T0[:2], "time array"),
+        ({}, [P0[0], P0[1][:, :1]], T0[:2], "same dimension"),
+        ({}, [P0[0][:2]], [T0[0][:2]], "at least 3"),
+        ({}, [np.vstack([P0[0][:-1], [[np.nan, 0]]])], [T0[0]], "NaN"),
+        ({}, [P0[0]], [T0[0][::-1]], "strictly increasing"),
+        ({}, [P0[0]], [T0[0][:-1]], "one time stamp"),
+    ],
+)
+def test_bad_fit_input(kwargs, positions, times, match):
+    with pytest.raises(ModelInputError, match=match) as info:
+        TrajectoryModel(**kwargs).fit(positions, times)
+    assert isinstance(info.value, ValueError)
+
+
+def test_bad_rollout_and_predict_input(fitted):
+    m, _, _ = fitted
+    for args, match in [((np.zeros(3), 0.01), "x0"), (((0, 0), 0.0), "dt"),
+                        (((0, 0), float("nan")), "dt"), (((np.nan, 0), 0.01), "NaN")]:
+        with pytest.raises(ModelInputError, match=match):
+            m.rollout(*args)
+    with pytest.raises(ModelInputError, match="n_steps"):
+        m.rollout((0, 0), 0.01, n_steps=-1)
+    with pytest.raises(ModelInputError, match="tol"):
+        m.rollout((0, 0), 0.01, tol=-1)
+    with pytest.raises(ModelInputError, match="mode='time'"):
+        m.predict([0.0])
+    with pytest.raises(ModelInputError, match=r"\(m, 2\)"):
+        m.predict_velocity(np.zeros((3, 3)))
+    with pytest.raises(NotFittedError, match="fit"):
+        TrajectoryModel().rollout((0, 0), 0.01)
+    with pytest.raises(NotFittedError):
+        TrajectoryModel().save("/tmp/never.npz")
