@@ -1,0 +1,619 @@
+"""The paper's simulation experiment (section 4.1, Table 1, Figs 4-10) on our protocol.
+
+The protocol (systems, demonstrations, 18 test starts, comparison) is fixed in
+``docs/reproduction.md`` and :mod:`gmmkvs_ros.core.systems`; this module only runs it:
+
+1. learn every method from each system's demonstrations;
+2. generate from each test start at the true trajectory's time stamps;
+3. score with :func:`gmmkvs_ros.core.metrics.evaluate`, average over the starts, 95 %
+   t-intervals of the means;
+4. write ``results.json``, ``table.md``, ``trajectories.npz`` and the PNG figures.
+
+Everything is seeded; all wall-clock figures live under the single top-level key
+``"wall_time_s"`` of results.json, so two runs compare equal once it is dropped.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+from scipy import stats
+
+from gmmkvs_ros.core import systems as S
+from gmmkvs_ros.core.baselines import DMPBaseline
+
+__all__ = [
+    "METHODS",
+    "PAPER_TABLE1",
+    "PAPER_CI95",
+    "SimulationConfig",
+    "ExperimentError",
+    "run_simulation",
+    "write_outputs",
+    "table_markdown",
+    "mean_ci95",
+    "strip_wall_times",
+    "RESULTS_FORMAT",
+]
+
+RESULTS_FORMAT = "gmmkvs-reproduce/1"
+
+#: Methods compared, in table order: TrajectoryModel arguments (None = the DMP).
+METHODS: dict[str, dict[str, Any] | None] = {
+    "DMP": None,
+    "GMM": {"n_components": "elbow", "stabilize": True},
+    "GMM-KVS": {"n_components": "kvs", "stabilize": True},
+    "GMM-BIC": {"n_components": "bic", "stabilize": True},
+    "GMM-KVS-unstab": {"n_components": "kvs", "stabilize": False},
+}
+#: The three methods of the paper's Table 1 / Fig 10.
+PAPER_METHODS = ("DMP", "GMM", "GMM-KVS")
+
+#: Paper's Table 1 (simulation): average MAE, average RMSE, overall evaluation value.
+PAPER_TABLE1 = {
+    "DMP": {"mae": 0.0570, "rmse": 0.0679, "overall": 0.0625},
+    "GMM": {"mae": 0.0242, "rmse": 0.0274, "overall": 0.0258},
+    "GMM-KVS": {"mae": 0.0159, "rmse": 0.0184, "overall": 0.0171},
+}
+#: Paper's 95 % confidence intervals (section 4.1 text).
+PAPER_CI95 = {
+    "DMP": {"mae": (0.0436, 0.0705), "rmse": (0.0515, 0.0843)},
+    "GMM": {"mae": (0.0157, 0.0327), "rmse": (0.0174, 0.0374)},
+    "GMM-KVS": {"mae": (0.0097, 0.0221), "rmse": (0.0107, 0.0261)},
+}
+#: Paper's chosen k (KVS) per system.
+PAPER_K_KVS = {"system1": 7, "system2": 6, "system3": 6}
+
+
+class ExperimentError(ValueError):
+    """Bad experiment configuration (unknown method/system, empty start list, ...)."""
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """What to run.
+
+    Attributes
+    ----------
+    systems : tuple of int
+        Benchmark systems (1-3).
+    methods : tuple of str
+        Keys of :data:`METHODS`.
+    starts_per_side : int or None
+        Use only the first ``n`` inside and first ``n`` outside starts of each system
+        (None: all three of each, the protocol).
+    k_max, theta, random_state : as TrajectoryModel (protocol: 15, "auto", 0).
+    dmp_n_weights : int
+        Forcing-term weights per dimension of the DMP (protocol: 20).
+    dmp_teacher : str
+        "nearest" (protocol) or "mean".
+    """
+
+    systems: tuple[int, ...] = (1, 2, 3)
+    methods: tuple[str, ...] = tuple(METHODS)
+    starts_per_side: int | None = None
+    k_max: int = 15
+    theta: float | str = "auto"
+    random_state: int = 0
+    dmp_n_weights: int = 20
+    dmp_teacher: str = "nearest"
+
+    def validate(self) -> "SimulationConfig":
+        unknown = [m for m in self.methods if m not in METHODS]
+        if unknown or not self.methods:
+            raise ExperimentError(
+                f"unknown or no methods {unknown or list(self.methods)}; choose from "
+                f"{', '.join(METHODS)}"
+            )
+        if not self.systems:
+            raise ExperimentError("no systems given; choose from 1, 2, 3")
+        for s in self.systems:
+            S.get_system(s)  # raises BenchmarkSystemError (a ValueError) naming the choices
+        if self.starts_per_side is not None and not (1 <= int(self.starts_per_side) <= 3):
+            raise ExperimentError(
+                f"starts_per_side must be 1, 2 or 3 (or None for all), got {self.starts_per_side!r}"
+            )
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "systems": [int(s) for s in self.systems],
+            "methods": list(self.methods),
+            "starts_per_side": self.starts_per_side,
+            "k_max": int(self.k_max),
+            "theta": self.theta,
+            "random_state": int(self.random_state),
+            "dmp_n_weights": int(self.dmp_n_weights),
+            "dmp_teacher": self.dmp_teacher,
+        }
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def mean_ci95(values: Sequence[float]) -> dict[str, Any]:
+    """Mean and its 95 % confidence interval with the t-distribution.
+
+    Parameters
+    ----------
+    values : sequence of float, length n
+
+    Returns
+    -------
+    dict
+        ``{"n", "mean", "std", "ci95": [lo, hi] or None (n < 2)}``.
+    """
+    v = np.asarray(values, dtype=float)
+    n = int(v.size)
+    if n == 0:
+        return {"n": 0, "mean": None, "std": None, "ci95": None}
+    mean = float(v.mean())
+    if n < 2:
+        return {"n": n, "mean": mean, "std": None, "ci95": None}
+    sd = float(v.std(ddof=1))
+    half = float(stats.t.ppf(0.975, n - 1) * sd / math.sqrt(n))
+    return {"n": n, "mean": mean, "std": sd, "ci95": [mean - half, mean + half]}
+
+
+def strip_wall_times(results: dict) -> dict:
+    """Copy of ``results`` without its ``"wall_time_s"`` key (for determinism checks)."""
+    return {k: v for k, v in results.items() if k != "wall_time_s"}
+
+
+def _hold_to_length(Y: np.ndarray, n: int) -> np.ndarray:
+    """Pad a rollout that stopped early by holding its last point (the arm stands there)."""
+    Y = np.asarray(Y, dtype=float)
+    if Y.shape[0] >= n:
+        return Y[:n]
+    return np.vstack([Y, np.repeat(Y[-1:], n - Y.shape[0], axis=0)])
+
+
+def _score(y_true: np.ndarray, y_gen: np.ndarray | None) -> dict[str, Any]:
+    """Errors of one generated trajectory; all None (and diverged=True) if it blew up."""
+    from gmmkvs_ros.core.metrics import evaluate
+
+    if y_gen is None or not np.all(np.isfinite(y_gen)):
+        return {"mae": None, "rmse": None, "overall": None, "final_distance_to_origin": None,
+                "n_points": int(y_true.shape[0]), "diverged": True}
+    m = evaluate(y_true, y_gen, target=np.zeros(y_true.shape[1]))
+    return {
+        "mae": m["mae"],
+        "rmse": m["rmse"],
+        "overall": m["overall"],
+        "final_distance_to_origin": m["final_distance"],
+        "n_points": int(y_true.shape[0]),
+        "diverged": False,
+    }
+
+
+def _selection_dict(sel: Any) -> dict[str, Any] | None:
+    if sel is None:
+        return None
+    d = sel.to_dict() if hasattr(sel, "to_dict") else dict(sel)
+    d.pop("centers", None)  # large and not needed to read the curves
+    return d
+
+
+# ----------------------------------------------------------------------------- the run
+
+
+def _fit_gmm(args: dict[str, Any], cfg: SimulationConfig, times, positions):
+    from gmmkvs_ros.core.model import TrajectoryModel
+
+    model = TrajectoryModel(
+        n_components=args["n_components"],
+        k_max=cfg.k_max,
+        theta=cfg.theta,
+        mode="state",
+        stabilize=args["stabilize"],
+        random_state=cfg.random_state,
+    )
+    return model.fit(positions, times)
+
+
+def run_simulation(
+    config: SimulationConfig | None = None,
+    progress: Callable[[str], None] | None = None,
+    keep_trajectories: bool = True,
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """Run the experiment.
+
+    Parameters
+    ----------
+    config : SimulationConfig, optional
+        Default: the full protocol (3 systems, 18 starts, all methods).
+    progress : callable, optional
+        Called with one line of text per step.
+    keep_trajectories : bool
+        Also return every true and generated trajectory (for figures / npz).
+
+    Returns
+    -------
+    results : dict
+        JSON-serialisable (see module docstring and docs/reproduction.md).
+    trajectories : dict of str -> ndarray
+        ``"<system>/demo<i>"`` (n, 2) learned points, ``"<system>/start<no>/<method>"``
+        (N, 2) and ``".../true"``; empty when ``keep_trajectories`` is False.
+    """
+    cfg = (config or SimulationConfig()).validate()
+    # One BLAS/OpenMP thread: on a shared 2-core machine spinning worker threads cost
+    # more than they give, and single-threaded reductions keep runs bit-identical.
+    from threadpoolctl import threadpool_limits  # a scikit-learn dependency
+
+    with threadpool_limits(limits=1):
+        return _run(cfg, progress, keep_trajectories)
+
+
+def _run(
+    cfg: SimulationConfig,
+    progress: Callable[[str], None] | None,
+    keep_trajectories: bool,
+) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    say = progress or (lambda msg: None)
+    t_all = time.perf_counter()
+    wall: dict[str, Any] = {}
+    trajs: dict[str, np.ndarray] = {}
+    sys_out: dict[str, Any] = {}
+    per_start_rows: list[dict[str, Any]] = []
+
+    for key in cfg.systems:
+        sysm = S.get_system(key)
+        w: dict[str, float] = {}
+        t0 = time.perf_counter()
+        times, positions = S.demonstrations(sysm)
+        lo, hi = S.collection_box(sysm)
+        w["demonstrations"] = time.perf_counter() - t0
+        if keep_trajectories:
+            for i, p in enumerate(positions):
+                trajs[f"{sysm.name}/demo{i}"] = p
+        say(f"[{sysm.name}] {len(positions)} demonstrations, "
+            f"{sum(len(p) for p in positions)} points learned from")
+
+        models: dict[str, Any] = {}
+        method_info: dict[str, Any] = {}
+        for name in cfg.methods:
+            t0 = time.perf_counter()
+            if METHODS[name] is None:
+                models[name] = DMPBaseline(
+                    n_weights_per_dim=cfg.dmp_n_weights, teacher=cfg.dmp_teacher
+                ).fit(times, positions)
+                method_info[name] = {
+                    "kind": "dmp",
+                    "library": "movement_primitives.dmp.DMP",
+                    "n_weights_per_dim": cfg.dmp_n_weights,
+                    "teacher": cfg.dmp_teacher,
+                    "start_velocity": "teacher",
+                    "k": None,
+                }
+                say(f"[{sysm.name}] {name}: {len(positions)} DMPs learned "
+                    f"(teacher={cfg.dmp_teacher})")
+            else:
+                m = _fit_gmm(METHODS[name], cfg, times, positions)
+                models[name] = m
+                method_info[name] = {
+                    "kind": "gmm",
+                    "n_components": METHODS[name]["n_components"],
+                    "stabilize": METHODS[name]["stabilize"],
+                    "k": int(m.n_components_),
+                    "selection": _selection_dict(getattr(m, "selection_", None)),
+                    "target": [float(v) for v in np.asarray(m.target_).reshape(-1)],
+                }
+                say(f"[{sysm.name}] {name}: k = {int(m.n_components_)}")
+            w[f"fit/{name}"] = time.perf_counter() - t0
+
+        starts_all = S.test_starts(sysm)
+        if cfg.starts_per_side is not None:
+            n = int(cfg.starts_per_side)
+            inside = [s for s in starts_all if s["where"] == "inside"][:n]
+            outside = [s for s in starts_all if s["where"] == "outside"][:n]
+            starts_all = inside + outside
+        t_eval = sysm.sample_times
+        n_pts = t_eval.size
+        start_rows = []
+        for st in starts_all:
+            x0 = st["start"]
+            t0 = time.perf_counter()
+            y_true = S.simulate(sysm, x0, t_eval)
+            w[f"truth/{st['number']}"] = time.perf_counter() - t0
+            if keep_trajectories:
+                trajs[f"{sysm.name}/start{st['number']}/true"] = y_true
+            errors: dict[str, Any] = {}
+            for name in cfg.methods:
+                t0 = time.perf_counter()
+                if METHODS[name] is None:
+                    y = models[name].rollout(x0, sysm.dt, n_pts - 1, goal=np.zeros(2))
+                    extra = {"teacher_demo": models[name].teacher_index(x0)}
+                else:
+                    try:
+                        # tol=0: run every step, so the rollout has the true time stamps
+                        raw = models[name].rollout(x0, sysm.dt, n_steps=n_pts - 1, tol=0.0)
+                    except ValueError as err:  # ModelInputError: the rollout diverged
+                        raw, extra = None, {"rollout_error": str(err)}
+                        y = None
+                    else:
+                        extra = {"rollout_rows": int(np.asarray(raw).shape[0])}
+                        y = _hold_to_length(raw, n_pts)
+                w[f"generate/{st['number']}/{name}"] = time.perf_counter() - t0
+                errors[name] = {**_score(y_true, y), **extra}
+                if keep_trajectories and y is not None:
+                    trajs[f"{sysm.name}/start{st['number']}/{name}"] = y
+            row = {
+                "number": int(st["number"]),
+                "system": sysm.name,
+                "where": st["where"],
+                "start": [float(v) for v in x0],
+                "errors": errors,
+            }
+            start_rows.append(row)
+            per_start_rows.append(row)
+            say(f"[{sysm.name}] start {st['number']:2d} ({st['where']}): " + ", ".join(
+                f"{name} {errors[name]['overall']:.4f}" if errors[name]["overall"] is not None
+                else f"{name} nan" for name in cfg.methods))
+
+        sys_out[sysm.name] = {
+            "system": sysm.to_dict(),
+            "collection_box": {"lo": lo.tolist(), "hi": hi.tolist()},
+            "n_demonstrations": len(positions),
+            "n_learned_points": int(sum(len(p) for p in positions)),
+            "methods": method_info,
+            "paper_k_kvs": PAPER_K_KVS[sysm.name],
+            "starts": start_rows,
+            "summary": _summarise(start_rows, cfg.methods),
+        }
+        wall[sysm.name] = w
+
+    summary = _summarise(per_start_rows, cfg.methods)
+    results: dict[str, Any] = {
+        "format": RESULTS_FORMAT,
+        "protocol": "docs/reproduction.md",
+        "config": cfg.to_dict(),
+        "systems": sys_out,
+        "summary": summary,
+        "relative_improvement": _improvements(summary),
+        "paper": {
+            "table1": PAPER_TABLE1,
+            "ci95": {m: {k: list(v) for k, v in d.items()} for m, d in PAPER_CI95.items()},
+            "k_kvs": PAPER_K_KVS,
+        },
+        "claims": _claims(summary),
+    }
+    wall["total"] = time.perf_counter() - t_all
+    results["wall_time_s"] = wall
+    return results, trajs
+
+
+def _summarise(rows: list[dict[str, Any]], methods: Iterable[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name in methods:
+        entry: dict[str, Any] = {}
+        for subset in ("all", "inside", "outside"):
+            sel = [r for r in rows if subset == "all" or r["where"] == subset]
+            vals = {
+                k: [r["errors"][name][k] for r in sel]
+                for k in ("mae", "rmse", "final_distance_to_origin")
+            }
+            if any(v is None for vs in vals.values() for v in vs):
+                # a diverged rollout: report it instead of averaging a NaN away
+                entry[subset] = {"n_starts": len(sel), "diverged": True}
+                continue
+            mae = mean_ci95(vals["mae"])
+            rmse = mean_ci95(vals["rmse"])
+            entry[subset] = {
+                "n_starts": len(sel),
+                "mae_mean": mae["mean"],
+                "mae_ci95": mae["ci95"],
+                "rmse_mean": rmse["mean"],
+                "rmse_ci95": rmse["ci95"],
+                "overall": None if mae["mean"] is None else (mae["mean"] + rmse["mean"]) / 2.0,
+                "final_distance_mean": mean_ci95(vals["final_distance_to_origin"])["mean"],
+                "final_distance_max": max(vals["final_distance_to_origin"], default=None),
+            }
+        out[name] = entry
+    return out
+
+
+def _rel(a: float | None, b: float | None) -> float | None:
+    """Relative reduction of b with respect to a: (a - b) / a."""
+    if a is None or b is None or a == 0:
+        return None
+    return (a - b) / a
+
+
+def _improvements(summary: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    base = summary.get("GMM-KVS", {}).get("all", {})
+    for ref in ("GMM", "DMP", "GMM-BIC", "GMM-KVS-unstab"):
+        other = summary.get(ref, {}).get("all", {})
+        if not other or not base:
+            continue
+        out[f"GMM-KVS_vs_{ref}"] = {
+            k: _rel(other.get(f"{k}_mean" if k != "overall" else k),
+                    base.get(f"{k}_mean" if k != "overall" else k))
+            for k in ("mae", "rmse", "overall")
+        }
+    return out
+
+
+def _claims(summary: dict[str, Any]) -> dict[str, Any]:
+    imp = _improvements(summary)
+    kvs_gmm = imp.get("GMM-KVS_vs_GMM", {}).get("overall")
+    kvs_dmp = imp.get("GMM-KVS_vs_DMP", {}).get("overall")
+    return {
+        "kvs_at_least_15pct_below_gmm": None if kvs_gmm is None else bool(kvs_gmm >= 0.15),
+        "kvs_below_dmp": None if kvs_dmp is None else bool(kvs_dmp > 0.0),
+    }
+
+
+# ----------------------------------------------------------------------------- outputs
+
+
+def _fmt(x: float | None, nd: int = 4) -> str:
+    return "n/a" if x is None else f"{x:.{nd}f}"
+
+
+def _fmt_ci(ci: Sequence[float] | None, nd: int = 4) -> str:
+    return "n/a" if ci is None else f"[{ci[0]:.{nd}f}, {ci[1]:.{nd}f}]"
+
+
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None else f"{100.0 * x:+.1f} %"
+
+
+def table_markdown(results: dict[str, Any]) -> str:
+    """Our Table 1 next to the paper's, CIs, relative improvements, k per system."""
+    summ = results["summary"]
+    methods = results["config"]["methods"]
+    n_starts = max((summ[m]["all"]["n_starts"] for m in methods), default=0)
+    lines = [
+        "# Table 1 reproduced (simulation experiment)",
+        "",
+        f"Protocol: {results['protocol']}; systems {results['config']['systems']}, "
+        f"{n_starts} test starts; generated by `gmmkvs reproduce`.",
+        "",
+        "## Table 1: ours next to the paper's",
+        "",
+        "| method | avg MAE (ours) | avg MAE (paper) | avg RMSE (ours) | avg RMSE (paper) "
+        "| overall (ours) | overall (paper) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in methods:
+        a = summ[m]["all"]
+        p = PAPER_TABLE1.get(m, {})
+        if a.get("diverged"):
+            lines.append(f"| {m} | diverged | {_fmt(p.get('mae'))} | diverged | "
+                         f"{_fmt(p.get('rmse'))} | diverged | {_fmt(p.get('overall'))} |")
+            continue
+        lines.append(
+            f"| {m} | {_fmt(a['mae_mean'])} | {_fmt(p.get('mae'))} | {_fmt(a['rmse_mean'])} | "
+            f"{_fmt(p.get('rmse'))} | {_fmt(a['overall'])} | {_fmt(p.get('overall'))} |"
+        )
+    lines += [
+        "",
+        "## 95 % confidence intervals of the mean (t-distribution over the starts)",
+        "",
+        "| method | MAE CI (ours) | MAE CI (paper) | RMSE CI (ours) | RMSE CI (paper) |",
+        "|---|---|---|---|---|",
+    ]
+    for m in methods:
+        a = summ[m]["all"]
+        p = PAPER_CI95.get(m, {})
+        if a.get("diverged"):
+            lines.append(f"| {m} | diverged | {_fmt_ci(p.get('mae'))} | diverged | "
+                         f"{_fmt_ci(p.get('rmse'))} |")
+            continue
+        lines.append(
+            f"| {m} | {_fmt_ci(a['mae_ci95'])} | {_fmt_ci(p.get('mae'))} | "
+            f"{_fmt_ci(a['rmse_ci95'])} | {_fmt_ci(p.get('rmse'))} |"
+        )
+    imp = results["relative_improvement"]
+    lines += ["", "## Relative improvement of GMM-KVS ((other - KVS) / other)", "",
+              "| versus | MAE | RMSE | overall | paper (overall) |", "|---|---|---|---|---|"]
+    paper_imp = {
+        "GMM": _rel(PAPER_TABLE1["GMM"]["overall"], PAPER_TABLE1["GMM-KVS"]["overall"]),
+        "DMP": _rel(PAPER_TABLE1["DMP"]["overall"], PAPER_TABLE1["GMM-KVS"]["overall"]),
+    }
+    for key, v in imp.items():
+        ref = key.split("_vs_", 1)[1]
+        lines.append(f"| {ref} | {_pct(v['mae'])} | {_pct(v['rmse'])} | {_pct(v['overall'])} | "
+                     f"{_pct(paper_imp.get(ref))} |")
+    claims = results["claims"]
+    lines += [
+        "",
+        f"Paper's claim, GMM-KVS overall >= 15 % below GMM: "
+        f"**{ {True: 'holds', False: 'does not hold', None: 'n/a'}[claims['kvs_at_least_15pct_below_gmm']] }**"
+        f"; GMM-KVS below DMP: "
+        f"**{ {True: 'holds', False: 'does not hold', None: 'n/a'}[claims['kvs_below_dmp']] }**.",
+        "",
+        "## k chosen per system",
+        "",
+        "| system | " + " | ".join(m for m in methods if METHODS[m] is not None)
+        + " | paper (KVS) |",
+        "|---|" + "---|" * (sum(METHODS[m] is not None for m in methods) + 1),
+    ]
+    for name, so in results["systems"].items():
+        ks = [str(so["methods"][m]["k"]) for m in methods if METHODS[m] is not None]
+        lines.append(f"| {name} | " + " | ".join(ks) + f" | {so['paper_k_kvs']} |")
+    lines += ["", "## Inside vs outside the collection region (overall = (MAE + RMSE) / 2)", "",
+              "| method | inside | outside | final distance to origin, mean (max) |",
+              "|---|---|---|---|"]
+    for m in methods:
+        s = summ[m]
+        ins, outs, al = s["inside"], s["outside"], s["all"]
+        fd = "diverged" if al.get("diverged") else \
+            f"{_fmt(al['final_distance_mean'], 5)} ({_fmt(al['final_distance_max'], 5)})"
+        lines.append(
+            f"| {m} | {'diverged' if ins.get('diverged') else _fmt(ins['overall'])} | "
+            f"{'diverged' if outs.get('diverged') else _fmt(outs['overall'])} | {fd} |"
+        )
+    lines += ["", "## Per start (overall = (MAE + RMSE) / 2)", "",
+              "| no. | system | where | " + " | ".join(methods) + " |",
+              "|---|---|---|" + "---|" * len(methods)]
+    for so in results["systems"].values():
+        for r in so["starts"]:
+            cells = [_fmt(r["errors"][m]["overall"]) for m in methods]
+            lines.append(f"| {r['number']} | {r['system']} | {r['where']} | "
+                         + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def write_outputs(
+    results: dict[str, Any],
+    trajectories: dict[str, np.ndarray],
+    out_dir: str | os.PathLike,
+    figures: bool = True,
+    progress: Callable[[str], None] | None = None,
+) -> list[Path]:
+    """Write results.json, table.md, trajectories.npz and (optionally) the figures.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    say = progress or (lambda msg: None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    p = out / "results.json"
+    _atomic_write_bytes(p, (json.dumps(results, indent=1, sort_keys=True) + "\n").encode())
+    written.append(p)
+    p = out / "table.md"
+    _atomic_write_bytes(p, table_markdown(results).encode())
+    written.append(p)
+    if trajectories:
+        import io
+
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **{k.replace("/", "__"): v for k, v in trajectories.items()})
+        p = out / "trajectories.npz"
+        _atomic_write_bytes(p, buf.getvalue())
+        written.append(p)
+    if figures and trajectories:
+        from gmmkvs_ros.experiments import figures as _figures
+
+        for path in _figures.make_all(results, trajectories, out):
+            written.append(path)
+            say(f"wrote {path}")
+    return written
