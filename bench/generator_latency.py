@@ -179,6 +179,12 @@ def main(argv: list[str] | None = None) -> int:
         results = run(args)
     except ImportError as err:
         results = [make_skipped("generator_generate_roundtrip", f"module missing: {err}")]
+    except Exception as err:  # a broken node must not hide the other figures: report it
+        import traceback
+        traceback.print_exc()
+        results = [make_skipped("generator_latency", f"failed: {type(err).__name__}: {err}")]
+        emit("generator_latency", results, t0, args.out, ros_domain_id=DOMAIN)
+        return 1
     emit("generator_latency", results, t0, args.out, ros_domain_id=DOMAIN)
     return 0
 

@@ -15,8 +15,10 @@ both, interleaved.
 
 ``kselect_bic_{set}``: ``select_k(X, 15, "bic")`` vs the naive loop
 ``GaussianMixture(k, covariance_type="full").fit(Xs).bic(Xs)`` for k = 1..15 on the
-same scaled data. BIC is expensive (EM per k); by default 5 seeds on both sets
-(10 with ``--full``).
+same scaled data. BIC is expensive (EM per k, up to about a minute per seed on the
+System 1 rows on this shared machine), so the default run (``make bench``) does 5
+seeds on the mixture set only and lists System 1 as skipped with that reason;
+``--full`` runs 10 seeds on both sets (several minutes).
 
 Run: ``.venv/bin/python bench/kselect_speed.py [--seeds N] [--bic-seeds N] [--full] [--quick]``
 """
@@ -133,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bic-seeds", type=int, default=5, help="seeds for bic (default 5; 10 with --full)")
     p.add_argument("--full", action="store_true", help="10 seeds for bic as well")
     p.add_argument("--methods", default="kvs,bic")
+    p.add_argument("--bic-sets", default="mixture", help="data sets for bic (default mixture; "
+                   "--full: system1,mixture)")
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     results: list[dict] = []
@@ -144,8 +148,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     kvs_seeds = 5 if args.quick else args.seeds
     bic_seeds = 10 if args.full else (2 if args.quick else args.bic_seeds)
+    bic_sets = set(sets) if args.full else {s.strip() for s in args.bic_sets.split(",") if s.strip()}
     for method in [m.strip() for m in args.methods.split(",") if m.strip()]:
         for name, (X, desc) in sets.items():
+            if method == "bic" and name not in bic_sets:
+                results.append(make_skipped(
+                    f"kselect_bic_{name}", "not in the default run: BIC EM for k=1..15 on these "
+                    "5,000 rows takes ~20-75 s per seed here; run bench/kselect_speed.py --full"))
+                continue
             results.append(compare(method, X, desc, name, kvs_seeds if method == "kvs" else bic_seeds))
     emit("kselect_speed", results, t0, args.out)
     return 0

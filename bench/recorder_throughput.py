@@ -134,6 +134,12 @@ def main(argv: list[str] | None = None) -> int:
         results = run(args)
     except ImportError as err:
         results = [make_skipped("recorder_max_rate_lossless", f"module missing: {err}")]
+    except Exception as err:  # a broken node must not hide the other figures: report it
+        import traceback
+        traceback.print_exc()
+        results = [make_skipped("recorder_throughput", f"failed: {type(err).__name__}: {err}")]
+        emit("recorder_throughput", results, t0, args.out, ros_domain_id=DOMAIN)
+        return 1
     emit("recorder_throughput", results, t0, args.out, ros_domain_id=DOMAIN)
     return 0
 
