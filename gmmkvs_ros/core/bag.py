@@ -625,7 +625,7 @@ class FileRecovery:
     complete: bool
     messages: int
     bytes_total: int
-    bytes_used: int
+    bytes_used: int | None
     error: str | None = None
     rewritten: bool = False
     backup: str | None = None
@@ -702,7 +702,7 @@ class _ScanResult:
     channels: dict[int, Channel]
     messages: list[Message]
     complete: bool
-    bytes_used: int
+    bytes_used: int | None
     error: str | None
 
 
@@ -713,7 +713,7 @@ def _scan_mcap(path: Path) -> _ScanResult:
     messages: list[Message] = []
     complete = False
     error = None
-    used = 0
+    used: int | None = 0
     with open(path, "rb") as raw:
         counter = _CountingReader(raw)
         reader = StreamReader(io.BufferedReader(counter, buffer_size=1 << 16),
@@ -728,13 +728,13 @@ def _scan_mcap(path: Path) -> _ScanResult:
                     messages.append(rec)
                 elif isinstance(rec, Footer):
                     complete = True
-            used = path.stat().st_size if complete else -1
+            used = path.stat().st_size if complete else None
         except (McapError, EOFError, ValueError, OSError, MemoryError) as err:
             error = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
         except Exception as err:  # struct.error and friends from a cut record
             error = f"{type(err).__name__}: {err}"
-    if used < 0 or error is not None:
-        used = -1  # exact byte position of the last whole record is not exposed by mcap
+    if used is None or error is not None:
+        used = None  # the byte position of the last whole record is not exposed by mcap
     return _ScanResult(schemas, channels, messages, complete, used, error)
 
 
