@@ -174,6 +174,7 @@ class GeneratorNode(Node):
         self._state_error = ""
         self._last: dict[str, Any] = {"result": "nothing generated yet"}
         self._n_published = 0
+        self._planned_with: dict[str, Any] = {}  # model info of the latest plan
 
         latched = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE,
@@ -310,6 +311,7 @@ class GeneratorNode(Node):
         with self._lock:
             skill = self._skill
             model_error = self._model_error
+            info = dict(self._model_info)
         if skill is None:
             extra = f" ({model_error})" if model_error else ""
             raise GenerationError(
@@ -335,6 +337,7 @@ class GeneratorNode(Node):
                 tool_offset=tuple(getattr(skill, "tool_offset", (0.0, 0.0, 0.0))))
             tool_path = kin.fk_positions(np.asarray(plan.trajectory.positions))
         timings = {"plan": t_plan, **{k: float(v) for k, v in dict(plan.timings).items()}}
+        self._planned_with = info
         return plan, np.asarray(tool_path, dtype=float), timings
 
     def _publish_preview(self, tool_path: np.ndarray) -> None:
@@ -372,7 +375,10 @@ class GeneratorNode(Node):
             "duration": float(times[-1]),
             "points": int(times.shape[0]),
             "final_distance": float(plan.final_distance),
-            "final_distance_unit": "m" if getattr(self._skill, "space", "") == "cartesian" else "rad",
+            "final_distance_unit": "m" if self._planned_with.get("space") == "cartesian" else "rad",
+            "k": self._planned_with.get("k"),
+            "model_path": self._planned_with.get("path"),
+            "space": self._planned_with.get("space"),
             "dry_run": bool(cfg.dry_run),
             "published": not cfg.dry_run,
             "timings": timings,
@@ -468,7 +474,17 @@ class GeneratorNode(Node):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run gmmkvs_ros generator``; exit 0 on SIGINT/SIGTERM, 2 on bad parameters."""
-    return run_node(GeneratorNode, args, multithreaded=True, num_threads=4)
+    from rclpy._rclpy_pybind11 import RCLError
+
+    try:
+        return run_node(GeneratorNode, args, multithreaded=True, num_threads=4)
+    except RCLError as err:
+        # rclpy 7 (Jazzy) race: SIGTERM shuts the context down while a MultiThreadedExecutor
+        # builds its next wait set, which raises RCLError instead of
+        # ExternalShutdownException. That is still the requested shutdown: exit 0.
+        if "context is not valid" in str(err):
+            return 0
+        raise
 
 
 if __name__ == "__main__":
