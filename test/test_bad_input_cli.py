@@ -18,8 +18,17 @@ from bad_bags import READY, file_digest, mcap_of, motion, tree_digest, write_joi
 COMMANDS = Path(__file__).resolve().parent.parent / "gmmkvs_ros" / "commands"
 
 
+def _cli_commands() -> set[str]:
+    from gmmkvs_ros import cli
+
+    for action in cli.build_parser()._actions:  # the subparsers action holds the commands
+        if getattr(action, "choices", None) and isinstance(action.choices, dict):
+            return set(action.choices)
+    return set()
+
+
 def _need(cmd: str) -> None:
-    if not (COMMANDS / f"{cmd}.py").exists():
+    if cmd not in _cli_commands():
         pytest.skip(f"`gmmkvs {cmd}` has not landed yet")
 
 

@@ -30,6 +30,16 @@ NODES = Path(__file__).resolve().parent.parent / "gmmkvs_ros" / "nodes"
 RATE = 200.0
 
 
+def _cli_commands() -> set[str]:
+    from gmmkvs_ros import cli
+
+    parser = cli.build_parser()
+    for action in parser._actions:  # argparse keeps the subcommands in its subparsers action
+        if getattr(action, "choices", None) and isinstance(action.choices, dict):
+            return set(action.choices)
+    return set()
+
+
 def _need(module: str) -> None:
     if not (NODES / f"{module}.py").exists():
         pytest.skip(f"gmmkvs_ros.nodes.{module} has not landed yet")
@@ -99,9 +109,11 @@ class Streamer:
             self._thread.join(5.0)
 
 
-def _recorder(domain, demo_dir: Path, log_dir: Path) -> "rg.NodeProcess":
-    proc = rg.NodeProcess("recorder", domain, params={"demo_dir": str(demo_dir)}, log_dir=log_dir)
-    return proc
+def _recorder(domain, demo_dir: Path, log_dir: Path, name: str) -> "rg.NodeProcess":
+    # A killed process's endpoints stay in DDS discovery until their lease expires, so a
+    # restarted node gets a new name: a client must never match the dead server.
+    return rg.NodeProcess("recorder", domain, params={"demo_dir": str(demo_dir)}, log_dir=log_dir,
+                          ros_args=["-r", f"__node:={name}"])
 
 
 def _wait_service(probe, name, proc):
@@ -111,6 +123,10 @@ def _wait_service(probe, name, proc):
         probe.client(Trigger, name, timeout=20.0)
     except TimeoutError:
         raise AssertionError(f"{name} not available:\n{proc.output()[-3000:]}")
+
+
+def _subscriber_nodes(probe) -> set[str]:
+    return {i.node_name for i in probe.node.get_subscriptions_info_by_topic("/joint_states")}
 
 
 def _bag_stamps(bag: Path) -> list[int]:
@@ -131,6 +147,15 @@ def _entries(d: Path) -> set[str]:
     return {p.name for p in d.iterdir()} if d.exists() else set()
 
 
+def _complete(d: Path) -> set[str]:
+    """Names of the complete bags directly under ``d`` (metadata.yaml present)."""
+    return {p.name for p in d.iterdir() if (p / "metadata.yaml").is_file()}
+
+
+def _finished_digest(d: Path, names: set[str]) -> dict[str, str]:
+    return {n: tree_digest(d / n) for n in sorted(names)}
+
+
 def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
     _need("recorder")
     from gmmkvs_ros.core.bag import find_partial_bags, is_partial_bag
@@ -139,24 +164,25 @@ def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
     demo_dir = tmp_path / "demos"
     demo_dir.mkdir()
     stream = Streamer(probe)
-    rec = _recorder(domain, demo_dir, tmp_path / "logs")
+    rec = _recorder(domain, demo_dir, tmp_path / "logs", "rec_crash_a")
+    svc = "/rec_crash_a"
     try:
-        _wait_service(probe, "/recorder/start", rec)
+        _wait_service(probe, f"{svc}/start", rec)
         probe.wait_for_subscribers(stream.pub, 1)
         stream.start()
         # 1) a finished demonstration
-        r = probe.trigger("/recorder/start")
+        r = probe.trigger(f"{svc}/start")
         assert r.success, r.message
         a0 = stream.mark()
         rg.wait_until(lambda: stream.mark() - a0 >= int(1.5 * RATE), 10.0, "1.5 s of data")
-        r = probe.trigger("/recorder/stop")
+        r = probe.trigger(f"{svc}/stop")
         assert r.success, r.message
-        finished = _entries(demo_dir)
-        assert finished, "no bag after stop"
-        digest_finished = tree_digest(demo_dir)
+        finished = _complete(demo_dir)
+        assert len(finished) == 1, f"no bag after stop: {_entries(demo_dir)}"
+        digest_finished = _finished_digest(demo_dir, finished)
 
         # 2) a demonstration killed in the middle
-        r = probe.trigger("/recorder/start")
+        r = probe.trigger(f"{svc}/start")
         assert r.success, r.message
         b0 = stream.mark()
         rg.wait_until(lambda: stream.mark() - b0 >= int(3.2 * RATE), 15.0, "3.2 s of data")
@@ -167,21 +193,26 @@ def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
     finally:
         stream.stop()
         rec.close()
-    new = _entries(demo_dir) - finished
-    assert len(new) == 1, f"expected one partial bag, found {new}"
-    partial = demo_dir / new.pop()
-    assert is_partial_bag(partial), f"{partial} is not recognised as partial"
-    assert partial in find_partial_bags(demo_dir)
+    partials = find_partial_bags(demo_dir)
+    assert len(partials) == 1, f"expected one partial bag, found {partials}"
+    partial = partials[0]
+    assert is_partial_bag(partial)
+    from gmmkvs_ros import demo_store
+
+    assert [Path(p) for p in demo_store.list_partials(demo_dir)] == [partial], "not listed as partial"
     # the finished demo is untouched by the crash
-    assert {k_: v for k_, v in tree_digest(demo_dir).items() if k_.split(os.sep)[0] in finished} == digest_finished
+    assert _finished_digest(demo_dir, finished) == digest_finished
 
     # 3) recover with the CLI
+    if "recover" not in _cli_commands():
+        pytest.skip("`gmmkvs recover` has not landed yet (partial bag checks above passed)")
     proc = rg.run_command(["recover", str(demo_dir)], domain, timeout=120.0)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert partial.name in (proc.stdout + proc.stderr)
-    recovered = [demo_dir / n for n in _entries(demo_dir) - finished]
-    recovered = [p for p in recovered if p.is_dir() and (p / "metadata.yaml").exists()]
+    assert not find_partial_bags(demo_dir), "still partial after gmmkvs recover"
+    recovered = sorted(_complete(demo_dir) - finished)
     assert len(recovered) == 1, _entries(demo_dir)
+    recovered = [demo_dir / recovered[0]]
     bag = recovered[0]
     stamps = _bag_stamps(bag)
     demo = read_demonstration(bag)
@@ -193,7 +224,7 @@ def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
         f"lost {len(lost)} messages, oldest {(kill_stamp - min(lost)) / 1e9:.2f} s before the kill")
     assert len(stamps) >= len(published) - int(1.0 * RATE) - 5, (len(stamps), len(published))
     # the finished demo is still byte-identical after recovery
-    assert {k_: v for k_, v in tree_digest(demo_dir).items() if k_.split(os.sep)[0] in finished} == digest_finished
+    assert _finished_digest(demo_dir, finished) == digest_finished
     print(f"\nrecorder SIGKILL: published {len(published)}, recovered {len(stamps)}, "
           f"lost {len(lost)} ({len(lost) / RATE:.3f} s)")
 
@@ -205,12 +236,12 @@ def test_recorder_start_recovers_automatically(domain, probe, tmp_path):
     demo_dir = tmp_path / "demos"
     demo_dir.mkdir()
     stream = Streamer(probe)
-    rec = _recorder(domain, demo_dir, tmp_path / "logs")
+    rec = _recorder(domain, demo_dir, tmp_path / "logs", "rec_crash_b")
     try:
-        _wait_service(probe, "/recorder/start", rec)
+        _wait_service(probe, "/rec_crash_b/start", rec)
         probe.wait_for_subscribers(stream.pub, 1)
         stream.start()
-        assert probe.trigger("/recorder/start").success
+        assert probe.trigger("/rec_crash_b/start").success
         b0 = stream.mark()
         rg.wait_until(lambda: stream.mark() - b0 >= int(2.0 * RATE), 15.0, "2 s of data")
         rec.kill()
@@ -218,12 +249,17 @@ def test_recorder_start_recovers_automatically(domain, probe, tmp_path):
         stream.stop()
         rec.close()
     assert len(find_partial_bags(demo_dir)) == 1
-    rec2 = _recorder(domain, demo_dir, tmp_path / "logs2")
+    rec2 = _recorder(domain, demo_dir, tmp_path / "logs2", "rec_crash_c")
     try:
-        _wait_service(probe, "/recorder/start", rec2)
-        rg.wait_until(lambda: not find_partial_bags(demo_dir), 20.0, "automatic recovery")
-        bags = [p for p in demo_dir.iterdir() if (p / "metadata.yaml").exists()]
-        assert len(bags) == 1
+        _wait_service(probe, "/rec_crash_c/start", rec2)
+        # recovery renames files as it goes: wait for its end state, not just "no partial"
+        rg.wait_until(lambda: not find_partial_bags(demo_dir) and len(_complete(demo_dir)) == 1,
+                      20.0, "automatic recovery")
+        # the node is fully up (subscribed) before it is asked to stop
+        rg.wait_until(lambda: "rec_crash_c" in _subscriber_nodes(probe), 20.0,
+                      "recorder subscription")
+        bags = [demo_dir / n for n in _complete(demo_dir)]
+        assert len(bags) == 1, _entries(demo_dir)
         assert len(_bag_stamps(bags[0])) >= int(1.0 * RATE)
     finally:
         assert rec2.terminate() == 0, rec2.output()[-3000:]
@@ -245,15 +281,17 @@ def test_learner_sigkill_during_training_keeps_previous_model(domain, probe, tmp
               "k_max": 15, "space": "cartesian"}
     outcomes = []
     for attempt, delay in enumerate((0.0, 0.15, 0.4, 0.8)):
-        proc = rg.NodeProcess("learner", domain, params=params, log_dir=tmp_path / f"logs{attempt}")
+        name = f"learner_crash_{attempt}"
+        proc = rg.NodeProcess("learner", domain, params=params, log_dir=tmp_path / f"logs{attempt}",
+                              ros_args=["-r", f"__node:={name}"])
         try:
-            _wait_service(probe, "/learner/train", proc)
+            _wait_service(probe, f"/{name}/train", proc)
             if attempt == 0:  # the previous model
-                r = probe.trigger("/learner/train", timeout=120.0)
+                r = probe.trigger(f"/{name}/train", timeout=120.0)
                 assert r.success, r.message
                 continue
             before = model.read_bytes()
-            cli = probe.client(Trigger, "/learner/train")
+            cli = probe.client(Trigger, f"/{name}/train")
             fut = cli.call_async(Trigger.Request())
             t0 = time.monotonic()
             while time.monotonic() - t0 < delay and not fut.done():
