@@ -259,8 +259,9 @@ class ParameterBinding:
         self._cross_check = cross_check
         self._on_change = on_change
         self._lock = threading.Lock()
-        values = self._declare_all()
-        problems = [p for p in (spec.validate(values[n]) for n, spec in self.specs.items()) if p]
+        values, problems = self._declare_all()
+        problems += [p for p in (spec.validate(values[n]) for n, spec in self.specs.items()
+                                 if n in values) if p]
         if not problems and cross_check is not None:
             extra = cross_check(values)
             if extra:
@@ -272,7 +273,7 @@ class ParameterBinding:
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._after_set)
 
-    def _declare_all(self) -> dict[str, Any]:
+    def _declare_all(self) -> tuple[dict[str, Any], list[str]]:
         values: dict[str, Any] = {}
         problems: list[str] = []
         for name, spec in self.specs.items():
@@ -295,9 +296,7 @@ class ParameterBinding:
                 values[name] = _as_python(kind, self._node.get_parameter(name).value)
             except ParameterUninitializedException:
                 values[name] = [] if kind.endswith("_list") else None
-        if problems:
-            raise ParameterError(_format_problems(self._node.get_name(), problems))
-        return values
+        return values, problems
 
     def _build(self, values: Mapping[str, Any]) -> S:
         fields = {f.name for f in dataclasses.fields(self._cls)}  # type: ignore[arg-type]
