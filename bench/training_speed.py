@@ -138,6 +138,8 @@ def bench_scaling(repeats: int, quick: bool) -> list[dict]:
         description="TrajectoryModel(n_components='kvs').fit time vs number of points (d=2)",
         targets=[Target("value", "<=", 1.2, "near linear")],
         extra={"sizes": sizes, "median_s": dict(zip(map(str, sizes), medians)),
+               "segment_slopes": [loglog_slope(sizes[i:i + 2], medians[i:i + 2])
+                                  for i in range(len(sizes) - 1)],
                "per_size": per_size, "k": {str(k): int(v) for k, v in ks.items()},
                "slope_from_min_times": lo, "slope_from_max_times": hi})
     res["spread"]["note"] = "one slope from the per-size medians; see extra.per_size for the repeats"
