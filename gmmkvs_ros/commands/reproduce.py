@@ -42,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="largest k tried by the k rules (protocol: 15)")
     parser.add_argument("--theta", type=_theta, default="auto",
                         help="KVS scaling weight: 'auto' (protocol) or a number > 0")
+    parser.add_argument("--random-state", type=int, default=0,
+                        help="seed of k-means / EM (protocol: 0)")
     parser.add_argument("--quiet", action="store_true", help="print only the summary")
 
 
@@ -65,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
             starts_per_side=1 if args.quick else None,
             k_max=args.k_max,
             theta=args.theta,
+            random_state=args.random_state,
         ).validate()
         results, trajs = run_simulation(cfg, progress=progress,
                                         keep_trajectories=True)

@@ -27,6 +27,14 @@ _COLORS = {
 _STYLES = {"GMM-BIC": ":", "GMM-KVS-unstab": "-."}
 
 
+def _plotted_methods(results: dict[str, Any]) -> list[str]:
+    """The protocol's methods (post-hoc analysis variants stay in the tables only)."""
+    from gmmkvs_ros.experiments.simulation import PROTOCOL_METHODS
+
+    chosen = [m for m in results["config"]["methods"] if m in PROTOCOL_METHODS]
+    return chosen or list(results["config"]["methods"])
+
+
 def _pyplot():
     import matplotlib
 
@@ -38,7 +46,7 @@ def _pyplot():
 
 def _save(fig, path: Path) -> Path:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
+    fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     with os.fdopen(fd, "wb") as fh:
         fh.write(buf.getvalue())
@@ -58,7 +66,8 @@ def _window(ax, so: dict[str, Any]) -> None:
 
 def _fig_demos(plt, results, trajs, out: Path) -> Path:
     systems = list(results["systems"])
-    fig, axes = plt.subplots(1, len(systems), figsize=(4.6 * len(systems), 4.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(systems), figsize=(4.6 * len(systems), 4.4), squeeze=False,
+                             layout="constrained")
     for ax, name in zip(axes[0], systems):
         so = results["systems"][name]
         i = 0
@@ -88,7 +97,8 @@ def _fig_curve(plt, results, out: Path, method: str, key: str, fname: str, title
                if (results["systems"][n]["methods"].get(method) or {}).get("selection")]
     if not systems:
         return None
-    fig, axes = plt.subplots(1, len(systems), figsize=(4.4 * len(systems), 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(systems), figsize=(4.4 * len(systems), 3.4), squeeze=False,
+                             layout="constrained")
     for ax, name in zip(axes[0], systems):
         sel = results["systems"][name]["methods"][method]["selection"]
         ks = np.asarray(sel["ks"])
@@ -109,8 +119,9 @@ def _fig_curve(plt, results, out: Path, method: str, key: str, fname: str, title
 
 def _fig_traj(plt, results, trajs, out: Path, name: str, fig_no: int) -> Path:
     so = results["systems"][name]
-    methods = results["config"]["methods"]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.6), squeeze=False)
+    methods = _plotted_methods(results)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.6), squeeze=False,
+                             layout="constrained")
     for ax, where in zip(axes[0], ("inside", "outside")):
         for i in range(so["n_demonstrations"]):
             p = trajs.get(f"{name}/demo{i}")
@@ -139,9 +150,9 @@ def _fig_traj(plt, results, trajs, out: Path, name: str, fig_no: int) -> Path:
 
 def _fig_errors(plt, results, out: Path) -> Path:
     rows = [r for so in results["systems"].values() for r in so["starts"]]
-    methods = [m for m in ("DMP", "GMM", "GMM-KVS") if m in results["config"]["methods"]]
-    methods += [m for m in results["config"]["methods"] if m not in methods]
-    fig, axes = plt.subplots(2, 1, figsize=(max(6, 0.6 * len(rows) + 2), 6.4), squeeze=False)
+    methods = _plotted_methods(results)
+    fig, axes = plt.subplots(2, 1, figsize=(max(6, 0.6 * len(rows) + 2), 6.4), squeeze=False,
+                             layout="constrained")
     x = np.arange(len(rows))
     width = 0.8 / max(1, len(methods))
     for ax, key, label in zip(axes[:, 0], ("mae", "rmse"), ("MAE", "RMSE")):

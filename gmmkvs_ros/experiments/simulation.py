@@ -46,13 +46,20 @@ __all__ = [
 RESULTS_FORMAT = "gmmkvs-reproduce/1"
 
 #: Methods compared, in table order: TrajectoryModel arguments (None = the DMP).
+#: ``n_components="paper"`` means the paper's KVS k for the system (7, 6, 6).
 METHODS: dict[str, dict[str, Any] | None] = {
     "DMP": None,
     "GMM": {"n_components": "elbow", "stabilize": True},
     "GMM-KVS": {"n_components": "kvs", "stabilize": True},
     "GMM-BIC": {"n_components": "bic", "stabilize": True},
     "GMM-KVS-unstab": {"n_components": "kvs", "stabilize": False},
+    # Added after the first full run, as analysis (docs/reproduction.md says so): the
+    # literal Algorithm-1 slope rule on S_MP, and the paper's own k values.
+    "GMM-KVS-slope": {"n_components": "kvs", "stabilize": True, "rule": "slope"},
+    "GMM-paper-k": {"n_components": "paper", "stabilize": True},
 }
+#: Methods fixed by the protocol before any test error was seen.
+PROTOCOL_METHODS = ("DMP", "GMM", "GMM-KVS", "GMM-BIC", "GMM-KVS-unstab")
 #: The three methods of the paper's Table 1 / Fig 10.
 PAPER_METHODS = ("DMP", "GMM", "GMM-KVS")
 
@@ -204,16 +211,21 @@ def _selection_dict(sel: Any) -> dict[str, Any] | None:
 # ----------------------------------------------------------------------------- the run
 
 
-def _fit_gmm(args: dict[str, Any], cfg: SimulationConfig, times, positions):
+def _fit_gmm(args: dict[str, Any], cfg: SimulationConfig, system_name: str, times, positions):
     from gmmkvs_ros.core.model import TrajectoryModel
 
+    nc = args["n_components"]
+    if nc == "paper":
+        nc = PAPER_K_KVS[system_name]
+    extra = {"rule": args["rule"]} if "rule" in args else {}
     model = TrajectoryModel(
-        n_components=args["n_components"],
+        n_components=nc,
         k_max=cfg.k_max,
         theta=cfg.theta,
         mode="state",
         stabilize=args["stabilize"],
         random_state=cfg.random_state,
+        **extra,
     )
     return model.fit(positions, times)
 
@@ -295,12 +307,14 @@ def _run(
                 say(f"[{sysm.name}] {name}: {len(positions)} DMPs learned "
                     f"(teacher={cfg.dmp_teacher})")
             else:
-                m = _fit_gmm(METHODS[name], cfg, times, positions)
+                m = _fit_gmm(METHODS[name], cfg, sysm.name, times, positions)
                 models[name] = m
                 method_info[name] = {
                     "kind": "gmm",
                     "n_components": METHODS[name]["n_components"],
                     "stabilize": METHODS[name]["stabilize"],
+                    "rule": METHODS[name].get("rule", "default"),
+                    "post_hoc": name not in PROTOCOL_METHODS,
                     "k": int(m.n_components_),
                     "selection": _selection_dict(getattr(m, "selection_", None)),
                     "target": [float(v) for v in np.asarray(m.target_).reshape(-1)],
@@ -429,7 +443,7 @@ def _rel(a: float | None, b: float | None) -> float | None:
 def _improvements(summary: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     base = summary.get("GMM-KVS", {}).get("all", {})
-    for ref in ("GMM", "DMP", "GMM-BIC", "GMM-KVS-unstab"):
+    for ref in ("GMM", "DMP", "GMM-BIC", "GMM-KVS-unstab", "GMM-KVS-slope", "GMM-paper-k"):
         other = summary.get(ref, {}).get("all", {})
         if not other or not base:
             continue
@@ -466,6 +480,10 @@ def _pct(x: float | None) -> str:
     return "n/a" if x is None else f"{100.0 * x:+.1f} %"
 
 
+def _label(method: str) -> str:
+    return method if method in PROTOCOL_METHODS else f"{method} *"
+
+
 def table_markdown(results: dict[str, Any]) -> str:
     """Our Table 1 next to the paper's, CIs, relative improvements, k per system."""
     summ = results["summary"]
@@ -486,6 +504,7 @@ def table_markdown(results: dict[str, Any]) -> str:
     for m in methods:
         a = summ[m]["all"]
         p = PAPER_TABLE1.get(m, {})
+        m = _label(m)
         if a.get("diverged"):
             lines.append(f"| {m} | diverged | {_fmt(p.get('mae'))} | diverged | "
                          f"{_fmt(p.get('rmse'))} | diverged | {_fmt(p.get('overall'))} |")
@@ -504,6 +523,7 @@ def table_markdown(results: dict[str, Any]) -> str:
     for m in methods:
         a = summ[m]["all"]
         p = PAPER_CI95.get(m, {})
+        m = _label(m)
         if a.get("diverged"):
             lines.append(f"| {m} | diverged | {_fmt_ci(p.get('mae'))} | diverged | "
                          f"{_fmt_ci(p.get('rmse'))} |")
@@ -512,6 +532,10 @@ def table_markdown(results: dict[str, Any]) -> str:
             f"| {m} | {_fmt_ci(a['mae_ci95'])} | {_fmt_ci(p.get('mae'))} | "
             f"{_fmt_ci(a['rmse_ci95'])} | {_fmt_ci(p.get('rmse'))} |"
         )
+    if any(m not in PROTOCOL_METHODS for m in methods):
+        lines += ["", "\\* analysis variant added after the first full run (not part of the "
+                  "protocol fixed beforehand): GMM-KVS-slope = the literal Algorithm 1 slope "
+                  "rule on S_MP; GMM-paper-k = the paper's k (7, 6, 6)."]
     imp = results["relative_improvement"]
     lines += ["", "## Relative improvement of GMM-KVS ((other - KVS) / other)", "",
               "| versus | MAE | RMSE | overall | paper (overall) |", "|---|---|---|---|---|"]
@@ -533,7 +557,7 @@ def table_markdown(results: dict[str, Any]) -> str:
         "",
         "## k chosen per system",
         "",
-        "| system | " + " | ".join(m for m in methods if METHODS[m] is not None)
+        "| system | " + " | ".join(_label(m) for m in methods if METHODS[m] is not None)
         + " | paper (KVS) |",
         "|---|" + "---|" * (sum(METHODS[m] is not None for m in methods) + 1),
     ]
@@ -549,11 +573,11 @@ def table_markdown(results: dict[str, Any]) -> str:
         fd = "diverged" if al.get("diverged") else \
             f"{_fmt(al['final_distance_mean'], 5)} ({_fmt(al['final_distance_max'], 5)})"
         lines.append(
-            f"| {m} | {'diverged' if ins.get('diverged') else _fmt(ins['overall'])} | "
+            f"| {_label(m)} | {'diverged' if ins.get('diverged') else _fmt(ins['overall'])} | "
             f"{'diverged' if outs.get('diverged') else _fmt(outs['overall'])} | {fd} |"
         )
     lines += ["", "## Per start (overall = (MAE + RMSE) / 2)", "",
-              "| no. | system | where | " + " | ".join(methods) + " |",
+              "| no. | system | where | " + " | ".join(_label(m) for m in methods) + " |",
               "|---|---|---|" + "---|" * len(methods)]
     for so in results["systems"].values():
         for r in so["starts"]:
