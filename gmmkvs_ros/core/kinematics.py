@@ -12,6 +12,7 @@ success flag and the remaining residual. Pure numerics: no ROS imports here.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -24,6 +25,7 @@ __all__ = [
     "ArmKinematics",
     "IKResult",
     "KinematicsError",
+    "PathIKResult",
 ]
 
 #: The six AUBO-C5 joints in the driver's (and the trajectory controller's) order.
@@ -69,6 +71,32 @@ class IKResult:
     q: np.ndarray
     success: bool
     residual: float
+    iterations: int
+    position_error: float
+    orientation_error: float
+
+
+@dataclass(frozen=True)
+class PathIKResult:
+    """Outcome of :meth:`ArmKinematics.ik_path`.
+
+    Attributes
+    ----------
+    q : ndarray (m, 6)
+        Solutions of the points solved, in order (m = n when ``failed_index`` is None).
+    failed_index : int or None
+        First path point IK could not solve within the tolerances.
+    manipulability : ndarray (m,)
+        Yoshikawa manipulability at each solution.
+    iterations : int
+        Total iterations.
+    position_error, orientation_error : float
+        Remaining error at ``failed_index`` (0 when all succeeded).
+    """
+
+    q: np.ndarray
+    failed_index: int | None
+    manipulability: np.ndarray
     iterations: int
     position_error: float
     orientation_error: float
@@ -444,6 +472,7 @@ class ArmKinematics:
             else:
                 er = 0.0
             if ep <= tol_p and er <= tol_r:
+                self._last_jacobian = J
                 return q, True, ep, er, it - 1
             if it == max_iterations:
                 break
@@ -455,4 +484,77 @@ class ArmKinematics:
             if n > max_step:
                 dq *= max_step / n
             q = np.clip(q + dq, lo, hi)
+        self._last_jacobian = J
         return q, False, ep, er, max_iterations
+
+    def ik_path(
+        self,
+        positions: np.ndarray,
+        rotations: np.ndarray,
+        q_start: np.ndarray | Sequence[float],
+        *,
+        frame: str | None = None,
+        max_iterations: int = 30,
+        position_tolerance: float = 1e-6,
+        orientation_tolerance: float = 1e-5,
+        max_step: float = 0.5,
+    ) -> "PathIKResult":
+        """IK along a dense Cartesian path, each point warm-started from the previous ones.
+
+        The seed of point i is the linear extrapolation ``2 q[i-1] - q[i-2]`` (clipped to
+        the limits), which on a smooth path leaves an error of second order, so most points
+        converge in one iteration. Stops at the first point that fails.
+
+        Parameters
+        ----------
+        positions : array_like (n, 3)
+            Tool positions (m) in the base frame.
+        rotations : array_like (n, 3, 3) or (3, 3)
+            Tool orientation per point, or one orientation held along the whole path.
+        q_start : array_like (6,)
+            Seed of the first point (typically the measured joint state).
+
+        Returns
+        -------
+        PathIKResult
+            ``q`` (m, 6) of the points solved, m = n on success; ``failed_index`` is None or
+            the first point that did not converge; ``manipulability`` (m,) Yoshikawa measure
+            at each solution; ``iterations`` total.
+        """
+        X = np.asarray(positions, dtype=float)
+        R = np.asarray(rotations, dtype=float)
+        if X.ndim != 2 or X.shape[1] != 3:
+            raise KinematicsError(f"positions must have shape (n, 3), got {X.shape}")
+        if R.shape == (3, 3):
+            R = np.broadcast_to(R, (X.shape[0], 3, 3))
+        if R.shape != (X.shape[0], 3, 3):
+            raise KinematicsError(f"rotations must be (3, 3) or ({X.shape[0]}, 3, 3), got {R.shape}")
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(R))):
+            raise KinematicsError("IK path contains NaN or inf")
+        fid = self._frame(frame)
+        q_prev = self._to_model(self._check_q(q_start)).copy()
+        q_prev2 = None
+        out = np.empty((X.shape[0], self.model.nq))
+        manip = np.empty(X.shape[0])
+        total = 0
+        failed = None
+        err = (0.0, 0.0)
+        for i in range(X.shape[0]):
+            seed = q_prev if q_prev2 is None else np.clip(
+                2.0 * q_prev - q_prev2, self._lower_m, self._upper_m)
+            q, ok, ep, er, it = self._solve(seed, fid, X[i], R[i], max_iterations,
+                                            position_tolerance, orientation_tolerance, max_step)
+            total += it
+            if not ok:
+                failed = i
+                err = (ep, er)
+                break
+            J = self._last_jacobian
+            manip[i] = math.sqrt(max(float(np.linalg.det(J @ J.T)), 0.0))
+            out[i] = q
+            q_prev2, q_prev = q_prev, q
+        m = X.shape[0] if failed is None else failed
+        Q = out[:m]
+        if not self._identity_order:
+            Q = Q[:, self._idx]
+        return PathIKResult(Q.copy(), failed, manip[:m].copy(), total, err[0], err[1])
