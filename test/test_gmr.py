@@ -33,7 +33,11 @@ def test_batch_numpy_and_scalar_paths_agree(k, d_in, d_out):
     w, mu, cov = random_mixture(rng, k, d_in + d_out)
     g = GMR(w, mu, cov, range(d_in), range(d_in, d_in + d_out))
     X = rng.normal(scale=3.0, size=(40, d_in))
-    Y, mm = g.predict(X, return_min_mahalanobis=True)
+    Y, mm = g.predict(X, return_log_density=True)
+    from scipy.stats import multivariate_normal
+    dens = sum(wj * multivariate_normal(mu[j, :d_in], cov[j][:d_in, :d_in]).pdf(X)
+               for j, wj in enumerate(w))
+    assert np.allclose(mm, np.log(dens), rtol=1e-9)
     f = g.scalar_field()
     for x, y, m in zip(X, Y, mm):
         y1, m1 = g.predict_one(x)

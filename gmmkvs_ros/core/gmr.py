@@ -108,30 +108,31 @@ class GMR:
         self._off = np.concatenate([-self.Umu.ravel(), self.b.ravel()])
 
     # ------------------------------------------------------------------ batch
-    def predict(self, X: np.ndarray, return_min_mahalanobis: bool = False):
+    def predict(self, X: np.ndarray, return_log_density: bool = False):
         """Conditional mean for many queries.
 
         Parameters
         ----------
         X : ndarray, shape (m, d_in)
-        return_min_mahalanobis : bool
-            Also return min_j of the squared Mahalanobis distance to component j.
+        return_log_density : bool
+            Also return log p(x) of the input marginal of the mixture.
 
         Returns
         -------
         Y : ndarray, shape (m, d_out)
-        min_maha : ndarray, shape (m,), only if requested
+        log_density : ndarray, shape (m,), only if requested
         """
         X = np.asarray(X, float)
         # (m, k, d_in): U_j x - U_j mu_j
         Z = np.einsum("kij,mj->mki", self.U, X) - self.Umu
         maha = np.einsum("mki,mki->mk", Z, Z)
         logit = self.log_norm - 0.5 * maha
-        h = np.exp(logit - logsumexp(logit, axis=1, keepdims=True))
+        lse = logsumexp(logit, axis=1, keepdims=True)
+        h = np.exp(logit - lse)
         cond = np.einsum("kij,mj->mki", self.A, X) + self.b
         Y = np.einsum("mk,mki->mi", h, cond)
-        if return_min_mahalanobis:
-            return Y, maha.min(axis=1)
+        if return_log_density:
+            return Y, lse[:, 0]
         return Y
 
     def predict_one(self, x: np.ndarray) -> tuple[np.ndarray, float]:
@@ -144,20 +145,23 @@ class GMR:
         Returns
         -------
         y : ndarray, shape (d_out,)
-        min_maha : float
+        log_density : float
+            log p(x) of the input marginal.
         """
         v = self._M @ x + self._off
         kd = self.k * self.d_in
         z = v[:kd]
         maha = (z * z).reshape(self.k, self.d_in).sum(axis=1)
         logit = self.log_norm - 0.5 * maha
-        h = np.exp(logit - logit.max())
-        y = h @ v[kd:].reshape(self.k, self.d_out) / h.sum()
-        return y, float(maha.min())
+        top = logit.max()
+        h = np.exp(logit - top)
+        tot = h.sum()
+        y = h @ v[kd:].reshape(self.k, self.d_out) / tot
+        return y, float(top + math.log(tot))
 
     # ------------------------------------------------------------------ scalar
     def scalar_field(self) -> Callable[[Sequence[float]], tuple[list[float], float]]:
-        """A pure-Python single-point query ``f(x) -> (y, min_maha)``.
+        """A pure-Python single-point query ``f(x) -> (y, log_density)``.
 
         Uses only floats and lists: for k * d_in * (d_in + d_out) up to a few hundred
         multiply-adds it beats numpy's per-call overhead by about 3x. Gives the same
@@ -171,13 +175,12 @@ class GMR:
         uoff = [off[j * di:(j + 1) * di] for j in range(k)]
         arows = [rows[k * di + j * do:k * di + (j + 1) * do] for j in range(k)]
         aoff = [off[k * di + j * do:k * di + (j + 1) * do] for j in range(k)]
-        exp = math.exp
+        exp, log = math.exp, math.log
         comps = list(zip(c, urows, uoff, arows, aoff))
 
         def field(x: Sequence[float]) -> tuple[list[float], float]:
             logits = []
             best = -math.inf
-            mmin = math.inf
             for cj, ur, uo, _, _ in comps:
                 m = 0.0
                 for r, o in zip(ur, uo):
@@ -189,8 +192,6 @@ class GMR:
                 logits.append(lg)
                 if lg > best:
                     best = lg
-                if m < mmin:
-                    mmin = m
             y = [0.0] * do
             tot = 0.0
             for lg, (_, _, _, ar, ao) in zip(logits, comps):
@@ -202,6 +203,6 @@ class GMR:
                         s += a * xi
                     y[i] += h * s
             inv = 1.0 / tot
-            return [v * inv for v in y], mmin
+            return [v * inv for v in y], best + log(tot)
 
         return field

@@ -418,11 +418,13 @@ class TrajectoryModel:
         self.n_samples_ = int(Z.shape[0])
         self.n_demonstrations_ = len(P)
         self.stabilizer_ = None
-        if self.mode == "state" and self.stabilize:
-            self.stabilizer_ = fit_stabilizer(P, vel, self.target_, d_in=d,
-                                              random_state=self.random_state)
         self.metadata_ = {}
         self._build()
+        if self.mode == "state" and self.stabilize:
+            _, logp = self.gmr_.predict(np.concatenate(P), return_log_density=True)
+            self.stabilizer_ = fit_stabilizer(P, vel, self.target_, logp,
+                                              random_state=self.random_state)
+            self._build()
         return self
 
     def _build(self) -> None:
@@ -478,10 +480,10 @@ class TrajectoryModel:
         if self.mode != "state":
             raise ModelInputError("predict_velocity needs mode='state'; this model is mode='time', use predict(t)")
         X = self._as_points(X, "X", self.n_features_in_)
-        F, mm = self.gmr_.predict(X, return_min_mahalanobis=True)
+        F, lp = self.gmr_.predict(X, return_log_density=True)
         if raw or self.stabilizer_ is None:
             return F
-        return self.stabilizer_.apply(X, F, mm)
+        return self.stabilizer_.apply(X, F, lp)
 
     def predict(self, t: Any) -> np.ndarray:
         """Positions at times t (time mode): GMR of x given t.
@@ -604,8 +606,8 @@ class TrajectoryModel:
             "n_demonstrations_": self.n_demonstrations_,
             "selection": None if self.selection_ is None else self.selection_.to_dict(),
             "stabilizer": None if st is None else {
-                "gamma": st.gamma, "kappa": st.kappa, "r_in": st.r_in, "r_out": st.r_out,
-                "r_target": st.r_target,
+                "gamma": st.gamma, "kappa": st.kappa, "logp_in": st.logp_in,
+                "logp_out": st.logp_out, "r_target": st.r_target,
             },
         }
         arrays = {
@@ -722,8 +724,9 @@ class TrajectoryModel:
             try:
                 model.stabilizer_ = Stabilizer(
                     target=model.target_, P=data["stabilizer_P"].astype(float),
-                    gamma=float(st["gamma"]), kappa=float(st["kappa"]), r_in=float(st["r_in"]),
-                    r_out=float(st["r_out"]), r_target=float(st["r_target"]))
+                    gamma=float(st["gamma"]), kappa=float(st["kappa"]),
+                    logp_in=float(st["logp_in"]), logp_out=float(st["logp_out"]),
+                    r_target=float(st["r_target"]))
             except StabilityError as err:
                 raise ModelFileError(str(err)) from err
         elif model.mode == "state" and model.stabilize:

@@ -3,8 +3,8 @@
 The learned field f(x) (GMR of xdot given x) is wrapped in three steps:
 
 1. *Blend* into the stable linear system ``-kappa (x - x*)`` where the data say
-   nothing: away from every mixture component (squared Mahalanobis distance to the
-   nearest component above ``r_in**2``, fully linear beyond ``r_out**2``) and inside a
+   nothing: where the mixture's input density log p(x) falls below every
+   demonstrated sample's (``logp_in``; fully linear below ``logp_out``), and inside a
    small ball around the target (so the field vanishes at x*).
 2. *Lyapunov correction* in the style of CLF-DM (Khansari-Zadeh & Billard, 2014) with
    the quadratic Lyapunov function V(x) = (x - x*)^T P (x - x*): where the blended field
@@ -55,9 +55,9 @@ class Stabilizer:
         Guaranteed exponential decay rate of V (1/s).
     kappa : float
         Gain of the linear fallback system -kappa e (1/s); kappa >= gamma / 2.
-    r_in, r_out : float
-        Mahalanobis radii (to the nearest component) where blending into the linear
-        system starts and where it is complete.
+    logp_in, logp_out : float
+        Input log densities where blending into the linear system starts (at or below
+        the least likely demonstrated sample) and where it is complete.
     r_target : float
         P-norm radius around x* inside which the field blends into -kappa e (0 disables).
     """
@@ -66,8 +66,8 @@ class Stabilizer:
     P: np.ndarray
     gamma: float
     kappa: float
-    r_in: float
-    r_out: float
+    logp_in: float
+    logp_out: float
     r_target: float
 
     def __post_init__(self) -> None:
@@ -82,19 +82,21 @@ class Stabilizer:
             raise StabilityError("stabiliser P must be symmetric")
         if np.linalg.eigvalsh(P).min() <= 0:
             raise StabilityError("stabiliser P must be positive definite")
-        for name in ("gamma", "kappa", "r_in", "r_out", "r_target"):
+        for name in ("gamma", "kappa", "logp_in", "logp_out", "r_target"):
             v = float(getattr(self, name))
-            if not math.isfinite(v) or v < 0:
-                raise StabilityError(f"stabiliser {name} must be finite and >= 0, got {v}")
+            if not math.isfinite(v):
+                raise StabilityError(f"stabiliser {name} must be finite, got {v}")
+        if self.r_target < 0:
+            raise StabilityError("stabiliser r_target must be >= 0")
         if self.gamma <= 0 or self.kappa < self.gamma / 2:
             raise StabilityError("stabiliser needs gamma > 0 and kappa >= gamma / 2")
-        if self.r_out <= self.r_in:
-            raise StabilityError("stabiliser needs r_out > r_in")
+        if self.logp_out >= self.logp_in:
+            raise StabilityError("stabiliser needs logp_out < logp_in")
         object.__setattr__(self, "target", t)
         object.__setattr__(self, "P", 0.5 * (P + P.T))
 
     # ---------------------------------------------------------------- numpy form
-    def apply(self, X: np.ndarray, F: np.ndarray, min_maha: np.ndarray) -> np.ndarray:
+    def apply(self, X: np.ndarray, F: np.ndarray, log_density: np.ndarray) -> np.ndarray:
         """Stabilised velocities for many states.
 
         Parameters
@@ -102,8 +104,8 @@ class Stabilizer:
         X : ndarray, shape (m, d)
         F : ndarray, shape (m, d)
             Learned (GMR) velocities at X.
-        min_maha : ndarray, shape (m,)
-            Squared Mahalanobis distance of each X to the nearest component.
+        log_density : ndarray, shape (m,)
+            log p(x) of the mixture's input marginal at X.
 
         Returns
         -------
@@ -112,7 +114,7 @@ class Stabilizer:
         E = np.asarray(X, float) - self.target
         PE = E @ self.P
         V = np.einsum("ij,ij->i", E, PE)
-        alpha = self._alpha_np(np.sqrt(np.maximum(min_maha, 0.0)), np.sqrt(np.maximum(V, 0.0)))
+        alpha = self.blend_weight(np.asarray(log_density, float), V)
         Fb = alpha[:, None] * F - (1.0 - alpha)[:, None] * self.kappa * E
         G = 2.0 * PE
         viol = np.einsum("ij,ij->i", G, Fb) + self.gamma * V
@@ -122,9 +124,18 @@ class Stabilizer:
         out[mask] -= (viol[mask] / gg[mask])[:, None] * G[mask]
         return out
 
-    def _alpha_np(self, r: np.ndarray, rv: np.ndarray) -> np.ndarray:
-        u = np.clip((self.r_out - r) / (self.r_out - self.r_in), 0.0, 1.0)
+    def blend_weight(self, log_density: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """Weight alpha in [0, 1] of the learned field (1 = untouched by blending).
+
+        Parameters
+        ----------
+        log_density : ndarray, shape (m,)
+        V : ndarray, shape (m,)
+            Lyapunov values e^T P e.
+        """
+        u = np.clip((log_density - self.logp_out) / (self.logp_in - self.logp_out), 0.0, 1.0)
         a = u * u * (3.0 - 2.0 * u)
+        rv = np.sqrt(np.maximum(V, 0.0))
         if self.r_target > 0:
             w = np.clip((rv - 0.5 * self.r_target) / (0.5 * self.r_target), 0.0, 1.0)
             a = a * w * w * (3.0 - 2.0 * w)
@@ -136,54 +147,61 @@ class Stabilizer:
     ) -> Callable[[list[float], float], list[float]]:
         """Pure-Python stabilised Euler advance ``step(x, dt) -> x_next``.
 
-        Takes as many sub-steps as needed so every one satisfies
-        V(x + h f) <= (1 - h gamma / 2) V(x) (docs/stability.md), i.e. the rollout
-        state after ``dt`` has V at most V(x) exp(-gamma dt / 2).
+        ``field(x) -> (f, log_density)`` is the learned velocity. The step is split
+        into sub-steps h with V(x + h f) <= (1 - h gamma / 2) V(x) each
+        (docs/stability.md), so V(step(x, dt)) <= V(x) exp(-gamma dt / 2).
         """
         t = self.target.tolist()
         P = self.P.tolist()
         d = len(t)
         gamma, kappa = float(self.gamma), float(self.kappa)
-        r_in, r_out, r_t = float(self.r_in), float(self.r_out), float(self.r_target)
-        span = r_out - r_in
+        lp_in, lp_out, r_t = float(self.logp_in), float(self.logp_out), float(self.r_target)
+        span = lp_in - lp_out
+        half_rt = 0.5 * r_t
         rng = range(d)
+        rows = list(zip(P, rng))
+        sqrt = math.sqrt
         max_sub = 10000
-
-        def velocity(x):
-            f, mm = field(x)
-            e = [x[i] - t[i] for i in rng]
-            pe = [sum(P[i][j] * e[j] for j in rng) for i in rng]
-            V = sum(e[i] * pe[i] for i in rng)
-            a = _smoothstep((r_out - math.sqrt(mm if mm > 0 else 0.0)) / span)
-            if r_t > 0:
-                a *= _smoothstep((math.sqrt(V if V > 0 else 0.0) - 0.5 * r_t) / (0.5 * r_t))
-            if a < 1.0:
-                b = (1.0 - a) * kappa
-                f = [a * f[i] - b * e[i] for i in rng]
-            gf = 2.0 * sum(pe[i] * f[i] for i in rng)
-            viol = gf + gamma * V
-            if viol > 0:
-                gg = 4.0 * sum(v * v for v in pe)
-                if gg > 0:
-                    c = 2.0 * viol / gg
-                    f = [f[i] - c * pe[i] for i in rng]
-                    gf = -gamma * V
-            return f, pe, V, gf
 
         def step(x, dt):
             remaining = dt
             n = 0
             while remaining > 0.0:
-                f, pe, V, gf = velocity(x)
-                fpf = sum(f[i] * sum(P[i][j] * f[j] for j in rng) for i in rng)
+                f, lp = field(x)
+                e = [xi - ti for xi, ti in zip(x, t)]
+                pe = [sum([a * b for a, b in zip(row, e)]) for row, _ in rows]
+                V = sum([a * b for a, b in zip(e, pe)])
+                # blend weight (1 inside the data, 0 far away and at the target)
+                if lp >= lp_in:
+                    alpha = 1.0
+                else:
+                    alpha = _smoothstep((lp - lp_out) / span)
+                if r_t > 0.0:
+                    rv = sqrt(V) if V > 0.0 else 0.0
+                    if rv < r_t:
+                        alpha *= _smoothstep((rv - half_rt) / half_rt)
+                if alpha < 1.0:
+                    b = (1.0 - alpha) * kappa
+                    f = [alpha * fi - b * ei for fi, ei in zip(f, e)]
+                # CLF correction: dV/dt = 2 pe.f must be <= -gamma V
+                gf = 2.0 * sum([a * b for a, b in zip(pe, f)])
+                viol = gf + gamma * V
+                if viol > 0.0:
+                    pp = sum([a * a for a in pe])
+                    if pp > 0.0:
+                        c = viol / (2.0 * pp)
+                        f = [fi - c * pi for fi, pi in zip(f, pe)]
+                        gf = -gamma * V
                 h = remaining
-                if fpf > 0.0 and gf < 0.0:
-                    h_safe = -gf / (2.0 * fpf)  # keeps V(x + h f) <= V + h gf / 2
-                    if h_safe < h:
-                        h = h_safe
+                if gf < 0.0:
+                    fpf = sum([fi * sum([a * b for a, b in zip(row, f)]) for fi, (row, _) in zip(f, rows)])
+                    if fpf > 0.0:
+                        h_safe = -gf / (2.0 * fpf)  # keeps V(x + h f) <= V + h gf / 2
+                        if h_safe < h:
+                            h = h_safe
                 if gamma * h > 1.0:
                     h = 1.0 / gamma
-                x = [x[i] + h * f[i] for i in rng]
+                x = [xi + h * fi for xi, fi in zip(x, f)]
                 remaining -= h
                 n += 1
                 if V == 0.0 or n >= max_sub:
@@ -197,12 +215,11 @@ def fit_stabilizer(
     positions: Sequence[np.ndarray],
     velocities: Sequence[np.ndarray],
     target: np.ndarray,
+    log_density: np.ndarray,
     *,
     min_decay_fraction: float = 0.1,
-    r_in: float | None = None,
-    r_out: float | None = None,
-    target_fraction: float = 0.02,
-    d_in: int | None = None,
+    margin_sigma: float = 2.0,
+    target_fraction: float = 0.01,
     max_samples: int = 4000,
     random_state: int | None = 0,
 ) -> Stabilizer:
@@ -213,11 +230,16 @@ def fit_stabilizer(
     positions, velocities : sequences of ndarray, shapes (n_i, d)
         The demonstrations the model was fitted to.
     target : ndarray, shape (d,)
+    log_density : ndarray, shape (N,)
+        Input log density log p(x) of the learned mixture at every demonstrated sample
+        (rows of the concatenated positions).
     min_decay_fraction : float in (0, 1]
         gamma = this fraction times the median decay rate -dV/dt / V of the
         demonstrations; samples decaying slower are the only ones corrected.
-    r_in, r_out : float, optional
-        Mahalanobis blending radii; default sqrt(chi2_0.999(d)) and that + 2.
+    margin_sigma : float > 0
+        Width of the blending band: logp_in = min(log_density) - 1 and
+        logp_out = logp_in - (r0 + margin_sigma)^2 / 2 + r0^2 / 2, r0^2 = chi2_0.999(d),
+        i.e. about ``margin_sigma`` standard deviations beyond the least likely sample.
     target_fraction : float >= 0
         r_target = this fraction of the median P-norm distance of the demonstration
         starts to the target.
@@ -257,21 +279,25 @@ def fit_stabilizer(
         med = 1.0
     gamma = min_decay_fraction * med
     kappa = max(0.5 * med, 0.5 * gamma)
-    dd = int(d_in if d_in is not None else d)
-    if r_in is None:
-        r_in = float(math.sqrt(chi2.ppf(0.999, dd)))
-    if r_out is None:
-        r_out = r_in + 2.0
+    r0 = float(math.sqrt(chi2.ppf(0.999, d)))
+    lpd = np.asarray(log_density, float)
+    logp_in = float(np.min(lpd)) - 1.0
+    logp_out = logp_in - 0.5 * ((r0 + margin_sigma) ** 2 - r0 ** 2)
     starts = np.array([np.asarray(p, float)[0] - target for p in positions])
     vstart = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", starts, P, starts), 0.0))
     r_target = float(target_fraction * np.median(vstart)) if vstart.size else 0.0
     return Stabilizer(target=target, P=P, gamma=float(gamma), kappa=float(kappa),
-                      r_in=float(r_in), r_out=float(r_out), r_target=r_target)
+                      logp_in=logp_in, logp_out=logp_out, r_target=r_target)
 
 
-def _fit_P(E: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """P = L L^T (trace-normalised) minimising the mean squared positive part of the
-    cosine between P e and f, i.e. demonstrations moving *up* the Lyapunov function."""
+def _fit_P(E: np.ndarray, F: np.ndarray, margin: float = 0.05) -> np.ndarray:
+    """P = L L^T, trace d, minimising mean(max(0, cos(P e, f) + margin)^2).
+
+    The cosine is taken with Euclidean norms of e and f and trace(P) is fixed, so P
+    cannot lower the cost by becoming degenerate; it only rotates and stretches the
+    level sets of V to fit the demonstrated directions of motion. The identity (V =
+    squared distance) is the start and is kept unless the fit is strictly better.
+    """
     d = E.shape[1]
     tril = np.tril_indices(d)
     en = E / np.linalg.norm(E, axis=1, keepdims=True)
@@ -280,23 +306,21 @@ def _fit_P(E: np.ndarray, F: np.ndarray) -> np.ndarray:
     def unpack(theta):
         L = np.zeros((d, d))
         L[tril] = theta
-        P = L @ L.T + 1e-6 * np.eye(d)
+        P = L @ L.T + 1e-9 * np.eye(d)
         return P / np.trace(P) * d
 
     def cost(theta):
-        P = unpack(theta)
-        pe = en @ P
-        pf = fn @ P
-        num = np.einsum("ij,ij->i", pe, fn)
-        den = np.sqrt(np.einsum("ij,ij->i", pe, en) * np.einsum("ij,ij->i", pf, fn))
-        c = num / den
-        return float(np.mean(np.maximum(c + 0.05, 0.0) ** 2))
+        c = np.einsum("ij,jk,ik->i", en, unpack(theta), fn)
+        return float(np.mean(np.maximum(c + margin, 0.0) ** 2))
 
     x0 = np.eye(d)[tril]
-    best = minimize(cost, x0, method="Nelder-Mead" if d <= 2 else "Powell",
-                    options={"maxiter": 2000, "xatol": 1e-4, "fatol": 1e-7} if d <= 2 else {"maxiter": 4000})
-    P = unpack(best.x) if best.fun <= cost(x0) else unpack(x0)
+    c0 = cost(x0)
+    P = unpack(x0)
+    if c0 > 0.0:
+        res = minimize(cost, x0, method="Powell", options={"maxiter": 3000, "xtol": 1e-4, "ftol": 1e-8})
+        if res.fun < c0:
+            P = unpack(res.x)
     w, Q = np.linalg.eigh(P)
-    w = np.maximum(w, 1e-3 * w.max())  # keep P well conditioned: V must bound |e|^2
+    w = np.maximum(w, 1e-2 * w.max())  # keep P well conditioned: V must bound |e|^2
     P = (Q * w) @ Q.T
     return 0.5 * (P + P.T)
