@@ -262,6 +262,7 @@ def test_generator_refuses(case, setup, pattern, generator, probe, states, annou
         states.set(READY)
         announcer(skill_files["unreachable"], 3)
     resp = _generate_until(probe, pattern, timeout=10.0)
+    print(f"\n[{case}] {resp.message}")
     assert not resp.success, resp.message
     assert resp.message.startswith("not generated:"), resp.message
     assert len(traj_seen) == n_traj, "a refused plan still reached the controller topic"
@@ -461,3 +462,254 @@ def test_learner_k_max_above_the_data(learner, probe, learner_dirs, work):
             "learner", {"bag_paths": [str(learner_dirs / "demos")], "k_max": 5})
         assert res.successful, res.reason
     _alive(learner, probe, "learner")
+
+
+# ============================================================================ recorder
+REC = "rec_bad"  # node name of the shared recorder process
+
+
+@pytest.fixture(scope="module")
+def rec_dir(work):
+    d = work / "recorder_demos"
+    d.mkdir()
+    return d
+
+
+@pytest.fixture(scope="module")
+def recorder(domain, rec_dir, probe, work, states):
+    _need("recorder")
+    proc = rg.NodeProcess("recorder", domain, params={"demo_dir": str(rec_dir)},
+                          ros_args=["-r", f"__node:={REC}"], log_dir=work / "logs")
+    try:
+        probe.client(__import__("std_srvs.srv", fromlist=["Trigger"]).Trigger, f"/{REC}/start",
+                     timeout=20.0)
+    except TimeoutError:
+        proc.close()
+        raise AssertionError(f"recorder did not come up:\n{proc.output()}")
+    yield proc
+    rc = proc.terminate()
+    assert rc == 0, proc.output()[-3000:]
+
+
+@pytest.fixture(scope="module")
+def first_bag(recorder, probe, rec_dir, states):
+    """One good recording made before the bad cases; its bytes must never change."""
+    states.set(READY)
+    r = probe.trigger(f"/{REC}/start")
+    assert r.success, r.message
+    rg.wait_until(lambda: probe.trigger(f"/{REC}/stop").success, 10.0, "a stop that saves")
+    bags = [p for p in rec_dir.iterdir() if (p / "metadata.yaml").is_file()]
+    assert len(bags) == 1, list(rec_dir.iterdir())
+    return bags[0], tree_digest(bags[0])
+
+
+def _rec_unchanged(first_bag):
+    bag, digest = first_bag
+    assert tree_digest(bag) == digest, f"{bag} changed"
+
+
+def test_recorder_stop_without_start(recorder, probe, first_bag):
+    r = probe.trigger(f"/{REC}/stop")
+    assert not r.success and re.search(r"not recording", r.message), r.message
+    _rec_unchanged(first_bag)
+    _alive(recorder, probe, REC)
+
+
+def test_recorder_discard_without_start(recorder, probe, first_bag):
+    r = probe.trigger(f"/{REC}/discard")
+    assert not r.success and re.search(r"not recording", r.message), r.message
+    _alive(recorder, probe, REC)
+
+
+def test_recorder_start_twice(recorder, probe, first_bag, states, rec_dir):
+    states.set(READY)
+    r1 = probe.trigger(f"/{REC}/start")
+    assert r1.success, r1.message
+    try:
+        r2 = probe.trigger(f"/{REC}/start")
+        assert not r2.success and re.search(r"already recording", r2.message), r2.message
+    finally:
+        r3 = probe.trigger(f"/{REC}/discard")
+        assert r3.success, r3.message
+    _rec_unchanged(first_bag)
+    _alive(recorder, probe, REC)
+
+
+ESCAPES = ["../escaped", "/tmp/gmmkvs_escaped_abs", "a/../../escaped", "~/escaped", ".hidden",
+           "sub/../../../escaped"]
+
+
+@pytest.mark.parametrize("name", ESCAPES)
+def test_recorder_demo_name_cannot_escape_demo_dir(name, recorder, probe, first_bag, rec_dir, work):
+    outside_before = sorted(p.name for p in work.iterdir())
+    (res,) = probe.set_parameters(REC, {"demo_name": name})
+    assert not res.successful, f"demo_name={name!r} accepted"
+    assert re.search(r"demo_name", res.reason), res.reason
+    assert probe.get_parameters(REC, ["demo_name"])["demo_name"] == ""
+    assert sorted(p.name for p in work.iterdir()) == outside_before
+    assert not Path("/tmp/gmmkvs_escaped_abs").exists()
+    _rec_unchanged(first_bag)
+    _alive(recorder, probe, REC)
+
+
+def test_recorder_demo_name_through_a_symlink_cannot_escape(recorder, probe, first_bag, rec_dir, work, states):
+    outside = work / "outside_target"
+    outside.mkdir()
+    (rec_dir / "link").symlink_to(outside, target_is_directory=True)
+    try:
+        (res,) = probe.set_parameters(REC, {"demo_name": "link/evil"})
+        if res.successful:  # a plain name is valid; the resolution must refuse at start
+            states.set(READY)
+            r = probe.trigger(f"/{REC}/start")
+            if r.success:
+                probe.trigger(f"/{REC}/discard")
+            assert not r.success and re.search(r"outside", r.message), r.message
+        assert list(outside.iterdir()) == [], "a bag was written outside demo_dir"
+    finally:
+        (rec_dir / "link").unlink()
+        probe.set_parameters(REC, {"demo_name": ""})
+    _rec_unchanged(first_bag)
+    _alive(recorder, probe, REC)
+
+
+def test_recorder_existing_name_is_never_overwritten(recorder, probe, first_bag, states):
+    bag, _ = first_bag
+    (res,) = probe.set_parameters(REC, {"demo_name": bag.name})
+    assert res.successful, res.reason
+    states.set(READY)
+    r = probe.trigger(f"/{REC}/start")
+    try:
+        assert not r.success and re.search(r"exists", r.message), r.message
+    finally:
+        if r.success:
+            probe.trigger(f"/{REC}/discard")
+        probe.set_parameters(REC, {"demo_name": ""})
+    _rec_unchanged(first_bag)
+    _alive(recorder, probe, REC)
+
+
+def test_recorder_refuses_another_arms_joint_names(recorder, probe, first_bag, states):
+    states.set(READY, [f"joint_{i}" for i in range(1, 7)])
+    r = rg.wait_until(lambda: (lambda x: x if not x.success else probe.trigger(f"/{REC}/discard") and None)(
+        probe.trigger(f"/{REC}/start")), 10.0, "a refused start")
+    assert re.search(r"shoulder_joint|joint_1|mismatch|names", r.message), r.message
+    states.set(READY)
+    _rec_unchanged(first_bag)
+    _alive(recorder, probe, REC)
+
+
+REC_PARAM_CASES = [
+    ("segmentation", "bogus"), ("speed_threshold", -1.0), ("still_time", 0.0), ("chunk_size", 0),
+    ("flush_period", 0.0), ("max_duration", -5.0), ("demo_dir", "/tmp/elsewhere"),
+    ("qos_depth", 0), ("name_prefix", "../up"), ("speed_threshold", float("nan")),
+]
+
+
+@pytest.mark.parametrize("name,value", REC_PARAM_CASES, ids=[f"{n}={v}" for n, v in REC_PARAM_CASES])
+def test_recorder_rejects_parameter_at_run_time(name, value, recorder, probe, first_bag):
+    before = probe.get_parameters(REC, [name])[name]
+    (res,) = probe.set_parameters(REC, {name: value})
+    assert not res.successful, f"{name}={value!r} accepted"
+    assert res.reason
+    assert probe.get_parameters(REC, [name])[name] == before
+    _rec_unchanged(first_bag)
+    _alive(recorder, probe, REC)
+
+
+# ---- demo_dir not writable / disk full: a recorder process of their own each -----------
+def _mount_tmpfs(path: Path, options: str) -> bool:
+    path.mkdir(parents=True, exist_ok=True)
+    try:
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
+                           capture_output=True, text=True, timeout=20)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return r.returncode == 0
+
+
+def _umount(path: Path) -> None:
+    subprocess.run(["umount", str(path)], capture_output=True, timeout=20)
+    if os.path.ismount(path):
+        subprocess.run(["umount", "-l", str(path)], capture_output=True, timeout=20)
+
+
+def _one_off_recorder(domain, demo_dir, name, work, **extra):
+    proc = rg.NodeProcess("recorder", domain, params={"demo_dir": str(demo_dir), **extra},
+                          ros_args=["-r", f"__node:={name}"], log_dir=work / "logs")
+    return proc
+
+
+def test_recorder_demo_dir_not_writable(domain, probe, states, work, first_bag, recorder):
+    ro = work / "ro_mount"
+    mounted = _mount_tmpfs(ro, "ro,size=64k")
+    how = "read-only tmpfs" if mounted else "demo_dir below a regular file (no mount permission)"
+    if mounted:
+        demo_dir = ro / "demos"
+    else:
+        (work / "plain_file").write_text("x")
+        demo_dir = work / "plain_file" / "demos"
+    name = "rec_ro"
+    proc = _one_off_recorder(domain, demo_dir, name, work)
+    try:
+        try:
+            probe.client(__import__("std_srvs.srv", fromlist=["Trigger"]).Trigger, f"/{name}/start",
+                         timeout=20.0)
+        except TimeoutError:
+            # refusing at start-up is a clear error too, if it says why and exits non-zero
+            rc = proc.wait(5.0)
+            assert rc != 0 and str(demo_dir) in proc.output(), proc.output()[-2000:]
+            return
+        states.set(READY)
+        r = probe.trigger(f"/{name}/start")
+        assert not r.success, r.message
+        assert re.search(r"read-only|not a directory|permission|cannot", r.message, re.I), r.message
+        assert "demos" in r.message, r.message
+        _alive(proc, probe, name)
+        assert proc.terminate() == 0, proc.output()[-2000:]
+    finally:
+        proc.close()
+        if mounted:
+            _umount(ro)
+    print(f"\nnot-writable demo_dir simulated with: {how}; start -> {r.message}")
+    _rec_unchanged(first_bag)
+
+
+def test_recorder_disk_full(domain, probe, states, work, first_bag, recorder):
+    full = work / "full_mount"
+    size = 48 * 1024
+    mounted = _mount_tmpfs(full, f"size={size}")
+    if not mounted:
+        pytest.skip("cannot mount a tmpfs here (not root); no quota mechanism available either")
+    name = "rec_full"
+    demo_dir = full / "demos"
+    proc = _one_off_recorder(domain, demo_dir, name, work, chunk_size=4096, flush_period=0.1)
+    try:
+        probe.client(__import__("std_srvs.srv", fromlist=["Trigger"]).Trigger, f"/{name}/start", timeout=20.0)
+        states.set(READY + 0.01)
+        r = probe.trigger(f"/{name}/start")
+        assert r.success, r.message
+        # 48 KiB hold ~250 JointState messages: at 50 Hz the disk is full in ~5 s
+        def failed():
+            st = probe.get_parameters(name, ["use_sim_time"])  # the node answers meanwhile
+            assert "use_sim_time" in st
+            return shutil.disk_usage(full).free < 4096
+        rg.wait_until(failed, 30.0, "the tmpfs to fill up", interval=0.2)
+        stop = rg.wait_until(lambda: (lambda x: x if not x.success or "space" in x.message.lower() else None)(
+            probe.trigger(f"/{name}/stop")), 15.0, "stop to report the full disk", interval=0.3)
+        assert not stop.success, stop.message
+        assert re.search(r"no space|ENOSPC|disk full|errno 28", stop.message, re.I), stop.message
+        assert re.search(r"gmmkvs recover", stop.message), stop.message
+        print(f"\ndisk full (tmpfs {size} B): stop -> {stop.message}")
+        _alive(proc, probe, name)
+        # the node keeps serving: another start fails clearly (the disk is still full) or works
+        r2 = probe.trigger(f"/{name}/start")
+        if r2.success:
+            probe.trigger(f"/{name}/discard")
+        else:
+            assert r2.message, "refusal without a reason"
+        _alive(proc, probe, name)
+        assert proc.terminate() == 0, proc.output()[-2000:]
+    finally:
+        proc.close()
+        _umount(full)
+    _rec_unchanged(first_bag)
