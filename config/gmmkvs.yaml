@@ -52,6 +52,7 @@ learner:
     theta: auto                      # S_MP theta: auto or a positive number as text, e.g. "0.5"
     stabilize: true                  # rollouts provably converge to the target
     random_state: 0
+    reg_covar: 1.0e-06               # EM covariance regularisation (raise if EM reports singular)
     tool_offset: [0.0, 0.0, 0.0]     # m, tool point in the flange frame
     model_path: ~/gmmkvs_models/skill.json   # written atomically after each training
     plot_dir: ""                     # PNG plots; "" = the model's folder

@@ -24,8 +24,10 @@ PNG = b"\x89PNG\r\n\x1a\n"
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("learner_demos")
+    rng = np.random.default_rng(5)
     for seed in range(5):
         t, q = motion(seed=seed, duration=2.5, rate=100.0)
+        q = q + rng.normal(0.0, 1e-4, q.shape)  # encoder noise: real joint states are not exact
         write_joint_bag(folder / f"demo_{seed}", t, q)
     return folder
 

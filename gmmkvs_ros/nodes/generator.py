@@ -325,7 +325,7 @@ class GeneratorNode(Node):
         try:
             plan = skill.plan(q0, velocity_scaling=cfg.velocity_scaling,
                               acceleration_scaling=cfg.acceleration_scaling,
-                              waypoint_period=cfg.waypoint_period)
+                              waypoint_period=cfg.waypoint_period, current_velocities=v0)
         except PlanningError as err:
             raise GenerationError(f"planning failed: {err}") from err
         t_plan = time.perf_counter() - t0

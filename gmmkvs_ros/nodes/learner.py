@@ -89,6 +89,9 @@ class LearnerConfig:
         Enforce convergence of rollouts to the target.
     random_state : int
         Seed of k-means / EM.
+    reg_covar : float
+        Added to the covariance diagonals in EM (raise it when EM reports a singular
+        covariance, e.g. for noise-free synthetic demonstrations).
     tool_offset : tuple of 3 float
         Tool point in the flange frame, metres.
     model_path : str
@@ -121,6 +124,7 @@ class LearnerConfig:
     theta: Any = "auto"
     stabilize: bool = True
     random_state: int = 0
+    reg_covar: float = 1e-6
     tool_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     model_path: str = "~/gmmkvs_models/skill.json"
     plot_dir: str = ""
@@ -145,8 +149,10 @@ class LearnerConfig:
             errors.append(f"n_components={self.n_components} must be in 1..50")
         try:
             resolve_theta(self.theta)
-        except (LearnerConfigError, ParameterException) as err:
+        except LearnerConfigError as err:
             errors.append(str(err))
+        if not (math.isfinite(self.reg_covar) and 0.0 < self.reg_covar <= 1.0):
+            errors.append(f"reg_covar={self.reg_covar} must be in (0, 1]")
         if self.random_state < 0:
             errors.append(f"random_state={self.random_state} must be >= 0")
         if len(self.tool_offset) != 3 or not all(
@@ -354,6 +360,7 @@ def train(cfg: LearnerConfig) -> tuple[Any, TrainResult]:
         stabilize=bool(cfg.stabilize),
         random_state=int(cfg.random_state),
         tool_offset=tuple(float(v) for v in cfg.tool_offset),
+        model_params={"reg_covar": float(cfg.reg_covar)},
     )
     skill.fit(times, positions)
     t_fit = time.perf_counter()
@@ -531,6 +538,9 @@ PARAMS: tuple[ParamSpec, ...] = (
               check=_theta_check),
     ParamSpec("stabilize", True, "Guarantee that rollouts converge to the target"),
     ParamSpec("random_state", 0, "Seed of k-means and EM", min=0, max=2**31 - 1),
+    ParamSpec("reg_covar", 1e-6,
+              "Regularisation added to the covariance diagonals in EM (raise if EM fails)",
+              min=1e-12, max=1.0),
     ParamSpec("tool_offset", (0.0, 0.0, 0.0), "Tool point in the flange frame [x, y, z], metres",
               kind="float_list", length=3, min=-1.0, max=1.0),
     ParamSpec("model_path", "~/gmmkvs_models/skill.json",
