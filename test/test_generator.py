@@ -103,6 +103,12 @@ def nodes(domain, probe, models, work, watch):
     sim.close()
 
 
+def _nth(collector, index, timeout):
+    """The message number ``index`` (0-based) of a collector, waiting for it."""
+    collector.wait_for(index + 1, timeout=timeout, what=f"message #{index + 1}")
+    return collector.messages[index]
+
+
 def _events(watch, kind, start=0):
     return [json.loads(m.data) for m in watch["events"].messages[start:]
             if json.loads(m.data).get("event") == kind]
@@ -142,7 +148,9 @@ def _jog(probe, watch, q_goal):
     path = q_now + np.linspace(0, 1, 30)[:, None] * (q_goal - q_now)[None, :]
     traj = time_parameterize(path, limits, velocity_scaling=0.8, acceleration_scaling=0.8,
                              waypoint_period=0.02)
-    assert validate_joint_trajectory(traj, limits, q_now).ok
+    report = validate_joint_trajectory(traj, limits, q_now, velocity_scaling=0.8,
+                                       acceleration_scaling=0.8)
+    assert report.ok, report.reasons
     pub = _controller_pub(probe)
     n = len(watch["events"])
     pub.publish(trajectory_to_msg(traj))
@@ -177,7 +185,7 @@ def test_generate_is_executed_by_sim_arm_to_the_target(nodes, probe, watch, mode
     fields = parse_trigger_message(resp.message)
     assert fields["points"] > 2 and fields["duration"] > 0
     assert fields["final_distance"] < 0.01 and fields["k"] == skill.model_.n_components_
-    msg = watch["traj"].wait_for(n_traj + 1, timeout=10.0)[-1]
+    msg = _nth(watch["traj"], n_traj, 10.0)
     # what the controller receives: start now, all joints, velocities everywhere, at rest last
     assert msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 0
     assert list(msg.joint_names) == list(JOINT_NAMES)
@@ -197,7 +205,7 @@ def test_generate_is_executed_by_sim_arm_to_the_target(nodes, probe, watch, mode
           f"(predicted {fields['final_distance'] * 1e3:.2f} mm)")
     assert dist < 0.01
     assert dist == pytest.approx(fields["final_distance"], abs=1e-4)
-    path = watch["path"].wait_for(n_path + 1, timeout=10.0)[-1]
+    path = _nth(watch["path"], n_path, 10.0)
     end = path.poses[-1].pose.position
     assert np.linalg.norm([end.x - tool_end[0], end.y - tool_end[1], end.z - tool_end[2]]) < 1e-3
 
@@ -210,7 +218,7 @@ def test_stop_holds_the_arm_mid_motion(nodes, probe, watch):
     n_ev, n_traj = len(watch["events"]), len(watch["traj"])
     resp = _generate(probe)
     assert resp.success, resp.message
-    planned_end = np.asarray(watch["traj"].wait_for(n_traj + 1, 10.0)[-1].points[-1].positions)
+    planned_end = np.asarray(_nth(watch["traj"], n_traj, 10.0).points[-1].positions)
     _wait_event(watch, "accepted", n_ev, 10.0)
     # stop once the arm is clearly moving
     n_states = len(watch["states"])
