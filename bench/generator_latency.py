@@ -4,7 +4,8 @@ Setup: a model trained from the 9 sample demonstrations (MotionSkill, cartesian,
 k by KVS) is saved to a temporary file; the generator node runs in its own process
 with that ``model_path`` and ``waypoint_period`` 0.01 s (100 Hz waypoints); this
 process publishes /joint_states at 200 Hz (the driver's rate) at the start pose
-(the first pose of sample demonstration 1) and subscribes the controller topic
+(a pose part-way along sample demonstration 1, chosen so the planned motion lasts
+about 5 s, see :func:`pick_start`) and subscribes the controller topic
 ``/joint_trajectory_controller/joint_trajectory``.
 
 Figures (issue 8 item 2):
@@ -54,6 +55,31 @@ def train_sample_model(path: str, space: str = "cartesian"):
     return skill, qs
 
 
+def pick_start(skill, demo_q: np.ndarray, want_s: float) -> tuple[np.ndarray, dict]:
+    """A start pose on sample demonstration 1 whose planned motion lasts about ``want_s``.
+
+    Issue 8 fixes the workload as a 5 s motion at 100 Hz waypoints; the demonstrations'
+    own starts give 11-17 s motions, so the start is taken part-way along the first
+    demonstration (fractions 0.30..0.60), the one whose plan is closest to ``want_s``.
+    """
+    best = None
+    for f in np.arange(0.30, 0.601, 0.05):
+        q0 = np.asarray(demo_q[int(round(f * (len(demo_q) - 1)))], float)
+        try:
+            plan = skill.plan(q0, velocity_scaling=0.5, acceleration_scaling=0.5, waypoint_period=0.01)
+        except ValueError:
+            continue
+        dur = float(plan.trajectory.times[-1])
+        if best is None or abs(dur - want_s) < abs(best[2] - want_s):
+            best = (q0, float(f), dur, len(plan.trajectory.times),
+                    None if plan.tool_path is None else len(plan.tool_path))
+    if best is None:
+        raise RuntimeError("no start along sample demonstration 1 could be planned")
+    q0, f, dur, pts, path_pts = best
+    return q0, {"demo": 1, "fraction_along_demo": round(f, 2), "planned_duration_s": dur,
+                "planned_points": pts, "rollout_path_points": path_pts, "q_start": q0.tolist()}
+
+
 def run(args) -> list[dict]:
     from trajectory_msgs.msg import JointTrajectory
 
@@ -65,14 +91,8 @@ def run(args) -> list[dict]:
     skill, qs = train_sample_model(model_path)
     log(f"generator_latency: trained sample model (k={skill.model_.n_components_}) in "
         f"{time.perf_counter() - t0:.2f} s")
-    q_start = np.asarray(qs[0][0], float)
-
-    # Core-only plan() from the same start, same parameters: what the node cannot go below.
-    plan_s = []
-    for _ in range(10):
-        t = time.perf_counter()
-        skill.plan(q_start, velocity_scaling=0.5, acceleration_scaling=0.5, waypoint_period=0.01)
-        plan_s.append(time.perf_counter() - t)
+    q_start, start_info = pick_start(skill, qs[0], args.motion)
+    log(f"generator_latency: start {start_info}")
 
     node = NodeProcess("generator", {
         "model_path": model_path, "model_topic": "/bench_gen/model", "dry_run": False,
@@ -145,8 +165,7 @@ def run(args) -> list[dict]:
                        "response_fields_example": {k: v for k, v in (fields_all[-1] if fields_all else {}).items()
                                                    if k != "timings"},
                        "split": split,
-                       "core_plan_ms_median_in_process": float(np.median(plan_s) * 1e3),
-                       "k": int(skill.model_.n_components_),
+                       "k": int(skill.model_.n_components_), "start": start_info,
                        "generator_cpu_percent_of_one_core": 100.0 * cpu_used / wall if wall > 0 else None}))
         else:
             results.append(make_skipped("generator_generate_roundtrip",
@@ -169,6 +188,7 @@ def run(args) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     p = base_parser(__doc__.splitlines()[0])
     p.add_argument("--calls", type=int, default=50)
+    p.add_argument("--motion", type=float, default=5.0, help="wanted motion duration (s)")
     args = p.parse_args(argv)
     if args.quick:
         args.calls = min(args.calls, 10)
