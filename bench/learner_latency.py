@@ -10,7 +10,7 @@ Figures (issue 8 item 2):
 
 * ``learner_train_roundtrip``: request -> response of ``~/train`` (s), >= 5 calls,
   with the node's own split (read / fit / save) from the response;
-  ``announce_after_response_ms``: delay of the ``~/model`` announcement.
+  ``announce_minus_response_ms``: arrival of the ``~/model`` announcement relative to the response (negative: before it).
 * ``learner_peak_rss``: peak RSS of the learner process while training (MiB).
 
 Run: ``.venv/bin/python bench/learner_latency.py [--repeats 5] [--plots]``
@@ -83,7 +83,7 @@ def run(args) -> list[dict]:
                             f"plots {'on' if args.plots else 'off'})",
                 extra={"split": split, "k": f0.get("k"), "n_demos": f0.get("n_demos"),
                        "n_points": f0.get("n_points"), "training_time_s_reported": f0.get("training_time"),
-                       "announce_after_response_ms_median":
+                       "announce_minus_response_ms_median":
                            float(np.median(ann_delay) * 1e3) if ann_delay else None,
                        "failures": failures[:3]}))
         else:
