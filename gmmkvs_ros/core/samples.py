@@ -34,7 +34,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -294,8 +294,8 @@ def synthesize_demonstration(
     return demo, stamps + latency, info
 
 
-def _fmt(x: float) -> str:
-    return repr(round(float(x), 6))
+def _fmt(x: float, digits: int | None = 6) -> str:
+    return repr(float(x)) if digits is None else repr(round(float(x), digits))
 
 
 def joint_state_yaml(names: tuple[str, ...], positions: np.ndarray) -> str:
@@ -311,29 +311,54 @@ def joint_state_yaml(names: tuple[str, ...], positions: np.ndarray) -> str:
     )
 
 
-def joint_trajectory_yaml(names: tuple[str, ...], times: np.ndarray, positions: np.ndarray,
-                          velocities: np.ndarray) -> str:
-    """A ``trajectory_msgs/msg/JointTrajectory`` in the YAML ``ros2 topic pub`` takes."""
-    lines = [
-        "# trajectory_msgs/msg/JointTrajectory: demo_01's path, 10 waypoints a second,",
-        "# last velocity zero, header stamp zero (= start now). The controller reaches the",
-        "# first point in its time_from_start (3 s) from wherever the arm is, WITHOUT checking",
-        "# velocity limits: on a real arm, move it to demo_01's start first (joint_state.yaml).",
-        "# ros2 topic pub --once /joint_trajectory_controller/joint_trajectory \\",
-        "#   trajectory_msgs/msg/JointTrajectory \"$(cat joint_trajectory.yaml)\"",
+def joint_trajectory_yaml(
+    names: Sequence[str],
+    times: np.ndarray,
+    positions: np.ndarray,
+    velocities: np.ndarray | None = None,
+    accelerations: np.ndarray | None = None,
+    comment: str | None = None,
+    digits: int | None = 6,
+) -> str:
+    """A ``trajectory_msgs/msg/JointTrajectory`` in the YAML ``ros2 topic pub`` takes.
+
+    Parameters
+    ----------
+    names : sequence of str, length d
+    times : ndarray, shape (n,)
+        ``time_from_start`` of each point, s.
+    positions : ndarray, shape (n, d)
+    velocities, accelerations : ndarray, shape (n, d), optional
+    comment : str, optional
+        Lines put at the top as YAML comments (default: demo_01's sample note).
+    digits : int or None, default 6
+        Decimals kept; None writes every float exactly (shortest round-trip repr).
+    """
+    if comment is None:
+        comment = (
+            "trajectory_msgs/msg/JointTrajectory: demo_01's path, 10 waypoints a second,\n"
+            "last velocity zero, header stamp zero (= start now). The controller reaches the\n"
+            "first point in its time_from_start (3 s) from wherever the arm is, WITHOUT checking\n"
+            "velocity limits: on a real arm, move it to demo_01's start first (joint_state.yaml).\n"
+            "ros2 topic pub --once /joint_trajectory_controller/joint_trajectory \\\n"
+            "  trajectory_msgs/msg/JointTrajectory \"$(cat joint_trajectory.yaml)\""
+        )
+    lines = [f"# {c}" if c else "#" for c in comment.splitlines()]
+    lines += [
         "header:",
         "  stamp: {sec: 0, nanosec: 0}",
         "  frame_id: ''",
         f"joint_names: [{', '.join(names)}]",
         "points:",
     ]
-    for tt, p, v in zip(times, positions, velocities):
-        ns = int(round(tt * 1e9))
-        lines += [
-            f"- positions: [{', '.join(_fmt(x) for x in p)}]",
-            f"  velocities: [{', '.join(_fmt(x) for x in v)}]",
-            f"  time_from_start: {{sec: {ns // 1_000_000_000}, nanosec: {ns % 1_000_000_000}}}",
-        ]
+    for i, tt in enumerate(times):
+        ns = int(round(float(tt) * 1e9))
+        lines.append(f"- positions: [{', '.join(_fmt(x, digits) for x in positions[i])}]")
+        if velocities is not None:
+            lines.append(f"  velocities: [{', '.join(_fmt(x, digits) for x in velocities[i])}]")
+        if accelerations is not None:
+            lines.append(f"  accelerations: [{', '.join(_fmt(x, digits) for x in accelerations[i])}]")
+        lines.append(f"  time_from_start: {{sec: {ns // 1_000_000_000}, nanosec: {ns % 1_000_000_000}}}")
     return "\n".join(lines) + "\n"
 
 

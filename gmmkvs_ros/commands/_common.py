@@ -1,0 +1,241 @@
+"""Helpers shared by the offline subcommands (argument types, progress, plots).
+
+Not a subcommand: the CLI skips modules whose name starts with ``_``.
+"""
+from __future__ import annotations
+
+import argparse
+import io
+import math
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+K_METHODS = ("kvs", "elbow", "bic")
+
+
+def k_choice(value: str) -> str | int:
+    """``--k``: kvs, elbow, bic or a positive integer."""
+    v = value.strip().lower()
+    if v in K_METHODS:
+        return v
+    try:
+        k = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--k must be one of {', '.join(K_METHODS)} or a number of components >= 1, "
+            f"got {value!r}") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"--k must be >= 1 components, got {k}")
+    return k
+
+
+def theta_value(value: str) -> str | float:
+    """``--theta``: auto or a finite number > 0."""
+    if value.strip().lower() == "auto":
+        return "auto"
+    try:
+        v = float(value)
+    except ValueError:
+        v = float("nan")
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"--theta must be 'auto' or a finite number > 0, got {value!r}")
+    return v
+
+
+def positive_int(name: str) -> Callable[[str], int]:
+    def parse(value: str) -> int:
+        try:
+            v = int(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer >= 1, got {value!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer >= 1, got {v}")
+        return v
+    return parse
+
+
+def positive_float(name: str, allow_zero: bool = False) -> Callable[[str], float]:
+    def parse(value: str) -> float:
+        try:
+            v = float(value)
+        except ValueError:
+            v = float("nan")
+        if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+            bound = ">= 0" if allow_zero else "> 0"
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number {bound}, got {value!r}")
+        return v
+    return parse
+
+
+def float_list(value: str, n: int, name: str) -> np.ndarray:
+    """Parse ``"a,b,c"`` into n finite floats; ValueError names the option."""
+    parts = [p for p in value.replace(" ", ",").split(",") if p != ""]
+    if len(parts) != n:
+        raise ValueError(f"{name} needs {n} comma-separated numbers, got {len(parts)}: {value!r}")
+    try:
+        out = np.array([float(p) for p in parts])
+    except ValueError:
+        raise ValueError(f"{name} must be {n} numbers separated by commas, got {value!r}") from None
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"{name} must be finite numbers (no nan/inf), got {value!r}")
+    return out
+
+
+class Progress:
+    """Timestamped progress lines on stderr (stdout stays for results)."""
+
+    def __init__(self, quiet: bool = False) -> None:
+        self.quiet = quiet
+        self.t0 = time.perf_counter()
+
+    def __call__(self, msg: str) -> None:
+        if not self.quiet:
+            print(f"[{time.perf_counter() - self.t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+
+def fail(cmd: str, msg: str, code: int = 1) -> int:
+    print(f"gmmkvs {cmd}: {msg}", file=sys.stderr)
+    return code
+
+
+def check_output_path(path: Path) -> str | None:
+    """Why ``path`` cannot be written (None if it can): its folder must exist."""
+    parent = path.expanduser().resolve().parent
+    if path.is_dir():
+        return f"{path} is a directory; give a file name"
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"cannot write {path}: {probe} is a file, not a folder"
+    if not parent.is_dir():
+        return f"cannot write {path}: folder {parent} does not exist; create it first"
+    if not os.access(parent, os.W_OK):
+        return f"cannot write {path}: folder {parent} is not writable"
+    return None
+
+
+def read_and_preprocess(paths: Sequence[Path], args: Any, progress: Progress):
+    """Read every bag under ``paths`` and preprocess it; DemoError propagates."""
+    from gmmkvs_ros.core.demos import find_bags, preprocess, read_demonstration
+
+    bags: list[Path] = []
+    for p in paths:
+        for b in find_bags(p):
+            if b not in bags:
+                bags.append(b)
+    raws, demos, reports = [], [], []
+    for i, b in enumerate(bags, 1):
+        raw = read_demonstration(b, topic=args.topic, use_header_stamp=not args.receive_time)
+        demo, rep = preprocess(
+            raw,
+            motion_threshold=args.motion_threshold,
+            rate=args.rate if args.rate > 0 else None,
+            smoothing_window=args.smoothing if args.smoothing > 0 else None,
+        )
+        raws.append(raw)
+        demos.append(demo)
+        reports.append(rep)
+        progress(f"read {i}/{len(bags)} {b}: {raw.n_samples} joint states "
+                 f"({raw.duration:.2f} s, {raw.stats['rate_hz']:.0f} Hz), trimmed "
+                 f"{rep['trim']['removed_start_s']:.2f} s + {rep['trim']['removed_end_s']:.2f} s, "
+                 f"{demo.n_samples} samples kept")
+    return bags, raws, demos, reports
+
+
+def add_demo_options(parser: argparse.ArgumentParser) -> None:
+    """Reading and preprocessing options (same defaults as the learner node)."""
+    g = parser.add_argument_group("reading and preprocessing")
+    g.add_argument("--topic", default="/joint_states", help="JointState topic (default /joint_states)")
+    g.add_argument("--receive-time", action="store_true",
+                   help="time samples by receive time instead of header.stamp")
+    g.add_argument("--motion-threshold", type=positive_float("--motion-threshold"), default=0.01,
+                   help="rad; idle start/end closer than this to the end poses is trimmed (default 0.01)")
+    g.add_argument("--rate", type=positive_float("--rate", allow_zero=True), default=100.0,
+                   help="resample to this rate in Hz, 0 keeps the samples (default 100)")
+    g.add_argument("--smoothing", type=positive_float("--smoothing", allow_zero=True), default=0.0,
+                   help="Savitzky-Golay smoothing window in s, 0 for none (default 0)")
+
+
+# ---------------------------------------------------------------------------------- plots
+def pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """PNG written atomically, without a software/time stamp (reproducible bytes)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(buf.getvalue())
+    os.replace(tmp, path)
+    return path
+
+
+def plot_selection(selection: Any, path: Path, title: str | None = None) -> Path:
+    """The k-selection curve(s) with the chosen k marked."""
+    plt = pyplot()
+    ks = np.asarray(selection.ks)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    if selection.method == "kvs":
+        y = np.asarray(selection.log_scores) if selection.log_scores is not None else np.asarray(selection.scores)
+        label = "log S_MP (KVS criterion)"
+    elif selection.method == "elbow":
+        y, label = np.asarray(selection.sse_total), "total SSE (elbow)"
+    else:
+        y, label = np.asarray(selection.scores), "BIC"
+    ax.plot(ks, y, "o-", color="tab:blue", label=label)
+    i = int(np.nonzero(ks == selection.k)[0][0])
+    ax.plot([selection.k], [y[i]], "o", color="red", ms=10, label=f"chosen k = {selection.k}")
+    ax.set_xlabel("k (number of Gaussian components)")
+    ax.set_ylabel(label)
+    ax.set_xticks(ks)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title or f"k selection ({selection.method}): k = {selection.k}")
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+    return path
+
+
+def plot_paths_3d(path: Path, demos: Sequence[np.ndarray], generated: dict[str, Sequence[np.ndarray]],
+                  title: str, unit: str = "mm", target: np.ndarray | None = None,
+                  axis_labels: tuple[str, str, str] = ("x", "y", "z")) -> Path:
+    """Demonstrated paths (grey) and generated ones (coloured), 3-D."""
+    plt = pyplot()
+    colors = {"GMM-KVS": "tab:red", "GMM": "tab:blue", "DMP": "tab:green", "model": "tab:red"}
+    fig = plt.figure(figsize=(6.5, 5.5))
+    ax = fig.add_subplot(projection="3d")
+    for i, p in enumerate(demos):
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], color="0.55", lw=1.0,
+                label="demonstrated" if i == 0 else None)
+        ax.scatter(*p[0], color="0.3", s=12)
+    for name, paths in generated.items():
+        for i, p in enumerate(paths):
+            ax.plot(p[:, 0], p[:, 1], p[:, 2], color=colors.get(name, None), lw=1.6,
+                    ls="--" if name == "DMP" else "-", label=name if i == 0 else None)
+    if target is not None:
+        ax.scatter(*target, color="k", marker="*", s=90, label="target")
+    ax.set_xlabel(f"{axis_labels[0]} [{unit}]")
+    ax.set_ylabel(f"{axis_labels[1]} [{unit}]")
+    ax.set_zlabel(f"{axis_labels[2]} [{unit}]")
+    ax.set_title(title)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path)
+    plt.close(fig)
+    return path
