@@ -383,11 +383,13 @@ class MotionSkill:
             res = kin.ik_path(path, rots, q0)
             if res.failed_index is not None:
                 i = res.failed_index
+                last = (f"; manipulability {res.manipulability[-1]:.3g} at the last solved point"
+                        if res.manipulability.size else "")
                 raise PlanningError(
                     f"IK failed at path point {i} of {len(path)} (tool at "
                     f"{np.round(path[i], 4).tolist()} m, {i * self.rollout_dt:.2f} s into the "
-                    f"rollout; error {res.position_error:.3g} m / {res.orientation_error:.3g} rad): "
-                    "the path leaves the reachable workspace or crosses a singularity; "
+                    f"rollout; error {res.position_error:.3g} m / {res.orientation_error:.3g} rad"
+                    f"{last}): the path leaves the reachable workspace or crosses a singularity; "
                     "start elsewhere or use space='joint'")
             joint_path = res.q
             low = np.nonzero(res.manipulability < self.min_manipulability)[0]
