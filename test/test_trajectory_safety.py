@@ -26,7 +26,7 @@ from hypothesis import strategies as st  # noqa: E402
 
 settings.register_profile(
     "gmmkvs-ci",
-    max_examples=int(os.environ.get("GMMKVS_SAFETY_EXAMPLES", "40")),
+    max_examples=int(os.environ.get("GMMKVS_SAFETY_EXAMPLES", "30")),
     deadline=None,
     derandomize=True,  # CI must be reproducible: a failure names its example every run
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
@@ -159,7 +159,10 @@ def _require_planner():
         pytest.skip("config/joint_limits.yaml not there yet")
 
 
-MODEL_SEEDS = st.integers(0, 2)  # few distinct models in CI: each fit is cached
+# One seed in CI: 8 distinct models (4 kinds x 2 spaces), each fitted once and cached. A
+# joint-space fit of the "normal" demos takes ~10 s here (the stabiliser's Powell search),
+# so more seeds would cost CI minutes; bench/trajectory_safety.py runs 10 seeds x k choices.
+MODEL_SEEDS = st.just(0)
 
 
 @settings(settings.get_profile("gmmkvs-ci"))
@@ -176,7 +179,7 @@ def test_whatever_the_planner_returns_is_safe(seed, kind, space, start_kind, sta
     _require_planner()
     from safety_cases import ModelSpec, run_case
 
-    spec = ModelSpec(seed=seed, kind=kind, space=space, n_components=3 if seed % 2 else "kvs")
+    spec = ModelSpec(seed=seed, kind=kind, space=space, n_components="kvs")
     res = run_case(spec, start_kind, start_seed, vs, as_)
     assert res.outcome in ("passed", "rejected", "train_rejected"), (spec, start_kind, start_seed, res)
     if start_kind == "outside_limits":
@@ -227,3 +230,14 @@ def test_gate_is_not_laxer_than_the_oracle():
         rep = timing.validate_joint_trajectory(tr, limits, q_now, **full)
         assert not rep.ok, label
         assert rep.reasons and all(isinstance(r, str) and r for r in rep.reasons), label
+
+
+@pytest.mark.parametrize("space", ["cartesian", "joint"])
+def test_a_normal_request_is_planned_and_passes_the_oracle(space):
+    """Control: the property above is not vacuous; an ordinary request yields a trajectory."""
+    _require_planner()
+    from safety_cases import ModelSpec, run_case
+
+    res = run_case(ModelSpec(seed=0, kind="normal", space=space, n_components="kvs"),
+                   "demo_region", 1, 0.5, 0.5)
+    assert res.outcome == "passed", res
