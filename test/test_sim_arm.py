@@ -292,8 +292,17 @@ def test_hand_guided_plays_the_demonstration(graph, tmp_path):
     assert not again.success and "already hand-guided" in again.message
     _wait_event(events, "hand_guide_done", n_done + 1, timeout=30)
     states.wait_for(len(states) + 3)  # the state of the done tick follows its event
-    played = np.array([m.position for m in states.messages[mark:]])
-    # every demo sample is reproduced: the published path passes through the demo's poses
-    for qi in q[::20]:
-        assert np.min(np.linalg.norm(played - qi, axis=1)) < 0.01
+    msgs = states.messages[mark:]
+    # the simulator places the arm at the first pose at once (approach_time 0)
+    placed = next(i for i, m in enumerate(msgs) if np.array_equal(m.position, q[0]))
+    msgs = msgs[placed:]
+    played = np.array([m.position for m in msgs])
+    stamps = np.array([m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in msgs])
+    # every published pose lies on the demonstrated path (samples 5 ms apart, <= 3.2 mrad)
+    dist = np.linalg.norm(played[:, None, :] - q[None, :, :], axis=2).min(axis=1)
+    assert dist.max() < 3e-3
+    # ... and the drag takes the demonstration's time (stamps, not receive times)
+    moving = np.flatnonzero((np.abs(played - q[0]).max(axis=1) > 1e-9)
+                            & (np.abs(played - q[-1]).max(axis=1) > 1e-9))
+    assert stamps[moving[-1]] - stamps[moving[0]] == pytest.approx(t[-1] - t[0], abs=0.03)
     np.testing.assert_allclose(played[-1], q[-1], atol=1e-9)

@@ -465,6 +465,11 @@ def run_node(
         status = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # A callback was publishing while SIGINT/SIGTERM shut the context down
+        # ("publisher's context is invalid"): that is the requested shutdown, not a fault.
     finally:
         executor.shutdown(timeout_sec=5.0)
         if node is not None:

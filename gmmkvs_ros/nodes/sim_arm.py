@@ -418,6 +418,11 @@ class SimArm(Node):
             v = np.asarray(demo.velocities, float) * s.hand_guided_speed
         else:
             v = np.gradient(q, t, axis=0)
+        # a drag starts and ends at rest: a recorded non-zero end velocity would make the
+        # spline overshoot the demonstrated path while settling
+        v = v.copy()
+        v[0] = 0.0
+        v[-1] = 0.0
         nan = np.full((1, 6), np.nan)
         rest = np.zeros((1, 6))
         q_now = self._sample(self._now())[0]
@@ -448,7 +453,6 @@ class SimArm(Node):
         qq = np.vstack(parts_q)
         vv = np.vstack(parts_v)
         aa = np.vstack(parts_a)
-        vv[-1] = 0.0  # the drag ends at rest whatever the recorded last velocity was
         keep = np.concatenate([[True], np.diff(times) > 1e-9])
         guide = Spline(times[keep], qq[keep], vv[keep], aa[keep])
         info = {"bag": str(bag), "samples": int(len(t)), "duration": guide.duration,
