@@ -141,24 +141,26 @@ def skill_files(work):
     trunc = work / "gen_model_truncated.json"
     trunc.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     unreachable = work / "gen_model_unreachable.json"
-    doc = json.loads(good.read_text())
-    n = 0
+    raw = good.read_bytes()
+    if raw[:2] == b"PK":  # npz + JSON header: move the learned target out of reach
+        import io
 
-    def retarget(d):
-        nonlocal n
-        if isinstance(d, dict):
-            for k in list(d):
-                if str(k).rstrip("_") == "target" and isinstance(d[k], list) and len(d[k]) == 3:
-                    d[k] = [2.0, 2.0, 2.0]  # 3.5 m from the base: outside the 0.9 m reach
-                    n += 1
-                else:
-                    retarget(d[k])
-
-    retarget(doc)
-    if n == 0:
-        unreachable = None
+        with np.load(io.BytesIO(raw), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        if "target" in arrays and arrays["target"].shape == (3,):
+            arrays["target"] = np.array([2.0, 2.0, 2.0])  # 3.5 m from the base; reach ~0.9 m
+            buf = io.BytesIO()
+            np.savez(buf, **arrays)
+            unreachable.write_bytes(buf.getvalue())
+        else:
+            unreachable = None
     else:
-        unreachable.write_text(json.dumps(doc))
+        doc = json.loads(raw)
+        if isinstance(doc.get("target"), list):
+            doc["target"] = [2.0, 2.0, 2.0]
+            unreachable.write_text(json.dumps(doc))
+        else:
+            unreachable = None
     return {"good": good, "truncated": trunc, "unreachable": unreachable}
 
 
@@ -253,6 +255,10 @@ def test_generator_refuses(case, setup, pattern, generator, probe, states, annou
         q[2] = math.nan
         states.set(q)
     elif setup == "state_once":
+        # a fresh single state would be planned from: dry_run keeps any such plan off the
+        # controller topic while we wait for the state to age past max_state_age
+        (res,) = probe.set_parameters("generator", {"dry_run": True})
+        assert res.successful, res.reason
         states.once(READY)
     elif setup == "state_outside":
         states.set(Q_OUT)
@@ -261,7 +267,12 @@ def test_generator_refuses(case, setup, pattern, generator, probe, states, annou
             pytest.skip("model file has no target field to make unreachable")
         states.set(READY)
         announcer(skill_files["unreachable"], 3)
-    resp = _generate_until(probe, pattern, timeout=10.0)
+    try:
+        resp = _generate_until(probe, pattern, timeout=10.0)
+    finally:
+        if setup == "state_once":
+            (res,) = probe.set_parameters("generator", {"dry_run": False})
+            assert res.successful, res.reason
     print(f"\n[{case}] {resp.message}")
     assert not resp.success, resp.message
     assert resp.message.startswith("not generated:"), resp.message
@@ -305,7 +316,8 @@ def test_generator_still_plans_safely_after_the_bad_inputs(generator, probe, sta
     n0 = len(traj_seen)
     resp = _generate_until(probe, r"^sent trajectory", timeout=15.0)
     assert resp.success, resp.message
-    msg = traj_seen.wait_for(n0 + 1, timeout=10.0)[-1]
+    traj_seen.wait_for(n0 + 1, timeout=10.0)
+    msg = traj_seen.last()
     t = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points])
     P = np.array([p.positions for p in msg.points])
     V = np.array([p.velocities for p in msg.points])
