@@ -66,9 +66,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="learning space of the skill (default cartesian)")
     parser.add_argument("--k-method", default="kvs", choices=("kvs", "elbow", "bic"),
                         help="k selection (default kvs)")
-    parser.add_argument("--guide-speed", type=float, default=1.5,
+    parser.add_argument("--guide-speed", type=float, default=2.0,
                         help="playback speed factor of the hand-guided demonstrations (default "
-                             "1.5: the 9 samples hold 62 s of motion; the path shapes do not change)")
+                             "2.0: the 9 samples hold 62 s of motion; the path shapes do not change)")
     parser.add_argument("--velocity-scaling", type=float, default=0.5,
                         help="generator velocity_scaling in (0, 1] (default 0.5)")
     parser.add_argument("--domain-id", type=int, default=None,

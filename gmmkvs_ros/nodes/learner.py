@@ -455,7 +455,10 @@ def write_plots(skill: Any, demos: Sequence[Any], folder: Path) -> list[str]:
         ax1.set_xlabel("k")
         ax1.set_ylabel("total SSE", color="tab:blue")
         ax2 = ax1.twinx()
-        ax2.plot(ks, np.asarray(sel.scores), "s--", color="tab:red", label=f"{sel.method} score")
+        scores = np.asarray(sel.scores, dtype=float)
+        ax2.plot(ks, scores, "s--", color="tab:red", label=f"{sel.method} score")
+        if np.all(np.isfinite(scores)) and np.all(scores > 0):
+            ax2.set_yscale("log")  # S_MP spans orders of magnitude
         ax2.set_ylabel(f"{sel.method} criterion", color="tab:red")
         ax1.axvline(sel.k, color="k", lw=0.8)
         ax1.set_title(f"k selection ({sel.method}): k = {sel.k}")
@@ -621,10 +624,28 @@ class LearnerNode(Node):
             self, self._status, period=self.config.diagnostics_period, hardware_id="gmmkvs_learner"
         )
         self._announce_existing()
+        # Import the training stack once, in the training group, right after start-up, so
+        # the first ~/train does not pay for it (a call arriving meanwhile waits for it).
+        self._warmup_timer = self.create_timer(0.01, self._warm_up,
+                                               callback_group=self._train_group)
         self.get_logger().info(
             f"learner ready: space={self.config.space} k_method={self.config.k_method} "
             f"model_path={self.config.model_file}"
         )
+
+    def _warm_up(self) -> None:
+        self._warmup_timer.cancel()
+        self.destroy_timer(self._warmup_timer)
+        t0 = time.perf_counter()
+        import gmmkvs_ros.core.demos  # noqa: F401
+        import gmmkvs_ros.core.skill  # noqa: F401
+
+        if self.config.write_plots:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot  # noqa: F401
+        self.get_logger().debug(f"training stack imported in {time.perf_counter() - t0:.2f} s")
 
     def _on_config(self, cfg: LearnerConfig) -> None:
         self.config = cfg  # a change during a training applies to the next one
