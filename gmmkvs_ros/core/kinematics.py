@@ -19,6 +19,8 @@ from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dgetrf as _dgetrf
+from scipy.linalg.lapack import dposv as _dposv
 
 __all__ = [
     "JOINT_NAMES",
@@ -455,35 +457,40 @@ class ArmKinematics:
     ) -> tuple[np.ndarray, bool, float, float, int]:
         model, data = self.model, self.data
         lo, hi = self._lower_m, self._upper_m
-        q = np.clip(q, lo, hi)
-        rows = 6 if R_des is not None else 3
-        eye = np.eye(6)
-        e = np.zeros(rows)
-        ep = er = np.inf
+        q = np.minimum(np.maximum(q, lo), hi)
+        full = R_des is not None
+        e = np.zeros(6 if full else 3)
+        ep = er = math.inf
+        sqrt = math.sqrt
+        lws = pin.LOCAL_WORLD_ALIGNED
+        # small-matrix numpy calls dominate the cost here (pinocchio itself takes ~1 us):
+        # Cholesky through LAPACK directly and scalar maths on Python floats
         for it in range(1, max_iterations + 1):
-            J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
+            J = pin.computeFrameJacobian(model, data, q, fid, lws)
             oMf = pin.updateFramePlacement(model, data, fid)
             e[:3] = p_des - oMf.translation
-            ep = float(np.linalg.norm(e[:3]))
-            if R_des is not None:
+            if full:
                 # rotation error in the base frame: log(R_des R^T)
                 e[3:] = pin.log3(R_des @ oMf.rotation.T)
-                er = float(np.linalg.norm(e[3:]))
-            else:
-                er = 0.0
+            el = e.tolist()
+            ep = sqrt(el[0] * el[0] + el[1] * el[1] + el[2] * el[2])
+            er = sqrt(el[3] * el[3] + el[4] * el[4] + el[5] * el[5]) if full else 0.0
             if ep <= tol_p and er <= tol_r:
                 self._last_jacobian = J
                 return q, True, ep, er, it - 1
             if it == max_iterations:
                 break
-            Jr = J[:rows]
+            Jr = J if full else J[:3]
             # Levenberg-Marquardt damping ~ squared error (+ floor for singular J)
-            lam = float(e @ e) + 1e-9
-            dq = np.linalg.solve(Jr.T @ Jr + lam * eye, Jr.T @ e)
-            n = float(np.max(np.abs(dq)))
+            A = Jr.T @ Jr
+            A.flat[::7] += ep * ep + er * er + 1e-9
+            dq, info = _dposv(A, Jr.T @ e)[1:]
+            if info != 0:  # not positive definite: cannot happen with lam > 0 unless NaN
+                break
+            n = max(map(abs, dq.tolist()))
             if n > max_step:
                 dq *= max_step / n
-            q = np.clip(q + dq, lo, hi)
+            q = np.minimum(np.maximum(q + dq, lo), hi)
         self._last_jacobian = J
         return q, False, ep, er, max_iterations
 
@@ -540,8 +547,7 @@ class ArmKinematics:
         failed = None
         err = (0.0, 0.0)
         for i in range(X.shape[0]):
-            seed = q_prev if q_prev2 is None else np.clip(
-                2.0 * q_prev - q_prev2, self._lower_m, self._upper_m)
+            seed = q_prev if q_prev2 is None else 2.0 * q_prev - q_prev2  # clipped in _solve
             q, ok, ep, er, it = self._solve(seed, fid, X[i], R[i], max_iterations,
                                             position_tolerance, orientation_tolerance, max_step)
             total += it
@@ -549,8 +555,9 @@ class ArmKinematics:
                 failed = i
                 err = (ep, er)
                 break
-            J = self._last_jacobian
-            manip[i] = math.sqrt(max(float(np.linalg.det(J @ J.T)), 0.0))
+            # square J: sqrt(det(J J^T)) = |det J|, from its LU factors
+            lu = _dgetrf(self._last_jacobian)[0]
+            manip[i] = abs(math.prod(lu.diagonal().tolist()))
             out[i] = q
             q_prev2, q_prev = q_prev, q
         m = X.shape[0] if failed is None else failed

@@ -211,13 +211,25 @@ class JointTrajectory:
 # ---------------------------------------------------------------------------- timing core
 def _clean_path(path: np.ndarray, eps: float = 1e-9) -> np.ndarray:
     """Drop consecutive duplicates (a converged rollout creeps; arc length must increase)."""
-    keep = [0]
-    for i in range(1, len(path)):
-        if np.linalg.norm(path[i] - path[keep[-1]]) > eps:
-            keep.append(i)
-    if len(keep) > 1 and keep[-1] != len(path) - 1:
-        keep[-1] = len(path) - 1  # always end exactly on the last point
-    return path[keep]
+    if len(path) < 2:
+        return path
+    step = np.sqrt(np.einsum("ij,ij->i", np.diff(path, axis=0), np.diff(path, axis=0)))
+    keep = np.concatenate([[True], step > eps])
+    idx = np.nonzero(keep)[0]
+    if len(idx) > 1 and idx[-1] != len(path) - 1:
+        idx[-1] = len(path) - 1  # always end exactly on the last point
+    out = path[idx]
+    if len(out) > 1:
+        chord = np.sqrt(np.einsum("ij,ij->i", np.diff(out, axis=0), np.diff(out, axis=0)))
+        if np.any(chord <= eps):  # only after back-and-forth creeping: slow exact pass
+            kept = [0]
+            for i in range(1, len(path)):
+                if np.linalg.norm(path[i] - path[kept[-1]]) > eps:
+                    kept.append(i)
+            if len(kept) > 1 and kept[-1] != len(path) - 1:
+                kept[-1] = len(path) - 1
+            out = path[kept]
+    return out
 
 
 def _spline(path: np.ndarray) -> tuple[CubicSpline, np.ndarray]:
