@@ -108,3 +108,17 @@ def test_bad_configuration_is_rejected(capsys, tmp_path):
     with pytest.raises(SystemExit):
         cli.main(["reproduce", "--out", str(tmp_path), "--theta", "-1"])
     assert "theta must be" in capsys.readouterr().err
+
+
+def test_seed_study_reruns_the_same_experiment(quick_run, tmp_path):
+    cfg = sim.SimulationConfig(systems=(1,), methods=("GMM-KVS",), starts_per_side=1)
+    study = sim.seed_study(cfg, [0])
+    first = json.loads((quick_run / "results.json").read_text())
+    assert study["seeds"] == [0]
+    run = study["runs"][0]
+    assert run["k"]["GMM-KVS"]["system1"] == first["systems"]["system1"]["methods"]["GMM-KVS"]["k"]
+    assert run["overall"]["GMM-KVS"] == first["summary"]["GMM-KVS"]["all"]["overall"]
+    (tmp_path / "table.md").write_text("# t\n")
+    sim.write_seed_study(study, tmp_path)
+    assert json.loads((tmp_path / "seeds.json").read_text())["seeds"] == [0]
+    assert "## Seed study" in (tmp_path / "table.md").read_text()

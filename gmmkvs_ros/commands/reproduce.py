@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="KVS scaling weight: 'auto' (protocol) or a number > 0")
     parser.add_argument("--random-state", type=int, default=0,
                         help="seed of k-means / EM (protocol: 0)")
+    parser.add_argument("--seeds", nargs="+", type=int, metavar="S",
+                        help="also rerun with these seeds (robustness study): DIR/seeds.json "
+                             "and a seed table appended to DIR/table.md")
     parser.add_argument("--quiet", action="store_true", help="print only the summary")
 
 
@@ -51,7 +54,9 @@ def run(args: argparse.Namespace) -> int:
     from gmmkvs_ros.experiments.simulation import (
         SimulationConfig,
         run_simulation,
+        seed_study,
         write_outputs,
+        write_seed_study,
     )
 
     t0 = time.perf_counter()
@@ -73,6 +78,9 @@ def run(args: argparse.Namespace) -> int:
                                         keep_trajectories=True)
         written = write_outputs(results, trajs, args.out, figures=not args.no_figures,
                                 progress=progress)
+        if args.seeds:
+            study = seed_study(cfg, args.seeds, progress=progress)
+            written += write_seed_study(study, args.out)
     except ValueError as err:
         print(f"gmmkvs reproduce: {err}", file=sys.stderr)
         return 2

@@ -40,6 +40,9 @@ __all__ = [
     "table_markdown",
     "mean_ci95",
     "strip_wall_times",
+    "seed_study",
+    "seeds_markdown",
+    "write_seed_study",
     "RESULTS_FORMAT",
 ]
 
@@ -465,6 +468,70 @@ def _claims(summary: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def seed_study(
+    config: SimulationConfig,
+    seeds: Sequence[int],
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Rerun the experiment with other seeds of k-means / EM (robustness, not tuning).
+
+    Parameters
+    ----------
+    config : SimulationConfig
+        Everything but ``random_state`` is kept.
+    seeds : sequence of int
+
+    Returns
+    -------
+    dict
+        ``{"seeds": [...], "runs": [{"random_state", "k": {method: {system: k}},
+        "overall": {method: value or None}, "improvement_kvs_vs_gmm": ...}],
+        "improvement_kvs_vs_gmm": {"min", "max", "mean"}, "wall_time_s": float}``
+    """
+    from dataclasses import replace
+
+    say = progress or (lambda msg: None)
+    t0 = time.perf_counter()
+    runs = []
+    for seed in seeds:
+        res, _ = run_simulation(replace(config, random_state=int(seed)), keep_trajectories=False)
+        k = {m: {n: so["methods"][m]["k"] for n, so in res["systems"].items()}
+             for m in config.methods if METHODS[m] is not None}
+        overall = {m: res["summary"][m]["all"].get("overall") for m in config.methods}
+        imp = res["relative_improvement"].get("GMM-KVS_vs_GMM", {}).get("overall")
+        runs.append({"random_state": int(seed), "k": k, "overall": overall,
+                     "improvement_kvs_vs_gmm": imp})
+        say(f"seed {seed}: " + ", ".join(
+            f"{m} {v:.4f}" if v is not None else f"{m} diverged" for m, v in overall.items()))
+    imps = [r["improvement_kvs_vs_gmm"] for r in runs if r["improvement_kvs_vs_gmm"] is not None]
+    return {
+        "seeds": [int(s) for s in seeds],
+        "runs": runs,
+        "improvement_kvs_vs_gmm": None if not imps else
+        {"min": min(imps), "max": max(imps), "mean": float(np.mean(imps))},
+        "wall_time_s": time.perf_counter() - t0,
+    }
+
+
+def seeds_markdown(study: dict[str, Any]) -> str:
+    """Markdown table of a :func:`seed_study`."""
+    runs = study["runs"]
+    if not runs:
+        return ""
+    methods = list(runs[0]["overall"])
+    kmethods = list(runs[0]["k"])
+    lines = ["## Seed study (random_state of k-means / EM; overall = (MAE + RMSE) / 2)", "",
+             "| seed | " + " | ".join(f"k {_label(m)}" for m in kmethods) + " | "
+             + " | ".join(_label(m) for m in methods) + " | KVS vs GMM |",
+             "|---|" + "---|" * (len(kmethods) + len(methods) + 1)]
+    for r in runs:
+        ks = [",".join(str(v) for v in r["k"][m].values()) for m in kmethods]
+        ov = [_fmt(r["overall"][m]) for m in methods]
+        lines.append(f"| {r['random_state']} | " + " | ".join(ks) + " | " + " | ".join(ov)
+                     + f" | {_pct(r['improvement_kvs_vs_gmm'])} |")
+    return "\n".join(lines) + "\n"
+
+
 # ----------------------------------------------------------------------------- outputs
 
 
@@ -641,3 +708,14 @@ def write_outputs(
             written.append(path)
             say(f"wrote {path}")
     return written
+
+
+def write_seed_study(study: dict[str, Any], out_dir: str | os.PathLike) -> list[Path]:
+    """Write DIR/seeds.json and append the seed table to DIR/table.md (atomically)."""
+    out = Path(out_dir)
+    p_json = out / "seeds.json"
+    _atomic_write_bytes(p_json, (json.dumps(study, indent=1, sort_keys=True) + "\n").encode())
+    p_md = out / "table.md"
+    old = p_md.read_text() if p_md.exists() else ""
+    _atomic_write_bytes(p_md, (old + "\n" + seeds_markdown(study)).encode())
+    return [p_json]
