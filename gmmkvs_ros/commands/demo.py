@@ -556,6 +556,7 @@ def run(args: argparse.Namespace) -> int:
         params = _session_params(out, args)
         clock.log(f"starting {', '.join(NODES)} on ROS_DOMAIN_ID={domain} (loopback only)")
         procs = _Processes(params, out / "logs", env)
+        results["pids"] = {n: p.pid for n, p in procs.procs.items()}
         session = _Session(domain, session_bag)
         session.wait_services(_SERVICES, timeout=min(60.0, clock.left()))
         session.wait(lambda: session.q is not None, 10.0, "/joint_states from sim_arm")

@@ -1,0 +1,101 @@
+"""``gmmkvs demo``: a shortened whole loop (4 demonstrations, 1 held out) and Ctrl-C teardown.
+
+The demo runs as its own process on this module's ROS_DOMAIN_ID (loopback only) and
+starts sim_arm, recorder, learner and generator itself.
+"""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+import rosgraph as rg
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def _pid_alive(pid: int) -> bool:
+    import psutil
+
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+@pytest.fixture(scope="module")
+def domain() -> int:
+    return rg.allocate_domain_id()
+
+
+def test_shortened_demo_runs_end_to_end(domain, tmp_path):
+    from rosbags.highlevel import AnyReader
+
+    out = tmp_path / "demo"
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-m", "gmmkvs_ros.cli", "demo", "--out", str(out), "--limit", "4",
+         "--holdout", "4", "--guide-speed", "4", "--domain-id", str(domain), "--timeout", "110"],
+        env=rg.ros_env(domain), capture_output=True, text=True, timeout=150, check=False)
+    wall = time.monotonic() - t0
+    print(f"\nshortened demo: {wall:.1f} s\n{proc.stdout[-2500:]}")
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    res = json.loads((out / "results.json").read_text())
+    assert res["ok"] and res["domain_id"] == domain
+    assert res["exit_codes"] == {n: 0 for n in ("sim_arm", "recorder", "learner", "generator")}
+    assert not any(_pid_alive(p) for p in res["pids"].values())
+    assert [r["name"] for r in res["recorded"]] == [f"demo_0{i}" for i in range(1, 5)]
+    for r in res["recorded"]:
+        assert (Path(r["path"]) / "metadata.yaml").is_file() and r["messages"] > 100
+    assert res["training"]["n_demos"] == 3 and 1 <= res["k"] <= 15
+    assert f"k = {res['k']}" in proc.stdout
+    (trial,) = res["trials"]
+    assert trial["held_out"] == "demo_04"
+    assert trial["final_distance_to_target_mm"] < 5.0
+    for key in ("mae_mm", "rmse_mm", "overall_mm"):
+        assert 0.0 <= trial[key] < 1000.0
+    assert all(Path(p).is_file() for p in res["plots"])
+    # the session bag holds the whole graph's traffic and reads back
+    bag = Path(res["session_bag"]["path"])
+    with AnyReader([bag]) as reader:
+        topics = {c.topic for c in reader.connections}
+        count = sum(1 for _ in reader.messages())
+    for topic in ("/joint_states", "/joint_trajectory_controller/joint_trajectory",
+                  "/learner/model", "/generator/planned_path", "/sim_arm/events"):
+        assert topic in topics, topics
+    assert count == res["session_bag"]["messages"] > 1000
+
+
+def test_ctrl_c_tears_down_every_node(domain, tmp_path):
+    out = tmp_path / "demo_interrupted"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gmmkvs_ros.cli", "demo", "--out", str(out), "--limit", "4",
+         "--holdout", "4", "--domain-id", str(domain)],
+        env=rg.ros_env(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    try:
+        deadline = time.monotonic() + 90
+        for line in proc.stdout:  # returns as soon as the demo prints progress
+            lines.append(line)
+            if "recorded demo_01" in line or time.monotonic() > deadline:
+                break
+        assert any("recorded demo_01" in ln for ln in lines), "".join(lines)
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(timeout=60)
+        lines.append(proc.stdout.read())
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = "".join(lines)
+    assert rc == 130, text
+    assert "interrupted" in text
+    res = json.loads((out / "results.json").read_text())
+    assert not res["ok"] and "interrupted" in res["error"]
+    assert res["exit_codes"] == {n: 0 for n in ("sim_arm", "recorder", "learner", "generator")}
+    assert not any(_pid_alive(p) for p in res["pids"].values())
