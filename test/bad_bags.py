@@ -31,8 +31,12 @@ def _typestore():
 
 
 def motion(seed: int = 0, duration: float = 3.0, rate: float = 100.0, still: bool = False,
-           start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """A min-jerk demonstration towards PLACE: times (n,), positions (n, 6)."""
+           start: np.ndarray | None = None, noise: float = 2e-4) -> tuple[np.ndarray, np.ndarray]:
+    """A min-jerk demonstration towards PLACE: times (n,), positions (n, 6).
+
+    ``noise`` is the standard deviation (rad) of encoder-like noise added to a moving
+    demonstration (real joint states are never noise-free).
+    """
     rng = np.random.default_rng(seed)
     n = int(round(duration * rate)) + 1
     t = np.linspace(0.0, duration, n)
@@ -41,7 +45,7 @@ def motion(seed: int = 0, duration: float = 3.0, rate: float = 100.0, still: boo
         return t, np.repeat(q0[None, :], n, axis=0) + rng.normal(0.0, 1e-5, (n, 6))
     s = t / duration
     b = 10 * s**3 - 15 * s**4 + 6 * s**5
-    return t, q0 + (PLACE - q0) * b[:, None]
+    return t, q0 + (PLACE - q0) * b[:, None] + rng.normal(0.0, noise, (n, 6))
 
 
 def write_joint_bag(bag_dir: Path, times: np.ndarray, positions: np.ndarray,

@@ -458,21 +458,22 @@ def test_learner_rejects_parameter_at_run_time(name, value, learner, probe):
 def test_learner_k_max_above_the_data(learner, probe, learner_dirs, work):
     """k_max larger than the points of a tiny demonstration set: refused, old model kept."""
     tiny = work / "tiny_demos"
-    t, q = motion(seed=5, duration=1.5, rate=8.0)  # 13 points
+    t, q = motion(seed=5, duration=0.35, rate=100.0)  # 36 points: fewer than k_max=50
     write_joint_bag(tiny / "tiny_0", t, q)
     model = learner_dirs / "model.json"
     before = file_digest(model)
-    (res,) = probe.set_parameters("learner", {"bag_paths": [str(tiny)], "k_max": 50})
-    assert res.successful, res.reason
+    results = probe.set_parameters("learner", {"bag_paths": [str(tiny)], "k_max": 50})
+    assert all(r.successful for r in results), [r.reason for r in results]
     try:
         resp = _train(probe)
+        print(f"\n[k_max above data] {resp.message}")
         assert not resp.success, resp.message
         assert re.search(r"k_max|points|few|short", resp.message, re.I), resp.message
         assert file_digest(model) == before
     finally:
-        (res,) = probe.set_parameters(
+        results = probe.set_parameters(
             "learner", {"bag_paths": [str(learner_dirs / "demos")], "k_max": 5})
-        assert res.successful, res.reason
+        assert all(r.successful for r in results), [r.reason for r in results]
     _alive(learner, probe, "learner")
 
 
