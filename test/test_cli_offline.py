@@ -1,0 +1,155 @@
+"""Smoke tests of the offline CLI on msg_samples: train -> generate, inspect, evaluate, recover."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from gmmkvs_ros import cli
+from gmmkvs_ros.core.demos import read_demonstration
+from gmmkvs_ros.core.kinematics import JOINT_NAMES
+
+SAMPLES = Path(__file__).resolve().parent.parent / "msg_samples" / "demos"
+MINE = ("train", "generate", "inspect", "evaluate", "make-samples", "recover")
+
+
+def run(argv, capsys):
+    try:
+        rc = cli.main([str(a) for a in argv])
+    except SystemExit as exc:
+        rc = exc.code if isinstance(exc.code, int) else 1
+    out = capsys.readouterr()
+    return int(rc or 0), out.out, out.err
+
+
+@pytest.mark.parametrize("cmd", MINE)
+def test_help(cmd, capsys):
+    rc, out, _ = run([cmd, "--help"], capsys)
+    assert rc == 0 and out.startswith(f"usage: gmmkvs {cmd}")
+
+
+@pytest.fixture(scope="module")
+def subset(tmp_path_factory):
+    """Three sample bags (a fresh clone has them in msg_samples/demos)."""
+    root = tmp_path_factory.mktemp("subset")
+    for name in ("demo_02", "demo_05", "demo_08"):
+        shutil.copytree(SAMPLES / name, root / name)
+    return root
+
+
+@pytest.fixture(scope="module")
+def model(subset, tmp_path_factory):
+    import contextlib
+    import io
+
+    out = tmp_path_factory.mktemp("model") / "skill.npz"
+    buf, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(err):
+        rc = cli.main(["train", str(subset), "-o", str(out), "--rate", "50", "--k-max", "8"])
+    assert rc == 0, err.getvalue()
+    return out, buf.getvalue(), err.getvalue()
+
+
+def test_train_prints_k_curve_timings_and_writes_plots(model):
+    path, out, err = model
+    assert path.is_file()
+    assert "chosen k = " in out and "<- chosen" in out and "timings: fit" in out
+    assert "read 3/3" in err  # progress
+    plots = path.with_name("skill_plots")
+    assert (plots / "k_selection.png").stat().st_size > 1000
+    assert (plots / "reproductions_3d.png").stat().st_size > 1000
+
+
+def test_generate_yaml_and_bag(model, tmp_path, capsys):
+    path = model[0]
+    q0 = read_demonstration(SAMPLES / "demo_04").positions[0]
+    start = ",".join(f"{v:.6f}" for v in q0)
+    rc, _, err = run(["generate", path, f"--start={start}", "-o", tmp_path / "t.yaml"], capsys)
+    assert rc == 0, err
+    msg = yaml.safe_load((tmp_path / "t.yaml").read_text())
+    assert msg["joint_names"] == list(JOINT_NAMES)
+    assert msg["header"]["stamp"] == {"sec": 0, "nanosec": 0}
+    pts = msg["points"]
+    t = [p["time_from_start"]["sec"] + 1e-9 * p["time_from_start"]["nanosec"] for p in pts]
+    assert np.all(np.diff(t) > 0) and t[0] > 0
+    assert np.allclose(pts[0]["positions"], q0, atol=1e-6)
+    assert pts[-1]["velocities"] == [0.0] * 6
+    assert "validated" in err
+    # the same as a rosbag2 bag with one JointTrajectory message (start as separate numbers)
+    rc, _, err = run(["generate", path, "--start", *[f"{v:.6f}" for v in q0],
+                      "-o", tmp_path / "traj_bag"], capsys)
+    assert rc == 0, err
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([tmp_path / "traj_bag"]) as reader:
+        (conn, _t, raw), = list(reader.messages())
+        traj = reader.deserialize(raw, conn.msgtype)
+    assert conn.topic == "/joint_trajectory_controller/joint_trajectory"
+    assert len(traj.points) == len(pts)
+    assert np.allclose(traj.points[-1].positions, pts[-1]["positions"])
+    # a refusal writes nothing and says why
+    rc, _, err = run(["generate", path, "--start", "0,0,0,0,0", "-o", tmp_path / "bad.yaml"], capsys)
+    assert rc != 0 and "--start needs 6" in err and not (tmp_path / "bad.yaml").exists()
+
+
+def test_inspect_bag_and_model(model, capsys):
+    rc, out, err = run(["inspect", SAMPLES / "demo_03", model[0]], capsys)
+    assert rc == 0, err
+    assert "/joint_states  sensor_msgs/msg/JointState" in out
+    assert "demonstration: 974 joint states" in out
+    assert "model, state mode, d = 3" in out and "cartesian space" in out
+    rc, out, _ = run(["inspect", "--json", SAMPLES / "demo_03"], capsys)
+    info = json.loads(out)[0]
+    assert info["demonstration"]["samples"] == 974 and info["messages"] == 974
+
+
+def test_evaluate_small(subset, tmp_path, capsys):
+    rc, out, err = run(["evaluate", subset, "--out", tmp_path / "ev", "--k-max", "6",
+                        "--no-figures", "--quiet"], capsys)
+    assert rc == 0, err
+    assert "8.4633" in out and "5.8294" in out  # the paper's Table 2 beside ours
+    res = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert res["tests"] == ["demo_02", "demo_05", "demo_08"]
+    assert len(res["rows"]) == 9
+    for row in res["rows"]:
+        assert row["mae_mm"] > 0 and row["rmse_mm"] >= row["mae_mm"]
+    assert set(res["summary"]) == {"DMP", "GMM", "GMM-KVS"}
+    table = (tmp_path / "ev" / "table.md").read_text()
+    assert "| GMM-KVS |" in table and "Post-hoc" in table
+    with np.load(tmp_path / "ev" / "trajectories.npz", allow_pickle=False) as z:
+        assert z["test1__reference"].shape == z["test1__GMM-KVS"].shape
+
+
+def test_evaluate_needs_three(subset, tmp_path, capsys):
+    rc, _, err = run(["evaluate", subset / "demo_02", subset / "demo_05", "--out", tmp_path], capsys)
+    assert rc != 0 and "at least 3 demonstrations" in err
+
+
+def test_recover_moves_staged_partial(tmp_path, capsys):
+    demo_dir = tmp_path / "demos"
+    shutil.copytree(SAMPLES / "demo_01", demo_dir / "demo_0001")
+    staged = demo_dir / ".partial" / "demo_0002"
+    staged.mkdir(parents=True)
+    data = (SAMPLES / "demo_02" / "demo_02_0.mcap").read_bytes()
+    (staged / "demo_0002_0.mcap").write_bytes(data[: len(data) // 2])
+    before = (demo_dir / "demo_0001" / "demo_01_0.mcap").read_bytes()
+    rc, out, err = run(["recover", demo_dir], capsys)
+    assert rc == 0, err
+    assert "recovered demo_0002" in out
+    demo = read_demonstration(demo_dir / "demo_0002")
+    assert 400 < demo.n_samples < 1191
+    assert (demo_dir / "demo_0001" / "demo_01_0.mcap").read_bytes() == before
+    rc, out, _ = run(["recover", demo_dir], capsys)
+    assert rc == 0 and "no partial bags" in out
+    rc, _, err = run(["recover", tmp_path / "nope"], capsys)
+    assert rc == 2 and "nope" in err
+
+
+def test_make_samples_refuses_to_overwrite(tmp_path, capsys):
+    (tmp_path / "demos").mkdir()
+    rc, _, err = run(["make-samples", "-o", tmp_path], capsys)
+    assert rc == 1 and "--force" in err
