@@ -103,6 +103,24 @@ def test_fixed_k_and_cartesian_space(demo_dir, tmp_path):
     assert res.plots == []
 
 
+def test_demo_dir_training_skips_the_recorders_staging_area(demo_dir, corrupt_bag, tmp_path):
+    """A recording in progress (or cut by a crash) under demo_dir/.partial is not trained on."""
+    import shutil
+
+    root = tmp_path / "demos"
+    shutil.copytree(demo_dir, root)
+    shutil.copytree(corrupt_bag, root / ".partial" / "demo_0099")
+    cfg = LearnerConfig(demo_dir=str(root), model_path=str(tmp_path / "m.json"), space="joint",
+                        k_max=4, write_plots=False)
+    _, res = train(cfg)
+    assert res.n_demos == 5
+    assert not any(".partial" in s for s in res.sources)
+    only_partial = tmp_path / "only_partial"
+    shutil.copytree(corrupt_bag, only_partial / ".partial" / "demo_0001")
+    with pytest.raises(ValueError, match="found 0 demonstrations.*1 unfinished"):
+        train(LearnerConfig(demo_dir=str(only_partial), model_path=str(tmp_path / "n.json")))
+
+
 def test_failed_training_keeps_previous_model(demo_dir, corrupt_bag, tmp_path):
     model = tmp_path / "skill.json"
     base = dict(demo_dir=str(demo_dir), model_path=str(model), space="joint", k_max=5,

@@ -296,7 +296,7 @@ def load_training_demos(cfg: LearnerConfig) -> tuple[list, list[dict], list[str]
     sources : list of str
         The file each demonstration came from.
     """
-    from gmmkvs_ros.core.demos import preprocess, read_demonstrations
+    from gmmkvs_ros.core.demos import find_bags, preprocess, read_demonstrations
 
     paths = cfg.sources()
     missing = [p for p in paths if not os.path.exists(p)]
@@ -305,10 +305,27 @@ def load_training_demos(cfg: LearnerConfig) -> tuple[list, list[dict], list[str]
             f"demonstration path(s) not found: {', '.join(missing)}; record demonstrations "
             "first or fix demo_dir / bag_paths"
         )
+    skipped: list[str] = []
+    if not cfg.bag_list:
+        # demo_dir: leave out bags under hidden folders, i.e. the recorder's staging area
+        # (.partial/) holding a recording in progress or one a crash interrupted.
+        root = Path(paths[0])
+        bags = []
+        for bag in find_bags(root):
+            rel = bag.relative_to(root).parts if bag != root else ()
+            (skipped if any(part.startswith(".") for part in rel) else bags).append(str(bag))
+        if not bags:
+            raise TrainingError(
+                f"found 0 demonstrations in {root}"
+                + (f" ({len(skipped)} unfinished recording(s) under hidden folders skipped; "
+                   f"`gmmkvs recover {root}` repairs crashed ones)" if skipped else "")
+                + "; record demonstrations first"
+            )
+        paths = bags
     raw = read_demonstrations(paths, topic=cfg.topic, use_header_stamp=cfg.use_header_stamp)
     if len(raw) < cfg.min_demos:
         raise TrainingError(
-            f"found {len(raw)} demonstration(s) in {', '.join(paths)}, need at least "
+            f"found {len(raw)} demonstration(s) in {', '.join(cfg.sources())}, need at least "
             f"{cfg.min_demos}; record more or lower min_demos"
         )
     demos, reports, sources = [], [], []
