@@ -78,7 +78,7 @@ def test_trajectory_shape_rest_and_period():
     assert tr.joint_names == JOINT_NAMES
     assert tr.positions.shape == tr.velocities.shape == tr.accelerations.shape == (len(tr), 6)
     np.testing.assert_allclose(np.diff(tr.times), 0.02, atol=1e-12)
-    assert tr.times[0] == pytest.approx(0.02)
+    assert tr.times[0] >= 0.02 and tr.times[0] / 0.02 == pytest.approx(round(tr.times[0] / 0.02))
     assert np.all(tr.velocities[-1] == 0.0) and np.all(tr.accelerations[-1] == 0.0)
     assert np.all(tr.velocities[0] == 0.0)
     np.testing.assert_array_equal(tr.positions[0], path[0])
@@ -117,6 +117,25 @@ def test_approach_segment_from_measured_state():
     # the approach reaches the path start at rest, then follows the path
     i = int(np.argmin(np.linalg.norm(tr.positions - path[0], axis=1)))
     assert np.linalg.norm(tr.positions[i] - path[0]) < 1e-12 and np.all(tr.velocities[i] == 0)
+
+
+def test_measured_state_drift_within_tolerance_still_passes():
+    """Between planning and sending the measured state moves (noise): inside the start
+    tolerance the default first-point time still lets the controller close the gap."""
+    path = smooth_path(np.vstack([READY, READY + 0.3]), 100)
+    tol = LIM.start_tolerance
+    rng = np.random.default_rng(0)
+    for vs in (0.05, 0.3, 1.0):
+        tr = time_parameterize(path, LIM, vs, vs)
+        for _ in range(5):
+            q_now = path[0] + tol * 0.999 * rng.choice([-1.0, 1.0], 6)
+            rep = validate_joint_trajectory(tr, LIM, q_now, velocity_scaling=vs,
+                                            acceleration_scaling=vs)
+            assert rep.ok, rep.reasons
+    # one period is too short to close that gap within the acceleration limit
+    short = time_parameterize(path, LIM, start_delay=LIM.waypoint_period)
+    rep = validate_joint_trajectory(short, LIM, path[0] + tol * 0.999)
+    assert "acceleration_limit" in rep.codes
 
 
 def test_single_point_path_is_a_hold():

@@ -395,8 +395,12 @@ def time_parameterize(
         joint-space approach segment (rest to rest, same limits) is prepended, so the
         trajectory starts where the arm is.
     start_delay : float, optional
-        ``time_from_start`` of the first point (a hold at the start), default one period;
-        it must be > 0 (a first point at 0 is applied as a jump by the controller).
+        ``time_from_start`` of the first point, which holds the path start. It must be
+        > 0 (a first point at 0 s is applied as a jump). The default is the time the
+        controller needs to close a deviation of ``limits.start_tolerance`` from rest
+        within the scaled limits (rounded up to whole periods), so the trajectory still
+        passes the gate when the measured state drifts inside the tolerance (encoder
+        noise) between planning and sending.
     method : {"spline", "toppra"}
 
     Returns
@@ -418,7 +422,10 @@ def time_parameterize(
     period = limits.waypoint_period if waypoint_period is None else float(waypoint_period)
     if not (math.isfinite(period) and period > 0):
         raise TimingError(f"waypoint_period must be > 0 s, got {waypoint_period!r}")
-    delay = period if start_delay is None else float(start_delay)
+    if start_delay is None:
+        delay = _settle_time(limits.start_tolerance, vmax, amax, period)
+    else:
+        delay = float(start_delay)
     if not (math.isfinite(delay) and delay > 0):
         raise TimingError("start_delay must be > 0 s (a first point at 0 s is a jump)")
 
@@ -449,6 +456,13 @@ def time_parameterize(
 
 
 _MAX_STRETCH_ROUNDS = 6
+
+
+def _settle_time(tol: float, vmax: np.ndarray, amax: np.ndarray, period: float) -> float:
+    """Shortest first-segment time for which a rest-to-rest cubic over ``tol`` rad keeps
+    |a| = 6 tol / h^2 and |v| = 1.5 tol / h within the limits, in whole periods."""
+    h = max(period, math.sqrt(6.0 * tol / float(np.min(amax))), 1.5 * tol / float(np.min(vmax)))
+    return math.ceil(h / period - 1e-9) * period
 
 
 def _assemble(profiles, period, stretch, delay, joint_names) -> JointTrajectory:
