@@ -151,7 +151,9 @@ def test_guarantee_holds_for_any_field(seed, gamma, push, swirl, bias, dt):
     for _ in range(30):
         v0 = _V(S, x)[0]
         x = step(x, dt)
-        assert _V(S, x)[0] <= v0 * math.exp(-gamma * dt / 2) * (1 + 1e-9)
+        # slack: x itself is only known to ~1e-16 relative, so V to ~(1e-15 |x|)^2 |P|
+        slack = (1e-15 * (1.0 + np.abs(target).max())) ** 2 * np.trace(P)
+        assert _V(S, x)[0] <= v0 * math.exp(-gamma * dt / 2) * (1 + 1e-9) + slack
 
 
 @pytest.mark.parametrize(

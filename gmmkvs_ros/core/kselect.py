@@ -20,13 +20,14 @@ import dataclasses
 import math
 import numbers
 import warnings
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from scipy.special import logsumexp
-from sklearn.cluster import KMeans
+from sklearn.cluster import KMeans, kmeans_plusplus
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import GaussianMixture
+from sklearn.utils import check_random_state
 from threadpoolctl import threadpool_limits
 
 __all__ = [
@@ -35,6 +36,7 @@ __all__ = [
     "select_k",
     "smp_literal",
     "smp_log",
+    "kvs_choose",
     "slope_rule",
     "slope_rule_log",
     "standardize",
@@ -48,7 +50,7 @@ METHODS = ("kvs", "elbow", "bic")
 RULES = ("min", "slope")
 SCALES = ("standard", "none")
 #: theta = SSE(k=1) / DEFAULT_THETA_DIVISOR when theta="auto" (see docs/kselect.md).
-DEFAULT_THETA_DIVISOR = 8.0
+DEFAULT_THETA_DIVISOR = 10.0
 
 
 class SelectionInputError(ValueError):
@@ -216,6 +218,29 @@ def slope_rule_log(log_curve: np.ndarray) -> int:
     return slope_rule(np.exp(lc - lc.max()))
 
 
+def kvs_choose(sse_per_cluster: Sequence[np.ndarray], theta: float, rule: str = "min") -> tuple[int, np.ndarray]:
+    """K_op from the per-cluster SSEs of the clusterings k = 1..K.
+
+    The clusterings do not depend on theta or the rule, so a sensitivity study can
+    cluster once and call this for every theta.
+
+    Parameters
+    ----------
+    sse_per_cluster : sequence of K arrays, shapes (1,), ..., (K,)
+    theta : float > 0
+    rule : {"min", "slope"}
+
+    Returns
+    -------
+    k : int
+    log_scores : ndarray, shape (K,)
+        log S_MP(k).
+    """
+    log_scores = np.array([smp_log(s, theta) for s in sse_per_cluster])
+    idx = int(np.argmin(log_scores)) if rule == "min" else slope_rule_log(log_scores)
+    return idx + 1, log_scores
+
+
 # --------------------------------------------------------------------------- helpers
 
 
@@ -293,22 +318,41 @@ def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> str:
     return value
 
 
-def _kmeans_path(Xs: np.ndarray, k_max: int, random_state: int, n_init: int, max_iter: int):
-    """k-means for k = 1..k_max; returns per-k SSE_i arrays, centres and labels."""
+def _kmeans_path(Xs: np.ndarray, k_max: int, random_state, n_init: int, max_iter: int):
+    """k-means for k = 1..k_max; returns per-k SSE_i arrays, centres and labels.
+
+    Speed-up over ``KMeans(k, n_init=10)`` per k: each of the ``n_init`` restarts is
+    seeded once with greedy k-means++ for k_max centres (``sklearn.cluster.
+    kmeans_plusplus``), and the first k of those centres seed the run for k. A
+    k-means++ sequence is built one centre at a time, so its prefix of length k is
+    itself a k-means++ seeding; this replaces k_max * n_init seedings by n_init.
+    Lloyd iterations are sklearn's (``KMeans(init=..., n_init=1)``); the best of the
+    restarts (lowest inertia) is kept for each k.
+    """
+    rs = check_random_state(random_state)
+    seeds = rs.randint(np.iinfo(np.int32).max, size=n_init)
+    n_trials = 2 + int(np.log(k_max))
+    inits = [kmeans_plusplus(Xs, k_max, random_state=int(sd), n_local_trials=n_trials)[0]
+             for sd in seeds]
     sse, centers, labels = [], [], []
     for k in range(1, k_max + 1):
-        km = KMeans(
-            n_clusters=k, n_init=n_init if k > 1 else 1, max_iter=max_iter,
-            random_state=random_state, algorithm="lloyd",
-        )
-        with warnings.catch_warnings():
-            # Duplicate points can leave fewer distinct clusters than k: still a valid SSE.
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            km.fit(Xs)
-        lab = km.labels_
-        d2 = np.einsum("ij,ij->i", Xs - km.cluster_centers_[lab], Xs - km.cluster_centers_[lab])
+        best = None
+        for r, init in enumerate(inits):
+            if k == 1 and r > 0:
+                break  # one cluster: the mean, whatever the seed
+            km = KMeans(n_clusters=k, init=init[:k], n_init=1, max_iter=max_iter,
+                        random_state=int(seeds[r]), algorithm="lloyd")
+            with warnings.catch_warnings():
+                # Duplicate points can leave fewer distinct clusters than k: still a valid SSE.
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                km.fit(Xs)
+            if best is None or km.inertia_ < best.inertia_:
+                best = km
+        lab = best.labels_
+        diff = Xs - best.cluster_centers_[lab]
+        d2 = np.einsum("ij,ij->i", diff, diff)
         sse.append(np.bincount(lab, weights=d2, minlength=k))
-        centers.append(km.cluster_centers_)
+        centers.append(best.cluster_centers_)
         labels.append(lab)
     return sse, centers, labels
 
@@ -357,8 +401,9 @@ def select_k(
     theta_divisor : float > 0
         Used by theta="auto".
     n_init : int >= 1
-        k-means restarts (greedy k-means++ seeding) per k. sklearn's default loop uses
-        10; 3 chooses the same k in the benchmark (bench/kselect_speed.py).
+        k-means restarts per k, each seeded by a prefix of one greedy k-means++
+        sequence (see ``_kmeans_path``). The naive loop uses KMeans(n_init=10) per k;
+        3 chooses the same k in bench/kselect_speed.py and test_kselect.py.
     max_iter : int
         k-means iteration cap.
     reg_covar : float
@@ -426,10 +471,10 @@ def _select(X, Xs, mean, std, k_max, method, theta, random_state, rule, scale,
                 theta_used = 1.0
         else:
             theta_used = float(theta)
-        log_scores = np.array([smp_log(s, theta_used) for s in sse])
+        k_op, log_scores = kvs_choose(sse, theta_used, rule)
         with np.errstate(over="ignore"):
             scores = np.exp(log_scores)
-        idx = int(np.argmin(log_scores)) if rule == "min" else slope_rule_log(log_scores)
+        idx = k_op - 1
         used_rule: str | None = rule
     elif method == "elbow":
         scores = sse_total.copy()
