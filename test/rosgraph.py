@@ -226,11 +226,12 @@ class NodeProcess:
 
 
 def run_command(
-    argv: Sequence[str], domain_id: int, timeout: float = 60.0, env: Mapping[str, str] | None = None
+    argv: Sequence[str], domain_id: int, timeout: float = 60.0, env: Mapping[str, str] | None = None,
+    module: str = "gmmkvs_ros.cli",
 ) -> subprocess.CompletedProcess:
-    """Run ``python -m gmmkvs_ros.cli ARGV`` on the domain; returns the completed process."""
+    """Run ``python -m MODULE ARGV`` (default: the ``gmmkvs`` CLI) on the domain."""
     return subprocess.run(
-        [sys.executable, "-m", "gmmkvs_ros.cli", *argv], capture_output=True, text=True,
+        [sys.executable, "-m", module, *argv], capture_output=True, text=True,
         timeout=timeout, env=ros_env(domain_id, env), check=False,
     )
 
