@@ -448,3 +448,85 @@ def test_model_save_failure_keeps_the_old_file(saved_model, tmp_path):
         m.save(target / "model.json")
     assert target.read_text() == "x"
     assert sorted(os.listdir(tmp_path)) == ["file_not_dir"], "a temp file was left behind"
+
+
+# ------------------------------------------------------------- skill files (arm identity)
+skill_mod = _Lazy("gmmkvs_ros.core.skill")
+
+
+@pytest.fixture(scope="module")
+def saved_skill(tmp_path_factory):
+    d = tmp_path_factory.mktemp("skill")
+    times, pos = [], []
+    for seed in range(3):
+        t, q = motion(seed=seed, duration=2.5, rate=40.0)
+        times.append(t)
+        pos.append(q)
+    skill = skill_mod.MotionSkill(space="cartesian", n_components=3, random_state=0).fit(times, pos)
+    path = d / "skill.npz"
+    skill.save(path)
+    return path, path.read_bytes()
+
+
+def _edit_skill_meta(good: bytes, fn) -> bytes:
+    kind, doc = _load_any(good)
+    assert kind == "npz", "skill files are TrajectoryModel npz files"
+    meta = json.loads(str(doc["metadata"]))
+    fn(meta["skill"])
+    doc["metadata"] = np.array(json.dumps(meta))
+    return _dump_any(kind, doc)
+
+
+def _other_joints(m):
+    m["joint_names"] = [f"joint_{i}" for i in range(1, 7)]
+
+
+def _other_skill_version(m):
+    m["version"] = 999
+
+
+def _other_urdf_hash(m):
+    m["urdf"] = {"sha256": "0" * 64, "source": "ur5.urdf"}
+
+
+def _joint_space_claim(m):
+    m["space"] = "joint"  # a 3-feature Cartesian model claiming to be a joint skill
+
+
+SKILL_CASES = {
+    "trained_for_other_joints": (_other_joints, r"joint_1|joints"),
+    "other_skill_version": (_other_skill_version, r"version"),
+    "trained_for_other_urdf": (_other_urdf_hash, r"URDF|ur5"),
+    "space_does_not_match_model": (_joint_space_claim, r"features|joint|space"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SKILL_CASES))
+def test_skill_file_for_another_arm_is_refused(case, saved_skill, tmp_path):
+    path, good = saved_skill
+    fn, pattern = SKILL_CASES[case]
+    bad = tmp_path / "skill.npz"
+    bad.write_bytes(_edit_skill_meta(good, fn))
+    with pytest.raises(ValueError) as info:
+        skill_mod.MotionSkill.load(bad)
+    assert isinstance(info.value, model_mod.ModelFileError), f"{type(info.value).__name__}: {info.value}"
+    assert re.search(pattern, str(info.value), re.I) and bad.name in str(info.value), str(info.value)
+    assert file_digest(path) == __import__("hashlib").sha256(good).hexdigest()
+
+
+def test_skill_loaded_for_a_different_urdf_is_refused(saved_skill):
+    """Same file, but the arm it is loaded for has another forearm length."""
+    from gmmkvs_ros.paths import config_path
+
+    path, _ = saved_skill
+    urdf = config_path("aubo_c5.urdf").read_text().replace('xyz="0.408 0 0"', 'xyz="0.425 0 0"')
+    assert 'xyz="0.425 0 0"' in urdf
+    with pytest.raises(model_mod.ModelFileError, match=r"URDF"):
+        skill_mod.MotionSkill.load(path, urdf=urdf)
+    assert skill_mod.MotionSkill.load(path).space == "cartesian"  # control: the right arm loads
+
+
+def test_plain_model_file_is_not_a_skill(saved_model):
+    path, _ = saved_model
+    with pytest.raises(model_mod.ModelFileError, match=r"MotionSkill"):
+        skill_mod.MotionSkill.load(path)
