@@ -190,11 +190,34 @@ class RecoveredBag:
         return dict(vars(self))
 
 
+def _rename_data_files(bag: Path, old: str, new: str, fsync: bool) -> None:
+    """Keep the rosbag2 naming NAME/NAME_0.mcap when a bag gets another name."""
+    import yaml
+
+    meta_path = bag / "metadata.yaml"
+    meta = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
+    info = meta["rosbag2_bagfile_information"]
+    mapping = {rel: new + rel[len(old):] for rel in info.get("relative_file_paths") or []
+               if rel.startswith(old)}
+    for src, dst in mapping.items():
+        os.replace(bag / src, bag / dst)
+    info["relative_file_paths"] = [mapping.get(r, r) for r in info.get("relative_file_paths") or []]
+    for f in info.get("files") or []:
+        f["path"] = mapping.get(f.get("path"), f.get("path"))
+    tmp = bag / ".metadata.yaml.tmp"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        yaml.safe_dump(meta, fh, default_flow_style=False, sort_keys=False)
+        fh.flush()
+        if fsync:
+            os.fsync(fh.fileno())
+    os.replace(tmp, meta_path)
+
+
 def recover_partials(demo_dir: str | os.PathLike, *, fsync: bool = True) -> list[RecoveredBag]:
     """Rebuild every partial bag under ``demo_dir`` and move staged ones into place.
 
     A staged bag keeps its name; if that name is taken, ``_recovered`` (then
-    ``_recovered2``, ...) is appended. Empty staged folders (killed before the first
+    ``_recovered_2``, ...) is appended and its data files are renamed to match. Empty staged folders (killed before the first
     message) are removed. Unrecoverable bags are left where they are and reported.
     """
     root = Path(demo_dir).expanduser().resolve()
@@ -215,11 +238,11 @@ def recover_partials(demo_dir: str | os.PathLike, *, fsync: bool = True) -> list
             final = root / rel
             n = 1
             while final.exists():
-                final = root / rel.parent / f"{rel.name}_recovered{'' if n == 1 else n}"
+                final = root / rel.parent / (f"{rel.name}_recovered" + (f"_{n}" if n > 1 else ""))
                 n += 1
             if final.name != bag.name:
-                # the data file is named after the bag folder: keep them consistent
                 item.notes.append(f"{root / rel} exists; recovered as {final.name}")
+                _rename_data_files(bag, bag.name, final.name, fsync)
             finalize(bag, final)
             item.final = str(final)
         elif report.ok:

@@ -343,3 +343,14 @@ def test_sigterm_saves_the_open_recording_and_exits_0(graph):
     bag = graph["dir"] / name
     assert (bag / "metadata.yaml").exists()
     assert BagContent(bag).n_samples >= 50
+
+
+def test_recovered_bag_whose_name_is_taken_is_renamed_consistently(tmp_path):
+    crashed = _partial_bag(tmp_path, "demo_0001", 30)
+    (tmp_path / "demo_0001").mkdir()  # a finished bag of that name exists already
+    (res,) = demo_store.recover_partials(tmp_path, fsync=False)
+    assert res.ok and Path(res.final).name == "demo_0001_recovered"
+    bag = tmp_path / "demo_0001_recovered"
+    assert sorted(p.name for p in bag.iterdir()) == ["demo_0001_recovered_0.mcap", "metadata.yaml"]
+    assert BagContent(bag).raw == crashed
+    assert demo_store.list_partials(tmp_path) == []
