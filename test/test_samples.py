@@ -109,3 +109,35 @@ def test_message_yamls():
     assert t[0] == pytest.approx(3.0) and np.all(np.diff(t) > 0)
     assert jt["points"][-1]["velocities"] == [0.0] * 6
     assert all(len(p["positions"]) == 6 == len(p["velocities"]) for p in jt["points"])
+
+
+def _fill(msg, values):
+    """Assign YAML values to a real ROS message the way `ros2 topic pub` does (types checked)."""
+    import importlib
+    import re
+
+    fields = msg.get_fields_and_field_types()
+    for key, val in values.items():
+        assert key in fields, f"{type(msg).__name__} has no field {key!r}"
+        ftype = fields[key]
+        m = re.fullmatch(r"sequence<(\w+)/(\w+)>", ftype)
+        if m:
+            cls = getattr(importlib.import_module(f"{m[1]}.msg"), m[2])
+            setattr(msg, key, [_fill(cls(), v) for v in val])
+        elif "/" in ftype:
+            pkg, name = ftype.split("/")
+            sub = getattr(importlib.import_module(f"{pkg}.msg"), name)()
+            setattr(msg, key, _fill(sub, val))
+        else:
+            setattr(msg, key, val)  # rclpy's setters check the type and range
+    return msg
+
+
+def test_message_yamls_fill_real_ros_messages():
+    sensor_msgs = pytest.importorskip("sensor_msgs.msg")
+    trajectory_msgs = pytest.importorskip("trajectory_msgs.msg")
+    js = _fill(sensor_msgs.JointState(), yaml.safe_load((SAMPLES / "joint_state.yaml").read_text()))
+    assert list(js.name) == list(JOINT_NAMES) and len(js.position) == 6
+    jt = _fill(trajectory_msgs.JointTrajectory(),
+               yaml.safe_load((SAMPLES / "joint_trajectory.yaml").read_text()))
+    assert len(jt.points) > 10 and jt.points[0].time_from_start.sec == 3
