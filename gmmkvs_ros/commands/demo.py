@@ -658,7 +658,7 @@ def _run_steps(session: _Session, procs: _Processes, clock: _Clock, bags: list[P
     res["training"] = summary
     res["announcement"] = announced
     k = summary.get("k")
-    clock.log(f"trained: k = {k} ({summary.get('method')}, theta {summary.get('theta')}) from "
+    clock.log(f"trained: k = {k} ({summary.get('method')}, theta {_fmt(summary.get('theta'))}) from "
               f"{summary.get('n_demos')} demonstrations, {summary.get('n_points')} points, "
               f"{summary.get('training_time', float('nan')):.2f} s")
     skill = MotionSkill.load(summary.get("model_path") or announced["model_path"])
@@ -678,10 +678,22 @@ def _run_steps(session: _Session, procs: _Processes, clock: _Clock, bags: list[P
         move_time = _move_to(session, pub, q_start, limits)
         # wait until the generator's view of the state is fresh and at rest
         session.wait_at_rest(q_start, 1e-3, 5.0, "the arm at rest at the start pose")
+        # The generator has its own subscription: give it the same at-rest states too.
+        count = session.state_count
+        session.wait(lambda: session.state_count > count + 10, 5.0, "joint states at rest")
         n_events = len(session.events)
         session.start_capture()
         t0 = time.monotonic()
-        _, gen = session.trigger("/generator/generate", timeout=30.0)
+        deadline = t0 + 5.0
+        while True:
+            resp, gen = session.trigger("/generator/generate", timeout=30.0, check=False)
+            if resp.success:
+                break
+            # it may still hold an older state from the end of the jog; anything else fails
+            if "the arm is moving" not in resp.message or time.monotonic() > deadline:
+                raise DemoFailed(f"/generator/generate failed: {resp.message}")
+            count = session.state_count
+            session.wait(lambda: session.state_count > count + 5, 5.0, "joint states")
         gen_time = time.monotonic() - t0
         session.wait_event("accepted", n_events, 10.0)
         session.wait_event("finished", n_events, float(gen.get("duration", 30.0)) + 10.0)
@@ -719,9 +731,13 @@ def _run_steps(session: _Session, procs: _Processes, clock: _Clock, bags: list[P
     return res
 
 
+def _fmt(value: Any) -> str:
+    return f"{value:.4g}" if isinstance(value, (int, float)) else str(value)
+
+
 def _print_table(k: Any, summary: dict, trials: list[dict]) -> None:
     print()
-    print(f"k = {k} (method {summary.get('method')}, theta {summary.get('theta')}), "
+    print(f"k = {k} (method {summary.get('method')}, theta {_fmt(summary.get('theta'))}), "
           f"trained on {summary.get('n_demos')} demonstrations / {summary.get('n_points')} points")
     print(f"{'held-out':<10} {'MAE mm':>8} {'RMSE mm':>8} {'overall':>8} {'final mm':>9} "
           f"{'pred. mm':>9} {'dur. s':>7} {'points':>7}")
