@@ -7,10 +7,11 @@ Figures (issue 4 item 7):
   path sampled at 100 Hz (501 points, 0.37 m transport with a 5 cm lift), then ``time_parameterize`` (method "spline") and
   ``validate_joint_trajectory``; target <= 50 ms. Competitor: the same chain with
   toppra (method "toppra") for the timing step.
-* ``timing_spline_vs_toppra_*``: the timing step alone on the IK'd joint path, with
-  accuracy figures: peak |v| / limit and |a| / limit at the samples and on the
-  controller's interpolated (quintic) motion BEFORE the uniform slow-down both methods
-  get, and the duration after it.
+* ``timing_spline_vs_toppra_*``: the timing step alone on two joint paths, with
+  accuracy figures for spline (default 0.1 s smoothing), spline unsmoothed and toppra:
+  peak |v| / limit and |a| / limit at the samples and on the controller's interpolated
+  (quintic) motion BEFORE the uniform slow-down every method gets when needed, the
+  largest acceleration step between samples, and the final duration.
 * ``fk_single``, ``fk_batch_per_point``, ``ik_pose_warm``, ``ik_position_held``:
   per-call medians (µs).
 * ``ik_round_trip``: success rate of full-pose IK over 1000 random reachable poses,
@@ -99,22 +100,28 @@ def bench_plan_tail(repeats: int) -> list[dict]:
                "waypoint_period_s": lim.waypoint_period})]
 
 
-def _raw_accuracy(method: str, path: np.ndarray, lim, vs: float, as_: float) -> dict:
-    """Peaks of one method's profile before the uniform slow-down (stretch = 1)."""
+def _raw_accuracy(method: str, path: np.ndarray, lim, vs: float, as_: float,
+                  smoothing: float | None = None) -> dict:
+    """Peaks of one method's samples before the uniform slow-down (stretch = 1)."""
     from gmmkvs_ros.core import timing as tm
 
     vmax, amax = lim.scaled(vs, as_)
+    period = lim.waypoint_period
+    if smoothing is None:
+        smoothing = max(0.1, 4 * period) if method == "spline" else 0.0
     prof = tm._segment_profile(path, vmax, amax, method)
-    t, P, V, A = tm._sample_segment(prof, lim.waypoint_period, 1.0)
-    traj = tm.JointTrajectory(lim.joint_names, t + lim.waypoint_period, P, V, A)
+    t, P, V, A = tm._sample_segment(prof, period, 1.0, smoothing)
+    traj = tm.JointTrajectory(lim.joint_names, t + period, P, V, A)
     vr_i, ar_i = tm._interpolated_peaks(traj, P[0], np.zeros(6), vmax, amax)
     # accelerations at the samples, excluding the two forced-to-rest end points
     ar_s = float(np.max(np.abs(A[1:-1]) / amax)) if len(A) > 2 else 0.0
     vr_s = float(np.max(np.abs(V) / vmax))
-    final = tm.time_parameterize(path, lim, vs, as_, method=method)
-    return {"raw_duration_s": float(t[-1]), "sample_velocity_ratio": vr_s,
-            "sample_acceleration_ratio": ar_s, "interpolated_velocity_ratio": vr_i,
-            "interpolated_acceleration_ratio": ar_i, "final_duration_s": final.duration}
+    final = tm.time_parameterize(path, lim, vs, as_, method=method, smoothing=smoothing)
+    return {"smoothing_s": smoothing, "motion_time_before_slowdown_s": float(t[-1]),
+            "sample_velocity_ratio": vr_s, "sample_acceleration_ratio": ar_s,
+            "interpolated_velocity_ratio": vr_i, "interpolated_acceleration_ratio": ar_i,
+            "largest_acceleration_step_ratio": float(np.max(np.abs(np.diff(A, axis=0)) / amax)),
+            "final_duration_s": final.duration, "first_point_time_s": float(final.times[0])}
 
 
 def bench_timing_methods(repeats: int) -> list[dict]:
@@ -146,6 +153,7 @@ def bench_timing_methods(repeats: int) -> list[dict]:
                 competitor="toppra 0.6 TOPPRA + ParametrizeConstAccel on the same spline",
                 competitor_samples=theirs,
                 extra={"spline": _raw_accuracy("spline", path, lim, vs, as_),
+                       "spline_unsmoothed": _raw_accuracy("spline", path, lim, vs, as_, 0.0),
                        "toppra": _raw_accuracy("toppra", path, lim, vs, as_)}))
     return out
 

@@ -98,6 +98,24 @@ def test_scaling_slows_down():
         assert np.all(np.abs(tr.velocities) <= LIM.velocity * s * (1 + 1e-9))
 
 
+def test_smoothing_makes_acceleration_continuous():
+    path = smooth_path(np.vstack([READY, READY + [0.8, -0.5, 0.4, 0.3, -0.6, 0.9]]), 200)
+    amax = LIM.acceleration
+    smooth = time_parameterize(path, LIM, 1.0, 1.0)  # default window 0.1 s
+    raw = time_parameterize(path, LIM, 1.0, 1.0, smoothing=0.0)
+    step = lambda tr: float(np.max(np.abs(np.diff(tr.accelerations, axis=0)) / amax))  # noqa: E731
+    # a moving average over W changes the path acceleration by <= 2 amax period / W per sample
+    assert step(smooth) < 0.3
+    assert step(raw) > 0.5  # bang-bang: full steps between samples
+    for tr in (smooth, raw):
+        assert validate_joint_trajectory(tr, LIM, path[0], velocity_scaling=1.0,
+                                         acceleration_scaling=1.0).ok
+    with pytest.raises(TimingError, match="smoothing"):
+        time_parameterize(path, LIM, smoothing=-1.0)
+    with pytest.raises(TimingError, match="smoothing"):
+        time_parameterize(path, LIM, method="toppra", smoothing=0.1)
+
+
 def test_toppra_method_also_valid():
     path = smooth_path(np.vstack([READY, READY + 0.4, READY - 0.2]), 200)
     tr = time_parameterize(path, LIM, 0.5, 0.5, method="toppra")

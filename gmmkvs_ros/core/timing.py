@@ -285,24 +285,58 @@ def _profile_spline(sp: CubicSpline, s: np.ndarray, vmax: np.ndarray, amax: np.n
     return g, sd, t
 
 
-def _sample_spline(sp, g, sd, t, period, stretch=1.0):
-    """Resample the profile every ``period`` s, time-stretched to a whole number of periods."""
+def _law(g, sd, t, u):
+    """Base time law at times u (clamped to rest outside [0, T]): s, sdot, sddot, int_0^u s."""
+    T, L = float(t[-1]), float(g[-1])
+    uc = np.clip(u, 0.0, T)
+    k = np.clip(np.searchsorted(t, uc, side="right") - 1, 0, len(g) - 2)
+    ds = np.diff(g)
+    sdd_all = (sd[1:] ** 2 - sd[:-1] ** 2) / (2.0 * ds)  # constant on each interval
+    h = np.diff(t)
+    cum = np.concatenate([[0.0], np.cumsum(g[:-1] * h + 0.5 * sd[:-1] * h**2 + sdd_all * h**3 / 6.0)])
+    tau = uc - t[k]
+    sdd = sdd_all[k]
+    s = np.minimum(g[k] + sd[k] * tau + 0.5 * sdd * tau**2, L)
+    sdot = np.maximum(sd[k] + sdd * tau, 0.0)
+    integ = cum[k] + g[k] * tau + 0.5 * sd[k] * tau**2 + sdd * tau**3 / 6.0
+    before, after = u < 0.0, u > T
+    s = np.where(before, 0.0, s)
+    sdot = np.where(before | after, 0.0, sdot)
+    sdd = np.where(before | after, 0.0, sdd)
+    integ = np.where(before, 0.0, np.where(after, cum[-1] + L * (u - T), integ))
+    return s, sdot, sdd, integ
+
+
+def _sample_spline(sp, g, sd, t, period, stretch=1.0, smoothing=0.0):
+    """Resample the profile every ``period`` s.
+
+    The time law s(t) is slowed down uniformly by ``stretch`` (at least; rounded so the
+    end falls on a whole period), then averaged over a moving window of ``smoothing``
+    seconds: the mean of an admissible speed/acceleration over the window is itself
+    within the same bounds, and the averaged law has continuous acceleration (bounded
+    jerk), so the controller's quintic between samples no longer rounds off steps.
+    The motion gets ``smoothing`` seconds longer and still starts and ends at rest.
+    """
     T = float(t[-1])
-    n = max(1, int(math.ceil(stretch * T / period - 1e-9)))
-    c = n * period / T  # >= 1: slowing down uniformly keeps every limit
-    tt = np.arange(n + 1) * period / c
-    tt[-1] = T
-    k = np.clip(np.searchsorted(t, tt, side="right") - 1, 0, len(g) - 2)
-    ds = g[k + 1] - g[k]
-    sdd_seg = (sd[k + 1] ** 2 - sd[k] ** 2) / (2.0 * ds)
-    tau = tt - t[k]
-    s = np.minimum(g[k] + sd[k] * tau + 0.5 * sdd_seg * tau**2, g[-1])
-    sdot = np.maximum(sd[k] + sdd_seg * tau, 0.0)
-    d1, d2 = sp(s, 1), sp(s, 2)
-    pos = sp(s)
-    vel = d1 * (sdot / c)[:, None]
-    acc = d1 * (sdd_seg / c**2)[:, None] + d2 * ((sdot / c) ** 2)[:, None]
-    return np.arange(n + 1) * period, pos, vel, acc
+    W = float(smoothing)
+    n = max(1, int(math.ceil((stretch * T + W) / period - 1e-9)))
+    c = (n * period - W) / T  # >= stretch: slowing down uniformly keeps every limit
+    tau = np.arange(n + 1) * period
+    if W > 0:
+        s1, v1, _, i1 = _law(g, sd, t, tau / c)
+        s0, v0, _, i0 = _law(g, sd, t, (tau - W) / c)
+        S = np.clip(c * (i1 - i0) / W, 0.0, g[-1])
+        Sd = (s1 - s0) / W
+        Sdd = (v1 - v0) / (c * W)
+    else:
+        S, v, a, _ = _law(g, sd, t, tau / c)
+        Sd, Sdd = v / c, a / c**2
+    S[-1] = g[-1]
+    d1, d2 = sp(S, 1), sp(S, 2)
+    pos = sp(S)
+    vel = d1 * Sd[:, None]
+    acc = d1 * Sdd[:, None] + d2 * (Sd**2)[:, None]
+    return tau, pos, vel, acc
 
 
 def _toppra_profile(path, vmax, amax):
@@ -346,7 +380,7 @@ def _segment_profile(path: np.ndarray, vmax, amax, method):
     return ("spline", path, sp, *_profile_spline(sp, s, vmax * _HEADROOM, amax * _HEADROOM))
 
 
-def _sample_segment(prof, period, stretch):
+def _sample_segment(prof, period, stretch, smoothing=0.0):
     """(t (n,), pos (n,6), vel (n,6), acc (n,6)) with t[0] = 0, at rest at both ends."""
     if prof[0] == "point":
         z = np.zeros((1, prof[1].shape[1]))
@@ -354,7 +388,7 @@ def _sample_segment(prof, period, stretch):
     if prof[0] == "toppra":
         t, pos, vel, acc = _sample_toppra(prof[2], period, stretch)
     else:
-        t, pos, vel, acc = _sample_spline(*prof[2:], period, stretch)
+        t, pos, vel, acc = _sample_spline(*prof[2:], period, stretch, smoothing)
     path = prof[1]
     # exact rest at both ends and exact end points (the controller checks the final velocity)
     pos[0], pos[-1] = path[0], path[-1]
@@ -378,6 +412,7 @@ def time_parameterize(
     approach_from: np.ndarray | None = None,
     start_delay: float | None = None,
     method: str = "spline",
+    smoothing: float | None = None,
 ) -> JointTrajectory:
     """Time a joint path within scaled limits, rest to rest, resampled at a fixed period.
 
@@ -402,6 +437,10 @@ def time_parameterize(
         passes the gate when the measured state drifts inside the tolerance (encoder
         noise) between planning and sending.
     method : {"spline", "toppra"}
+    smoothing : float, optional
+        Spline method: width (s) of the moving average applied to the time law, which
+        makes acceleration continuous (bounded jerk); default ``max(0.1, 4 periods)``;
+        0 gives the raw bang-bang profile. Each segment gets this much longer.
 
     Returns
     -------
@@ -422,6 +461,14 @@ def time_parameterize(
     period = limits.waypoint_period if waypoint_period is None else float(waypoint_period)
     if not (math.isfinite(period) and period > 0):
         raise TimingError(f"waypoint_period must be > 0 s, got {waypoint_period!r}")
+    if smoothing is None:
+        smooth = max(0.1, 4.0 * period) if method == "spline" else 0.0
+    else:
+        smooth = float(smoothing)
+        if not (math.isfinite(smooth) and smooth >= 0):
+            raise TimingError(f"smoothing must be >= 0 s, got {smoothing!r}")
+        if smooth > 0 and method != "spline":
+            raise TimingError("smoothing applies to method='spline' only; pass smoothing=0")
     if start_delay is None:
         delay = _settle_time(limits.start_tolerance, vmax, amax, period)
     else:
@@ -443,7 +490,7 @@ def time_parameterize(
     # interpolated motion and slow the whole trajectory down uniformly until it fits.
     stretch = 1.0
     for _ in range(_MAX_STRETCH_ROUNDS):
-        traj = _assemble(profiles, period, stretch, delay, limits.joint_names)
+        traj = _assemble(profiles, period, stretch, delay, limits.joint_names, smooth)
         vr, ar = _interpolated_peaks(traj, traj.positions[0], np.zeros(P.shape[1]), vmax, amax)
         worst = max(vr, math.sqrt(max(ar, 0.0)))
         if worst <= 1.0:
@@ -465,8 +512,8 @@ def _settle_time(tol: float, vmax: np.ndarray, amax: np.ndarray, period: float) 
     return math.ceil(h / period - 1e-9) * period
 
 
-def _assemble(profiles, period, stretch, delay, joint_names) -> JointTrajectory:
-    pieces = [_sample_segment(p, period, stretch) for p in profiles]
+def _assemble(profiles, period, stretch, delay, joint_names, smoothing=0.0) -> JointTrajectory:
+    pieces = [_sample_segment(p, period, stretch, smoothing) for p in profiles]
     times, pos, vel, acc = [pieces[0][0]], [pieces[0][1]], [pieces[0][2]], [pieces[0][3]]
     for t, p, v, a in pieces[1:]:
         # junction point is shared (both at rest there): keep one copy
