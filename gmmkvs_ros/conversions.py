@@ -132,8 +132,9 @@ def joint_state_msg(
     joint_names: Sequence[str] = JOINT_NAMES,
     stamp: Time | float | None = None,
     frame_id: str = "",
+    efforts: Sequence[float] | np.ndarray | None = None,
 ) -> JointState:
-    """A JointState with ``positions`` (d,) and optional ``velocities`` (d,)."""
+    """A JointState with ``positions`` (d,) and optional ``velocities`` / ``efforts`` (d,)."""
     pos = np.asarray(positions, dtype=float).reshape(-1)
     if pos.shape[0] != len(joint_names):
         raise ValueError(f"{pos.shape[0]} positions for {len(joint_names)} joint names")
@@ -148,6 +149,11 @@ def joint_state_msg(
         if vel.shape != pos.shape:
             raise ValueError(f"{vel.shape[0]} velocities for {pos.shape[0]} positions")
         msg.velocity = vel.tolist()
+    if efforts is not None:
+        eff = np.asarray(efforts, dtype=float).reshape(-1)
+        if eff.shape != pos.shape:
+            raise ValueError(f"{eff.shape[0]} efforts for {pos.shape[0]} positions")
+        msg.effort = eff.tolist()
     return msg
 
 

@@ -141,6 +141,11 @@ def graph(tmp_path_factory):
     dom = rosgraph.allocate_domain_id()
     logs = tmp_path_factory.mktemp("sim_arm_logs")
     arm = rosgraph.NodeProcess("sim_arm", dom, log_dir=logs)
+    demo_dir = tmp_path_factory.mktemp("sim_arm_demos")
+    # the recorder records what the hand-guided arm does (auto segmentation)
+    rec = rosgraph.NodeProcess("recorder", dom, log_dir=logs,
+                               params={"demo_dir": str(demo_dir), "segmentation": "auto",
+                                       "status_period": 0.05, "still_time": 0.3})
     bad = rosgraph.NodeProcess("sim_arm", dom, params={"publish_rate": 0.5}, log_dir=logs)
     probe = rosgraph.Probe(dom, "sim_arm_probe")
     from sensor_msgs.msg import JointState
@@ -148,14 +153,19 @@ def graph(tmp_path_factory):
 
     states = probe.subscribe(JointState, "/joint_states", 1000)
     events = probe.subscribe(String, "/sim_arm/events", 100)
+    from rclpy.qos import QoSProfile
+
+    rec_status = probe.subscribe(String, "/recorder/status",
+                                 QoSProfile(depth=100, durability=1, reliability=1))
     pub = probe.publisher(JointTrajectoryMsg, "/joint_trajectory_controller/joint_trajectory", 10)
     try:
         yield {"arm": arm, "bad": bad, "probe": probe, "states": states, "events": events,
-               "pub": pub, "dom": dom}
+               "pub": pub, "dom": dom, "rec_status": rec_status, "demo_dir": demo_dir}
     finally:
         probe.close()
         rc = arm.terminate()
         bad.close()
+        rec.close()
         rosgraph.release_domain_id(dom)
     assert rc == 0, arm.output()
 
@@ -188,6 +198,8 @@ def test_publishes_joint_states_at_200_hz_from_ready_pose(graph):
     assert list(msgs[0].name) == list(JOINT_NAMES)
     np.testing.assert_allclose(msgs[0].position, READY_POSE, atol=1e-12)
     assert len(msgs[0].velocity) == 6
+    # like joint_state_broadcaster for hardware without effort interfaces
+    assert len(msgs[0].effort) == 6 and np.all(np.isnan(msgs[0].effort))
 
 
 def _traj(q_from, q_to, duration, n=5, acc=False):
@@ -285,6 +297,9 @@ def test_hand_guided_plays_the_demonstration(graph, tmp_path):
                                            "hand_guided_hold_after": 0.2})
     assert all(r.successful for r in res)
     n_done = len(_events(events, "hand_guide_done"))
+    rec_status = graph["rec_status"]
+    rec_status.wait_for(1, 20, "recorder status")
+    saved_before = json.loads(rec_status.last().data)["saved"]
     mark = len(states)
     resp = probe.trigger("/sim_arm/hand_guide")
     assert resp.success, resp.message
@@ -306,3 +321,15 @@ def test_hand_guided_plays_the_demonstration(graph, tmp_path):
                             & (np.abs(played - q[-1]).max(axis=1) > 1e-9))
     assert stamps[moving[-1]] - stamps[moving[0]] == pytest.approx(t[-1] - t[0], abs=0.03)
     np.testing.assert_allclose(played[-1], q[-1], atol=1e-9)
+    # the recorder (auto segmentation) recorded the drag; core.demos reads its bag back
+    from gmmkvs_ros.core.demos import read_demonstration
+
+    col = rec_status
+    col.wait_for(lambda ms: json.loads(ms[-1].data)["saved"] == saved_before + 1
+                 and json.loads(ms[-1].data)["state"] == "waiting_for_motion", 20, "the drag saved")
+    last = json.loads(col.last().data)["last"]
+    demo = read_demonstration(last["path"])
+    assert demo.duration == pytest.approx(last["duration"], abs=1e-6)
+    assert demo.duration > 0.9 * (t[-1] - t[0])
+    dist = np.linalg.norm(demo.positions[:, None, :] - q[None, :, :], axis=2).min(axis=1)
+    assert dist.max() < 3e-3  # the recorded drag lies on the demonstrated path

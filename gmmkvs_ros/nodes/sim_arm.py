@@ -3,8 +3,8 @@
 It stands in for the AUBO ROS 2 driver + ``joint_trajectory_controller`` (JTC):
 
 * publishes ``/joint_states`` (sensor_msgs/JointState, positions and velocities of the
-  six joints in driver order) at ``publish_rate`` (200 Hz like the driver's
-  controller_manager);
+  six joints in driver order, efforts NaN as joint_state_broadcaster fills interfaces the
+  hardware lacks) at ``publish_rate`` (200 Hz like the driver's controller_manager);
 * subscribes ``/joint_trajectory_controller/joint_trajectory`` and follows trajectories
   the way JTC does: ``header.stamp`` 0 means "start now"; the segment from the current
   state to the first point takes that point's ``time_from_start``; segments are
@@ -52,6 +52,11 @@ __all__ = ["READY_POSE", "SimArm", "Spline", "check_trajectory_msg", "main"]
 #: Default start pose (rad): elbow bent, wrist2 at 90 deg, tool about (0.55, -0.12, 0.27) m;
 #: manipulability 0.083, whereas all zeros is the stretched singular pose of this arm.
 READY_POSE: tuple[float, ...] = (0.0, -0.26, 1.74, 0.43, 1.57, 0.0)
+
+
+#: joint_state_broadcaster sizes position, velocity and effort to the joint count and
+#: leaves interfaces the hardware lacks at NaN; the AUBO driver exports no effort state.
+_NO_EFFORT = np.full(6, np.nan)
 
 
 def _check_names(names: Sequence[str]) -> str | None:
@@ -360,7 +365,8 @@ class SimArm(Node):
             np.any(self._q < self._lower - 1e-6) or np.any(self._q > self._upper + 1e-6)
         ):
             self.counters["states_outside_limits"] += 1
-        self._pub.publish(joint_state_msg(self._q, self._v, self._names, stamp=now))
+        self._pub.publish(joint_state_msg(self._q, self._v, self._names, stamp=now,
+                                          efforts=_NO_EFFORT))
 
     # -- hand guiding -----------------------------------------------------------------------
     def _on_hand_guide(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
