@@ -7,7 +7,7 @@ from hypothesis import given, settings, strategies as st
 from scipy.integrate import solve_ivp
 
 from gmmkvs_ros.core.model import TrajectoryModel
-from gmmkvs_ros.core.stability import Stabilizer, StabilityError
+from gmmkvs_ros.core.stability import Stabilizer, StabilityError, compile_rollout
 
 
 def system3(t, x):
@@ -176,3 +176,33 @@ def test_invalid_stabilizer(change, match):
     args.update(change)
     with pytest.raises(StabilityError, match=match):
         Stabilizer(**args)
+
+
+@pytest.mark.parametrize("which", ["model2d", "model3d"])
+@pytest.mark.parametrize("stabilize", [True, False])
+def test_compiled_rollout_equals_reference_step(which, stabilize, request):
+    """The generated straight-line loop computes what the list-based reference does."""
+    model, P = request.getfixturevalue(which)
+    S = model.stabilizer_ if stabilize else None
+    field = model.gmr_.scalar_field()
+    step = S.scalar_step(field) if S else None
+    for x0 in _starts(P, 8, seed=5)[:6]:
+        fast = np.asarray(compile_rollout(model.gmr_, S, model.target_)(x0.tolist(), 0.05, 150, 0.0))
+        ref = [x0.tolist()]
+        for _ in range(150):
+            if step:
+                ref.append(step(ref[-1], 0.05))
+            else:
+                f, _ = field(ref[-1])
+                ref.append([a + 0.05 * b for a, b in zip(ref[-1], f)])
+        ref = np.asarray(ref)
+        if not stabilize and not np.all(np.isfinite(ref)):
+            continue
+        scale = 1.0 + np.abs(ref).max()
+        assert np.allclose(fast, ref, rtol=0, atol=1e-9 * scale)
+
+
+def test_compiled_rollout_survives_overflow(model2d):
+    model, _ = model2d
+    out = compile_rollout(model.gmr_, None, model.target_)([1e300, -1e300], 1.0, 5, 1e-6)
+    assert len(out) == 6  # no OverflowError; the model turns non-finite rows into an error

@@ -123,16 +123,21 @@ class GMR:
         log_density : ndarray, shape (m,), only if requested
         """
         X = np.asarray(X, float)
-        # (m, k, d_in): U_j x - U_j mu_j
-        Z = np.einsum("kij,mj->mki", self.U, X) - self.Umu
+        m, k = X.shape[0], self.k
+        # One matmul for all components: [U_j x - U_j mu_j]_j and [A_j x + b_j]_j.
+        V = X @ self._M.T
+        V += self._off
+        Z = V[:, : k * self.d_in].reshape(m, k, self.d_in)
         maha = np.einsum("mki,mki->mk", Z, Z)
         logit = self.log_norm - 0.5 * maha
-        lse = logsumexp(logit, axis=1, keepdims=True)
-        h = np.exp(logit - lse)
-        cond = np.einsum("kij,mj->mki", self.A, X) + self.b
+        top = logit.max(axis=1, keepdims=True)
+        h = np.exp(logit - top)
+        tot = h.sum(axis=1, keepdims=True)
+        cond = V[:, k * self.d_in:].reshape(m, k, self.d_out)
         Y = np.einsum("mk,mki->mi", h, cond)
+        Y /= tot
         if return_log_density:
-            return Y, lse[:, 0]
+            return Y, (top + np.log(tot))[:, 0]
         return Y
 
     def predict_one(self, x: np.ndarray) -> tuple[np.ndarray, float]:
@@ -158,6 +163,53 @@ class GMR:
         tot = h.sum()
         y = h @ v[kd:].reshape(self.k, self.d_out) / tot
         return y, float(top + math.log(tot))
+
+    # ------------------------------------------------------------------ codegen
+    def source_lines(self, inputs: Sequence[str], outputs: Sequence[str], log_density: str) -> list[str]:
+        """Straight-line Python computing one query from local float variables.
+
+        Used by :func:`gmmkvs_ros.core.stability.compile_rollout` to build a rollout
+        loop without per-step function calls, lists or numpy dispatch. Only floats
+        formatted with ``repr`` (exact round trip) and fixed variable names enter the
+        source, so no data can inject code. U_j is lower triangular, so only its
+        non-zero entries are emitted.
+
+        Parameters
+        ----------
+        inputs : sequence of d_in variable names holding x
+        outputs : sequence of d_out variable names to assign E[z_out | x] to
+        log_density : variable name to assign log p(x) to
+
+        Returns
+        -------
+        list of str
+            Lines without indentation.
+        """
+        def num(v: float) -> str:
+            return f"({float(v)!r})"
+
+        lines = []
+        k, di, do = self.k, self.d_in, self.d_out
+        for j in range(k):
+            terms = []
+            for r in range(di):
+                lin = " + ".join(f"{num(self.U[j, r, c])} * {inputs[c]}" for c in range(r + 1))
+                lines.append(f"_z{r} = {lin} - {num(self.Umu[j, r])}")
+                terms.append(f"_z{r} * _z{r}")
+            lines.append(f"_l{j} = {num(self.log_norm[j])} - 0.5 * ({' + '.join(terms)})")
+        ls = ", ".join(f"_l{j}" for j in range(k))
+        lines.append(f"_best = max({ls})" if k > 1 else "_best = _l0")
+        for j in range(k):
+            lines.append(f"_h{j} = _exp(_l{j} - _best)")
+        lines.append("_s = " + " + ".join(f"_h{j}" for j in range(k)))
+        for i in range(do):
+            parts = []
+            for j in range(k):
+                lin = " + ".join(f"{num(self.A[j, i, c])} * {inputs[c]}" for c in range(di))
+                parts.append(f"_h{j} * ({lin} + {num(self.b[j, i])})")
+            lines.append(f"{outputs[i]} = ({' + '.join(parts)}) / _s")
+        lines.append(f"{log_density} = _best + _log(_s)")
+        return lines
 
     # ------------------------------------------------------------------ scalar
     def scalar_field(self) -> Callable[[Sequence[float]], tuple[list[float], float]]:

@@ -41,7 +41,7 @@ from .kselect import (
     select_k,
     standardize,
 )
-from .stability import Stabilizer, StabilityError, fit_stabilizer
+from .stability import Stabilizer, StabilityError, compile_rollout, fit_stabilizer
 
 __all__ = [
     "TrajectoryModel",
@@ -445,6 +445,10 @@ class TrajectoryModel:
             self._field = field
         self._stab_step = (self.stabilizer_.scalar_step(self._field)
                            if self.stabilizer_ is not None else None)
+        # Straight-line rollout loop for small models (docs: stability.compile_rollout).
+        self._compiled = None
+        if (self.mode == "state" and g.k * g.d_in * (g.d_in + g.d_out) <= _SCALAR_LIMIT):
+            self._compiled = compile_rollout(g, self.stabilizer_, self.target_)
 
     # ------------------------------------------------------------------ prediction
     def _as_points(self, X: Any, name: str, width: int) -> np.ndarray:
@@ -549,6 +553,9 @@ class TrajectoryModel:
         if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not (tol >= 0 and math.isfinite(tol)):
             raise ModelInputError(f"tol must be a finite number >= 0, got {tol!r}")
         dt = float(dt)
+        if self._compiled is not None:
+            traj = np.asarray(self._compiled(x[0].tolist(), dt, int(n_steps), float(tol) ** 2), float)
+            return self._check_finite(traj)
         cur = x[0].tolist()
         tgt = self.target_.tolist()
         tol2 = float(tol) ** 2
@@ -564,7 +571,10 @@ class TrajectoryModel:
             out.append(cur)
             if tol2 > 0 and sum((cur[i] - tgt[i]) ** 2 for i in rng) <= tol2:
                 break
-        traj = np.asarray(out, float)
+        return self._check_finite(np.asarray(out, float))
+
+    @staticmethod
+    def _check_finite(traj: np.ndarray) -> np.ndarray:
         if not np.all(np.isfinite(traj)):
             raise ModelInputError(
                 "rollout diverged to inf/NaN (stabilize=False lets GMR extrapolate); use "

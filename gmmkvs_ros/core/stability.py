@@ -26,7 +26,10 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy.optimize import minimize
 
-__all__ = ["Stabilizer", "fit_stabilizer", "StabilityError"]
+__all__ = ["Stabilizer", "fit_stabilizer", "StabilityError", "compile_rollout", "MAX_SUBSTEPS"]
+
+#: Sub-steps per output step at most (the bound of docs/stability.md is far lower).
+MAX_SUBSTEPS = 10000
 
 
 class StabilityError(ValueError):
@@ -161,7 +164,7 @@ class Stabilizer:
         rng = range(d)
         rows = list(zip(P, rng))
         sqrt = math.sqrt
-        max_sub = 10000
+        max_sub = MAX_SUBSTEPS
 
         def step(x, dt):
             remaining = dt
@@ -324,3 +327,102 @@ def _fit_P(E: np.ndarray, F: np.ndarray, margin: float = 0.05) -> np.ndarray:
     w = np.maximum(w, 1e-2 * w.max())  # keep P well conditioned: V must bound |e|^2
     P = (Q * w) @ Q.T
     return 0.5 * (P + P.T)
+
+
+def compile_rollout(gmr, stabilizer: Stabilizer | None, target: np.ndarray) -> Callable:
+    """Build ``rollout(x0: list, dt, n_steps, tol2) -> list of tuples`` as straight-line
+    Python for this model (no per-step calls, lists or numpy dispatch).
+
+    The generated loop computes exactly what :meth:`Stabilizer.scalar_step` (or a plain
+    Euler step when ``stabilizer`` is None) does with the GMR of ``gmr``; only the order
+    of floating-point additions differs (tested to agree to 1e-12). Every number enters
+    the source through ``repr(float)``, so the source cannot contain anything but
+    arithmetic on the model's own constants.
+
+    Parameters
+    ----------
+    gmr : gmmkvs_ros.core.gmr.GMR
+        Conditional of velocity (d_out = d) given position (d_in = d).
+    stabilizer : Stabilizer or None
+    target : ndarray, shape (d,)
+        Point the ``tol2`` stop test measures against.
+    """
+    d = gmr.d_in
+    if gmr.d_out != d:
+        raise StabilityError("compile_rollout needs a field with d_out == d_in")
+
+    def num(v: float) -> str:
+        return f"({float(v)!r})"
+
+    xs = [f"x{i}" for i in range(d)]
+    fs = [f"f{i}" for i in range(d)]
+    tgt = [num(v) for v in np.asarray(target, float)]
+    body = gmr.source_lines(xs, fs, "lp")
+    if stabilizer is not None:
+        S = stabilizer
+        P = S.P
+        span = S.logp_in - S.logp_out
+        body += [f"e{i} = x{i} - {num(S.target[i])}" for i in range(d)]
+        body += [f"pe{i} = " + " + ".join(f"{num(P[i, j])} * e{j}" for j in range(d))
+                 for i in range(d)]
+        body.append("V = " + " + ".join(f"e{i} * pe{i}" for i in range(d)))
+        body += [
+            f"if lp >= {num(S.logp_in)}:",
+            "    alpha = 1.0",
+            "else:",
+            f"    u = (lp - {num(S.logp_out)}) / {num(span)}",
+            "    alpha = 0.0 if u <= 0.0 else (1.0 if u >= 1.0 else u * u * (3.0 - 2.0 * u))",
+        ]
+        if S.r_target > 0:
+            body += [
+                f"if V < {num(S.r_target ** 2)}:",
+                f"    u = ((_sqrt(V) if V > 0.0 else 0.0) - {num(0.5 * S.r_target)}) / {num(0.5 * S.r_target)}",
+                "    alpha *= 0.0 if u <= 0.0 else u * u * (3.0 - 2.0 * u)",
+            ]
+        body += ["if alpha < 1.0:", f"    b = (1.0 - alpha) * {num(S.kappa)}"]
+        body += [f"    f{i} = alpha * f{i} - b * e{i}" for i in range(d)]
+        body.append("gf = 2.0 * (" + " + ".join(f"pe{i} * f{i}" for i in range(d)) + ")")
+        body += [
+            f"viol = gf + {num(S.gamma)} * V",
+            "if viol > 0.0:",
+            "    pp = " + " + ".join(f"pe{i} * pe{i}" for i in range(d)),
+            "    if pp > 0.0:",
+            "        c = viol / (2.0 * pp)",
+        ]
+        body += [f"        f{i} = f{i} - c * pe{i}" for i in range(d)]
+        body += [f"        gf = -{num(S.gamma)} * V", "h = remaining", "if gf < 0.0:"]
+        body.append("    fpf = " + " + ".join(
+            f"f{i} * ({' + '.join(f'{num(P[i, j])} * f{j}' for j in range(d))})" for i in range(d)))
+        body += [
+            "    if fpf > 0.0:",
+            "        hs = -gf / (2.0 * fpf)",
+            "        if hs < h:",
+            "            h = hs",
+            f"if {num(S.gamma)} * h > 1.0:",
+            f"    h = {num(1.0 / S.gamma)}",
+        ]
+        body += [f"x{i} = x{i} + h * f{i}" for i in range(d)]
+        body += ["remaining -= h", "nsub += 1", f"if V == 0.0 or nsub >= {MAX_SUBSTEPS}:", "    break"]
+        inner = ["remaining = dt", "nsub = 0", "while remaining > 0.0:"] + ["    " + ln for ln in body]
+    else:
+        inner = body + [f"x{i} = x{i} + dt * f{i}" for i in range(d)]
+    tup = "(" + ", ".join(xs) + ",)"
+    # products, not ** (float ** raises OverflowError where * gives inf)
+    dist = " + ".join(f"(x{i} - {tgt[i]}) * (x{i} - {tgt[i]})" for i in range(d))
+    src = [
+        "def _rollout(x, dt, n_steps, tol2):",
+        f"    {', '.join(xs)}, = x",
+        f"    out = [{tup}]",
+        "    append = out.append",
+        "    for _ in range(n_steps):",
+    ]
+    src += ["        " + ln for ln in inner]
+    src += [
+        f"        append({tup})",
+        f"        if tol2 > 0.0 and {dist} <= tol2:",
+        "            break",
+        "    return out",
+    ]
+    namespace = {"_exp": math.exp, "_log": math.log, "_sqrt": math.sqrt, "__builtins__": {"max": max, "range": range}}
+    exec(compile("\n".join(src), "<gmmkvs_ros rollout>", "exec"), namespace)  # noqa: S102
+    return namespace["_rollout"]
