@@ -6,11 +6,12 @@ Figures (issue 8 item 2):
 * ``training_samples_fit``: ``MotionSkill(space="cartesian", n_components="kvs").fit``
   on the 9 sample demonstrations (msg_samples/demos), read and preprocessed as the
   learner node does (``read_demonstrations`` + ``preprocess``); target <= 1 s.
-  Competitor: the naive scikit-learn pipeline on the same [x, xdot] rows
+  Competitor: the naive scikit-learn pipeline on the same z-scored [x, xdot] tool rows
   (KMeans(n_init=10) for k = 1..15, then GaussianMixture(k) with k-means init),
   so the ratio shows what the core's selection saves.
 * ``training_samples_read``: reading + preprocessing the 9 bags (no target).
-* ``training_samples_fit_joint``: the same in joint space (no target).
+* ``training_samples_fit_joint``: the same in joint space (held to the same 1 s;
+  repeated only when one fit takes < 5 s).
 * ``training_scaling``: ``TrajectoryModel(n_components="kvs")`` fit time on
   1k, 10k and 100k points (d=2 converging demos); the log-log slope is the figure
   (target <= 1.2, "near linear").
@@ -89,7 +90,10 @@ def bench_samples(repeats: int) -> list[dict]:
         tool = [kin.fk_positions(q) for q in qs]
     except Exception:  # fall back to joint rows if kinematics is not there
         tool = qs
-    X = state_features(tool, times)
+    # Same column scaling as the core's select_k (z-score), so the naive loop does not pay
+    # for badly scaled metres vs m/s columns.
+    from gmmkvs_ros.core.kselect import standardize
+    X = standardize(state_features(tool, times))[0]
     t_ours, t_naive = paired(fit_cart, lambda: _naive_train(X), repeats=repeats, warmup=0)
     sel = getattr(m, "selection_", None)
     out.append(make_result(
@@ -105,11 +109,18 @@ def bench_samples(repeats: int) -> list[dict]:
     def fit_joint():
         fitted["joint"] = MotionSkill(space="joint", n_components="kvs", random_state=0).fit(times, qs)
 
-    t_joint = repeat(fit_joint, repeats=repeats, warmup=0)
+    # One fit first: if it is slow (it took ~50 s here once), do not spend the whole
+    # bench budget repeating it; say so in the result instead.
+    t_first = repeat(fit_joint, repeats=1, warmup=0)
+    n_more = repeats - 1 if t_first[0] < 5.0 else 0
+    t_joint = np.concatenate([t_first, repeat(fit_joint, repeats=n_more, warmup=0)]) if n_more else t_first
     out.append(make_result(
         "training_samples_fit_joint", "s", t_joint,
         description="MotionSkill(space='joint', n_components='kvs').fit on the 9 sample demos",
-        extra={**info, "k": int(fitted["joint"].model_.n_components_)}))
+        targets=[Target("value", "<=", 1.0, "s (the issue's 1 s training target, joint space)")],
+        extra={**info, "k": int(fitted["joint"].model_.n_components_),
+               "repeats_note": "" if n_more else
+               f"only 1 repeat: one fit took {t_first[0]:.1f} s (> 5 s)"}))
     return out
 
 
