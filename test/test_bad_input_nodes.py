@@ -85,12 +85,14 @@ class StatePublisher:
         self._lock = threading.Lock()
         self._names: list[str] | None = None
         self._q: list[float] | None = None
+        self._v: list[float] | None = None
         self._timer = probe.node.create_timer(0.02, self._tick)
 
-    def set(self, q, names=JOINTS) -> None:
+    def set(self, q, names=JOINTS, velocity=None) -> None:
         with self._lock:
             self._q = [float(v) for v in q]
             self._names = list(names)
+            self._v = None if velocity is None else [float(v) for v in velocity]
 
     def silence(self) -> None:
         with self._lock:
@@ -100,18 +102,20 @@ class StatePublisher:
         self.silence()
         self._publish(list(names), [float(v) for v in q])
 
-    def _publish(self, names, q) -> None:
+    def _publish(self, names, q, v=None) -> None:
         msg = self._JointState()
         msg.header.stamp = self._node.get_clock().now().to_msg()
         msg.name = names
         msg.position = q
+        if v is not None:
+            msg.velocity = v
         self.pub.publish(msg)
 
     def _tick(self) -> None:
         with self._lock:
-            names, q = self._names, self._q
+            names, q, v = self._names, self._q, self._v
         if q is not None:
-            self._publish(names, q)
+            self._publish(names, q, v)
 
 
 @pytest.fixture(scope="module")
@@ -207,14 +211,19 @@ def announcer(probe):
     return announce
 
 
-def _generate_until(probe, pattern: str, timeout: float = 10.0):
-    """Call ~/generate until its message matches ``pattern`` (the graph delivered the input)."""
+def _generate_until(probe, pattern: str, timeout: float = 10.0, success: bool = False):
+    """Call ~/generate until it answers ``success`` with a headline matching ``pattern``.
+
+    Polling is how the test learns that the graph delivered the input (a state, a model
+    announcement); only the human headline (before the JSON fields) is matched.
+    """
     last = []
 
     def attempt():
         r = probe.trigger("/generator/generate", timeout=15.0)
         last.append(r)
-        return r if re.search(pattern, r.message, re.IGNORECASE) else None
+        headline = r.message.split(" | {", 1)[0]
+        return r if (r.success == success and re.search(pattern, headline, re.IGNORECASE)) else None
 
     try:
         return rg.wait_until(attempt, timeout, f"generate answer matching {pattern!r}", interval=0.05)
@@ -233,8 +242,9 @@ GEN_CASES = [
     ("joint_missing_in_state", "state_5_joints", r"wrist3_joint|missing"),
     ("nan_in_state", "state_nan", r"non-finite|nan"),
     ("stale_joint_states", "state_once", r"s old|stale|max_state_age"),
+    ("arm_still_moving", "state_moving", r"at rest|max_start_speed|moving"),
     ("start_outside_limits", "state_outside", r"limit"),
-    ("unreachable_target", "announce_unreachable", r"unreach|reach|ik|workspace|could not load"),
+    ("unreachable_target", "announce_unreachable", r"unreach|IK failed|workspace|could not load"),
 ]
 
 
@@ -243,6 +253,13 @@ def test_generator_refuses(case, setup, pattern, generator, probe, states, annou
                            traj_seen, work):
     digests = {k: file_digest(v) for k, v in skill_files.items() if v}
     n_traj = len(traj_seen)
+    # Where the input passes through a state the generator could plan from (a fresh single
+    # state; the good model before the unreachable one is loaded), dry_run keeps any such
+    # plan off the controller topic until the refusal under test shows up.
+    guarded = setup in ("state_once", "announce_unreachable")
+    if guarded:
+        (res,) = probe.set_parameters("generator", {"dry_run": True})
+        assert res.successful, res.reason
     if setup == "announce_truncated":
         announcer(skill_files["truncated"], 1)
     elif setup == "announce_good":
@@ -255,11 +272,9 @@ def test_generator_refuses(case, setup, pattern, generator, probe, states, annou
         q[2] = math.nan
         states.set(q)
     elif setup == "state_once":
-        # a fresh single state would be planned from: dry_run keeps any such plan off the
-        # controller topic while we wait for the state to age past max_state_age
-        (res,) = probe.set_parameters("generator", {"dry_run": True})
-        assert res.successful, res.reason
         states.once(READY)
+    elif setup == "state_moving":
+        states.set(READY, velocity=[0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
     elif setup == "state_outside":
         states.set(Q_OUT)
     elif setup == "announce_unreachable":
@@ -270,7 +285,7 @@ def test_generator_refuses(case, setup, pattern, generator, probe, states, annou
     try:
         resp = _generate_until(probe, pattern, timeout=10.0)
     finally:
-        if setup == "state_once":
+        if guarded:
             (res,) = probe.set_parameters("generator", {"dry_run": False})
             assert res.successful, res.reason
     print(f"\n[{case}] {resp.message}")
@@ -314,7 +329,7 @@ def test_generator_still_plans_safely_after_the_bad_inputs(generator, probe, sta
     states.set(READY)
     announcer(skill_files["good"], 4)
     n0 = len(traj_seen)
-    resp = _generate_until(probe, r"^sent trajectory", timeout=15.0)
+    resp = _generate_until(probe, r"^sent trajectory", timeout=15.0, success=True)
     assert resp.success, resp.message
     traj_seen.wait_for(n0 + 1, timeout=10.0)
     msg = traj_seen.last()
