@@ -474,17 +474,7 @@ class GeneratorNode(Node):
 
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run gmmkvs_ros generator``; exit 0 on SIGINT/SIGTERM, 2 on bad parameters."""
-    from rclpy._rclpy_pybind11 import RCLError
-
-    try:
-        return run_node(GeneratorNode, args, multithreaded=True, num_threads=4)
-    except RCLError as err:
-        # rclpy 7 (Jazzy) race: SIGTERM shuts the context down while a MultiThreadedExecutor
-        # builds its next wait set, which raises RCLError instead of
-        # ExternalShutdownException. That is still the requested shutdown: exit 0.
-        if "context is not valid" in str(err):
-            return 0
-        raise
+    return run_node(GeneratorNode, args, multithreaded=True, num_threads=4)
 
 
 if __name__ == "__main__":
