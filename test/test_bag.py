@@ -221,3 +221,57 @@ def test_recover_nothing_readable(tmp_path):
     assert "no channel or message" in report.notes[0]
     with pytest.raises(BagError, match="no .mcap data file"):
         recover_bag(tmp_path)
+
+
+def test_type_hashes_and_cdr_match_real_jazzy():
+    """RIHS01 hashes equal what rclpy's graph reports; rosbags' CDR and rclpy's decode each other.
+
+    (Byte equality is not expected: Fast CDR leaves other values in the unspecified
+    alignment padding than rosbags and appends 4 bytes at the end.)"""
+    rclpy = pytest.importorskip("rclpy")
+    from rclpy.context import Context
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    ctx = Context()
+    rclpy.init(context=ctx)  # conftest keeps discovery on localhost
+    try:
+        node = rclpy.create_node("gmmkvs_hash_probe", context=ctx)
+        try:
+            for cls, name in ((JointState, "sensor_msgs/msg/JointState"),
+                              (JointTrajectory, "trajectory_msgs/msg/JointTrajectory")):
+                topic = f"/gmmkvs_hash_probe/{cls.__name__}"
+                node.create_publisher(cls, topic, 10)
+                info = node.get_publishers_info_by_topic(topic)
+                assert info and str(info[0].topic_type_hash) == message_definition(name)[1]
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    msg = JointState()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 1_700_000_000, 5_000_000
+    msg.name = list(NAMES)
+    msg.position = [0.1 * i for i in range(6)]
+    msg.velocity = [-0.01 * i for i in range(6)]
+    theirs = bytes(serialize_message(msg))
+    ours = _cdr_from(msg)
+    assert theirs[:4] == ours[:4]  # same CDR encapsulation header (little endian)
+    back = deserialize_message(ours, JointState)
+    assert list(back.name) == NAMES and list(back.position) == list(msg.position)
+    assert list(back.velocity) == list(msg.velocity) and back.header.stamp == msg.header.stamp
+    decoded = jazzy_typestore().deserialize_cdr(theirs, JS)
+    assert list(decoded.name) == NAMES and decoded.position.tolist() == list(msg.position)
+
+
+def _cdr_from(msg) -> bytes:
+    ts = jazzy_typestore()
+    t = ts.types
+    ours = t[JS](
+        header=t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=msg.header.stamp.sec,
+                                                  nanosec=msg.header.stamp.nanosec),
+            frame_id=msg.header.frame_id),
+        name=list(msg.name), position=np.asarray(msg.position), velocity=np.asarray(msg.velocity),
+        effort=np.asarray(msg.effort, dtype=float))
+    return bytes(ts.serialize_cdr(ours, JS))
