@@ -227,7 +227,7 @@ def test_type_hashes_and_cdr_match_real_jazzy():
     """RIHS01 hashes equal what rclpy's graph reports; rosbags' CDR and rclpy's decode each other.
 
     (Byte equality is not expected: Fast CDR leaves other values in the unspecified
-    alignment padding than rosbags and appends 4 bytes at the end.)"""
+    alignment padding than rosbags, and serialize_message appends 4 bytes.)"""
     rclpy = pytest.importorskip("rclpy")
     from rclpy.context import Context
     from rclpy.serialization import deserialize_message, serialize_message
@@ -260,7 +260,9 @@ def test_type_hashes_and_cdr_match_real_jazzy():
     back = deserialize_message(ours, JointState)
     assert list(back.name) == NAMES and list(back.position) == list(msg.position)
     assert list(back.velocity) == list(msg.velocity) and back.header.stamp == msg.header.stamp
-    decoded = jazzy_typestore().deserialize_cdr(theirs, JS)
+    # rclpy's serialize_message appends 4 bytes after the message (what a raw=True
+    # subscription delivers has no such tail, and rosbags decodes that): compare the body
+    decoded = jazzy_typestore().deserialize_cdr(theirs[: len(ours)], JS)
     assert list(decoded.name) == NAMES and decoded.position.tolist() == list(msg.position)
 
 
