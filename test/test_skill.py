@@ -81,6 +81,25 @@ def test_joint_plan_reaches_target(joint):
     assert validate_joint_trajectory(plan.trajectory, LIM, q0).ok
 
 
+@pytest.mark.parametrize("space", ["cartesian", "joint"])
+def test_fast_demonstrations_still_give_a_valid_trajectory(space):
+    """0.6 rad in 80 ms is far above the limits: the path is kept, the timing is new."""
+    times, pos = [], []
+    rng = np.random.default_rng(2)
+    for _ in range(4):
+        t, q = min_jerk(READY + rng.normal(0.0, 0.25, 6), PLACE, duration=0.08, rate=200.0)
+        times.append(t)
+        pos.append(q + rng.normal(0.0, 2e-4, q.shape))
+    skill = MotionSkill(space=space, n_components=2).fit(times, pos)
+    plan = skill.plan(READY, velocity_scaling=0.5, acceleration_scaling=0.5)
+    assert validate_joint_trajectory(plan.trajectory, LIM, READY, velocity_scaling=0.5,
+                                     acceleration_scaling=0.5).ok
+    assert plan.trajectory.duration > 0.5  # re-timed within the limits, not 80 ms
+    steps = np.linalg.norm(np.diff(plan.tool_path if space == "cartesian" else plan.joint_path,
+                                   axis=0), axis=1)
+    assert steps.max() <= (0.005 if space == "cartesian" else 0.02) + 1e-12
+
+
 def test_kvs_selection_inside_the_skill():
     skill = MotionSkill(space="cartesian", n_components="kvs", k_max=5).fit(*demos(3, seed=4))
     assert skill.model_.selection_ is not None

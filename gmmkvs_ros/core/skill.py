@@ -85,6 +85,19 @@ class Plan:
     validation: ValidationReport = field(repr=False, default=None)  # type: ignore[assignment]
 
 
+def _densify(path: np.ndarray, step: float) -> np.ndarray:
+    """Insert points on each segment of a polyline so no segment is longer than ``step``."""
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    k = np.maximum(1, np.ceil(seg / step).astype(int))
+    if np.all(k == 1):
+        return path
+    seg_of = np.repeat(np.arange(len(k)), k)
+    within = np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k) + 1
+    f = (within / k[seg_of])[:, None]
+    pts = path[seg_of] + f * (path[seg_of + 1] - path[seg_of])
+    return np.vstack([path[:1], pts])
+
+
 def _mean_rotation(Rs: np.ndarray) -> np.ndarray:
     """Chordal L2 mean of rotations (n, 3, 3): projection of their sum onto SO(3)."""
     U, _, Vt = np.linalg.svd(Rs.sum(axis=0))
@@ -146,6 +159,9 @@ class MotionSkill:
         Longest rollout (s) before the plan is refused as "does not reach the target".
     max_joint_step : float
         Largest joint change (rad) between consecutive IK solutions.
+    path_step : float, optional
+        Largest spacing of the path handed to IK / timing: the rollout polyline is
+        subdivided to it. Default 0.005 m (cartesian) or 0.02 rad (joint).
     limit_margin : float
         Distance (rad) every path point keeps from the joint limits.
     min_manipulability : float
@@ -181,6 +197,7 @@ class MotionSkill:
         rollout_tol: float | None = None,
         max_duration: float = 60.0,
         max_joint_step: float = 0.1,
+        path_step: float | None = None,
         limit_margin: float = 0.05,
         min_manipulability: float = 2e-3,
         model_params: dict | None = None,
@@ -199,12 +216,13 @@ class MotionSkill:
         self.rollout_tol = rollout_tol
         self.max_duration = max_duration
         self.max_joint_step = max_joint_step
+        self.path_step = path_step
         self.limit_margin = limit_margin
         self.min_manipulability = min_manipulability
         self.model_params = dict(model_params or {})
 
     _PLAN_PARAMS = ("orientation", "rollout_dt", "rollout_tol", "max_duration",
-                    "max_joint_step", "limit_margin", "min_manipulability")
+                    "max_joint_step", "path_step", "limit_margin", "min_manipulability")
 
     def __repr__(self) -> str:
         return (f"MotionSkill(space={self.space!r}, n_components={self.n_components!r}, "
@@ -225,6 +243,8 @@ class MotionSkill:
             _num("rollout_tol", self.rollout_tol, 0.0, 1.0)
         _num("max_duration", self.max_duration, 0.0)
         _num("max_joint_step", self.max_joint_step, 0.0, math.pi)
+        if self.path_step is not None:
+            _num("path_step", self.path_step, 0.0, 0.5)
         _num("limit_margin", self.limit_margin, 0.0, 1.0, lo_open=False)
         _num("min_manipulability", self.min_manipulability, 0.0, 1.0, lo_open=False)
 
@@ -375,6 +395,12 @@ class MotionSkill:
                 "away); start closer to the demonstrations or retrain")
         if gap > 0:
             path = np.vstack([path, target])  # close the last <= tol exactly at the target
+        # Only the path's geometry is used (timing re-times it), so a fast learned motion
+        # just gives a coarse Euler polyline: insert points along it until consecutive
+        # points are <= path_step apart (warm-started IK needs small steps).
+        step = self.path_step if self.path_step is not None else (
+            0.005 if self.space == "cartesian" else 0.02)
+        path = _densify(path, step)
         timings["rollout"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -387,8 +413,8 @@ class MotionSkill:
                         if res.manipulability.size else "")
                 raise PlanningError(
                     f"IK failed at path point {i} of {len(path)} (tool at "
-                    f"{np.round(path[i], 4).tolist()} m, {i * self.rollout_dt:.2f} s into the "
-                    f"rollout; error {res.position_error:.3g} m / {res.orientation_error:.3g} rad"
+                    f"{np.round(path[i], 4).tolist()} m, {100.0 * i / len(path):.0f}% along "
+                    f"the path; error {res.position_error:.3g} m / {res.orientation_error:.3g} rad"
                     f"{last}): the path leaves the reachable workspace or crosses a singularity; "
                     "start elsewhere or use space='joint'")
             joint_path = res.q
@@ -406,10 +432,11 @@ class MotionSkill:
         steps = np.abs(np.diff(joint_path, axis=0))
         if steps.size and steps.max() > self.max_joint_step:
             i, j = np.unravel_index(int(np.argmax(steps)), steps.shape)
+            why = ("the IK switched branch near a singularity: start elsewhere"
+                   if self.space == "cartesian" else "lower path_step")
             raise PlanningError(
                 f"the joint path jumps {steps[i, j]:.3f} rad on {JOINT_NAMES[j]} between points "
-                f"{i} and {i + 1} (threshold {self.max_joint_step}); the IK switched branch "
-                "near a singularity: start elsewhere")
+                f"{i} and {i + 1} (threshold {self.max_joint_step}); {why}")
         self._check_margin(joint_path, "the path")
         timings["ik"] = time.perf_counter() - t0
 
