@@ -70,7 +70,10 @@ def watch(probe):
 
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    from diagnostic_msgs.msg import DiagnosticArray
+
     return {
+        "diag": probe.subscribe(DiagnosticArray, "/diagnostics", 100),
         "traj": probe.subscribe(JointTrajectory, CONTROLLER, 50),
         "events": probe.subscribe(String, "/sim_arm/events", 100),
         "states": probe.subscribe(JointState, "/joint_states", 1000),
@@ -208,6 +211,22 @@ def test_generate_is_executed_by_sim_arm_to_the_target(nodes, probe, watch, mode
     path = _nth(watch["path"], n_path, 10.0)
     end = path.poses[-1].pose.position
     assert np.linalg.norm([end.x - tool_end[0], end.y - tool_end[1], end.z - tool_end[2]]) < 1e-3
+
+
+def test_diagnostics_report_the_generator_state(nodes, probe, watch):
+    def generator_status(msgs):
+        for m in reversed(msgs):
+            for st in m.status:
+                if "generator" in st.name:
+                    values = {kv.key: kv.value for kv in st.values}
+                    if values.get("trajectories_published", "0") != "0":
+                        return st, values
+        return None
+
+    st, values = watch["diag"].wait_for(generator_status, timeout=10.0,
+                                        what="generator diagnostics after a trajectory")
+    assert values["model_loaded"] == "True" and int(values["k"]) >= 1
+    assert st.level == b"\x00", st.message  # OK: model loaded, joint states fresh
 
 
 def test_stop_holds_the_arm_mid_motion(nodes, probe, watch):
