@@ -303,3 +303,20 @@ def test_preprocess_trim_resample_smooth():
     assert np.array_equal(same.positions, demo.positions) and rep2["smoothing"] is None
     with pytest.raises(DemoError, match="rate must be"):
         preprocess(demo, rate=-1)
+
+
+def test_trailing_bytes_as_rclpy_serialize_message_writes(tmp_path):
+    """rclpy's serialize_message appends 4 bytes; rosbags alone refuses such messages."""
+    ts = jazzy_typestore()
+    stamps, q = _motion(40)
+    rows = [(int(s), bytes(ts.serialize_cdr(_msg(JOINT_NAMES, row, int(s)), JOINT_STATE_TYPE))
+             + b"\0\0\0\0") for s, row in zip(stamps, q)]
+    demo = read_demonstration(_raw_bag(tmp_path / "b", rows), strict=True)
+    assert np.array_equal(demo.positions, q)
+    assert demo.stats["trailing_bytes_trimmed"] == 40
+
+
+def test_undecodable_messages(tmp_path):
+    rows = [(T0 + i, b"\0\1\0\0" + bytes([7]) * 9) for i in range(20)]
+    with pytest.raises(DemoError, match="none of the 20 messages.*could be deserialized"):
+        read_demonstration(_raw_bag(tmp_path / "b", rows))

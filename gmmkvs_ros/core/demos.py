@@ -216,12 +216,52 @@ def find_bags(path: str | os.PathLike[str]) -> list[Path]:
     return sorted(found)
 
 
+class _Decoder:
+    """CDR -> message, tolerating the 4 bytes rclpy's ``serialize_message`` appends.
+
+    Bags written with ``rosbag2_py``/rclpy ``serialize_message`` carry a few bytes after
+    the message; ``ros2 bag play`` ignores them, rosbags refuses them ("size mismatch").
+    On that error the decode is retried without up to 8 trailing bytes.
+    """
+
+    def __init__(self, decode) -> None:
+        self.decode = decode
+        self.trimmed = 0
+        self.failed = 0
+
+    def __call__(self, raw: bytes) -> Any | None:
+        try:
+            return self.decode(raw)
+        except Exception:
+            pass
+        for k in range(1, 9):
+            if len(raw) - k < 4:
+                break
+            try:
+                msg = self.decode(raw[:-k])
+            except Exception:
+                continue
+            self.trimmed += 1
+            return msg
+        self.failed += 1
+        return None
+
+    def notes(self, where: str = "") -> list[str]:
+        """Warnings (data lost); the harmless trimming is counted in stats instead."""
+        out = []
+        if self.failed:
+            out.append(f"{where}{self.failed} messages could not be deserialized and were skipped")
+        return out
+
+
 def _stamp_ns(msg: Any) -> int:
     st = msg.header.stamp
     return int(st.sec) * 1_000_000_000 + int(st.nanosec)
 
 
-def _read_anyreader(path: Path, topic: str) -> tuple[list[tuple[int, Any]], list[str], list[str]]:
+def _read_anyreader(
+    path: Path, topic: str, tally: dict[str, int]
+) -> tuple[list[tuple[int, Any]], list[str], list[str]]:
     """(log_ns, msg) on ``topic`` via rosbags; also the bag's topics and our notes."""
     from rosbags.highlevel import AnyReader, AnyReaderError
 
@@ -240,14 +280,19 @@ def _read_anyreader(path: Path, topic: str) -> tuple[list[tuple[int, Any]], list
                     f"{JOINT_STATE_TYPE}; pass the topic of the joint states with --topic"
                 )
             out: list[tuple[int, Any]] = []
-            undecodable = 0
+            # one bad message must not lose the rest
+            dec = _Decoder(lambda raw: reader.deserialize(raw, JOINT_STATE_TYPE))
             for conn, log_ns, raw in reader.messages(connections=conns):
-                try:
-                    out.append((int(log_ns), reader.deserialize(raw, conn.msgtype)))
-                except Exception:  # one bad message must not lose the rest
-                    undecodable += 1
-            if undecodable:
-                notes.append(f"{undecodable} messages could not be deserialized and were skipped")
+                msg = dec(raw)
+                if msg is not None:
+                    out.append((int(log_ns), msg))
+            notes.extend(dec.notes())
+            tally["trimmed"] = tally.get("trimmed", 0) + dec.trimmed
+            if dec.failed and not out:
+                raise DemoError(
+                    f"{path}: none of the {dec.failed} messages on {topic!r} could be "
+                    "deserialized as sensor_msgs/msg/JointState: the bag is corrupt"
+                )
             return out, topics, notes
     except DemoError:
         raise
@@ -268,7 +313,7 @@ def _mcap_files(path: Path) -> list[Path]:
 
 
 def _read_mcap_scan(
-    path: Path, topic: str, scans: dict[Path, Any] | None = None
+    path: Path, topic: str, tally: dict[str, int], scans: dict[Path, Any] | None = None
 ) -> tuple[list[tuple[int, Any]], list[str], list[str]]:
     """Fallback for MCAP cut short or corrupt: records up to the damage, decoded by rosbags."""
     files = _mcap_files(path)
@@ -290,21 +335,20 @@ def _read_mcap_scan(
                 f"{f}: topic {topic!r} carries {', '.join(bad_types)}, not {JOINT_STATE_TYPE}; "
                 "pass the topic of the joint states with --topic"
             )
-        undecodable = 0
+        dec = _Decoder(lambda raw: ts.deserialize_cdr(raw, JOINT_STATE_TYPE))
         for m in scan.messages:
             if m.channel_id in ids:
-                try:
-                    out.append((int(m.log_time), ts.deserialize_cdr(m.data, JOINT_STATE_TYPE)))
-                except Exception:
-                    undecodable += 1
+                msg = dec(m.data)
+                if msg is not None:
+                    out.append((int(m.log_time), msg))
         if not scan.complete or scan.error:
             notes.append(
                 f"{f.name} is truncated or corrupt ({scan.error or 'no footer'}): read "
                 f"{len(scan.messages)} messages up to the damage, the rest is lost; run "
                 f"`gmmkvs recover {path}` to repair the bag"
             )
-        if undecodable:
-            notes.append(f"{f.name}: {undecodable} messages could not be deserialized")
+        notes.extend(dec.notes(f"{f.name}: "))
+        tally["trimmed"] = tally.get("trimmed", 0) + dec.trimmed
     return out, sorted(topics), notes
 
 
@@ -357,6 +401,7 @@ def read_demonstration(
         raise DemoError(f"{p}: not a bag file (expected a rosbag2 directory, .mcap, .db3 or .bag)")
     partial = p.is_dir() and not (p / "metadata.yaml").exists()
     notes: list[str] = []
+    tally: dict[str, int] = {}
     # rosbags does not check MCAP CRCs: scan (CRC-validated) first, so that a damaged
     # chunk is reported as damage instead of being decoded into garbage.
     scans = {f: _scan_mcap(f) for f in _mcap_files(p)}
@@ -366,13 +411,14 @@ def read_demonstration(
             raise _ReadFailed("no metadata.yaml (the recorder was interrupted)")
         if damaged:
             raise _ReadFailed(f"{damaged[0].name}: {scans[damaged[0]].error or 'no footer'}")
-        items, topics, notes = _read_anyreader(p, topic)
+        items, topics, notes = _read_anyreader(p, topic, tally)
     except _ReadFailed as err:
         if not scans:
             raise DemoError(
                 f"{p}: cannot be read ({err}); the file is corrupt or not a bag"
             ) from None
-        items, topics, notes = _read_mcap_scan(p, topic, scans)
+        tally.clear()
+        items, topics, notes = _read_mcap_scan(p, topic, tally, scans)
         if partial:
             notes.insert(0, f"{p} has no metadata.yaml: read its MCAP data directly")
         if not items and not topics:
@@ -388,6 +434,7 @@ def read_demonstration(
     if not items:
         raise DemoError(f"{p}: topic {topic!r} has no messages: the demonstration is empty")
     demo = _assemble(p, items, names, use_header_stamp, min_samples, notes)
+    demo.stats["trailing_bytes_trimmed"] = tally.get("trimmed", 0)
     if notes:
         if strict:
             raise DemoError(f"{p}: read only in part: " + "; ".join(notes))
