@@ -153,3 +153,19 @@ def test_make_samples_refuses_to_overwrite(tmp_path, capsys):
     (tmp_path / "demos").mkdir()
     rc, _, err = run(["make-samples", "-o", tmp_path], capsys)
     assert rc == 1 and "--force" in err
+
+
+def test_inspect_partial_bag_says_recover(tmp_path, capsys):
+    bag = tmp_path / "cut"
+    bag.mkdir()
+    data = (SAMPLES / "demo_03" / "demo_03_0.mcap").read_bytes()
+    (bag / "cut_0.mcap").write_bytes(data[:60000])
+    rc, out, err = run(["inspect", bag], capsys)
+    assert rc == 0, err
+    assert "(PARTIAL)" in out and f"gmmkvs recover {bag}" in out
+    assert "truncated or corrupt" in out
+    rc, out, err = run(["recover", "--json", "--no-backup", tmp_path], capsys)
+    assert rc == 0, err
+    rep = json.loads(out.splitlines()[-1])
+    assert rep["ok"] and rep["action"] == "rebuilt" and rep["final"] == str(bag)
+    assert sorted(p.name for p in bag.iterdir()) == ["cut_0.mcap", "metadata.yaml"]
