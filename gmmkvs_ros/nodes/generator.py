@@ -72,6 +72,8 @@ from gmmkvs_ros.nodes._common import (
 )
 
 NODE_NAME = "generator"
+#: Largest number of poses in the ~/planned_path / ~/planned_markers preview.
+MAX_PREVIEW_POINTS = 200
 
 
 class GenerationError(ValueError):
@@ -341,6 +343,10 @@ class GeneratorNode(Node):
         return plan, np.asarray(tool_path, dtype=float), timings
 
     def _publish_preview(self, tool_path: np.ndarray) -> None:
+        # A display needs no more than a few hundred poses; keep both ends exact.
+        if len(tool_path) > MAX_PREVIEW_POINTS:
+            idx = np.unique(np.linspace(0, len(tool_path) - 1, MAX_PREVIEW_POINTS).round().astype(int))
+            tool_path = tool_path[idx]
         stamp = self.get_clock().now().to_msg()
         self._path_pub.publish(tool_path_to_path_msg(tool_path, self.config.frame_id, stamp))
         self._marker_pub.publish(tool_path_markers(tool_path, self.config.frame_id, stamp))
@@ -351,9 +357,6 @@ class GeneratorNode(Node):
         try:
             plan, tool_path, timings = self.plan()
             traj = plan.trajectory
-            t0 = time.perf_counter()
-            self._publish_preview(tool_path)
-            timings["preview"] = time.perf_counter() - t0
             if not cfg.dry_run:
                 # The only gate: validate against the newest state, right before sending.
                 t0 = time.perf_counter()
@@ -363,6 +366,10 @@ class GeneratorNode(Node):
                 t0 = time.perf_counter()
                 self._traj_pub.publish(msg)
                 timings["publish"] = time.perf_counter() - t0
+            # The preview follows the trajectory: the arm waits for nothing it does not need.
+            t0 = time.perf_counter()
+            self._publish_preview(tool_path)
+            timings["preview"] = time.perf_counter() - t0
         except (GenerationError, ValueError) as err:
             reason = str(err)
             self._fail(response, reason)
