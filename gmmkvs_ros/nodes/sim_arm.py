@@ -71,7 +71,7 @@ SPECS = (
               check=lambda v: _check_names(v)),
     ParamSpec("initial_positions", list(READY_POSE),
               "Start pose (rad) in joint_names order; default: non-singular ready pose.",
-              kind="float_list", length=6, min=-3.05, max=3.05),
+              kind="float_list", length=6, min=-3.05, max=3.05, read_only=True),
     ParamSpec("publish_rate", 200.0, "Rate of /joint_states (Hz).", min=1.0, max=1000.0,
               read_only=True),
     ParamSpec("joint_states_topic", "/joint_states", "Topic of the simulated joint states.",
