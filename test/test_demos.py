@@ -320,3 +320,10 @@ def test_undecodable_messages(tmp_path):
     rows = [(T0 + i, b"\0\1\0\0" + bytes([7]) * 9) for i in range(20)]
     with pytest.raises(DemoError, match="none of the 20 messages.*could be deserialized"):
         read_demonstration(_raw_bag(tmp_path / "b", rows))
+
+
+def test_find_bags_skips_the_recorders_staging_area(tmp_path):
+    write_demonstration(_demo(50), tmp_path / "demo_0001", fsync=False)
+    write_demonstration(_demo(50), tmp_path / ".partial" / "demo_0002", fsync=False)
+    assert find_bags(tmp_path) == [tmp_path / "demo_0001"]
+    assert find_bags(tmp_path / ".partial" / "demo_0002") == [tmp_path / ".partial" / "demo_0002"]

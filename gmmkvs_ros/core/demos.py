@@ -182,7 +182,10 @@ def find_bags(path: str | os.PathLike[str]) -> list[Path]:
     -------
     list of Path, sorted
         rosbag2 directories and bare ``.mcap`` / ``.db3`` / ``.bag`` files (files that
-        belong to a rosbag2 directory are not listed on their own).
+        belong to a rosbag2 directory are not listed on their own). Hidden folders
+        (such as the recorder's ``.partial/`` staging area, where bags are still being
+        written or wait for ``gmmkvs recover``) are not searched; pass such a bag's
+        path itself to read it.
 
     Raises
     ------
@@ -203,6 +206,8 @@ def find_bags(path: str | os.PathLike[str]) -> list[Path]:
         here = Path(dirpath)
         keep = []
         for d in dirnames:
+            if d.startswith("."):  # hidden: e.g. the recorder's .partial/ staging area
+                continue
             if _is_bag_dir(here / d):
                 found.append(here / d)
             else:
