@@ -116,3 +116,23 @@ def sample_demo_dir() -> str:
         base = os.path.join(REPO_ROOT, "msg_samples")
     demos = os.path.join(base, "demos")
     return demos if os.path.isdir(demos) else base
+
+
+def train_sample_model(path: str, space: str = "cartesian"):
+    """Fit a MotionSkill on the sample demos (as the learner does) and save it to ``path``.
+
+    Returns
+    -------
+    skill : MotionSkill
+    joint_positions : list of numpy.ndarray, each shape (n_i, 6)
+        The preprocessed demonstrations' joint positions.
+    """
+    from gmmkvs_ros.core.demos import preprocess, read_demonstrations  # noqa: PLC0415
+    from gmmkvs_ros.core.skill import MotionSkill  # noqa: PLC0415
+
+    demos = [preprocess(d)[0] for d in read_demonstrations([sample_demo_dir()])]
+    times = [np.asarray(d.times, float) for d in demos]
+    qs = [np.asarray(d.positions, float) for d in demos]
+    skill = MotionSkill(space=space, n_components="kvs", random_state=0).fit(times, qs)
+    skill.save(path)
+    return skill, qs

@@ -148,12 +148,16 @@ def clean_shm() -> None:
 class GraphClient:
     """A client node spun on a background executor, for service calls and topics."""
 
-    def __init__(self, name: str = "bench_client") -> None:
+    def __init__(self, name: str = "bench_client", domain_id: int | None = None) -> None:
         import rclpy
         from rclpy.executors import MultiThreadedExecutor
 
         if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
             raise RuntimeError("refusing to start rclpy without ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST")
+        # The node processes get their domain explicitly; the client must be on the same one.
+        if domain_id is not None and os.environ.get("ROS_DOMAIN_ID") != str(int(domain_id)):
+            raise RuntimeError(f"client ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} but the nodes "
+                               f"run on {domain_id}; call force_ros_env({domain_id}) first")
         self.rclpy = rclpy
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx)

@@ -37,22 +37,9 @@ force_ros_env(DOMAIN)  # before anything imports rclpy
 import numpy as np  # noqa: E402
 
 from _common import Target, emit, make_result, make_skipped, percentile  # noqa: E402
-from _data import sample_demo_dir  # noqa: E402
+from _data import train_sample_model  # noqa: E402
 
 TRAJ_TOPIC = "/joint_trajectory_controller/joint_trajectory"
-
-
-def train_sample_model(path: str, space: str = "cartesian"):
-    """Fit the skill on the sample demos (as the learner does) and save it to ``path``."""
-    from gmmkvs_ros.core.demos import preprocess, read_demonstrations
-    from gmmkvs_ros.core.skill import MotionSkill
-
-    demos = [preprocess(d)[0] for d in read_demonstrations([sample_demo_dir()])]
-    times = [np.asarray(d.times, float) for d in demos]
-    qs = [np.asarray(d.positions, float) for d in demos]
-    skill = MotionSkill(space=space, n_components="kvs", random_state=0).fit(times, qs)
-    skill.save(path)
-    return skill, qs
 
 
 def pick_start(skill, demo_q: np.ndarray, want_s: float) -> tuple[np.ndarray, dict]:
@@ -99,7 +86,7 @@ def run(args) -> list[dict]:
         "velocity_scaling": 0.5, "acceleration_scaling": 0.5, "waypoint_period": 0.01,
         "max_state_age": 0.5,
     }, DOMAIN, work).start()
-    client = GraphClient("bench_generator_client")
+    client = GraphClient("bench_generator_client", DOMAIN)
     results: list[dict] = []
     try:
         js = JointStatePublisher(client, 200.0, q_start)

@@ -46,7 +46,7 @@ def run(args) -> list[dict]:
         "demo_dir": sample_demo_dir(), "model_path": os.path.join(work, "model.json"),
         "space": "cartesian", "k_method": "kvs", "write_plots": bool(args.plots),
     }, DOMAIN, work).start()
-    client = GraphClient("bench_learner_client")
+    client = GraphClient("bench_learner_client", DOMAIN)
     results: list[dict] = []
     try:
         ann = Collector(client, String, "/learner/model", depth=10, latched=True)

@@ -71,7 +71,7 @@ def run(args) -> list[dict]:
     demo_dir = os.path.join(work, "demos")
     os.makedirs(demo_dir)
     rec = NodeProcess("recorder", recorder_params(demo_dir), DOMAIN, work).start()
-    client = GraphClient("bench_recorder_client")
+    client = GraphClient("bench_recorder_client", DOMAIN)
     results: list[dict] = []
     try:
         if not client.wait_for_service("/recorder/start", timeout=30):

@@ -13,6 +13,7 @@ run                        default (make bench)    ``--long`` (issue 7 item 4)
 ~/generate back to back    100 calls               100 calls
 ~/generate concurrent      10 calls, 5 clients     10 calls, 5 clients
 ~/train during 1 kHz flood 1 training, 10 s flood  3 trainings, 30 s flood
+~/train during 200 Hz      1 training, 10 s        3 trainings, 30 s
 =========================  ======================  ===========================
 
 Targets: 0 lost everywhere; RSS growth of the recorder over the three demonstrations
@@ -127,7 +128,7 @@ def generate_load(clients, n_back_to_back: int, n_concurrent: int) -> dict:
 
 def run(args) -> list[dict]:
     from _graph import GraphClient, JointStatePublisher, NodeProcess
-    from generator_latency import train_sample_model
+    from _data import train_sample_model
 
     work = tempfile.mkdtemp(prefix="bench_rel_")
     demo_dir = os.path.join(work, "demos")
@@ -144,13 +145,17 @@ def run(args) -> list[dict]:
     gen = NodeProcess("generator", {"model_path": model_path, "model_topic": "/bench_rel/none",
                                     "waypoint_period": 0.01}, DOMAIN, work).start()
     procs = {"recorder": rec, "learner": learner, "generator": gen}
-    clients = [GraphClient("bench_rel_client")]
+    clients = [GraphClient("bench_rel_client", DOMAIN)]
     results: list[dict] = []
     L = args.long
     try:
-        for svc in ("/recorder/start", "/learner/train", "/generator/generate"):
-            if not clients[0].wait_for_service(svc, timeout=30):
-                raise RuntimeError(f"{svc} not available after 30 s")
+        for svc, proc in (("/recorder/start", rec), ("/learner/train", learner),
+                          ("/generator/generate", gen)):
+            t_w = time.perf_counter()
+            if not clients[0].wait_for_service(svc, timeout=60):
+                raise RuntimeError(f"{svc} not available after 60 s (process alive: {proc.alive()}); "
+                                   f"log: {proc.log_tail(600)}")
+            log(f"{svc} available after {time.perf_counter() - t_w:.1f} s")
         c = clients[0]
 
         d = 60.0 if L else 10.0
@@ -181,12 +186,22 @@ def run(args) -> list[dict]:
                      Target("trainings_ok", "==", float(len(tr["trainings"])), "every training succeeds")],
             extra={**tr, "trainings_ok": ok_trainings}))
 
+        # The same at the driver's real rate (200 Hz): shows whether a loss above is rate-bound.
+        tr2 = train_during_flood(c, rec, demo_dir, 200.0, fd, 3 if L else 1)
+        results.append(make_result(
+            "reliability_train_during_200hz_lost", "messages",
+            [tr2["lost"] if tr2["lost"] is not None else np.nan],
+            description=f"~/train on the learner while the recorder records 200 Hz for {fd:.0f} s",
+            targets=[Target("value", "==", 0.0, "0 lost"),
+                     Target("trainings_ok", "==", float(len(tr2["trainings"])), "every training succeeds")],
+            extra={**tr2, "trainings_ok": sum(1 for t in tr2["trainings"] if t["success"])}))
+
         # Generator load: a fixed measured state at 200 Hz, as the driver publishes.
         js = JointStatePublisher(c, 200.0, q_start)
         js.start()
         js.wait_for_subscribers(1, 10)
         time.sleep(0.5)
-        clients += [GraphClient(f"bench_rel_client_{i}") for i in range(1, 5)]
+        clients += [GraphClient(f"bench_rel_client_{i}", DOMAIN) for i in range(1, 5)]
         for cl in clients[1:]:
             cl.wait_for_service("/generator/generate", timeout=30)
         g = generate_load(clients, 100, 10)
