@@ -213,6 +213,20 @@ def test_extra_joints_are_ignored(tmp_path):
     np.testing.assert_allclose(demo.positions, q, atol=1e-12)
 
 
+def test_recording_in_progress_is_not_read_as_a_demonstration(tmp_path):
+    """The recorder stages bags in demo_dir/.partial: a training meanwhile must skip them."""
+    for i in range(2):
+        _good(tmp_path / "demos", f"demo_000{i + 1}", seed=i)
+    staged = _good(tmp_path / "demos" / ".partial", "demo_0003", seed=5)
+    (staged / "metadata.yaml").unlink()
+    f = mcap_of(staged)
+    f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])
+    before = tree_digest(tmp_path)
+    demos = demos_mod.read_demonstrations([tmp_path / "demos"])
+    assert sorted(Path(d.source).name for d in demos) == ["demo_0001", "demo_0002"]
+    assert tree_digest(tmp_path) == before
+
+
 def test_one_bad_bag_in_a_folder_is_named(tmp_path):
     _good(tmp_path / "dir", "a_good")
     _corrupt(tmp_path / "dir")

@@ -241,6 +241,8 @@ GEN_CASES = [
     ("missing_joint_states", "announce_good", r"no /joint_states received"),
     ("joint_missing_in_state", "state_5_joints", r"wrist3_joint|missing"),
     ("nan_in_state", "state_nan", r"non-finite|nan"),
+    # (?!...) : the answer must be about THIS input, not the previous case's NaN state
+    ("fewer_positions_than_names", "state_short", r"^(?!.*non-finite).*(position|names|length|missing)"),
     ("stale_joint_states", "state_once", r"s old|stale|max_state_age"),
     ("arm_still_moving", "state_moving", r"at rest|max_start_speed|moving"),
     ("start_outside_limits", "state_outside", r"limit"),
@@ -267,6 +269,8 @@ def test_generator_refuses(case, setup, pattern, generator, probe, states, annou
         announcer(skill_files["good"], 2)
     elif setup == "state_5_joints":
         states.set(READY[:5], JOINTS[:5])
+    elif setup == "state_short":
+        states.set(READY[:5], JOINTS)
     elif setup == "state_nan":
         q = READY.copy()
         q[2] = math.nan
