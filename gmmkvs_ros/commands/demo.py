@@ -73,8 +73,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="generator velocity_scaling in (0, 1] (default 0.5)")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else 37)")
-    parser.add_argument("--timeout", type=float, default=115.0,
-                        help="give up after this many seconds in all (default 115)")
+    parser.add_argument("--timeout", type=float, default=240.0,
+                        help="give up after this many seconds in all (default 240; the run takes "
+                             "about 80-100 s on 2 cores)")
 
 
 # --------------------------------------------------------------------------------------
