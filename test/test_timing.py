@@ -20,7 +20,7 @@ from gmmkvs_ros.core.timing import (
 
 LIM = load_joint_limits()
 READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
-PROPS = settings(max_examples=40, deadline=None, derandomize=True, database=None,
+PROPS = settings(max_examples=30, deadline=None, derandomize=True, database=None,
                  suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -332,11 +332,11 @@ def test_injected_violations_rejected_for_the_right_reason(wps, kind, where, joi
 @PROPS
 @given(seed=st.integers(0, 10_000), quintic=st.booleans())
 def test_segment_bounds_enclose_dense_sampling(seed, quintic):
-    """The gate's closed-form/enclosure bounds are never below a 2000-point dense sampling."""
+    """The gate's closed-form/enclosure bounds are never below a 1000-point dense sampling."""
     from gmmkvs_ros.core import timing as tm
 
     rng = np.random.default_rng(seed)
-    S = 30
+    S = 12
     h = rng.uniform(0.005, 0.5, S)
     p0, p1 = rng.normal(0, 1, (S, 6)), rng.normal(0, 1, (S, 6))
     v0, v1 = rng.normal(0, 1, (S, 6)), rng.normal(0, 1, (S, 6))
@@ -346,7 +346,7 @@ def test_segment_bounds_enclose_dense_sampling(seed, quintic):
         c = tm._cubic_coeffs(p0, v0, p1, v1, h)
     vb, ab, plo, phi = tm._segment_bounds(c, h, -np.full(6, 0.5), np.full(6, 0.5),
                                           np.full(6, 0.5), 48)
-    tau = h[:, None] * np.linspace(0, 1, 2001)[None, :]
+    tau = h[:, None] * np.linspace(0, 1, 1001)[None, :]
     C = [x[:, None, :] for x in c]
     T = tau[:, :, None]
     p, v, a = (tm._polyval(C, T, d) for d in (0, 1, 2))

@@ -11,11 +11,12 @@ Two parts, no ROS imports:
   the first path point. Default method ``"spline"``: a cubic spline through the waypoints
   over joint-space arc length, and a time-optimal speed profile along it computed by a
   forward/backward pass on a dense grid with a conservative split of the acceleration
-  budget between path acceleration and curvature. ``"toppra"`` uses the toppra library
-  (TOPP-RA) on the same spline; docs/kinematics.md compares the two.
+  budget between path acceleration and curvature, then averaged over a short moving
+  window so the acceleration is continuous. ``"toppra"`` uses the toppra library
+  (TOPP-RA) on the same spline; docs/kinematics.md compares the two with figures.
 * :func:`validate_joint_trajectory` re-derives what the controller will execute (cubic
   Hermite per segment with positions+velocities, quintic with accelerations, plus the
-  segment from the measured state to the first point) and checks it densely. It is the
+  segment from the measured state to the first point) and bounds it rigorously. It is the
   only gate to the controller: it returns every reason it rejects.
 """
 from __future__ import annotations
@@ -24,7 +25,6 @@ import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -717,9 +717,11 @@ def validate_joint_trajectory(
 
     The controller interpolates from the current state to the first point over its
     ``time_from_start``, then between points: cubic Hermite with positions+velocities,
-    quintic with accelerations. Both are sampled ``samples_per_segment`` times per
-    segment (the first segment with both interpolants, since a driver may report no
-    acceleration state) and checked against the scaled limits.
+    quintic with accelerations (the first segment is checked with both, since a driver
+    may report no acceleration state). Per segment, the acceleration extremes are exact,
+    velocity and position are bounded by an enclosure, and only segments whose enclosure
+    touches a limit are sampled, with the sampling error bound added: the result is never
+    below the true extreme.
 
     Parameters
     ----------
@@ -734,6 +736,7 @@ def validate_joint_trajectory(
     position_margin, start_tolerance : float, optional
         Default from ``limits``.
     samples_per_segment : int
+        Samples per flagged segment (error bound added on top).
     rel_tol : float
         Relative slack on the velocity/acceleration limits for rounding.
 
