@@ -345,6 +345,17 @@ class _Session:
         for name in names:
             self._client(Trigger, name, max(1.0, deadline - time.monotonic()))
 
+    def check_alone(self, domain: int) -> None:
+        """Fail if another graph shares the domain (its nodes would answer our calls)."""
+        names = [n for n, _ns in self.node.get_node_names_and_namespaces()]
+        twice = sorted({n for n in NODES if names.count(n) > 1})
+        publishers = self.node.count_publishers("/joint_states")
+        if twice or publishers > 1:
+            raise DemoFailed(
+                f"ROS_DOMAIN_ID={domain} is in use by another graph ({', '.join(twice) or 'nodes'} "
+                f"running twice, {publishers} /joint_states publishers); choose a free domain "
+                "with --domain-id or ROS_DOMAIN_ID")
+
     # -- moving the arm -------------------------------------------------------------
     def publisher(self, msg_type: Any, topic: str) -> Any:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -562,6 +573,7 @@ def run(args: argparse.Namespace) -> int:
         session.wait_services(_SERVICES, timeout=min(60.0, clock.left()))
         session.wait(lambda: session.q is not None, 10.0, "/joint_states from sim_arm")
         procs.check_alive()
+        session.check_alone(domain)
         clock.steps["startup"] = clock.elapsed()
         clock.log("all nodes up")
         results.update(_run_steps(session, procs, clock, bags, held, out, args))
