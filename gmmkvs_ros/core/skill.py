@@ -499,6 +499,7 @@ class MotionSkill:
             "params": {
                 "n_components": self.n_components, "k_max": self.k_max, "theta": self.theta,
                 "stabilize": self.stabilize, "random_state": self.random_state,
+                "model_params": self.model_params,
                 **{p: getattr(self, p) for p in self._PLAN_PARAMS},
             },
         }
@@ -541,6 +542,7 @@ class MotionSkill:
                 space=meta["space"], n_components=p["n_components"], k_max=p["k_max"],
                 theta=p["theta"], stabilize=p["stabilize"], random_state=p["random_state"],
                 tool_offset=meta["tool_offset"], urdf=urdf, limits=limits,
+                model_params=p.get("model_params") or {},
                 **{k: p[k] for k in cls._PLAN_PARAMS},
             )
             skill._setup()
