@@ -745,3 +745,37 @@ def test_recorder_disk_full(domain, probe, states, work, first_bag, recorder):
         proc.close()
         _umount(full)
     _rec_unchanged(first_bag)
+
+
+@pytest.mark.parametrize("kind", ["is_a_directory", "below_a_file"])
+def test_learner_unwritable_model_path(kind, learner, probe, learner_dirs, work):
+    """A model_path that cannot be written: clear failure, nothing destroyed, old model kept."""
+    old = learner_dirs / "model.json"
+    before = file_digest(old)
+    if kind == "is_a_directory":
+        target = work / "model_dir_not_file"
+        target.mkdir(exist_ok=True)
+        (target / "keep.txt").write_text("keep")
+    else:
+        (work / "a_plain_file").write_text("plain")
+        target = work / "a_plain_file" / "model.json"
+    (res,) = probe.set_parameters("learner", {"model_path": str(target)})
+    try:
+        if not res.successful:  # refusing the parameter itself is a clear error too
+            assert res.reason
+            return
+        resp = _train(probe)
+        print(f"\n[model_path {kind}] {resp.message}")
+        assert not resp.success, resp.message
+        assert re.search(r"model_dir_not_file|a_plain_file", resp.message), resp.message
+        if kind == "is_a_directory":
+            assert (target / "keep.txt").read_text() == "keep"
+            leftovers = [p.name for p in work.iterdir() if p.name.startswith(".model_dir_not_file")]
+            assert not leftovers, f"temporary files left behind: {leftovers}"
+        else:
+            assert (work / "a_plain_file").read_text() == "plain"
+        assert file_digest(old) == before
+    finally:
+        (res,) = probe.set_parameters("learner", {"model_path": str(old)})
+        assert res.successful, res.reason
+    _alive(learner, probe, "learner")
