@@ -19,6 +19,7 @@ from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dgesv as _dgesv
 from scipy.linalg.lapack import dgetrf as _dgetrf
 from scipy.linalg.lapack import dposv as _dposv
 
@@ -464,29 +465,39 @@ class ArmKinematics:
         sqrt = math.sqrt
         lws = pin.LOCAL_WORLD_ALIGNED
         # small-matrix numpy calls dominate the cost here (pinocchio itself takes ~1 us):
-        # Cholesky through LAPACK directly and scalar maths on Python floats
-        for it in range(1, max_iterations + 1):
-            J = pin.computeFrameJacobian(model, data, q, fid, lws)
+        # LAPACK directly and scalar maths on Python floats. The convergence check needs
+        # FK only; the Jacobian is computed when another step is needed.
+        J = None
+        for it in range(max_iterations + 1):
+            pin.forwardKinematics(model, data, q)
             oMf = pin.updateFramePlacement(model, data, fid)
             e[:3] = p_des - oMf.translation
             if full:
                 # rotation error in the base frame: log(R_des R^T)
                 e[3:] = pin.log3(R_des @ oMf.rotation.T)
             el = e.tolist()
-            ep = sqrt(el[0] * el[0] + el[1] * el[1] + el[2] * el[2])
-            er = sqrt(el[3] * el[3] + el[4] * el[4] + el[5] * el[5]) if full else 0.0
+            ep2 = el[0] * el[0] + el[1] * el[1] + el[2] * el[2]
+            er2 = el[3] * el[3] + el[4] * el[4] + el[5] * el[5] if full else 0.0
+            ep, er = sqrt(ep2), sqrt(er2)
             if ep <= tol_p and er <= tol_r:
                 self._last_jacobian = J
-                return q, True, ep, er, it - 1
+                return q, True, ep, er, it
             if it == max_iterations:
                 break
-            Jr = J if full else J[:3]
-            # Levenberg-Marquardt damping ~ squared error (+ floor for singular J)
-            A = Jr.T @ Jr
-            A.flat[::7] += ep * ep + er * er + 1e-9
-            dq, info = _dposv(A, Jr.T @ e)[1:]
-            if info != 0:  # not positive definite: cannot happen with lam > 0 unless NaN
-                break
+            J = pin.computeFrameJacobian(model, data, q, fid, lws)
+            lam = ep2 + er2 + 1e-9  # Levenberg-Marquardt damping ~ squared error
+            dq = None
+            if full and lam < 1e-8:
+                # near the solution the damping is negligible: plain Newton (LU, 3x cheaper)
+                dq, info = _dgesv(J, e)[2:]
+                dq = dq if info == 0 else None
+            if dq is None:
+                Jr = J if full else J[:3]
+                A = Jr.T @ Jr
+                A.flat[::7] += lam
+                dq, info = _dposv(A, Jr.T @ e)[1:]
+                if info != 0:  # not positive definite: only with NaN in the model
+                    break
             n = max(map(abs, dq.tolist()))
             if n > max_step:
                 dq *= max_step / n
@@ -555,8 +566,12 @@ class ArmKinematics:
                 failed = i
                 err = (ep, er)
                 break
-            # square J: sqrt(det(J J^T)) = |det J|, from its LU factors
-            lu = _dgetrf(self._last_jacobian)[0]
+            # square J: sqrt(det(J J^T)) = |det J|, from its LU factors; J is the last
+            # linearisation (within one converged Newton step of q) or computed here
+            J = self._last_jacobian
+            if J is None:
+                J = pin.computeFrameJacobian(self.model, self.data, q, fid, pin.LOCAL_WORLD_ALIGNED)
+            lu = _dgetrf(J)[0]
             manip[i] = abs(math.prod(lu.diagonal().tolist()))
             out[i] = q
             q_prev2, q_prev = q_prev, q
