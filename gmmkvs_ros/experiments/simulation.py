@@ -519,7 +519,9 @@ def seeds_markdown(study: dict[str, Any]) -> str:
     if not runs:
         return ""
     methods = list(runs[0]["overall"])
-    kmethods = list(runs[0]["k"])
+    # k columns only where the method has its own k rule (unstab = KVS, paper-k is fixed)
+    kmethods = [m for m in runs[0]["k"]
+                if not m.endswith("-unstab") and METHODS[m]["n_components"] != "paper"]
     lines = ["## Seed study (random_state of k-means / EM; overall = (MAE + RMSE) / 2)", "",
              "| seed | " + " | ".join(f"k {_label(m)}" for m in kmethods) + " | "
              + " | ".join(_label(m) for m in methods) + " | KVS vs GMM |",
