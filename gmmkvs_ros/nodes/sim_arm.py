@@ -116,6 +116,8 @@ class Spline:
 
     Linear when an end lacks velocities, cubic Hermite with velocities at both ends,
     quintic with velocities and accelerations at both ends (as JTC interpolates).
+    Coefficients are computed once for all segments, so a sample costs one search and
+    one polynomial evaluation (it runs in the 200 Hz timer).
 
     Parameters
     ----------
@@ -129,55 +131,50 @@ class Spline:
     def __init__(self, times: np.ndarray, positions: np.ndarray, velocities: np.ndarray,
                  accelerations: np.ndarray) -> None:
         self.times = np.asarray(times, float)
-        self.q = np.asarray(positions, float)
-        self.v = np.asarray(velocities, float)
-        self.a = np.asarray(accelerations, float)
+        q = np.asarray(positions, float)
+        v = np.asarray(velocities, float)
+        a = np.asarray(accelerations, float)
+        self.q_end = q[-1].copy()
         self.duration = float(self.times[-1])
+        T = np.diff(self.times)[:, None]                      # (m-1, 1)
+        q0, q1, v0, v1, a0, a1 = q[:-1], q[1:], v[:-1], v[1:], a[:-1], a[1:]
+        has_v = ~(np.isnan(v0).any(axis=1) | np.isnan(v1).any(axis=1))
+        has_a = has_v & ~(np.isnan(a0).any(axis=1) | np.isnan(a1).any(axis=1))
+        v0, v1 = np.nan_to_num(v0), np.nan_to_num(v1)
+        a0, a1 = np.nan_to_num(a0), np.nan_to_num(a1)
+        h = q1 - q0
+        c = np.zeros((len(T), 6, q.shape[1]))                 # c[k, j] * s**j
+        c[:, 0] = q0
+        # linear
+        c[:, 1] = h / T
+        # cubic Hermite
+        cub = has_v & ~has_a
+        c[cub, 1] = v0[cub]
+        c[cub, 2] = ((3 * h - (2 * v0 + v1) * T) / T**2)[cub]
+        c[cub, 3] = ((-2 * h + (v0 + v1) * T) / T**3)[cub]
+        # quintic
+        qu = has_a
+        c[qu, 1] = v0[qu]
+        c[qu, 2] = (a0 / 2)[qu]
+        c[qu, 3] = ((20 * h - (8 * v1 + 12 * v0) * T - (3 * a0 - a1) * T**2) / (2 * T**3))[qu]
+        c[qu, 4] = ((-30 * h + (14 * v1 + 16 * v0) * T + (3 * a0 - 2 * a1) * T**2) / (2 * T**4))[qu]
+        c[qu, 5] = ((12 * h - 6 * (v1 + v0) * T + (a1 - a0) * T**2) / (2 * T**5))[qu]
+        self._c = c
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position, velocity, acceleration (each (d,)) at time ``t`` (held past the end)."""
         if t >= self.duration:
-            d = self.q.shape[1]
-            return self.q[-1].copy(), np.zeros(d), np.zeros(d)
-        if t <= self.times[0]:
-            t = float(self.times[0])
+            z = np.zeros_like(self.q_end)
+            return self.q_end.copy(), z, z.copy()
+        t = max(t, float(self.times[0]))
         i = int(np.searchsorted(self.times, t, side="right")) - 1
         i = min(max(i, 0), len(self.times) - 2)
-        T = self.times[i + 1] - self.times[i]
         s = t - self.times[i]
-        q0, q1 = self.q[i], self.q[i + 1]
-        v0, v1 = self.v[i], self.v[i + 1]
-        a0, a1 = self.a[i], self.a[i + 1]
-        if np.isnan(v0).any() or np.isnan(v1).any():
-            return q0 + (q1 - q0) * (s / T), (q1 - q0) / T, np.zeros_like(q0)
-        if np.isnan(a0).any() or np.isnan(a1).any():
-            c = _cubic(q0, v0, q1, v1, T)
-        else:
-            c = _quintic(q0, v0, a0, q1, v1, a1, T)
-        return _poly(c, s)
-
-
-def _cubic(q0, v0, q1, v1, T):
-    h = q1 - q0
-    c2 = (3 * h - (2 * v0 + v1) * T) / T**2
-    c3 = (-2 * h + (v0 + v1) * T) / T**3
-    z = np.zeros_like(q0)
-    return [q0, v0, c2, c3, z, z]
-
-
-def _quintic(q0, v0, a0, q1, v1, a1, T):
-    h = q1 - q0
-    c3 = (20 * h - (8 * v1 + 12 * v0) * T - (3 * a0 - a1) * T**2) / (2 * T**3)
-    c4 = (-30 * h + (14 * v1 + 16 * v0) * T + (3 * a0 - 2 * a1) * T**2) / (2 * T**4)
-    c5 = (12 * h - 6 * (v1 + v0) * T + (a1 - a0) * T**2) / (2 * T**5)
-    return [q0, v0, a0 / 2, c3, c4, c5]
-
-
-def _poly(c, s):
-    q = c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5]))))
-    v = c[1] + s * (2 * c[2] + s * (3 * c[3] + s * (4 * c[4] + s * 5 * c[5])))
-    a = 2 * c[2] + s * (6 * c[3] + s * (12 * c[4] + s * 20 * c[5]))
-    return q, v, a
+        c = self._c[i]
+        q = c[0] + s * (c[1] + s * (c[2] + s * (c[3] + s * (c[4] + s * c[5]))))
+        v = c[1] + s * (2 * c[2] + s * (3 * c[3] + s * (4 * c[4] + s * 5 * c[5])))
+        a = 2 * c[2] + s * (6 * c[3] + s * (12 * c[4] + s * 20 * c[5]))
+        return q, v, a
 
 
 def check_trajectory_msg(msg: JointTrajectoryMsg, joint_names: Sequence[str], now_s: float) -> str | None:
