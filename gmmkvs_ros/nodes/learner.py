@@ -284,6 +284,21 @@ def _jsonable(obj: Any) -> Any:
     return str(obj)
 
 
+def _hidden(path: Path, root: Path) -> bool:
+    rel = path.relative_to(root).parts if path != root else ()
+    return any(part.startswith(".") for part in rel)
+
+
+def _hidden_bag_dirs(root: Path) -> list[str]:
+    """Folders under hidden folders of ``root`` holding bag data (unfinished recordings)."""
+    out = []
+    for dirpath, _dirs, files in os.walk(root):
+        here = Path(dirpath)
+        if _hidden(here, root) and any(f.endswith((".mcap", ".db3")) for f in files):
+            out.append(str(here))
+    return sorted(out)
+
+
 def load_training_demos(cfg: LearnerConfig) -> tuple[list, list[dict], list[str]]:
     """Read and preprocess the demonstrations the config points at.
 
@@ -296,7 +311,7 @@ def load_training_demos(cfg: LearnerConfig) -> tuple[list, list[dict], list[str]
     sources : list of str
         The file each demonstration came from.
     """
-    from gmmkvs_ros.core.demos import find_bags, preprocess, read_demonstrations
+    from gmmkvs_ros.core.demos import DemoError, find_bags, preprocess, read_demonstrations
 
     paths = cfg.sources()
     missing = [p for p in paths if not os.path.exists(p)]
@@ -310,10 +325,12 @@ def load_training_demos(cfg: LearnerConfig) -> tuple[list, list[dict], list[str]
         # demo_dir: leave out bags under hidden folders, i.e. the recorder's staging area
         # (.partial/) holding a recording in progress or one a crash interrupted.
         root = Path(paths[0])
-        bags = []
-        for bag in find_bags(root):
-            rel = bag.relative_to(root).parts if bag != root else ()
-            (skipped if any(part.startswith(".") for part in rel) else bags).append(str(bag))
+        try:
+            found = find_bags(root)
+        except DemoError:
+            found = []
+        bags = [str(b) for b in found if not _hidden(b, root)]
+        skipped = _hidden_bag_dirs(root)
         if not bags:
             raise TrainingError(
                 f"found 0 demonstrations in {root}"
