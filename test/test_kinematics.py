@@ -158,3 +158,36 @@ def test_core_kinematics_imports_no_ros():
         "assert not bad, bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_ik_path_follows_a_dense_path_and_reports_manipulability(kin):
+    q0 = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
+    T0 = kin.fk(q0)
+    s = np.linspace(0.0, 1.0, 301)[:, None]
+    X = T0[:3, 3] + s * np.array([0.1, 0.15, 0.05])
+    res = kin.ik_path(X, T0[:3, :3], q0)
+    assert res.failed_index is None and res.q.shape == (301, 6)
+    np.testing.assert_allclose(kin.fk_positions(res.q), X, atol=1e-5)
+    np.testing.assert_allclose(kin.fk_poses(res.q)[:, :3, :3],
+                               np.broadcast_to(T0[:3, :3], (301, 3, 3)), atol=1e-4)
+    np.testing.assert_allclose(res.q[0], q0, atol=1e-9)
+    assert np.max(np.abs(np.diff(res.q, axis=0))) < 0.02  # continuous branch
+    for i in (0, 150, 300):
+        assert res.manipulability[i] == pytest.approx(kin.manipulability(res.q[i]), rel=1e-3)
+    # most points need a single Newton step thanks to the extrapolated seed
+    assert res.iterations <= 1.5 * len(X)
+
+
+def test_ik_path_stops_at_the_first_unreachable_point(kin):
+    q0 = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
+    T0 = kin.fk(q0)
+    s = np.linspace(0.0, 1.0, 200)[:, None]
+    X = T0[:3, 3] + s * np.array([1.5, 0.0, 0.0])  # leaves the ~0.9 m workspace
+    res = kin.ik_path(X, T0[:3, :3], q0)
+    assert res.failed_index is not None and 0 < res.failed_index < 200
+    assert res.q.shape == (res.failed_index, 6)
+    assert res.position_error > 1e-6
+    with pytest.raises(KinematicsError, match="positions"):
+        kin.ik_path(np.zeros((5, 2)), np.eye(3), q0)
+    with pytest.raises(KinematicsError, match="rotations"):
+        kin.ik_path(X, np.zeros((3, 3, 3)), q0)
