@@ -273,14 +273,29 @@ def test_learner_sigkill_during_training_keeps_previous_model(domain, probe, tmp
     from gmmkvs_ros.core.skill import MotionSkill
 
     demos = tmp_path / "demos"
-    for seed in range(6):
-        t, q = motion(seed=seed, duration=3.0, rate=200.0)
+    for seed in range(4):
+        t, q = motion(seed=seed, duration=3.0, rate=100.0)
         write_joint_bag(demos / f"demo_{seed}", t, q)
     model = tmp_path / "model.json"
     params = {"demo_dir": str(demos), "model_path": str(model), "write_plots": False,
-              "k_max": 15, "space": "cartesian"}
+              "k_max": 15, "space": "cartesian", "diagnostics_period": 0.05}
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diags = probe.subscribe(DiagnosticArray, "/diagnostics", 100)
+
+    def training_seen(node_name):
+        def pred(msgs):
+            for m in msgs:
+                for st in m.status:
+                    if st.name.endswith(f"/{node_name}") and any(
+                            kv.key == "state" and kv.value == "training" for kv in st.values):
+                        return True
+            return False
+        return pred
+
+    kill_states: list[str] = []
     outcomes = []
-    for attempt, delay in enumerate((0.0, 0.15, 0.4, 0.8)):
+    for attempt, delay in enumerate((None, 0.05, 0.5)):  # attempt 0 trains the previous model
         name = f"learner_crash_{attempt}"
         proc = rg.NodeProcess("learner", domain, params=params, log_dir=tmp_path / f"logs{attempt}",
                               ros_args=["-r", f"__node:={name}"])
@@ -289,15 +304,20 @@ def test_learner_sigkill_during_training_keeps_previous_model(domain, probe, tmp
             if attempt == 0:  # the previous model
                 r = probe.trigger(f"/{name}/train", timeout=120.0)
                 assert r.success, r.message
+                print(f"\nprevious model: {r.message.split(' | ')[0]}")
                 continue
             before = model.read_bytes()
             cli = probe.client(Trigger, f"/{name}/train")
+            diags.clear()
             fut = cli.call_async(Trigger.Request())
+            # the kill must land DURING training: wait for the node to say it is training
+            diags.wait_for(training_seen(name), timeout=30.0, what=f"{name} training")
             t0 = time.monotonic()
             while time.monotonic() - t0 < delay and not fut.done():
                 time.sleep(0.005)  # the kill's moment is the variable under test
             done_before_kill = fut.done()
             proc.kill()
+            kill_states.append("after the answer" if done_before_kill else "during training")
             after = model.read_bytes()
             if after == before:
                 outcomes.append("previous kept")
@@ -309,4 +329,5 @@ def test_learner_sigkill_during_training_keeps_previous_model(domain, probe, tmp
             proc.close()
     rg.fastdds_shm_clean()
     assert outcomes and all(o in ("previous kept", "new complete") for o in outcomes), outcomes
-    print(f"\nlearner SIGKILL outcomes: {outcomes}")
+    assert "during training" in kill_states, kill_states
+    print(f"\nlearner SIGKILL: {list(zip(kill_states, outcomes))}")
