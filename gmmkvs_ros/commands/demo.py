@@ -709,7 +709,11 @@ def _run_steps(session: _Session, procs: _Processes, clock: _Clock, bags: list[P
             session.wait(lambda: session.state_count > count + 5, 5.0, "joint states")
         gen_time = time.monotonic() - t0
         session.wait_event("accepted", n_events, 10.0)
-        session.wait_event("finished", n_events, float(gen.get("duration", 30.0)) + 10.0)
+        done = session.wait_event("finished", n_events, float(gen.get("duration", 30.0)) + 10.0)
+        # events and joint states travel on different topics: capture until the states
+        # show the final pose too
+        q_final = np.asarray(done.get("positions", session.state()[0]), float)
+        session.wait_at_rest(q_final, 1e-6, 5.0, "joint states at the end of the motion")
         captured = session.stop_capture()
         executed_q = np.array([q for _, q in captured])
         executed_xyz = _tool_positions(skill, executed_q)
