@@ -216,7 +216,7 @@ def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
     bag = recovered[0]
     stamps = _bag_stamps(bag)
     demo = read_demonstration(bag)
-    assert len(demo.times) == len(stamps) or len(demo.times) > 0
+    assert len(demo.times) == len(stamps), (len(demo.times), len(stamps))  # our reader sees them all
     got = set(stamps)
     lost = [s for s in published if s not in got]
     # everything lost must be from the last second before the kill
