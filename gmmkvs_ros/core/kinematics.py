@@ -431,7 +431,7 @@ class ArmKinematics:
             else:
                 gen = gen if gen is not None else np.random.default_rng(rng)
                 q0 = gen.uniform(self._lower_m, self._upper_m)
-            q, ok, ep, er, it = self._solve(
+            q, ok, ep, er, it = self._solve_lm(
                 q0, fid, p_des, R_des, max_iterations, position_tolerance,
                 orientation_tolerance, max_step,
             )
@@ -445,6 +445,55 @@ class ArmKinematics:
         res, q, ep, er = best
         return IKResult(self._from_model(q).copy(), False, res, total_iters, ep, er)
 
+    def _solve_lm(
+        self,
+        q: np.ndarray,
+        fid: int,
+        p_des: np.ndarray,
+        R_des: np.ndarray | None,
+        max_iterations: int,
+        tol_p: float,
+        tol_r: float,
+        max_step: float,
+    ) -> tuple[np.ndarray, bool, float, float, int]:
+        """Plain Levenberg-Marquardt iteration behind :meth:`ik`.
+
+        Kept numerically unchanged: the committed sample demonstrations (msg_samples/)
+        were synthesised through :meth:`ik` and must regenerate byte for byte.
+        :meth:`_solve` is the faster variant :meth:`ik_path` uses (same tolerances).
+        """
+        model, data = self.model, self.data
+        lo, hi = self._lower_m, self._upper_m
+        q = np.clip(q, lo, hi)
+        rows = 6 if R_des is not None else 3
+        eye = np.eye(6)
+        e = np.zeros(rows)
+        ep = er = np.inf
+        for it in range(1, max_iterations + 1):
+            J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
+            oMf = pin.updateFramePlacement(model, data, fid)
+            e[:3] = p_des - oMf.translation
+            ep = float(np.linalg.norm(e[:3]))
+            if R_des is not None:
+                # rotation error in the base frame: log(R_des R^T)
+                e[3:] = pin.log3(R_des @ oMf.rotation.T)
+                er = float(np.linalg.norm(e[3:]))
+            else:
+                er = 0.0
+            if ep <= tol_p and er <= tol_r:
+                return q, True, ep, er, it - 1
+            if it == max_iterations:
+                break
+            Jr = J[:rows]
+            # Levenberg-Marquardt damping ~ squared error (+ floor for singular J)
+            lam = float(e @ e) + 1e-9
+            dq = np.linalg.solve(Jr.T @ Jr + lam * eye, Jr.T @ e)
+            n = float(np.max(np.abs(dq)))
+            if n > max_step:
+                dq *= max_step / n
+            q = np.clip(q + dq, lo, hi)
+        return q, False, ep, er, max_iterations
+
     def _solve(
         self,
         q: np.ndarray,
@@ -456,6 +505,7 @@ class ArmKinematics:
         tol_r: float,
         max_step: float,
     ) -> tuple[np.ndarray, bool, float, float, int]:
+        """The same Levenberg-Marquardt iteration, cheaper per step (path tracking)."""
         model, data = self.model, self.data
         lo, hi = self._lower_m, self._upper_m
         q = np.minimum(np.maximum(q, lo), hi)
