@@ -330,6 +330,24 @@ def test_auto_segmentation(graph):
     assert probe.set_parameters("recorder", {"segmentation": "manual"})[0].successful
 
 
+def test_diagnostics_report_the_recorder_state(graph):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    col = graph["probe"].subscribe(DiagnosticArray, "/diagnostics", 50)
+
+    def rec_status(msgs):
+        for m in reversed(msgs):
+            for st in m.status:
+                if st.name == "gmmkvs_ros: /recorder":
+                    return st
+        return None
+
+    st = col.wait_for(rec_status, 15, "recorder diagnostics")
+    values = {kv.key: kv.value for kv in st.values}
+    assert values["state"] == "idle" and values["demo_dir"] == str(graph["dir"].resolve())
+    assert int(values["saved"]) >= 4 and int(values["mismatched"]) >= 7
+
+
 def test_sigterm_saves_the_open_recording_and_exits_0(graph):
     probe, stream = graph["probe"], graph["stream"]
     _ready(graph)

@@ -153,6 +153,9 @@ def graph(tmp_path_factory):
 
     states = probe.subscribe(JointState, "/joint_states", 1000)
     events = probe.subscribe(String, "/sim_arm/events", 100)
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diags = probe.subscribe(DiagnosticArray, "/diagnostics", 100)
     from rclpy.qos import QoSProfile
 
     rec_status = probe.subscribe(String, "/recorder/status",
@@ -160,7 +163,8 @@ def graph(tmp_path_factory):
     pub = probe.publisher(JointTrajectoryMsg, "/joint_trajectory_controller/joint_trajectory", 10)
     try:
         yield {"arm": arm, "bad": bad, "probe": probe, "states": states, "events": events,
-               "pub": pub, "dom": dom, "rec_status": rec_status, "demo_dir": demo_dir}
+               "pub": pub, "dom": dom, "rec_status": rec_status, "demo_dir": demo_dir,
+               "diags": diags}
     finally:
         probe.close()
         rc = arm.terminate()
@@ -277,6 +281,25 @@ def test_rejections_are_logged_counted_and_do_not_move(graph):
     states.wait_for(mark + 5)
     np.testing.assert_allclose(_current(states), before, atol=1e-12)
     assert "trajectory rejected: empty trajectory" in graph["arm"].output()
+
+
+def test_diagnostics_report_mode_and_rejections(graph):
+    def sim_status(msgs):
+        for m in reversed(msgs):
+            for st in m.status:
+                if st.name == "gmmkvs_ros: /sim_arm":
+                    return st
+        return None
+
+    n_rej = len(_events(graph["events"], "rejected"))
+    st = graph["diags"].wait_for(
+        lambda msgs: (s := sim_status(msgs)) is not None and n_rej > 0
+        and int({kv.key: kv.value for kv in s.values}["rejected"]) >= n_rej and s,
+        15, "sim_arm diagnostics counting the rejections")
+    values = {kv.key: kv.value for kv in st.values}
+    assert st.hardware_id == "aubo_c5_simulated" and "SIMULATED" in st.message
+    assert values["mode"] in ("holding", "executing")
+    assert "ends in the past" in values["last_rejection"]
 
 
 def test_bad_parameter_set_is_rejected_with_reason(graph):
