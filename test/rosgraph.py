@@ -1,6 +1,7 @@
 """Utilities for tests over a real rclpy graph on loopback DDS.
 
-* :func:`allocate_domain_id`: a ROS_DOMAIN_ID in 1..100 (never 37, the shared default)
+* :func:`allocate_domain_id`: a ROS_DOMAIN_ID in 1..100 (never 37, the shared default,
+  nor 88-92, the benchmarks' fixed ids)
   that no other process using this module holds (a lock file per id in the temp dir),
 * :func:`ros_env`: the environment for child processes, always with
   ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the domain,
@@ -34,11 +35,14 @@ VENV_BIN = Path(sys.executable).parent
 DEFAULT_TIMEOUT = 15.0  # discovery takes up to ~3 s; CI machines are shared
 
 _LOCK_DIR = Path(tempfile.gettempdir()) / "gmmkvs_ros_domains"
+# 37: the Makefile/CI default (make demo); 88-92: fixed ids of the graph benchmarks
+# (bench/_common.py BENCH_DOMAIN_IDS), which may run on the same machine.
+_RESERVED = frozenset({37, 88, 89, 90, 91, 92})
 _held_locks: dict[int, int] = {}
 
 
 def allocate_domain_id() -> int:
-    """A ROS_DOMAIN_ID in 1..100 (not 37) held by this process until it exits.
+    """A ROS_DOMAIN_ID in 1..100 (not 37 nor the benchmarks' 88-92) held until exit.
 
     Each call returns a new id, so each test module can have its own graph. The id is
     reserved with an exclusive lock file, so parallel test runs on one machine (that use
@@ -48,7 +52,7 @@ def allocate_domain_id() -> int:
     start = os.getpid() % 100
     for i in range(100):
         dom = (start + i) % 100 + 1
-        if dom == 37 or dom in _held_locks:
+        if dom in _RESERVED or dom in _held_locks:
             continue
         fd = os.open(_LOCK_DIR / f"{dom}.lock", os.O_CREAT | os.O_RDWR, 0o666)
         try:
