@@ -320,8 +320,20 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def base_parser(description: str) -> argparse.ArgumentParser:
-    """Argument parser with the options every benchmark accepts."""
+    """Argument parser with the options every benchmark accepts.
+
+    Also makes SIGINT and SIGTERM raise KeyboardInterrupt even when the shell that
+    started us ignores SIGINT (background jobs), so run_all's timeout gets the
+    figures done so far. (Graph benchmarks: rclpy installs its own handlers later.)
+    """
+    import signal
+    signal.signal(signal.SIGINT, _raise_interrupt)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--repeats", type=int, default=MIN_REPEATS,
                    help=f"repeats per figure (>= {MIN_REPEATS} for results.json)")

@@ -164,10 +164,14 @@ def main(argv: list[str] | None = None) -> int:
                 results.append(make_skipped(f"{n}_d{d}", f"gmmkvs_ros.core.model not importable: {err}"))
         emit("gmr_speed", results, t0, args.out)
         return 0
-    for d in (int(s) for s in args.dims.split(",")):
-        log(f"gmr_speed d={d}")
-        results.extend(bench_dim(d, args.repeats, args.quick))
-    emit("gmr_speed", results, t0, args.out)
+    interrupted = False
+    try:
+        for d in (int(s) for s in args.dims.split(",")):
+            log(f"gmr_speed d={d}")
+            results.extend(bench_dim(d, args.repeats, args.quick))
+    except KeyboardInterrupt:  # run_all's timeout: print what is done
+        interrupted = True
+    emit("gmr_speed", results, t0, args.out, interrupted=interrupted)
     return 0
 
 

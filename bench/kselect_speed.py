@@ -20,7 +20,10 @@ System 1 rows on this shared machine), so the default run (``make bench``) does 
 seeds on the mixture set only and lists System 1 as skipped with that reason;
 ``--full`` runs 10 seeds on both sets (several minutes).
 
-Run: ``.venv/bin/python bench/kselect_speed.py [--seeds N] [--bic-seeds N] [--full] [--quick]``
+Both sides run under ``threadpool_limits(1)`` by default (``--threads default`` for the
+libraries' own thread counts): see :data:`THREADS`.
+
+Run: ``.venv/bin/python bench/kselect_speed.py [--seeds N] [--bic-seeds N] [--full] [--threads 1] [--quick]``
 """
 
 from __future__ import annotations
@@ -39,6 +42,11 @@ from _data import random_mixture, state_features  # noqa: E402
 
 K_MAX = 15
 N_ROWS = 5000
+#: BLAS/OpenMP threads for both sides ("default": the libraries' own choice). One thread
+#: by default: on this shared 2-core machine sklearn's OpenMP threads made single runs of
+#: the naive loop 10x slower at random (seen: 0.4 s -> 4.8 s), which flatters the ratio.
+THREADS = "1"
+INTERRUPTED = False
 
 
 def datasets(quick: bool) -> dict[str, tuple[np.ndarray, str]]:
@@ -68,10 +76,14 @@ def naive_kvs(X: np.ndarray, seed: int, sel_ref) -> int:
         lab = km.labels_
         r = Xs - km.cluster_centers_[lab]
         sse.append(np.bincount(lab, weights=np.einsum("ij,ij->i", r, r), minlength=k))
-    divisor = getattr(kselect, "DEFAULT_THETA_DIVISOR", 8.0)
-    theta = float(sse[0].sum() / divisor)
-    log_scores = np.array([kselect.smp_log(s, theta) for s in sse])
+    # θ="auto" is SSE(k=1) / divisor; SSE(k=1) does not depend on the clustering, so the
+    # resolved θ of select_k is the naive loop's θ too.
+    theta = sel_ref.theta if getattr(sel_ref, "theta", None) else float(
+        sse[0].sum() / getattr(kselect, "DEFAULT_THETA_DIVISOR", 10.0))
     rule = getattr(sel_ref, "rule", "min") or "min"
+    if hasattr(kselect, "kvs_choose"):  # the core's own rule code
+        return int(kselect.kvs_choose(sse, theta, rule)[0])
+    log_scores = np.array([kselect.smp_log(s, theta) for s in sse])
     if rule == "slope":
         return int(kselect.slope_rule_log(log_scores)) + 1
     return int(np.argmin(log_scores)) + 1
@@ -95,38 +107,49 @@ def naive_bic(X: np.ndarray, seed: int, sel_ref) -> int:
 
 
 def compare(method: str, X: np.ndarray, desc: str, set_name: str, seeds: int) -> dict:
+    from threadpoolctl import threadpool_limits
+
     from gmmkvs_ros.core.kselect import select_k
 
+    global INTERRUPTED
     naive = naive_kvs if method == "kvs" else naive_bic
     t_ours, t_naive, k_ours, k_naive = [], [], [], []
+    limit = None if THREADS == "default" else int(THREADS)
     for s in range(seeds):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            t0 = time.perf_counter()
-            sel = select_k(X, k_max=K_MAX, method=method, random_state=s)
-            t1 = time.perf_counter()
-            kn = naive(X, s, sel)
-            t2 = time.perf_counter()
+        try:
+            with warnings.catch_warnings(), threadpool_limits(limits=limit):
+                warnings.simplefilter("ignore")
+                t0 = time.perf_counter()
+                sel = select_k(X, k_max=K_MAX, method=method, random_state=s)
+                t1 = time.perf_counter()
+                kn = naive(X, s, sel)
+                t2 = time.perf_counter()
+        except KeyboardInterrupt:  # run_all's timeout: keep the seeds done so far
+            INTERRUPTED = True
+            break
         t_ours.append(t1 - t0)
         t_naive.append(t2 - t1)
         k_ours.append(int(sel.k))
         k_naive.append(kn)
         log(f"kselect {method} {set_name} seed {s}: ours k={sel.k} {t1 - t0:.2f} s, "
             f"naive k={kn} {t2 - t1:.2f} s")
+    if not t_ours:
+        return make_skipped(f"kselect_{method}_{set_name}", "interrupted before the first seed finished")
+    done = len(t_ours)
     agree = int(sum(a == b for a, b in zip(k_ours, k_naive)))
     naive_name = ("sklearn KMeans(n_init=10) per k=1..15 + the same S_MP rule" if method == "kvs"
                   else "sklearn GaussianMixture(k).fit + bic per k=1..15")
     targets = [Target("value", "<=", 0.5, "s"), Target("ratio", ">=", 3.0),
-               Target("agreement", ">=", 0.9 * seeds, f"same k as the naive loop for >= 9/10 seeds")]
+               Target("agreement", ">=", 0.9 * done, "same k as the naive loop for >= 9/10 seeds")]
     return make_result(
         f"kselect_{method}_{set_name}", "s", t_ours,
         description=f"select_k(X, k_max=15, method={method!r}) on {desc}",
         competitor=naive_name, competitor_samples=t_naive, targets=targets,
-        extra={"rows": int(X.shape[0]), "cols": int(X.shape[1]), "seeds": seeds,
-               "k_ours": k_ours, "k_naive": k_naive, "agreement": agree,
-               "agreement_text": f"{agree}/{seeds}",
-               "theta_rule": "auto", "note": "each seed timed once for both (interleaved); "
-                                             "seeds are the repeats"})
+        extra={"rows": int(X.shape[0]), "cols": int(X.shape[1]), "seeds": done,
+               "seeds_planned": seeds, "k_ours": k_ours, "k_naive": k_naive, "agreement": agree,
+               "agreement_text": f"{agree}/{done}",
+               "theta_rule": "auto", "threads": THREADS,
+               "note": "each seed timed once for both (interleaved); seeds are the repeats"})
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -135,9 +158,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bic-seeds", type=int, default=5, help="seeds for bic (default 5; 10 with --full)")
     p.add_argument("--full", action="store_true", help="10 seeds for bic as well")
     p.add_argument("--methods", default="kvs,bic")
+    p.add_argument("--threads", default="1", help="BLAS/OpenMP threads for both sides: N or 'default'")
     p.add_argument("--bic-sets", default="mixture", help="data sets for bic (default mixture; "
                    "--full: system1,mixture)")
     args = p.parse_args(argv)
+    global THREADS
+    THREADS = args.threads
     t0 = time.perf_counter()
     results: list[dict] = []
     try:
@@ -156,8 +182,11 @@ def main(argv: list[str] | None = None) -> int:
                     f"kselect_bic_{name}", "not in the default run: BIC EM for k=1..15 on these "
                     "5,000 rows takes ~20-75 s per seed here; run bench/kselect_speed.py --full"))
                 continue
+            if INTERRUPTED:
+                results.append(make_skipped(f"kselect_{method}_{name}", "interrupted (run_all timeout)"))
+                continue
             results.append(compare(method, X, desc, name, kvs_seeds if method == "kvs" else bic_seeds))
-    emit("kselect_speed", results, t0, args.out)
+    emit("kselect_speed", results, t0, args.out, interrupted=INTERRUPTED)
     return 0
 
 

@@ -21,6 +21,7 @@ import datetime as _dt
 import glob
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -56,17 +57,22 @@ def run_one(name: str, timeout: float, extra_args: list[str], domain_id: int) ->
     t0 = time.perf_counter()
     rec: dict = {"script": f"bench/{name}.py", "command": " ".join(["python", f"bench/{name}.py", *extra_args]),
                  "ros_domain_id": domain_id}
+    # On timeout the script gets SIGINT first: the core benchmarks catch it and print the
+    # figures they have so far (marked "interrupted"), so a slow machine loses the tail only.
+    proc = subprocess.Popen(cmd, cwd=os.path.dirname(HERE), env=ros_env(domain_id),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        proc = subprocess.run(cmd, cwd=os.path.dirname(HERE), env=ros_env(domain_id),
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                              timeout=timeout, check=False)
+        stdout, stderr = proc.communicate(timeout=timeout)
         rec["rc"] = proc.returncode
-        stdout, stderr = proc.stdout, proc.stderr
-    except subprocess.TimeoutExpired as err:
-        rec["rc"] = None
-        rec["error"] = f"timed out after {timeout:.0f} s"
-        stdout = err.stdout.decode() if isinstance(err.stdout, bytes) else (err.stdout or "")
-        stderr = err.stderr.decode() if isinstance(err.stderr, bytes) else (err.stderr or "")
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGINT)
+        try:
+            stdout, stderr = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            stdout, stderr = proc.communicate()
+        rec["rc"] = proc.returncode
+        rec["error"] = f"timed out after {timeout:.0f} s (SIGINT sent; partial figures kept)"
     rec["wall_time_s"] = time.perf_counter() - t0
     rec["stderr_tail"] = stderr[-2000:]
     doc = None

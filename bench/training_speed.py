@@ -162,15 +162,19 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     results: list[dict] = []
+    interrupted = False
     try:
-        results.extend(bench_samples(args.repeats))
-    except ImportError as err:
-        results.append(make_skipped("training_samples_fit", f"module missing: {err}"))
-    try:
-        results.extend(bench_scaling(args.repeats, args.quick))
-    except ImportError as err:
-        results.append(make_skipped("training_scaling", f"module missing: {err}"))
-    emit("training_speed", results, t0, args.out)
+        try:
+            results.extend(bench_samples(args.repeats))
+        except ImportError as err:
+            results.append(make_skipped("training_samples_fit", f"module missing: {err}"))
+        try:
+            results.extend(bench_scaling(args.repeats, args.quick))
+        except ImportError as err:
+            results.append(make_skipped("training_scaling", f"module missing: {err}"))
+    except KeyboardInterrupt:  # run_all's timeout: print what is done
+        interrupted = True
+    emit("training_speed", results, t0, args.out, interrupted=interrupted)
     return 0
 
 
