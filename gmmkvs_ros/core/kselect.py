@@ -326,8 +326,8 @@ def _kmeans_path(Xs: np.ndarray, k_max: int, random_state, n_init: int, max_iter
     kmeans_plusplus``), and the first k of those centres seed the run for k. A
     k-means++ sequence is built one centre at a time, so its prefix of length k is
     itself a k-means++ seeding; this replaces k_max * n_init seedings by n_init.
-    Lloyd iterations are sklearn's (``KMeans(init=..., n_init=1)``); the best of the
-    restarts (lowest inertia) is kept for each k.
+    Lloyd iterations are sklearn's (``KMeans(init=callable, n_init=n_init)``, which
+    keeps the restart of lowest inertia).
     """
     rs = check_random_state(random_state)
     seeds = rs.randint(np.iinfo(np.int32).max, size=n_init)
@@ -336,18 +336,20 @@ def _kmeans_path(Xs: np.ndarray, k_max: int, random_state, n_init: int, max_iter
              for sd in seeds]
     sse, centers, labels = [], [], []
     for k in range(1, k_max + 1):
-        best = None
-        for r, init in enumerate(inits):
-            if k == 1 and r > 0:
-                break  # one cluster: the mean, whatever the seed
-            km = KMeans(n_clusters=k, init=init[:k], n_init=1, max_iter=max_iter,
-                        random_state=int(seeds[r]), algorithm="lloyd")
-            with warnings.catch_warnings():
-                # Duplicate points can leave fewer distinct clusters than k: still a valid SSE.
-                warnings.simplefilter("ignore", ConvergenceWarning)
-                km.fit(Xs)
-            if best is None or km.inertia_ < best.inertia_:
-                best = km
+        # sklearn calls a callable init once per restart: hand out restart r's prefix.
+        # One fit per k (with n_init restarts inside) instead of n_init fits saves
+        # sklearn's per-fit validation, which costs as much as Lloyd here.
+        order = iter(range(n_init))
+
+        def init(X, n_clusters, random_state, _order=order, _k=k):
+            return inits[next(_order)][:_k]
+
+        best = KMeans(n_clusters=k, init=init, n_init=n_init if k > 1 else 1,
+                      max_iter=max_iter, random_state=int(seeds[0]), algorithm="lloyd")
+        with warnings.catch_warnings():
+            # Duplicate points can leave fewer distinct clusters than k: still a valid SSE.
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            best.fit(Xs)
         lab = best.labels_
         diff = Xs - best.cluster_centers_[lab]
         d2 = np.einsum("ij,ij->i", diff, diff)
