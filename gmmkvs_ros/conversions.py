@@ -238,9 +238,9 @@ def trajectory_to_msg(traj: Any) -> JointTrajectoryMsg:
 def msg_to_trajectory(msg: JointTrajectoryMsg, joint_names: Sequence[str] = JOINT_NAMES):
     """Core :class:`~gmmkvs_ros.core.timing.JointTrajectory` of a controller message.
 
-    Joints are reordered to ``joint_names``; missing velocities become zeros only if
-    no point has any (positions-only trajectory), accelerations stay None unless every
-    point has them.
+    Joints are reordered to ``joint_names``. Velocities are zeros unless every point
+    has them (a positions-only trajectory); accelerations are None unless every point
+    has them.
 
     Raises
     ------
