@@ -254,10 +254,13 @@ def test_stop_holds_the_arm_mid_motion(nodes, probe, watch):
     q_stop = np.asarray(finished["positions"])
     np.testing.assert_allclose(q_stop, hold, atol=1e-9)  # braked back onto the hold point
     assert np.max(np.abs(planned_end - q_stop)) > 0.02  # the motion did not complete
-    # and it stays there
-    n_states = len(watch["states"])
-    watch["states"].wait_for(n_states + 40, timeout=10.0, what="40 more joint states")
-    after = np.array([_q(m) for m in watch["states"].messages[n_states:n_states + 40]])
+    # and it stays there (states and events are separate topics: first see it arrive)
+    arrived = watch["states"].wait_for(
+        lambda msgs: next((i + 1 for i in range(len(msgs) - 1, -1, -1)  # 1-based: truthy
+                           if np.max(np.abs(_q(msgs[i]) - q_stop)) < 1e-9), None),
+        timeout=10.0, what="joint states at the hold position")
+    watch["states"].wait_for(arrived + 40, timeout=10.0, what="40 more joint states")
+    after = np.array([_q(m) for m in watch["states"].messages[arrived - 1:arrived + 39]])
     assert np.max(np.abs(after - q_stop)) < 1e-9
 
 
