@@ -42,7 +42,7 @@ BENCH_DOMAIN_IDS = {
     "learner_latency": 89,
     "recorder_throughput": 90,
     "reliability": 91,
-    "memory": 92,
+    "other": 92,  # scripts without their own id (the core benchmarks start no rclpy)
 }
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

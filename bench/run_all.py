@@ -38,7 +38,7 @@ PREFERRED_ORDER = ["gmr_speed", "kselect_speed", "training_speed", "kinematics_s
                    "recorder_throughput", "reliability"]
 
 # Seconds each script may take before it is stopped (the whole run must stay < 10 min).
-DEFAULT_TIMEOUTS = {"gmr_speed": 90, "kselect_speed": 180, "training_speed": 120,
+DEFAULT_TIMEOUTS = {"gmr_speed": 90, "kselect_speed": 180, "training_speed": 180,
                     "kinematics_speed": 90, "generator_latency": 120, "learner_latency": 90,
                     "recorder_throughput": 150, "trajectory_safety": 180, "reliability": 150}
 
@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
                          "error": f"not started: budget of {args.budget:.0f} s used"})
             continue
         timeout = min(DEFAULT_TIMEOUTS.get(name, 120), max(30.0, args.budget - elapsed + 30))
-        domain = BENCH_DOMAIN_IDS.get(name, 93 + i)
+        domain = BENCH_DOMAIN_IDS.get(name, BENCH_DOMAIN_IDS["other"])
         sys.stderr.write(f"[run_all] {name} (timeout {timeout:.0f} s, domain {domain}) ...\n")
         sys.stderr.flush()
         rec = run_one(name, timeout, extra, domain)
