@@ -652,8 +652,9 @@ def _run_steps(session: _Session, procs: _Processes, clock: _Clock, bags: list[P
         recorded.append({"name": name, "source": str(bag), "path": path,
                          "duration": info.get("duration"), "messages": info.get("count"),
                          "drops": info.get("drops")})
-        clock.log(f"recorded {name} from {bag.name}: {info.get('duration', '?')} s, "
-                  f"{recorded[-1]['messages']} messages")
+        clock.log(f"recorded {name} from {bag.name}: {_fmt(info.get('duration'))} s, "
+                  f"{recorded[-1]['messages']} messages, {info.get('drops')} stamp gaps "
+                  "counted as drops")
         procs.check_alive()
     clock.steps["record"] = time.monotonic() - t_rec
     res["recorded"] = recorded
