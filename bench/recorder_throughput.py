@@ -9,7 +9,7 @@ Figures (issue 8 item 2):
 
 * ``recorder_max_rate_lossless``: highest tried rate (Hz) with published == recorded
   (the rates tried and every count are in ``extra``). Issue 8 asks for 30 s per
-  rate; the default here is 10 s per rate so ``make bench`` stays under 10 minutes
+  rate; the default here is 6 s per rate so ``make bench`` stays under 10 minutes
   (``--duration 30`` for the full length).
 * ``recorder_cpu_200hz`` / ``recorder_cpu_1khz``: recorder CPU (% of one core) while
   recording at 200 Hz and 1 kHz, over >= 5 windows.
@@ -122,9 +122,9 @@ def run(args) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--duration", type=float, default=10.0, help="seconds per rate (issue: 30)")
+    p.add_argument("--duration", type=float, default=6.0, help="seconds per rate (issue: 30)")
     p.add_argument("--rates", default="200,500,1000,2000")
-    p.add_argument("--cpu-window", type=float, default=2.0)
+    p.add_argument("--cpu-window", type=float, default=1.0)
     args = p.parse_args(argv)
     if args.quick:
         args.duration, args.rates, args.cpu_window = 3.0, "200,1000", 1.0

@@ -9,11 +9,11 @@ mcap library's reader.
 run                        default (make bench)    ``--long`` (issue 7 item 4)
 =========================  ======================  ===========================
 1 kHz flood, recorder      10 s                    60 s
-500 Hz, 3 demos in a row   3 x 10 s                3 x 200 s (10 minutes)
+500 Hz, 3 demos in a row   3 x 6 s                 3 x 200 s (10 minutes)
 ~/generate back to back    100 calls               100 calls
 ~/generate concurrent      10 calls, 5 clients     10 calls, 5 clients
-~/train during 1 kHz flood 1 training, 10 s flood  3 trainings, 30 s flood
-~/train during 200 Hz      1 training, 10 s        3 trainings, 30 s
+~/train during 1 kHz flood 1 training, 8 s flood   3 trainings, 30 s flood
+~/train during 200 Hz      1 training, 8 s         3 trainings, 30 s
 =========================  ======================  ===========================
 
 Targets: 0 lost everywhere; RSS growth of the recorder over the three demonstrations
@@ -166,7 +166,7 @@ def run(args) -> list[dict]:
             description=f"recorder fed /joint_states at 1 kHz for {d:.0f} s: published - recorded",
             targets=[Target("value", "==", 0.0, "0 lost")], extra=r))
 
-        per = 200.0 if L else 10.0
+        per = 200.0 if L else 6.0
         s = soak(c, rec, demo_dir, 500.0, per)
         results.append(make_result(
             "reliability_soak_500hz_rss_growth", "MiB", [s["growth_mib"]],
@@ -175,7 +175,7 @@ def run(args) -> list[dict]:
             targets=[Target("value", "<", 5.0, "MiB"), Target("lost_total", "==", 0.0, "0 lost")],
             extra={**s, "lost_total": s["lost_total"]}))
 
-        fd = 30.0 if L else 10.0
+        fd = 30.0 if L else 8.0
         tr = train_during_flood(c, rec, demo_dir, 1000.0, fd, 3 if L else 1)
         ok_trainings = sum(1 for t in tr["trainings"] if t["success"])
         results.append(make_result(

@@ -34,8 +34,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 # Order: core figures first (cheap, most important), graph benches after.
 PREFERRED_ORDER = ["gmr_speed", "kselect_speed", "training_speed", "kinematics_speed",
-                   "trajectory_safety", "generator_latency", "learner_latency",
-                   "recorder_throughput", "reliability"]
+                   "generator_latency", "learner_latency", "recorder_throughput",
+                   "reliability", "trajectory_safety"]
 
 # Seconds each script may take before it is stopped (the whole run must stay < 10 min).
 DEFAULT_TIMEOUTS = {"gmr_speed": 90, "kselect_speed": 180, "training_speed": 180,
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--skip", default="", help="comma-separated benchmark names to skip")
     p.add_argument("--quick", action="store_true", help="pass --quick to every benchmark (smoke run)")
     p.add_argument("--repeats", type=int, default=None, help="pass --repeats N to every benchmark")
-    p.add_argument("--budget", type=float, default=570.0,
+    p.add_argument("--budget", type=float, default=560.0,
                    help="stop starting new benchmarks once this many seconds have passed")
     args = p.parse_args(argv)
 
