@@ -16,7 +16,6 @@ import pytest
 
 import rosgraph as rg
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def _pid_alive(pid: int) -> bool:
@@ -28,11 +27,47 @@ def _pid_alive(pid: int) -> bool:
         return False
 
 
+def test_path_comparison_is_by_arc_length_in_mm():
+    import numpy as np
+
+    from gmmkvs_ros.commands.demo import compare_paths, resample_by_arc_length
+
+    s = np.linspace(0.0, 1.0, 50)
+    path = np.column_stack([s, np.sin(s), 0.0 * s])
+    slow_start = np.column_stack([s**3, np.sin(s**3), 0.0 * s])  # same path, other speed
+    assert compare_paths(path, slow_start, path[-1])["mae"] < 0.5
+    shifted = path + np.array([0.0, 0.0, 0.01])
+    scores = compare_paths(path, shifted, path[-1])
+    assert scores["mae"] == pytest.approx(10.0) and scores["rmse"] == pytest.approx(10.0)
+    assert scores["final_distance"] == pytest.approx(10.0)
+    pts = resample_by_arc_length(np.repeat(path, 3, axis=0), 20)  # duplicates are harmless
+    assert pts.shape == (20, 3) and np.allclose(pts[0], path[0]) and np.allclose(pts[-1], path[-1])
+
+
+def test_out_folder_reused_only_when_written_by_the_demo(tmp_path):
+    from gmmkvs_ros.commands.demo import DemoFailed, _prepare_out
+
+    out = tmp_path / "out"
+    _prepare_out(out)
+    (out / "demos" / "demo_01").mkdir(parents=True)
+    (out / "results.json").write_text("{}")
+    _prepare_out(out)  # a second run replaces the first one's outputs
+    assert sorted(p.name for p in out.iterdir()) == [".gmmkvs_demo"]
+    other = tmp_path / "precious"
+    other.mkdir()
+    (other / "thesis.tex").write_text("keep me")
+    with pytest.raises(DemoFailed, match="not empty"):
+        _prepare_out(other)
+    assert (other / "thesis.tex").read_text() == "keep me"
+
+
 @pytest.fixture(scope="module")
 def domain() -> int:
     return rg.allocate_domain_id()
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 def test_shortened_demo_runs_end_to_end(domain, tmp_path):
     from rosbags.highlevel import AnyReader
 
@@ -71,6 +106,8 @@ def test_shortened_demo_runs_end_to_end(domain, tmp_path):
     assert count == res["session_bag"]["messages"] > 1000
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 def test_ctrl_c_tears_down_every_node(domain, tmp_path):
     out = tmp_path / "demo_interrupted"
     proc = subprocess.Popen(

@@ -497,6 +497,32 @@ class _Clock:
         print(f"[{self.elapsed():6.1f} s] {text}", flush=True)
 
 
+_MARKER = ".gmmkvs_demo"
+
+
+def _prepare_out(out: Path) -> None:
+    """Create ``out``, or empty a folder an earlier ``gmmkvs demo`` made (never anything else).
+
+    Bags are never overwritten, so a second run into the same folder replaces the first
+    run's outputs. A non-empty folder without the marker file is refused.
+    """
+    import shutil
+
+    if out.exists() and any(out.iterdir()):
+        if not (out / _MARKER).is_file():
+            raise DemoFailed(f"--out {out} is not empty and was not written by gmmkvs demo; "
+                             "choose a new or empty folder")
+        for child in out.iterdir():
+            if child.name == _MARKER:
+                continue
+            if child.is_dir() and not child.is_symlink():
+                shutil.rmtree(child)
+            else:
+                child.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    (out / _MARKER).write_text("written by `gmmkvs demo`; rerunning it replaces this folder's content\n")
+
+
 def _sample_bags(args: argparse.Namespace) -> list[Path]:
     from gmmkvs_ros.core.demos import find_bags
     from gmmkvs_ros.paths import samples_dir
@@ -541,7 +567,11 @@ def _target_position(skill: Any) -> np.ndarray:
 def run(args: argparse.Namespace) -> int:
     """Run the demo; 0 when every step succeeded."""
     out: Path = args.out.expanduser().resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        _prepare_out(out)
+    except DemoFailed as err:
+        print(f"gmmkvs demo: {err}", file=sys.stderr)
+        return 2
     domain = args.domain_id if args.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID", "37"))
     if not 0 <= domain <= 101:
         print(f"gmmkvs demo: --domain-id {domain} must be in 0..101", file=sys.stderr)
