@@ -255,9 +255,9 @@ def test_follows_trajectory_and_new_message_replaces_old(graph):
     _wait_event(events, "finished", n_fin + 1, timeout=20)
     fin = _events(events, "finished")[-1]
     np.testing.assert_allclose(fin["positions"], near, atol=1e-9)
-    mark = len(states)
-    states.wait_for(mark + 5)
-    np.testing.assert_allclose(_current(states), near, atol=1e-9)
+    # /joint_states may lag the event on a loaded machine: wait for the holding state
+    states.wait_for(lambda ms: np.allclose(ms[-1].position, near, atol=1e-9, rtol=0), 10,
+                    "/joint_states holding the final point")
     # the path between was smooth: no step larger than max speed * period
     qs = np.array([m.position for m in states.messages[-150:]])
     assert np.abs(np.diff(qs, axis=0)).max() < 0.05
@@ -313,6 +313,16 @@ def test_bad_parameter_set_is_rejected_with_reason(graph):
     assert probe.get_parameters("sim_arm", ["hand_guided_speed"])["hand_guided_speed"] == 2.0
 
 
+def test_hand_guide_with_a_missing_bag_fails_cleanly(graph, tmp_path):
+    probe = graph["probe"]
+    assert probe.set_parameters("sim_arm", {"hand_guided_bag": str(tmp_path / "nope")})[0].successful
+    r = probe.trigger("/sim_arm/hand_guide")
+    assert not r.success and "cannot play the demonstration" in r.message and "nope" in r.message
+    r = probe.trigger("/sim_arm/hand_guide_cancel")
+    assert not r.success and "nothing to cancel" in r.message
+    assert graph["arm"].alive()
+
+
 def test_hand_guided_plays_the_demonstration(graph, tmp_path):
     from gmmkvs_ros.core.demos import Demonstration, write_demonstration
 
@@ -335,7 +345,8 @@ def test_hand_guided_plays_the_demonstration(graph, tmp_path):
     again = probe.trigger("/sim_arm/hand_guide")
     assert not again.success and "already hand-guided" in again.message
     _wait_event(events, "hand_guide_done", n_done + 1, timeout=30)
-    states.wait_for(len(states) + 3)  # the state of the done tick follows its event
+    states.wait_for(lambda ms: np.array_equal(ms[-1].position, q[-1]), 10,
+                    "/joint_states at the last demo pose")  # may lag the done event
     msgs = states.messages[mark:]
     # the simulator places the arm at the first pose at once (approach_time 0)
     placed = next(i for i, m in enumerate(msgs) if np.array_equal(m.position, q[0]))
