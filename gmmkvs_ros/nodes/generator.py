@@ -74,6 +74,8 @@ from gmmkvs_ros.nodes._common import (
 NODE_NAME = "generator"
 #: Largest number of poses in the ~/planned_path / ~/planned_markers preview.
 MAX_PREVIEW_POINTS = 200
+#: Seconds ~/generate waits for a model announced just before it to finish loading.
+MODEL_LOAD_WAIT = 15.0
 
 
 class GenerationError(ValueError):
@@ -168,6 +170,8 @@ class GeneratorNode(Node):
 
         self._limits = load_joint_limits(self.config.joint_limits_path or None)
         self._lock = threading.Lock()
+        self._loaded = threading.Condition(self._lock)  # notified when a model load ends
+        self._loading = 0  # model loads in progress
         self._skill: Any = None
         self._model_info: dict[str, Any] = {"loaded": False}
         self._model_error = ""
@@ -209,6 +213,9 @@ class GeneratorNode(Node):
         else:
             self.get_logger().info(
                 f"no model at {self.config.model_file} yet; waiting for {self.config.model_topic}")
+            # Import the planning stack now, not when the first announcement arrives.
+            self._warmup_timer = self.create_timer(0.01, self._warm_up,
+                                                   callback_group=self._model_group)
         self.get_logger().info(
             f"generator ready: trajectories to {self.config.trajectory_topic}"
             f"{' (dry run)' if self.config.dry_run else ''}")
@@ -232,14 +239,26 @@ class GeneratorNode(Node):
             self._state = (time.monotonic(), sample.positions, vel)
             self._state_error = ""
 
+    def _warm_up(self) -> None:
+        self._warmup_timer.cancel()
+        self.destroy_timer(self._warmup_timer)
+        import gmmkvs_ros.core.skill  # noqa: F401
+
     def _on_model_announcement(self, msg: String) -> None:
+        with self._lock:
+            self._loading += 1  # a ~/generate arriving now waits for this model
         try:
-            info = json.loads(msg.data)
-            path = Path(os.path.expanduser(str(info["model_path"])))
-        except (ValueError, KeyError, TypeError) as err:
-            self.get_logger().error(f"ignored model announcement without a model_path: {err}")
-            return
-        self._load_model(path, reason="announcement", announcement=info)
+            try:
+                info = json.loads(msg.data)
+                path = Path(os.path.expanduser(str(info["model_path"])))
+            except (ValueError, KeyError, TypeError) as err:
+                self.get_logger().error(f"ignored model announcement without a model_path: {err}")
+                return
+            self._load_model(path, reason="announcement", announcement=info)
+        finally:
+            with self._lock:
+                self._loading -= 1
+                self._loaded.notify_all()
 
     def _load_model(self, path: Path, *, reason: str, announcement: Mapping | None = None) -> bool:
         from gmmkvs_ros.core.skill import MotionSkill
@@ -311,6 +330,8 @@ class GeneratorNode(Node):
 
         cfg = self.config
         with self._lock:
+            # A model just announced is being loaded: plan with it, not with the old one.
+            self._loaded.wait_for(lambda: self._loading == 0, timeout=MODEL_LOAD_WAIT)
             skill = self._skill
             model_error = self._model_error
             info = dict(self._model_info)
