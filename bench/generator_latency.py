@@ -133,10 +133,12 @@ def run(args) -> list[dict]:
             if v:
                 split[k + "_ms_median"] = float(np.median(v) * 1e3)
         totals = [f.get("total_time") for f in fields_all if isinstance(f.get("total_time"), (int, float))]
-        if totals and rtt:
+        if totals and len(totals) == len(srv):
             split["in_callback_total_ms_median"] = float(np.median(totals) * 1e3)
-            split["outside_callback_ms_median"] = float(np.median(np.asarray(rtt[:len(totals)]) -
-                                                               np.asarray(totals[:len(rtt)])) * 1e3)
+            # Service round trip minus the time inside the callback: request/response
+            # transport and executor scheduling (the trajectory itself is published
+            # inside the callback, before the response is sent).
+            split["service_transport_ms_median"] = float(np.median(np.asarray(srv) - np.asarray(totals)) * 1e3)
         if rtt:
             results.append(make_result(
                 "generator_generate_roundtrip", "ms", rtt, scale=1e3,
