@@ -216,3 +216,24 @@ def test_bad_demonstrations():
         MotionSkill().fit(t[:1], q)
     with pytest.raises(SkillInputError, match="not fitted"):
         MotionSkill().plan(READY)
+
+
+def test_sample_demonstrations_plan_from_every_start_in_reasonable_time():
+    """The shipped samples (msg_samples/): a plan from each demonstration's start is valid
+    and not slowed down by the rollout's slow creep towards the target (regression: the
+    micrometre steps of that creep once stretched one motion to 23 s)."""
+    from gmmkvs_ros.core.demos import read_demonstrations
+    from gmmkvs_ros.paths import samples_dir
+
+    demos_ = read_demonstrations(samples_dir() / "demos")
+    skill = MotionSkill(space="cartesian", n_components=5).fit(
+        [d.times for d in demos_], [d.positions for d in demos_])
+    for d in demos_:
+        q0 = d.positions[0]
+        plan = skill.plan(q0)
+        assert validate_joint_trajectory(plan.trajectory, LIM, q0).ok
+        length = np.linalg.norm(np.diff(plan.tool_path, axis=0), axis=1).sum()
+        # ~0.8-1.6 m of tool path at the default 0.3 scalings: a few seconds, not tens
+        assert plan.trajectory.duration < 8.0 * length + 2.0, (plan.trajectory.duration, length)
+        steps = np.linalg.norm(np.diff(plan.tool_path, axis=0), axis=1)
+        assert steps.max() <= 0.005 + 1e-12 and steps.min() > 0.001

@@ -85,17 +85,26 @@ class Plan:
     validation: ValidationReport = field(repr=False, default=None)  # type: ignore[assignment]
 
 
-def _densify(path: np.ndarray, step: float) -> np.ndarray:
-    """Insert points on each segment of a polyline so no segment is longer than ``step``."""
+def _resample(path: np.ndarray, step: float) -> np.ndarray:
+    """Points at equal arc-length spacing (<= ``step``) along a polyline, ends kept exactly.
+
+    A learned rollout is an Euler polyline whose spacing follows the learned speed: coarse
+    where the motion is fast, and micrometre steps where it creeps towards the target. Only
+    the geometry matters downstream (timing re-times it), and micrometre steps carrying
+    IK-tolerance noise would look like huge curvature to the time parameterisation.
+    """
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    k = np.maximum(1, np.ceil(seg / step).astype(int))
-    if np.all(k == 1):
-        return path
-    seg_of = np.repeat(np.arange(len(k)), k)
-    within = np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k) + 1
-    f = (within / k[seg_of])[:, None]
-    pts = path[seg_of] + f * (path[seg_of + 1] - path[seg_of])
-    return np.vstack([path[:1], pts])
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0.0:
+        return path[:1].copy()
+    n = max(1, int(math.ceil(s[-1] / step)))
+    u = np.linspace(0.0, s[-1], n + 1)
+    k = np.clip(np.searchsorted(s, u, side="right") - 1, 0, len(seg) - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.where(seg[k] > 0, (u - s[k]) / seg[k], 0.0)
+    out = path[k] + f[:, None] * (path[k + 1] - path[k])
+    out[0], out[-1] = path[0], path[-1]
+    return out
 
 
 def _mean_rotation(Rs: np.ndarray) -> np.ndarray:
@@ -160,8 +169,8 @@ class MotionSkill:
     max_joint_step : float
         Largest joint change (rad) between consecutive IK solutions.
     path_step : float, optional
-        Largest spacing of the path handed to IK / timing: the rollout polyline is
-        subdivided to it. Default 0.005 m (cartesian) or 0.02 rad (joint).
+        Spacing of the path handed to IK / timing: the rollout polyline is resampled at
+        equal arc length <= this. Default 0.005 m (cartesian) or 0.02 rad (joint).
     limit_margin : float
         Distance (rad) every path point keeps from the joint limits.
     min_manipulability : float
@@ -395,12 +404,12 @@ class MotionSkill:
                 "away); start closer to the demonstrations or retrain")
         if gap > 0:
             path = np.vstack([path, target])  # close the last <= tol exactly at the target
-        # Only the path's geometry is used (timing re-times it), so a fast learned motion
-        # just gives a coarse Euler polyline: insert points along it until consecutive
-        # points are <= path_step apart (warm-started IK needs small steps).
+        # Only the path's geometry is used (timing re-times it): resample the rollout
+        # polyline at equal spacing <= path_step (small steps for warm-started IK, no
+        # micrometre creep near the target).
         step = self.path_step if self.path_step is not None else (
             0.005 if self.space == "cartesian" else 0.02)
-        path = _densify(path, step)
+        path = _resample(path, step)
         timings["rollout"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
