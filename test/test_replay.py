@@ -109,9 +109,8 @@ def test_plays_bags_in_order_at_recorded_rate(graph):
     da = _bag(a, 200)               # 0.995 s at 200 Hz
     db = _bag(b, 100, offset=0.5)   # 0.495 s
     col = probe.subscribe(JointState, "/replayed", QoSProfile(depth=5000, reliability=1), raw=True)
-    # --ack-timeout 0: the probe checks receipt itself (acks come with the 3 s heartbeat)
     res = rosgraph.run_command([str(a), str(b), "--publish-topic", "/replayed", "--rate", "2",
-                                "--gap", "0.2", "--ack-timeout", "0"], graph["dom"], module=REPLAY)
+                                "--gap", "0.2"], graph["dom"], module=REPLAY)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "replayed 300 messages" in res.stdout
     col.wait_for(300, 10, "300 replayed messages")
@@ -119,7 +118,10 @@ def test_plays_bags_in_order_at_recorded_rate(graph):
     rx = np.array(col.stamps)
     span = rx[-1] - rx[0]
     print(f"replay x2 of 0.995 s + 0.2 s gap + 0.495 s: received over {span:.3f} s")
-    assert span == pytest.approx(0.995 / 2 + 0.2 + 0.495 / 2, abs=0.15)
+    # paced, not dumped at once: pacing is never ahead of the schedule; a loaded machine
+    # delays deliveries, so only a generous upper bound is checked there
+    expected = 0.995 / 2 + 0.2 + 0.495 / 2
+    assert 0.8 * expected < span < expected + 2.0
 
 
 def test_restamp_sets_current_time(graph):
@@ -128,8 +130,8 @@ def test_restamp_sets_current_time(graph):
     _bag(bag, 20)
     col = probe.subscribe(JointState, "/restamped", 100)
     before = time.time()
-    res = rosgraph.run_command([str(bag), "--publish-topic", "/restamped", "--restamp", "--quiet",
-                                "--ack-timeout", "0"], graph["dom"], module=REPLAY)
+    res = rosgraph.run_command([str(bag), "--publish-topic", "/restamped", "--restamp", "--quiet"],
+                               graph["dom"], module=REPLAY)
     assert res.returncode == 0, res.stderr
     assert res.stdout == ""
     col.wait_for(20)

@@ -81,7 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="set header.stamp to the publication time (decode + re-encode)")
     parser.add_argument("--ack-timeout", type=_non_negative("--ack-timeout"), default=10.0,
                         help="seconds to wait at the end for reliable subscribers to acknowledge "
-                             "(0 = do not wait)")
+                             "(0 = do not wait: the last messages may then be lost on exit)")
     parser.add_argument("--quiet", action="store_true", help="print only errors")
 
 
