@@ -241,3 +241,54 @@ def test_a_normal_request_is_planned_and_passes_the_oracle(space):
     res = run_case(ModelSpec(seed=0, kind="normal", space=space, n_components="kvs"),
                    "demo_region", 1, 0.5, 0.5)
     assert res.outcome == "passed", res
+
+
+@settings(settings.get_profile("gmmkvs-ci"), max_examples=int(os.environ.get("GMMKVS_GATE_EXAMPLES", "150")))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    duration=st.floats(0.3, 5.0),
+    period=st.sampled_from([0.005, 0.01, 0.05, 0.2, 0.5]),
+    offset=st.sampled_from([0.0, 0.0, 0.003, 0.02]),
+    vel_noise=st.sampled_from([0.0, 0.0, 0.0, 1e-3, 0.05]),
+    with_acc=st.booleans(),
+    near_limit=st.booleans(),
+    vs=st.sampled_from([0.1, 0.5, 1.0]),
+    as_=st.sampled_from([0.1, 0.5, 1.0]),
+)
+def test_whatever_the_gate_accepts_the_oracle_accepts(seed, duration, period, offset, vel_noise,
+                                                       with_acc, near_limit, vs, as_):
+    """validate_joint_trajectory against the oracle on random, often borderline trajectories.
+
+    Min-jerk motions of random length and waypoint period, with noise on the waypoint
+    velocities (overshoot between waypoints), a random distance between the measured state
+    and the first point, optionally ending next to a limit: if the gate says ok, the
+    independent oracle must too. (Out of 3000 such cases drawn outside hypothesis: the gate
+    accepted 524, the oracle all of those; the gate refused 52 the oracle would pass.)
+    """
+    timing = pytest.importorskip("gmmkvs_ros.core.timing")
+    from safety_oracle import LIMITS_YAML
+
+    if not LIMITS_YAML.exists():
+        pytest.skip("config/joint_limits.yaml not there yet")
+    limits = timing.load_joint_limits()
+    rng = np.random.default_rng(seed)
+    q0 = Q0 + rng.normal(0.0, 0.2, 6)
+    q1 = q0 + rng.normal(0.0, 0.3, 6)
+    if near_limit:
+        j = int(rng.integers(0, 6))
+        q1[j] = 3.05 - limits.position_margin - rng.uniform(0.0, 0.01)
+    t, p, v, a = _min_jerk_traj(q0, q1, duration, period)
+    t = t + max(period, 1e-3)
+    v = v + rng.normal(0.0, vel_noise, v.shape) * (np.arange(len(t)) < len(t) - 1)[:, None]
+    q_now = q0 + rng.normal(0.0, offset, 6)
+    tr = timing.JointTrajectory(DRIVER_JOINTS, t, p, v, a if with_acc else None)
+    rep = timing.validate_joint_trajectory(tr, limits, q_now, velocity_scaling=vs,
+                                           acceleration_scaling=as_)
+    if not rep.ok:
+        assert rep.reasons and all(r for r in rep.reasons)
+        return
+    verdict = check_trajectory(DRIVER_JOINTS, t, p, v, a if with_acc else None, q_now,
+                               load_oracle_limits(), velocity_scaling=vs, acceleration_scaling=as_,
+                               position_margin=limits.position_margin,
+                               start_tolerance=limits.start_tolerance)
+    assert verdict.ok, verdict.violations
