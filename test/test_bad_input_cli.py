@@ -59,6 +59,15 @@ def world(tmp_path_factory):
     t, q = motion(seed=8)
     q[30, 0] = np.nan
     write_joint_bag(bad / "nan_bag", t, q)
+    from bad_bags import write_string_bag
+
+    write_string_bag(bad / "string_bag")
+    t, q = motion(seed=9)
+    write_joint_bag(bad / "other_topic_bag", t, q, topic="/arm/joint_states")
+    t, q = motion(seed=10, still=True)
+    write_joint_bag(bad / "still_bag", t, q)
+    t, q = motion(seed=11, duration=0.02)
+    write_joint_bag(bad / "short_bag", t, q)
     return {"root": root, "demos": demos, "bad": bad}
 
 
@@ -88,6 +97,10 @@ TRAIN_CASES = [
     ("corrupt_bag", lambda w: [w["bad"] / "corrupt_bag"], r"corrupt_bag"),
     ("nan_bag", lambda w: [w["bad"] / "nan_bag"], r"nan_bag|nan|finite"),
     ("missing_path", lambda w: [w["root"] / "no_such_bag"], r"no_such_bag"),
+    ("wrong_message_type", lambda w: [w["bad"] / "string_bag"], r"string_bag.*(type|String)"),
+    ("missing_topic", lambda w: [w["bad"] / "other_topic_bag"], r"other_topic_bag.*/joint_states"),
+    ("standing_still", lambda w: [w["bad"] / "still_bag"], r"still_bag.*(still|motion|move)"),
+    ("too_short", lambda w: [w["bad"] / "short_bag"], r"short_bag.*(short|few|at least)"),
     ("theta_zero", lambda w: [w["demos"], "--theta", "0"], r"theta"),
     ("theta_negative", lambda w: [w["demos"], "--theta", "-2"], r"theta"),
     ("theta_nan", lambda w: [w["demos"], "--theta", "nan"], r"theta"),
