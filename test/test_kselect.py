@@ -193,3 +193,21 @@ def test_bad_input_raises_clear_value_error(kwargs, match):
     with pytest.raises(SelectionInputError, match=match) as info:
         select_k(X, **kwargs)
     assert isinstance(info.value, ValueError)
+
+
+def test_prefix_seeded_path_equals_explicit_restarts():
+    """The one-fit-per-k path gives what n_init explicit KMeans(init=prefix) fits give."""
+    from sklearn.cluster import kmeans_plusplus
+    from sklearn.utils import check_random_state
+
+    from gmmkvs_ros.core.kselect import _kmeans_path
+
+    X = np.concatenate([blobs(5, seed=1), np.random.default_rng(1).normal(scale=5, size=(80, 2))])
+    seeds = check_random_state(4).randint(np.iinfo(np.int32).max, size=3)
+    inits = [kmeans_plusplus(X, 9, random_state=int(s), n_local_trials=2 + int(np.log(9)))[0]
+             for s in seeds]
+    sse, _, _ = _kmeans_path(X, 9, 4, 3, 300)
+    with threadpool_limits(1):
+        for k in range(1, 10):
+            best = min(KMeans(k, init=init[:k], n_init=1).fit(X).inertia_ for init in inits)
+            assert sse[k - 1].sum() == pytest.approx(best, rel=1e-9)

@@ -334,6 +334,10 @@ def _kmeans_path(Xs: np.ndarray, k_max: int, random_state, n_init: int, max_iter
     n_trials = 2 + int(np.log(k_max))
     inits = [kmeans_plusplus(Xs, k_max, random_state=int(sd), n_local_trials=n_trials)[0]
              for sd in seeds]
+    # KMeans.fit centres X on its mean before calling a callable init (and shifts an
+    # array init the same way itself): hand out centres in those coordinates.
+    x_mean = Xs.mean(axis=0)
+    inits = [c - x_mean for c in inits]
     sse, centers, labels = [], [], []
     for k in range(1, k_max + 1):
         # sklearn calls a callable init once per restart: hand out restart r's prefix.
@@ -342,7 +346,8 @@ def _kmeans_path(Xs: np.ndarray, k_max: int, random_state, n_init: int, max_iter
         order = iter(range(n_init))
 
         def init(X, n_clusters, random_state, _order=order, _k=k):
-            return inits[next(_order)][:_k]
+            # a copy: sklearn's Lloyd loop writes into the centre array it is given
+            return inits[next(_order)][:_k].copy()
 
         best = KMeans(n_clusters=k, init=init, n_init=n_init if k > 1 else 1,
                       max_iter=max_iter, random_state=int(seeds[0]), algorithm="lloyd")
