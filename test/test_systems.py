@@ -56,7 +56,11 @@ def test_test_starts_inside_outside_and_converging(name):
     assert [s["number"] for s in starts] == list(
         range(sysm.first_test_number, sysm.first_test_number + 6)
     )
+    _, demos = S.demonstrations(sysm, learned_only=False)
+    samples = np.vstack(demos)
     for s in starts:
+        # "not on a demonstration": at least 0.02 from every demonstrated sample
+        assert np.linalg.norm(samples - s["start"], axis=1).min() > 0.02, s
         inside = bool(np.all((s["start"] >= lo) & (s["start"] <= hi)))
         assert inside == (s["where"] == "inside"), s
         y = S.simulate(sysm, s["start"])
