@@ -156,6 +156,23 @@ def test_measured_state_drift_within_tolerance_still_passes():
     assert "acceleration_limit" in rep.codes
 
 
+def test_dense_noisy_creep_does_not_slow_the_motion():
+    """Thousands of micrometre steps with tolerance-level noise (a converged rollout creeping
+    to its target, IK'd) must not read as curvature: min_spacing thins them out."""
+    rng = np.random.default_rng(5)
+    main = smooth_path(np.vstack([READY, READY + 0.5]), 100)
+    creep = main[-1] + np.linspace(0.0, 0.01, 4000)[:, None] * np.ones(6) / np.sqrt(6)
+    creep = creep + rng.normal(0.0, 1e-7, creep.shape)
+    path = np.vstack([main, creep])
+    fast = time_parameterize(path, LIM)
+    slow = time_parameterize(path, LIM, min_spacing=0.0)
+    assert fast.duration < 0.6 * slow.duration, (fast.duration, slow.duration)
+    assert validate_joint_trajectory(fast, LIM, path[0]).ok
+    np.testing.assert_array_equal(fast.positions[-1], path[-1])
+    with pytest.raises(TimingError, match="min_spacing"):
+        time_parameterize(path, LIM, min_spacing=-1.0)
+
+
 def test_single_point_path_is_a_hold():
     tr = time_parameterize(READY[None], LIM)
     assert len(tr) == 1 and tr.times[0] > 0

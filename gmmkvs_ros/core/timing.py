@@ -209,26 +209,41 @@ class JointTrajectory:
 
 
 # ---------------------------------------------------------------------------- timing core
-def _clean_path(path: np.ndarray, eps: float = 1e-9) -> np.ndarray:
-    """Drop consecutive duplicates (a converged rollout creeps; arc length must increase)."""
+def _clean_path(path: np.ndarray, min_spacing: float = 1e-9) -> np.ndarray:
+    """Thin a path so consecutive points are >= ``min_spacing`` apart (joint-space arc).
+
+    Arc length must strictly increase for the spline, and points much closer than the path
+    bends (a converged rollout creeping towards its target, IK noise at the tolerance
+    level) would read as huge curvature. A point is kept once the arc length walked since
+    the last kept point reaches ``min_spacing``; the first and last points always stay.
+    """
     if len(path) < 2:
         return path
-    step = np.sqrt(np.einsum("ij,ij->i", np.diff(path, axis=0), np.diff(path, axis=0)))
-    keep = np.concatenate([[True], step > eps])
-    idx = np.nonzero(keep)[0]
-    if len(idx) > 1 and idx[-1] != len(path) - 1:
-        idx[-1] = len(path) - 1  # always end exactly on the last point
-    out = path[idx]
+    d = np.diff(path, axis=0)
+    step = np.sqrt(np.einsum("ij,ij->i", d, d)).tolist()
+    keep = [0]
+    acc = 0.0
+    for i, st in enumerate(step, start=1):
+        acc += st
+        if acc >= min_spacing:
+            keep.append(i)
+            acc = 0.0
+    last = len(path) - 1
+    if keep[-1] != last:
+        if len(keep) > 1 and acc < min_spacing:
+            keep[-1] = last  # end exactly on the last point
+        else:
+            keep.append(last)
+    out = path[keep]
     if len(out) > 1:
-        chord = np.sqrt(np.einsum("ij,ij->i", np.diff(out, axis=0), np.diff(out, axis=0)))
-        if np.any(chord <= eps):  # only after back-and-forth creeping: slow exact pass
-            kept = [0]
-            for i in range(1, len(path)):
-                if np.linalg.norm(path[i] - path[kept[-1]]) > eps:
-                    kept.append(i)
-            if len(kept) > 1 and kept[-1] != len(path) - 1:
-                kept[-1] = len(path) - 1
-            out = path[kept]
+        dd = np.diff(out, axis=0)
+        if np.any(np.einsum("ij,ij->i", dd, dd) <= 1e-24):
+            # only after back-and-forth creeping: drop zero-length chords
+            ok = np.concatenate([[True], np.einsum("ij,ij->i", dd, dd) > 1e-24])
+            ok[-1] = True
+            out = out[ok]
+            if len(out) > 1 and np.dot(out[-1] - out[-2], out[-1] - out[-2]) <= 1e-24:
+                out = np.delete(out, -2, axis=0)
     return out
 
 
@@ -369,9 +384,9 @@ def _sample_toppra(traj, period, stretch=1.0):
     return (np.arange(n + 1) * period, traj(tt), traj(tt, 1) / c, traj(tt, 2) / c**2)
 
 
-def _segment_profile(path: np.ndarray, vmax, amax, method):
+def _segment_profile(path: np.ndarray, vmax, amax, method, min_spacing=1e-9):
     """Rest-to-rest timing law of one path (sampled later, possibly slowed down)."""
-    path = _clean_path(path)
+    path = _clean_path(path, min_spacing)
     if len(path) == 1:
         return ("point", path)
     if method == "toppra":
@@ -413,6 +428,7 @@ def time_parameterize(
     start_delay: float | None = None,
     method: str = "spline",
     smoothing: float | None = None,
+    min_spacing: float = 1e-3,
 ) -> JointTrajectory:
     """Time a joint path within scaled limits, rest to rest, resampled at a fixed period.
 
@@ -441,6 +457,10 @@ def time_parameterize(
         Spline method: width (s) of the moving average applied to the time law, which
         makes acceleration continuous (bounded jerk); default ``max(0.1, 4 periods)``;
         0 gives the raw bang-bang profile. Each segment gets this much longer.
+    min_spacing : float
+        Path points closer than this (rad of joint-space arc) to the previously kept one
+        are dropped (first and last kept): points far denser than the path bends carry
+        noise that reads as curvature and would slow the motion down for nothing.
 
     Returns
     -------
@@ -476,6 +496,9 @@ def time_parameterize(
     if not (math.isfinite(delay) and delay > 0):
         raise TimingError("start_delay must be > 0 s (a first point at 0 s is a jump)")
 
+    if not (math.isfinite(min_spacing) and min_spacing >= 0):
+        raise TimingError(f"min_spacing must be >= 0 rad, got {min_spacing!r}")
+    min_spacing = max(float(min_spacing), 1e-12)
     profiles = []
     if approach_from is not None:
         q_now = np.asarray(approach_from, dtype=float)
@@ -483,7 +506,7 @@ def time_parameterize(
             raise TimingError("approach_from must be 6 finite joint positions")
         if np.max(np.abs(q_now - P[0])) > 1e-9:
             profiles.append(_segment_profile(np.vstack([q_now, P[0]]), vmax, amax, method))
-    profiles.append(_segment_profile(P, vmax, amax, method))
+    profiles.append(_segment_profile(P, vmax, amax, method, min_spacing))
 
     # The profile is exact at the samples, but the controller's quintic between samples
     # rounds off acceleration steps (up to ~1.3x at a bang-bang switch): measure the
