@@ -112,7 +112,7 @@ def test_ctrl_c_tears_down_every_node(domain, tmp_path):
     out = tmp_path / "demo_interrupted"
     proc = subprocess.Popen(
         [sys.executable, "-m", "gmmkvs_ros.cli", "demo", "--out", str(out), "--limit", "4",
-         "--holdout", "4", "--domain-id", str(domain)],
+         "--holdout", "4", "--guide-speed", "4", "--domain-id", str(domain)],
         env=rg.ros_env(domain), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
     try:
