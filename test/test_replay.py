@@ -1,5 +1,6 @@
 """`gmmkvs replay`: bad input in-process (no rclpy needed), then playback over a real graph
-into a probe and the recorder (bytes end to end)."""
+into a probe and the recorder (bytes end to end, through the `gmmkvs` CLI). The other tests
+run the subcommand module alone: the full CLI imports every subcommand's dependencies."""
 from __future__ import annotations
 
 import json
@@ -15,7 +16,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from gmmkvs_ros import cli
+from gmmkvs_ros.commands import replay
 from gmmkvs_ros.conversions import joint_state_msg, parse_trigger_message
 from gmmkvs_ros.core.bag import Rosbag2McapWriter
 
@@ -52,7 +53,7 @@ def _bag_bytes(bag: Path) -> list[bytes]:
 
 # ----------------------------------------------------------------------------- no graph
 def test_missing_bag_exits_1(tmp_path, capsys):
-    assert cli.main(["replay", str(tmp_path / "nope")]) == 1
+    assert replay.main([str(tmp_path / "nope")]) == 1
     assert "no such file or directory" in capsys.readouterr().err
 
 
@@ -63,13 +64,13 @@ def test_partial_bag_exits_1_and_names_recover(tmp_path, capsys):
     w.write_raw("/joint_states", serialize_message(joint_state_msg(READY)), 1)
     w.flush()
     w.abort()
-    assert cli.main(["replay", str(bag)]) == 1
+    assert replay.main([str(bag)]) == 1
     assert "gmmkvs recover" in capsys.readouterr().err
 
 
 def test_wrong_topic_exits_1(tmp_path, capsys):
     _bag(tmp_path / "other", 5, topic="/other_states")
-    assert cli.main(["replay", str(tmp_path / "other")]) == 1
+    assert replay.main([str(tmp_path / "other")]) == 1
     err = capsys.readouterr().err
     assert "no topic '/joint_states'" in err and "/other_states" in err and "--topic" in err
 
@@ -77,7 +78,7 @@ def test_wrong_topic_exits_1(tmp_path, capsys):
 @pytest.mark.parametrize("opt", ["--rate=0", "--rate=nan", "--wait=-1"])
 def test_bad_options_exit_2(opt, tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
-        cli.main(["replay", opt, str(tmp_path)])
+        replay.main([opt, str(tmp_path)])
     assert exc.value.code == 2
     assert "must be a finite number" in capsys.readouterr().err
 

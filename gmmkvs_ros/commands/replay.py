@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -82,7 +83,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ack-timeout", type=_non_negative("--ack-timeout"), default=10.0,
                         help="seconds to wait at the end for reliable subscribers to acknowledge "
                              "(0 = do not wait: the last messages may then be lost on exit)")
+    parser.add_argument("--no-loopback-profile", action="store_true",
+                        help="do not apply config/fastdds_localhost.xml (see below)")
     parser.add_argument("--quiet", action="store_true", help="print only errors")
+    parser.epilog = (
+        "With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, Fast DDS and no "
+        "FASTRTPS_DEFAULT_PROFILES_FILE set, this process uses the package's "
+        "config/fastdds_localhost.xml (127.0.0.1 + shared memory, 0.1 s heartbeat), so the "
+        "final acknowledgement wait takes ~0.1 s instead of up to 3 s.")
 
 
 @dataclass
@@ -155,6 +163,31 @@ def _schedule(bags: list[_Bag], rate: float, gap: float) -> Iterator[tuple[float
         offset += last + gap
 
 
+def _loopback_profile(args: argparse.Namespace) -> str | None:
+    """Apply config/fastdds_localhost.xml to this process when that changes nothing else.
+
+    Only on a loopback-only graph, with Fast DDS and no profile chosen by the user: the
+    profile binds to 127.0.0.1 (+ SHM) and shortens the heartbeat, so reliable
+    subscribers acknowledge the last messages in ~0.1 s rather than up to 3 s.
+    """
+    if args.no_loopback_profile or os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE"):
+        return None
+    if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
+        return None
+    if os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+        return None
+    from gmmkvs_ros.paths import config_path
+
+    try:
+        xml = config_path("fastdds_localhost.xml")
+    except FileNotFoundError:
+        return None
+    if not xml.is_file():
+        return None  # Fast DDS would only log a missing file and use its defaults
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(xml)
+    return str(xml)
+
+
 def run(args: argparse.Namespace) -> int:
     """Replay the bags; returns the exit status."""
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
@@ -170,6 +203,9 @@ def run(args: argparse.Namespace) -> int:
     total = sum(len(b.messages) for b in bags)
     say(f"replaying {total} messages from {len(bags)} bag(s) at rate x{args.rate:g}")
 
+    profile = _loopback_profile(args)
+    if profile:
+        say(f"using the Fast DDS loopback profile {profile}")
     import rclpy
     from rclpy.duration import Duration
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
