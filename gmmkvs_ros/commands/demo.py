@@ -168,6 +168,7 @@ class _Session:
     def close(self) -> None:
         import rclpy
 
+        self._discover_timer.cancel()
         self.executor.shutdown(timeout_sec=5.0)
         self._thread.join(timeout=10.0)
         with self._bag_lock:
