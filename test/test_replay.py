@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
