@@ -189,7 +189,7 @@ def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
         k = stream.mark()
         kill_stamp = stream.sent[k - 1]
         rec.kill()  # SIGKILL + fastdds shm clean
-        published = stream.sent[b0:k]
+        sent_before_kill = list(stream.sent[:k])
     finally:
         stream.stop()
         rec.close()
@@ -218,6 +218,11 @@ def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
     demo = read_demonstration(bag)
     assert len(demo.times) == len(stamps), (len(demo.times), len(stamps))  # our reader sees them all
     got = set(stamps)
+    # what the recorder was meant to keep: everything published from its first recorded
+    # message (the start answer can come late on a loaded machine) up to the kill
+    first_demo = _bag_stamps(demo_dir / next(iter(finished)))
+    assert stamps and min(stamps) > max(first_demo), "the partial demo overlaps the finished one"
+    published = [s for s in sent_before_kill if s >= min(stamps)]
     lost = [s for s in published if s not in got]
     # everything lost must be from the last second before the kill
     assert all(s >= kill_stamp - 1_000_000_000 for s in lost), (
