@@ -186,7 +186,7 @@ def seconds_from_time(t: Time) -> float:
     return t.sec + t.nanosec * 1e-9
 
 
-def trajectory_to_msg(traj: Any) -> JointTrajectoryMsg:
+def trajectory_to_msg(traj: Any, joint_names: Sequence[str] | None = JOINT_NAMES) -> JointTrajectoryMsg:
     """Controller message of a :class:`gmmkvs_ros.core.timing.JointTrajectory`.
 
     ``header.stamp`` stays 0 ("start now"); every point carries positions and
@@ -197,13 +197,23 @@ def trajectory_to_msg(traj: Any) -> JointTrajectoryMsg:
     traj : gmmkvs_ros.core.timing.JointTrajectory
         ``joint_names`` (d,), ``times`` (n,) strictly increasing seconds from the start,
         ``positions`` (n, d), ``velocities`` (n, d), ``accelerations`` (n, d) or None.
+    joint_names : sequence of str or None
+        The controller's joints: the trajectory must name exactly these (any order),
+        since the controller rejects partial goals. None skips the check.
 
     Raises
     ------
+    JointNameError
+        The trajectory's joints are not exactly ``joint_names``.
     ValueError
         Shapes disagree, a value is not finite or times do not increase.
     """
     names = list(traj.joint_names)
+    if joint_names is not None and (len(names) != len(joint_names) or set(names) != set(joint_names)):
+        raise JointNameError(
+            f"trajectory joints {names} are not the controller's {list(joint_names)}: "
+            "the controller rejects partial or unknown joints"
+        )
     t = np.asarray(traj.times, dtype=float).reshape(-1)
     q = np.asarray(traj.positions, dtype=float)
     v = np.asarray(traj.velocities, dtype=float)

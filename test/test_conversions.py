@@ -111,6 +111,15 @@ def test_msg_to_trajectory_reorders_and_rejects_unknown():
         cv.msg_to_trajectory(msg)
 
 
+def test_trajectory_to_msg_needs_the_controller_joints():
+    traj = _core_traj()
+    traj.joint_names = JOINT_NAMES[:5] + ("elbow_joint",)
+    with pytest.raises(cv.JointNameError, match="rejects partial or unknown joints"):
+        cv.trajectory_to_msg(traj)
+    traj.joint_names = JOINT_NAMES[::-1]  # another order is fine (matched by name)
+    assert list(cv.trajectory_to_msg(traj).joint_names) == list(JOINT_NAMES[::-1])
+
+
 def test_trajectory_to_msg_rejects_bad_input():
     traj = _core_traj()
     traj.positions[2, 1] = np.nan
