@@ -151,9 +151,9 @@ def test_bad_inputs_raise_actionable_errors(kin):
         ArmKinematics(bad)
 
 
-def test_core_kinematics_imports_no_ros():
+def test_core_kinematics_timing_skill_import_no_ros():
     code = (
-        "import sys, gmmkvs_ros.core.kinematics; "
+        "import sys, gmmkvs_ros.core.kinematics, gmmkvs_ros.core.timing, gmmkvs_ros.core.skill; "
         "bad = [m for m in sys.modules if m.startswith('rclpy') or m.endswith('_msgs')]; "
         "assert not bad, bad"
     )
