@@ -323,16 +323,20 @@ def test_bad_parameter_rejected_at_run_time(nodes, probe, name, value):
     assert nodes["gen"].alive()
 
 
-def test_bad_parameter_rejected_at_start_up(domain, work):
+@pytest.mark.parametrize("params,fragment", [
+    ({"velocity_scaling": 2.0}, "velocity_scaling"),
+    ({"joint_limits_path": "/nonexistent/limits.yaml"}, "joint_limits_path"),
+], ids=["velocity_scaling", "joint_limits_path"])
+def test_bad_parameter_rejected_at_start_up(domain, work, params, fragment):
     proc = rg.NodeProcess("generator", domain, log_dir=work / "logs_bad",
-                          params={"velocity_scaling": 2.0, "model_path": str(work / "none.json")})
+                          params={**params, "model_path": str(work / "none.json")})
     try:
         rc = proc.wait(timeout=60.0)
         out = proc.output()
     finally:
         proc.close()
     assert rc == 2, out
-    assert "velocity_scaling" in out, out
+    assert fragment in out and "Traceback" not in out, out
 
 
 def test_nodes_exit_0_on_sigterm(nodes):

@@ -67,6 +67,7 @@ from gmmkvs_ros.nodes._common import (
     WARN,
     DiagnosticsPublisher,
     ParameterBinding,
+    ParameterError,
     ParamSpec,
     run_node,
 )
@@ -168,7 +169,12 @@ class GeneratorNode(Node):
         self.config: GeneratorConfig = self._binding.settings
         from gmmkvs_ros.core.timing import load_joint_limits
 
-        self._limits = load_joint_limits(self.config.joint_limits_path or None)
+        try:
+            self._limits = load_joint_limits(self.config.joint_limits_path or None)
+        except (ValueError, OSError) as err:  # reported like a bad parameter: exit 2
+            raise ParameterError(
+                f"node 'generator': joint_limits_path={self.config.joint_limits_path!r} cannot "
+                f"be used: {err}; point it at a joint limits YAML or leave it empty") from err
         self._lock = threading.Lock()
         self._loaded = threading.Condition(self._lock)  # notified when a model load ends
         self._loading = 0  # model loads in progress
