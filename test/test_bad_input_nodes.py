@@ -352,6 +352,64 @@ def test_generator_still_plans_safely_after_the_bad_inputs(generator, probe, sta
     assert msg.header.stamp.sec == 0 and msg.header.stamp.nanosec == 0
 
 
+def _traj_arrays(msg):
+    t = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points])
+    P = np.array([p.positions for p in msg.points])
+    V = np.array([p.velocities for p in msg.points])
+    A = np.array([p.accelerations for p in msg.points]) if len(msg.points[0].accelerations) else None
+    return t, P, V, A
+
+
+def test_generator_published_trajectories_pass_the_oracle(generator, probe, states, traj_seen):
+    """Several starts (demonstrated region, near a wrist singularity, far away) through the
+    graph: every trajectory that reaches the controller topic passes the oracle, and every
+    refusal has a reason."""
+    from safety_oracle import check_trajectory, load_oracle_limits
+    from safety_cases import gate_settings
+
+    rng = np.random.default_rng(7)
+    starts = [READY + rng.normal(0.0, 0.15, 6) for _ in range(3)]
+    wrist = READY.copy()
+    wrist[4] = 0.02
+    starts += [wrist, np.array([1.5, -0.8, 1.2, 1.0, 1.2, -1.0])]
+    params = probe.get_parameters("generator", ["velocity_scaling", "acceleration_scaling"])
+    g = gate_settings()
+    lim = load_oracle_limits()
+    outcomes = []
+    for q in starts:
+        states.set(q)
+
+        def attempt():
+            n0 = len(traj_seen)
+            r = probe.trigger("/generator/generate", timeout=15.0)
+            if not r.success:
+                head = r.message.split(" | {", 1)[0]
+                return ("refused", head) if "planning failed" in head else None
+            traj_seen.wait_for(n0 + 1, timeout=10.0)
+            msg = traj_seen.last()
+            t, P, V, A = _traj_arrays(msg)
+            if np.max(np.abs(P[0] - q)) > g["start_tolerance"] + 1e-9:
+                return None  # planned from the previous state: the new one had not arrived
+            return ("sent", msg)
+
+        kind, what = rg.wait_until(attempt, 15.0, "a plan from the new state", interval=0.05)
+        if kind == "refused":
+            assert what.strip(), "refusal without a reason"
+            outcomes.append("refused")
+            continue
+        t, P, V, A = _traj_arrays(what)
+        verdict = check_trajectory(tuple(what.joint_names), t, P, V, A, q, lim,
+                                   velocity_scaling=params["velocity_scaling"],
+                                   acceleration_scaling=params["acceleration_scaling"],
+                                   position_margin=g["position_margin"],
+                                   start_tolerance=g["start_tolerance"])
+        assert verdict.ok, (q, verdict.violations)
+        outcomes.append("sent")
+    print(f"\ngenerator over the graph: {outcomes}")
+    assert "sent" in outcomes
+    states.set(READY)
+
+
 # ============================================================================= learner
 @pytest.fixture(scope="module")
 def learner_dirs(work):
