@@ -205,6 +205,16 @@ class NodeProcess:
             self.kill()
             raise
 
+    def interrupt(self, timeout: float = DEFAULT_TIMEOUT) -> int:
+        """Send SIGINT (Ctrl-C) and return the exit status (kills and raises if it hangs)."""
+        if self.alive():
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            return self.wait(timeout)
+        except TimeoutError:
+            self.kill()
+            raise
+
     def kill(self) -> None:
         """SIGKILL the child and clean the shared-memory files it leaves behind."""
         if self.alive():

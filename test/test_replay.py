@@ -159,6 +159,6 @@ def test_replay_into_recorder_keeps_the_bytes(graph):
         r = probe.trigger("/recorder/stop")
         assert r.success, r.message
         name = parse_trigger_message(r.message)["name"]
-        assert rec.terminate() == 0
+        assert rec.interrupt() == 0, rec.output()  # Ctrl-C ends a node with status 0 too
     assert _bag_bytes(demo_dir / name) == data
     np.testing.assert_allclose(deserialize_message(data[-1], JointState).position, READY + 0.149)
