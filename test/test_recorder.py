@@ -231,6 +231,12 @@ def test_manual_start_stop_writes_the_raw_bytes(graph):
         m.position for m in stream.sent[first:]]
     content = BagContent(bag)
     np.testing.assert_allclose(content.positions[-1], stream.q, atol=1e-12)
+    # what the learner reads (core.demos; messages without efforts, as rclpy serialises them)
+    from gmmkvs_ros.core.demos import read_demonstration
+
+    demo = read_demonstration(bag)
+    assert demo.n_samples == n
+    np.testing.assert_allclose(demo.positions, content.positions, atol=0)
 
 
 def test_stop_and_discard_without_recording_are_refused(graph):
