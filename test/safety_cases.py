@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from safety_oracle import DRIVER_JOINTS, OracleLimits, check_trajectory, load_oracle_limits
+from safety_oracle import OracleLimits, check_trajectory, load_oracle_limits
 
 #: A non-singular ready pose used as the centre of the demonstrated region (rad).
 READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])

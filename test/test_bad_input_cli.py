@@ -7,7 +7,6 @@ existing model file and bags are byte-identical afterwards. No case needs ROS.
 from __future__ import annotations
 
 import re
-import shutil
 from pathlib import Path
 
 import numpy as np

@@ -8,6 +8,7 @@ changed (sha256 of every file before/after). Bags are written with rosbags' writ
 """
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -21,8 +22,6 @@ import pytest
 
 from bad_bags import (
     JOINTS,
-    PLACE,
-    READY,
     file_digest,
     mcap_of,
     motion,
@@ -425,7 +424,7 @@ def test_bad_model_file(case, saved_model, tmp_path):
     assert re.search(pattern, msg, re.IGNORECASE), msg
     assert bad.name in msg, f"message does not name the file: {msg}"
     assert file_digest(bad) == digest
-    assert file_digest(path) == __import__("hashlib").sha256(good).hexdigest()
+    assert file_digest(path) == hashlib.sha256(good).hexdigest()
 
 
 @pytest.mark.parametrize("kind", ["pickle", "npz_object_array", "zip_with_pickle", "json_object_hook"])
@@ -525,7 +524,7 @@ def test_skill_file_for_another_arm_is_refused(case, saved_skill, tmp_path):
         skill_mod.MotionSkill.load(bad)
     assert isinstance(info.value, model_mod.ModelFileError), f"{type(info.value).__name__}: {info.value}"
     assert re.search(pattern, str(info.value), re.I) and bad.name in str(info.value), str(info.value)
-    assert file_digest(path) == __import__("hashlib").sha256(good).hexdigest()
+    assert file_digest(path) == hashlib.sha256(good).hexdigest()
 
 
 def test_skill_loaded_for_a_different_urdf_is_refused(saved_skill):

@@ -17,7 +17,6 @@ import re
 import shutil
 import subprocess
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +25,8 @@ import pytest
 pytestmark = pytest.mark.ros
 pytest.importorskip("rclpy")
 rg = pytest.importorskip("rosgraph")
+
+from std_srvs.srv import Trigger  # noqa: E402
 
 from bad_bags import JOINTS, READY, file_digest, mcap_of, motion, tree_digest, write_joint_bag  # noqa: E402
 
@@ -179,7 +180,7 @@ def generator(domain, work, probe):
         log_dir=work / "logs",
     )
     try:
-        probe.client(__import__("std_srvs.srv", fromlist=["Trigger"]).Trigger, "/generator/generate",
+        probe.client(Trigger, "/generator/generate",
                      timeout=20.0)
     except TimeoutError:
         proc.close()
@@ -430,7 +431,7 @@ def learner(domain, learner_dirs, probe):
         log_dir=learner_dirs / "logs",
     )
     try:
-        probe.client(__import__("std_srvs.srv", fromlist=["Trigger"]).Trigger, "/learner/train", timeout=20.0)
+        probe.client(Trigger, "/learner/train", timeout=20.0)
     except TimeoutError:
         proc.close()
         raise AssertionError(f"learner did not come up:\n{proc.output()}")
@@ -571,7 +572,7 @@ def recorder(domain, rec_dir, probe, work, states):
     proc = rg.NodeProcess("recorder", domain, params={"demo_dir": str(rec_dir)},
                           ros_args=["-r", f"__node:={REC}"], log_dir=work / "logs")
     try:
-        probe.client(__import__("std_srvs.srv", fromlist=["Trigger"]).Trigger, f"/{REC}/start",
+        probe.client(Trigger, f"/{REC}/start",
                      timeout=20.0)
     except TimeoutError:
         proc.close()
@@ -680,8 +681,15 @@ def test_recorder_existing_name_is_never_overwritten(recorder, probe, first_bag,
 
 def test_recorder_refuses_another_arms_joint_names(recorder, probe, first_bag, states):
     states.set(READY, [f"joint_{i}" for i in range(1, 7)])
-    r = rg.wait_until(lambda: (lambda x: x if not x.success else probe.trigger(f"/{REC}/discard") and None)(
-        probe.trigger(f"/{REC}/start")), 10.0, "a refused start")
+
+    def refused_start():
+        r = probe.trigger(f"/{REC}/start")
+        if r.success:  # the foreign names had not arrived yet: undo and ask again
+            probe.trigger(f"/{REC}/discard")
+            return None
+        return r
+
+    r = rg.wait_until(refused_start, 10.0, "a refused start")
     assert re.search(r"shoulder_joint|joint_1|mismatch|names", r.message), r.message
     states.set(READY)
     _rec_unchanged(first_bag)
@@ -742,7 +750,7 @@ def test_recorder_demo_dir_not_writable(domain, probe, states, work, first_bag, 
     proc = _one_off_recorder(domain, demo_dir, name, work)
     try:
         try:
-            probe.client(__import__("std_srvs.srv", fromlist=["Trigger"]).Trigger, f"/{name}/start",
+            probe.client(Trigger, f"/{name}/start",
                          timeout=20.0)
         except TimeoutError:
             # refusing at start-up is a clear error too, if it says why and exits non-zero
@@ -774,7 +782,7 @@ def test_recorder_disk_full(domain, probe, states, work, first_bag, recorder):
     demo_dir = full / "demos"
     proc = _one_off_recorder(domain, demo_dir, name, work, chunk_size=4096, flush_period=0.1)
     try:
-        probe.client(__import__("std_srvs.srv", fromlist=["Trigger"]).Trigger, f"/{name}/start", timeout=20.0)
+        probe.client(Trigger, f"/{name}/start", timeout=20.0)
         states.set(READY + 0.01)
         r = probe.trigger(f"/{name}/start")
         assert r.success, r.message
@@ -784,8 +792,7 @@ def test_recorder_disk_full(domain, probe, states, work, first_bag, recorder):
             assert "use_sim_time" in st
             return shutil.disk_usage(full).free < 4096
         rg.wait_until(failed, 30.0, "the tmpfs to fill up", interval=0.2)
-        stop = rg.wait_until(lambda: (lambda x: x if not x.success or "space" in x.message.lower() else None)(
-            probe.trigger(f"/{name}/stop")), 15.0, "stop to report the full disk", interval=0.3)
+        stop = probe.trigger(f"/{name}/stop")
         assert not stop.success, stop.message
         assert re.search(r"no space|ENOSPC|disk full|errno 28", stop.message, re.I), stop.message
         assert re.search(r"gmmkvs recover", stop.message), stop.message

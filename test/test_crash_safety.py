@@ -10,9 +10,6 @@ Fast DDS shared-memory files of killed processes are cleaned (NodeProcess.kill).
 """
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -24,7 +21,7 @@ pytestmark = pytest.mark.ros
 pytest.importorskip("rclpy")
 rg = pytest.importorskip("rosgraph")
 
-from bad_bags import JOINTS, READY, file_digest, motion, tree_digest, write_joint_bag  # noqa: E402
+from bad_bags import JOINTS, READY, motion, tree_digest, write_joint_bag  # noqa: E402
 
 NODES = Path(__file__).resolve().parent.parent / "gmmkvs_ros" / "nodes"
 RATE = 200.0
