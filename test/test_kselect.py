@@ -206,8 +206,8 @@ def test_prefix_seeded_path_equals_explicit_restarts():
     seeds = check_random_state(4).randint(np.iinfo(np.int32).max, size=3)
     inits = [kmeans_plusplus(X, 9, random_state=int(s), n_local_trials=2 + int(np.log(9)))[0]
              for s in seeds]
-    sse, _, _ = _kmeans_path(X, 9, 4, 3, 300)
     with threadpool_limits(1):
+        sse, _, _ = _kmeans_path(X, 9, 4, 3, 300)
         for k in range(1, 10):
             best = min(KMeans(k, init=init[:k], n_init=1).fit(X).inertia_ for init in inits)
             assert sse[k - 1].sum() == pytest.approx(best, rel=1e-9)

@@ -206,3 +206,26 @@ def test_compiled_rollout_survives_overflow(model2d):
     model, _ = model2d
     out = compile_rollout(model.gmr_, None, model.target_)([1e300, -1e300], 1.0, 5, 1e-6)
     assert len(out) == 6  # no OverflowError; the model turns non-finite rows into an error
+
+
+def test_large_model_numpy_path_matches_compiled_loop():
+    """Above the straight-line size limit rollouts go through numpy GMR + the list-based
+    stabiliser; both paths integrate the same field."""
+    rng = np.random.default_rng(6)
+    a = -1.0 * np.eye(6)
+    a[0, 1], a[1, 0] = 1.5, -1.5
+    t = np.linspace(0, 4, 150)
+    P = []
+    for _ in range(5):
+        x0 = rng.uniform(-1, 1, 6)
+        P.append(solve_ivp(lambda _t, x: a @ x + 0.2 * np.sin(x[::-1]), (0, 4), x0, t_eval=t,
+                           rtol=1e-8).y.T)
+    P = [p - p[-1] for p in P]
+    model = TrajectoryModel(n_components=10, random_state=0).fit(P, [t] * 5)
+    assert model._compiled is None  # 10 * 6 * 12 multiply-adds: numpy path
+    fast = compile_rollout(model.gmr_, model.stabilizer_, model.target_)
+    for x0 in (P[0][0], P[3][10], np.full(6, 30.0)):
+        r = model.rollout(x0, dt=0.02, tol=1e-3, max_steps=5000)
+        assert np.linalg.norm(r[-1] - model.target_) <= 1e-3
+        ref = np.asarray(fast(list(x0), 0.02, len(r) - 1, 0.0))
+        assert np.allclose(r, ref, rtol=0, atol=1e-8 * (1 + np.abs(ref).max()))
