@@ -254,6 +254,8 @@ class JointStatePublisher:
         self._msg_type = JointState
         self.count = 0
         self.late = 0
+        self.first_stamp_ns: int | None = None
+        self.last_stamp_ns: int | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._limit: int | None = None
@@ -291,7 +293,11 @@ class JointStatePublisher:
                 self.late += 1
             t = time.perf_counter() - t0
             q = self.positions(t) if callable(self.positions) else self.positions
-            msg.header.stamp = clock.now().to_msg()
+            now_t = clock.now()
+            msg.header.stamp = now_t.to_msg()
+            if i == 0:
+                self.first_stamp_ns = now_t.nanoseconds
+            self.last_stamp_ns = now_t.nanoseconds
             msg.position = [float(v) for v in q]
             self.pub.publish(msg)
             i += 1
@@ -370,6 +376,32 @@ def count_bag_messages(bag_dir: str, topic: str = "/joint_states") -> int:
     return total
 
 
+def bag_stamps(bag_dir: str, topic: str = "/joint_states") -> np.ndarray:
+    """Header stamps (ns) of the JointState messages of a bag, read from the raw CDR.
+
+    sensor_msgs/JointState CDR starts with the 4-byte encapsulation header, then
+    header.stamp (int32 sec, uint32 nanosec, little-endian for CDR_LE).
+    """
+    import struct
+
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    out = []
+    files = sorted(os.path.join(bag_dir, f) for f in os.listdir(bag_dir) if f.endswith(".mcap"))
+    for path in files:
+        channels: dict[int, str] = {}
+        with open(path, "rb") as f:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Channel):
+                    channels[rec.id] = rec.topic
+                elif isinstance(rec, Message) and channels.get(rec.channel_id) == topic:
+                    little = rec.data[1] in (1, 3)  # CDR_LE / PL_CDR_LE
+                    sec, nsec = struct.unpack_from("<iI" if little else ">iI", rec.data, 4)
+                    out.append(sec * 1_000_000_000 + nsec)
+    return np.asarray(out, dtype=np.int64)
+
+
 def find_bag(demo_dir: str, fields: dict[str, Any], before: set[str]) -> str | None:
     """The bag a recorder ~/stop answered about: by the path/name in its fields, else the new one."""
     for key in ("path", "bag", "bag_path", "bag_dir"):
@@ -385,7 +417,7 @@ def find_bag(demo_dir: str, fields: dict[str, Any], before: set[str]) -> str | N
 
 
 def record_once(client: "GraphClient", recorder: NodeProcess, demo_dir: str, rate: float,
-                duration: float, drain: float = 1.0,
+                duration: float, drain: float = 2.0,
                 during: Callable[[], Any] | None = None) -> dict[str, Any]:
     """One demonstration: ~/start, publish /joint_states at ``rate`` for ``duration`` s, ~/stop.
 
@@ -422,10 +454,18 @@ def record_once(client: "GraphClient", recorder: NodeProcess, demo_dir: str, rat
         raise RuntimeError(f"recorder ~/stop failed: {stop_msg}")
     fields = parse_fields(stop_msg)
     bag = find_bag(demo_dir, fields, before)
-    recorded = count_bag_messages(bag) if bag else -1
+    # Count by header stamp: only messages this run published (a previous run's
+    # stragglers delivered late are counted apart, not as this run's data).
+    stamps = bag_stamps(bag) if bag else np.zeros(0, np.int64)
+    mine = ((stamps >= pub.first_stamp_ns) & (stamps <= pub.last_stamp_ns)) if (
+        bag and pub.first_stamp_ns is not None) else np.zeros(0, bool)
+    recorded = int(np.count_nonzero(mine)) if bag else -1
     client.node.destroy_publisher(pub.pub)
     return {"rate_hz": rate, "duration_s": duration, "published": published, "recorded": recorded,
             "lost": published - recorded if recorded >= 0 else None,
+            "messages_in_bag": int(stamps.size), "from_earlier_runs": int(stamps.size - recorded)
+            if bag else None, "duplicates": int(stamps[mine].size - np.unique(stamps[mine]).size)
+            if bag else None,
             "achieved_rate_hz": published / t_pub if t_pub > 0 else None, "late_sends": pub.late,
             "recorder_cpu_percent": 100.0 * cpu_pub / t_pub if t_pub > 0 else None,
             "rss_before_mib": rss0 / 2**20, "rss_after_mib": recorder.rss() / 2**20,
