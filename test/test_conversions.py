@@ -66,7 +66,8 @@ def test_duration_rejects_bad(bad):
 
 
 def _core_traj(n=5, with_acc=True):
-    timing = pytest.importorskip("gmmkvs_ros.core.timing")
+    from gmmkvs_ros.core import timing
+
     rng = np.random.default_rng(0)
     t = np.cumsum(np.full(n, 0.1))
     q = rng.normal(size=(n, 6))
@@ -98,7 +99,6 @@ def test_trajectory_roundtrip(with_acc):
 
 
 def test_msg_to_trajectory_reorders_and_rejects_unknown():
-    pytest.importorskip("gmmkvs_ros.core.timing")
     msg = JointTrajectoryMsg()
     order = [5, 4, 3, 2, 1, 0]
     msg.joint_names = [JOINT_NAMES[i] for i in order]
