@@ -378,3 +378,23 @@ def test_recovered_bag_whose_name_is_taken_is_renamed_consistently(tmp_path):
     assert sorted(p.name for p in bag.iterdir()) == ["demo_0001_recovered_0.mcap", "metadata.yaml"]
     assert BagContent(bag).raw == crashed
     assert demo_store.list_partials(tmp_path) == []
+
+
+def test_late_then_catching_up_stamps_are_gaps_not_drops(tmp_path):
+    from gmmkvs_ros.nodes.recorder import _Recording
+
+    class W:  # stands in for the bag writer: only the statistics are under test
+        def write_raw(self, *a):
+            pass
+
+    rec = _Recording("x", tmp_path, tmp_path, W(), "/joint_states", 1.5, "manual")
+    t = list(1.0 + PERIOD * np.arange(100))
+    t[50] += 0.8 * PERIOD   # one late send, the next on time: a gap, nothing lost
+    t[51] += 0.8 * PERIOD
+    for k in (70, 71, 72):  # three messages really missing
+        t[k] = None
+    for ti in t:
+        if ti is not None:
+            rec.add(b"\0\1\0\0", int(ti * 1e9), ti)
+    s = rec.summary()
+    assert s["gaps"] == 2 and s["drops"] == 3 and s["count"] == 97

@@ -86,7 +86,7 @@ SPECS = (
               min=0.0, max=10.0),
     ParamSpec("max_duration", 600.0, "s; a longer recording is stopped and saved.",
               min=1.0, max=86400.0),
-    ParamSpec("gap_factor", 1.5, "A stamp gap above gap_factor x the nominal period counts as drops.",
+    ParamSpec("gap_factor", 1.5, "A stamp gap above gap_factor x the nominal period counts as a gap.",
               min=1.01, max=100.0),
     ParamSpec("chunk_size", 32768, "Bytes per MCAP chunk.", min=1024, max=64 * 1024 * 1024,
               read_only=True),
@@ -138,7 +138,7 @@ class _Recording:
         self.last_t: float | None = None
         self.periods: list[float] = []  # first few stamp periods: nominal rate estimate
         self.period: float | None = None
-        self.drops = 0
+        self.gap_drops = 0  # missing messages implied by the stamp gaps alone
         self.gaps = 0
         self.max_gap = 0.0
         self.backwards = 0
@@ -170,7 +170,19 @@ class _Recording:
     def _gap(self, dt: float) -> None:
         if dt > self.gap_factor * self.period:
             self.gaps += 1
-            self.drops += max(1, int(round(dt / self.period)) - 1)
+            self.gap_drops += max(1, int(round(dt / self.period)) - 1)
+
+    @property
+    def drops(self) -> int:
+        """Messages missing: stamp gaps, but no more than the count falls short of the span.
+
+        A publisher that sends late and then catches up leaves gaps without losing
+        anything; the count over the span (duration / period + 1) shows that.
+        """
+        if self.period is None or self.first_t is None:
+            return 0
+        expected = int(round((self.last_t - self.first_t) / self.period)) + 1
+        return max(0, min(self.gap_drops, expected - self.count))
 
     @property
     def duration(self) -> float:
