@@ -138,7 +138,8 @@ class _Recording:
         self.last_t: float | None = None
         self.periods: list[float] = []  # first few stamp periods: nominal rate estimate
         self.period: float | None = None
-        self.gap_drops = 0  # missing messages implied by the stamp gaps alone
+        self.slots = 0      # nominal periods spanned, each interval rounded on its own
+        self.intervals = 0  # intervals measured (count - 1 once the period is known)
         self.gaps = 0
         self.max_gap = 0.0
         self.backwards = 0
@@ -168,21 +169,20 @@ class _Recording:
         self.last_t = max(t, self.last_t or t)
 
     def _gap(self, dt: float) -> None:
+        self.intervals += 1
+        self.slots += int(round(dt / self.period))
         if dt > self.gap_factor * self.period:
             self.gaps += 1
-            self.gap_drops += max(1, int(round(dt / self.period)) - 1)
 
     @property
     def drops(self) -> int:
-        """Messages missing: stamp gaps, but no more than the count falls short of the span.
+        """Messages missing: nominal periods spanned minus the intervals received.
 
-        A publisher that sends late and then catches up leaves gaps without losing
-        anything; the count over the span (duration / period + 1) shows that.
+        Each interval is rounded to whole periods on its own, so a small error of the
+        period estimate does not add up over a long recording, and a publisher that
+        sends late and then catches up (1.8 + 0.2 periods) loses nothing.
         """
-        if self.period is None or self.first_t is None:
-            return 0
-        expected = int(round((self.last_t - self.first_t) / self.period)) + 1
-        return max(0, min(self.gap_drops, expected - self.count))
+        return max(0, self.slots - self.intervals)
 
     @property
     def duration(self) -> float:
