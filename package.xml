@@ -30,6 +30,7 @@
   <exec_depend>python3-sklearn</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
   <exec_depend>pinocchio</exec_depend>
   <!-- Not in rosdep: install with pip (see README): rosbags, mcap, toppra. -->
 

@@ -42,6 +42,7 @@ setup(
         "matplotlib>=3.7,<4",
         "PyYAML>=6,<7",
         "toppra>=0.6.3,<0.7",
+        "threadpoolctl>=3,<4",
     ],
     extras_require={
         "ros": [
