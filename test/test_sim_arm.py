@@ -245,10 +245,10 @@ def test_follows_trajectory_and_new_message_replaces_old(graph):
     n_fin = len(_events(events, "finished"))
     pub.publish(_traj(q0, far, 20.0))  # long: replaced before it ends
     _wait_event(events, "accepted", n_acc + 1)
-    mark = len(states)
-    states.wait_for(mark + 20)  # the arm starts moving toward `far`
+    # the arm starts moving toward `far` (/joint_states may lag the event: wait for it)
+    states.wait_for(lambda ms: np.linalg.norm(np.array(ms[-1].position) - q0) > 1e-3, 10,
+                    "the arm moving")
     moved = _current(states)
-    assert np.linalg.norm(moved - q0) > 0
     near = q0 + np.array([0.1, 0.1, -0.1, 0.0, 0.1, -0.1])
     pub.publish(_traj(moved, near, 0.6, acc=True))
     _wait_event(events, "accepted", n_acc + 2)
