@@ -110,7 +110,8 @@ def bench_samples(repeats: int) -> list[dict]:
     if not JOINT:
         out.append(make_skipped(
             "training_samples_fit_joint", "not in the default run (one joint-space fit took "
-            "~50 s here: stability._fit_P); run bench/training_speed.py --joint"))
+            "16-66 s here, depending on the machine's load: stability._fit_P); run "
+            "bench/training_speed.py --joint"))
         return out
 
     def fit_joint():
