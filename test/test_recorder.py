@@ -224,6 +224,7 @@ def test_manual_start_stop_writes_the_raw_bytes(graph):
         stored = [m.data for _s, _c, m in make_reader(fh).iter_messages()]
     # byte-identical to what another raw subscriber received: no decode/re-encode
     # (rclpy leaves CDR padding bytes uninitialised, so a re-serialisation would differ)
+    graph["raw"].wait_for(lambda ms: stored[-1] in ms, 10, "the raw probe to have them all")
     raw = graph["raw"].messages
     start = next(i for i, b in enumerate(raw) if b == stored[0])
     assert stored == raw[start:start + n]
