@@ -108,3 +108,24 @@ def test_run_all_gathers_scripts(tmp_path, monkeypatch):
     assert failed["bench/broken.py"]["rc"] == 3 and "JSON" in failed["bench/broken.py"]["error"]
     assert data["counts"] == {"figures": 1, "met": 1, "not_met": 0, "no_target_or_skipped": 0,
                               "scripts_failed": 1}
+
+
+def test_report_renders_table_between_markers(tmp_path):
+    import _report
+
+    results = {"command": "python bench/run_all.py", "generated_at": "t", "total_wall_time_s": 1.0,
+               "machine": {"cpu_count": 2, "threadpools": []},
+               "benchmarks": [
+                   _common.make_result("fast", "us", [1e-6] * 5, scale=1e6, competitor="ref",
+                                       competitor_samples=[5e-4] * 5, targets=[_common.Target("ratio", ">=", 100)],
+                                       extra={}) | {"script": "bench/x.py"},
+                   _common.make_skipped("later", "module missing") | {"script": "bench/y.py"}],
+               "scripts": [{"script": "bench/z.py", "error": "timed out"}]}
+    doc = tmp_path / "perf.md"
+    doc.write_text("# head\n<!-- results:begin -->\nold\n<!-- results:end -->\ntail\n")
+    (tmp_path / "r.json").write_text(json.dumps(results))
+    _report.main([str(tmp_path / "r.json"), str(doc)])
+    text = doc.read_text()
+    assert text.startswith("# head\n") and text.endswith("tail\n") and "old" not in text
+    assert "| fast | 1 us |" in text and "ratio >= 100: met" in text and "500" in text
+    assert "skipped: module missing" in text and "`bench/z.py`: timed out" in text
