@@ -265,3 +265,37 @@ def test_bad_rollout_and_predict_input(fitted):
         TrajectoryModel().rollout((0, 0), 0.01)
     with pytest.raises(NotFittedError):
         TrajectoryModel().save("/tmp/never.npz")
+
+
+def test_noise_free_joint_demonstrations_fit():
+    """Noise-free 6-D demonstrations make nearly singular cluster covariances; the k-means
+    initialisation must still hand EM a symmetric positive-definite precision (regression:
+    sklearn used to refuse it with "'full precision' should be symmetric, positive-definite")."""
+    ready = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
+    place = np.array([0.6, -0.1, 1.5, 0.2, 1.4, 0.3])
+    times, pos = [], []
+    for seed in range(3):
+        q0 = ready + np.random.default_rng(10 + seed).normal(0, 0.2, 6)
+        t = np.linspace(0, 2.5, 126)
+        s = t / 2.5
+        b = 10 * s**3 - 15 * s**4 + 6 * s**5
+        times.append(t)
+        pos.append(q0 + (place - q0) * b[:, None])
+    model = TrajectoryModel(n_components=5, stabilize=False).fit(pos, times)
+    assert model.n_components_ == 5
+    assert np.all(np.isfinite(model.covariances_))
+    assert np.all(np.linalg.eigvalsh(model.covariances_) > 0)
+
+
+def test_spd_inverse_matches_inv_when_well_conditioned():
+    from gmmkvs_ros.core.kselect import _spd_inverse
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(4, 4))
+    cov = a @ a.T + np.eye(4)
+    np.testing.assert_allclose(_spd_inverse(cov, 1e-6), np.linalg.inv(cov + 1e-6 * np.eye(4)),
+                               rtol=1e-10, atol=1e-12)
+    near_singular = np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])
+    prec = _spd_inverse(near_singular, 1e-6)
+    assert np.array_equal(prec, prec.T)
+    assert np.all(np.linalg.eigvalsh(prec) > 0)

@@ -539,9 +539,24 @@ def kmeans_init_params(
             cov = diff.T @ diff / pts.shape[0]
         else:  # too few points for a covariance: borrow the global one, shrunk
             cov = fallback / max(k, 1)
-        cov = cov + reg_covar * np.eye(p)
-        precisions[j] = np.linalg.inv(cov)
+        precisions[j] = _spd_inverse(cov, reg_covar)
     return weights, centers.copy(), precisions
+
+
+def _spd_inverse(cov: np.ndarray, reg_covar: float) -> np.ndarray:
+    """Inverse of ``cov + reg_covar I`` that is symmetric positive-definite by construction.
+
+    ``np.linalg.inv`` of a nearly singular covariance (noise-free demonstrations lie on a
+    curve, so a cluster's covariance is almost rank one) returns a matrix that is neither
+    exactly symmetric nor positive-definite in floating point, and scikit-learn refuses it
+    as ``precisions_init``. The eigen-decomposition with eigenvalues floored at
+    ``reg_covar`` is the same inverse wherever ``inv`` is well conditioned.
+    """
+    sym = 0.5 * (cov + cov.T)
+    evals, evecs = np.linalg.eigh(sym)
+    evals = np.maximum(evals, 0.0) + max(reg_covar, np.finfo(float).tiny)
+    prec = (evecs / evals) @ evecs.T
+    return 0.5 * (prec + prec.T)
 
 
 def _gmm_from_kmeans(Xs, labels, centers, reg_covar, random_state, max_iter=100) -> GaussianMixture:
