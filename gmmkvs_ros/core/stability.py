@@ -312,8 +312,12 @@ def _fit_P(E: np.ndarray, F: np.ndarray, margin: float = 0.05) -> np.ndarray:
         P = L @ L.T + 1e-9 * np.eye(d)
         return P / np.trace(P) * d
 
+    # cos(P e_i, f_i) = <vec(P), vec(e_i f_i^T)>: one (n, d*d) matrix built once makes each
+    # of Powell's tens of thousands of cost evaluations a single mat-vec.
+    outer = (en[:, :, None] * fn[:, None, :]).reshape(en.shape[0], d * d)
+
     def cost(theta):
-        c = np.einsum("ij,jk,ik->i", en, unpack(theta), fn)
+        c = outer @ unpack(theta).ravel()
         return float(np.mean(np.maximum(c + margin, 0.0) ** 2))
 
     x0 = np.eye(d)[tril]
