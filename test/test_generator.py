@@ -245,6 +245,7 @@ def test_stop_holds_the_arm_mid_motion(nodes, probe, watch):
         lambda msgs: len(msgs) > n_states and np.max(np.abs(msgs[-1].velocity)) > 0.05,
         timeout=10.0, what="the arm moving")
     n_ev2 = len(watch["events"])
+    n_stop = len(watch["states"])
     stop = probe.trigger("/generator/stop", timeout=10.0)
     assert stop.success, stop.message
     hold = np.asarray(parse_trigger_message(stop.message)["positions"])
@@ -254,13 +255,20 @@ def test_stop_holds_the_arm_mid_motion(nodes, probe, watch):
     q_stop = np.asarray(finished["positions"])
     np.testing.assert_allclose(q_stop, hold, atol=1e-9)  # braked back onto the hold point
     assert np.max(np.abs(planned_end - q_stop)) > 0.02  # the motion did not complete
-    # and it stays there (states and events are separate topics: first see it arrive)
-    arrived = watch["states"].wait_for(
-        lambda msgs: next((i + 1 for i in range(len(msgs) - 1, -1, -1)  # 1-based: truthy
-                           if np.max(np.abs(_q(msgs[i]) - q_stop)) < 1e-9), None),
-        timeout=10.0, what="joint states at the hold position")
-    watch["states"].wait_for(arrived + 40, timeout=10.0, what="40 more joint states")
-    after = np.array([_q(m) for m in watch["states"].messages[arrived - 1:arrived + 39]])
+
+    # and it stays there. Only states received after the stop call count: the state the
+    # generator copied the hold position from is itself "at the hold position".
+    def held(msgs, run_length=40):
+        run = 0
+        for i in range(n_stop, len(msgs)):
+            run = run + 1 if np.max(np.abs(_q(msgs[i]) - q_stop)) < 1e-9 else 0
+            if run >= run_length:
+                return i + 1  # truthy
+        return None
+
+    end = watch["states"].wait_for(held, timeout=10.0,
+                                   what="40 consecutive joint states at the hold position")
+    after = np.array([_q(m) for m in watch["states"].messages[end - 40:]])
     assert np.max(np.abs(after - q_stop)) < 1e-9
 
 
