@@ -15,12 +15,11 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gmmkvs_ros.core.bag import BagError, find_partial_bags, recover_bag
+from gmmkvs_ros.core.bag import BagError, RecoveryReport, find_partial_bags, recover_bag
 
 __all__ = [
     "STAGING",
@@ -32,6 +31,7 @@ __all__ = [
     "resolve_demo_path",
     "staging_path",
     "finalize",
+    "final_place",
     "list_partials",
     "recover_partials",
 ]
@@ -161,22 +161,66 @@ def _prune_empty(folder: Path, stop: Path) -> None:
         folder = folder.parent
 
 
+def _staging_folders(root: Path) -> list[Path]:
+    """The recorder staging folders at or below ``root`` (``root`` itself if it is one)."""
+    found = [root] if root.name == STAGING and root.is_dir() else []
+    found += sorted(p for p in root.rglob(STAGING) if p.is_dir())
+    return found
+
+
+def _staging_of(bag: Path) -> Path | None:
+    """The staging folder ``bag`` was written in (its nearest ``.partial`` ancestor)."""
+    for parent in bag.parents:
+        if parent.name == STAGING:
+            return parent
+    return None
+
+
 def list_partials(demo_dir: str | os.PathLike) -> list[Path]:
-    """Bags of ``demo_dir`` that are not complete (staged or without metadata.yaml)."""
+    """Bags at or below ``demo_dir`` that are not complete or not in place, sorted.
+
+    That is every partial bag (data but no ``metadata.yaml``, staged or not) and every
+    complete bag still inside a ``.partial`` staging folder (closed but never moved).
+    """
     root = Path(demo_dir).expanduser()
     if not root.is_dir():
         return []
     found = set(find_partial_bags(root))
-    staging = root / STAGING
-    if staging.is_dir():
+    for staging in _staging_folders(root):
         for meta in staging.rglob("metadata.yaml"):
             found.add(meta.parent)  # closed but never moved into place
     return sorted(found)
 
 
+def final_place(bag: str | os.PathLike) -> Path:
+    """Where ``bag`` belongs once complete: out of its staging folder, never over a bag.
+
+    A bag outside a staging folder stays where it is. A staged bag
+    ``X/.partial/REL`` goes to ``X/REL``, or ``X/REL_recovered`` (then
+    ``_recovered_2``, ...) when that name is taken.
+    """
+    bag = Path(bag)
+    staging = _staging_of(bag)
+    if staging is None:
+        return bag
+    rel = bag.relative_to(staging)
+    final = staging.parent / rel
+    n = 1
+    while final.exists():
+        final = staging.parent / rel.parent / (f"{rel.name}_recovered" + (f"_{n}" if n > 1 else ""))
+        n += 1
+    return final
+
+
 @dataclass
 class RecoveredBag:
-    """What :func:`recover_partials` did with one partial bag."""
+    """What :func:`recover_partials` did (or, with ``dry_run``, would do) with one bag.
+
+    ``ok`` means the bag is complete and in its final place ``final``. ``error`` is set
+    when an I/O step failed (rebuilding, renaming or moving), as opposed to a bag whose
+    content cannot be recovered (``ok`` False, ``error`` None, the reason in ``notes``).
+    ``report`` is the :class:`~gmmkvs_ros.core.bag.RecoveryReport` of the rebuild.
+    """
 
     partial: str
     final: str | None
@@ -184,23 +228,40 @@ class RecoveredBag:
     messages: int = 0
     action: str = ""
     notes: list[str] = field(default_factory=list)
+    error: str | None = None
+    report: RecoveryReport | None = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-serialisable view."""
-        return dict(vars(self))
+        """JSON-serialisable view (without ``report``)."""
+        d = dict(vars(self))
+        d.pop("report")
+        d["notes"] = list(self.notes)
+        return d
+
+
+_DATA_SUFFIX = re.compile(r"^(_\d+)?\.")
 
 
 def _rename_data_files(bag: Path, old: str, new: str, fsync: bool) -> None:
-    """Keep the rosbag2 naming NAME/NAME_0.mcap when a bag gets another name."""
+    """Keep the rosbag2 naming NAME/NAME_0.mcap when a bag gets another name.
+
+    The data files listed in metadata.yaml, their ``.truncated`` backups and the
+    metadata itself follow the new name.
+    """
     import yaml
 
+    if old == new:
+        return
     meta_path = bag / "metadata.yaml"
     meta = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
     info = meta["rosbag2_bagfile_information"]
     mapping = {rel: new + rel[len(old):] for rel in info.get("relative_file_paths") or []
-               if rel.startswith(old)}
+               if rel.startswith(old) and _DATA_SUFFIX.match(rel[len(old):])}
     for src, dst in mapping.items():
         os.replace(bag / src, bag / dst)
+        backup = bag / (src + ".truncated")
+        if backup.exists():
+            os.replace(backup, bag / (dst + ".truncated"))
     info["relative_file_paths"] = [mapping.get(r, r) for r in info.get("relative_file_paths") or []]
     for f in info.get("files") or []:
         f["path"] = mapping.get(f.get("path"), f.get("path"))
@@ -213,43 +274,84 @@ def _rename_data_files(bag: Path, old: str, new: str, fsync: bool) -> None:
     os.replace(tmp, meta_path)
 
 
-def recover_partials(demo_dir: str | os.PathLike, *, fsync: bool = True) -> list[RecoveredBag]:
-    """Rebuild every partial bag under ``demo_dir`` and move staged ones into place.
-
-    A staged bag keeps its name; if that name is taken, ``_recovered`` (then
-    ``_recovered_2``, ...) is appended and its data files are renamed to match. Empty staged folders (killed before the first
-    message) are removed. Unrecoverable bags are left where they are and reported.
-    """
-    root = Path(demo_dir).expanduser().resolve()
-    results: list[RecoveredBag] = []
-    staging = root / STAGING
-    for bag in list_partials(root):
-        item = RecoveredBag(partial=str(bag), final=None, ok=False)
+def _recover_one(bag: Path, *, fsync: bool, keep_original: bool) -> RecoveredBag:
+    item = RecoveredBag(partial=str(bag), final=None, ok=False)
+    try:
+        report = recover_bag(bag, keep_original=keep_original, fsync=fsync)
+    except BagError as err:
+        item.notes.append(str(err))
+        return item
+    except OSError as err:
+        item.error = f"cannot rebuild {bag}: {err}"
+        item.notes.append(item.error)
+        return item
+    item.report = report
+    item.ok, item.messages, item.action = report.ok, report.messages, report.action
+    item.notes.extend(report.notes)
+    if not report.ok:
+        return item
+    final = final_place(bag)
+    if final != bag:
+        if final.name != bag.name:
+            item.notes.append(f"{final.with_name(bag.name)} exists; recovered as {final.name}")
         try:
-            report = recover_bag(bag, keep_original=False, fsync=fsync)
-        except BagError as err:
-            item.notes.append(str(err))
-            results.append(item)
-            continue
-        item.ok, item.messages, item.action = report.ok, report.messages, report.action
-        item.notes.extend(report.notes)
-        if report.ok and staging in bag.parents:
-            rel = bag.relative_to(staging)
-            final = root / rel
-            n = 1
-            while final.exists():
-                final = root / rel.parent / (f"{rel.name}_recovered" + (f"_{n}" if n > 1 else ""))
-                n += 1
-            if final.name != bag.name:
-                item.notes.append(f"{root / rel} exists; recovered as {final.name}")
-                _rename_data_files(bag, bag.name, final.name, fsync)
+            _rename_data_files(bag, bag.name, final.name, fsync)
             finalize(bag, final)
-            item.final = str(final)
-        elif report.ok:
-            item.final = str(bag)
-        results.append(item)
-    if staging.is_dir():
-        for d in sorted(staging.rglob("*"), reverse=True):
-            if d.is_dir() and not any(d.iterdir()):
-                shutil.rmtree(d, ignore_errors=True)
+        except (OSError, DemoPathError) as err:
+            item.ok = False
+            item.error = (f"cannot move {bag} to {final}: {err}" if report.action == "none" else
+                          f"{bag} was repaired but could not be moved to {final}: {err}")
+            item.notes.append(item.error)
+            return item
+    item.final = str(final)
+    return item
+
+
+def recover_partials(demo_dir: str | os.PathLike, *, fsync: bool = True,
+                     keep_original: bool = False, dry_run: bool = False) -> list[RecoveredBag]:
+    """Rebuild every partial bag at or below ``demo_dir`` and move staged ones into place.
+
+    Every bag of :func:`list_partials` is rebuilt with
+    :func:`~gmmkvs_ros.core.bag.recover_bag` (a complete one is left as it is) and, if
+    it sits in a ``.partial`` staging folder (nested ones too), moved to
+    :func:`final_place`: same name, or ``_recovered`` (then ``_recovered_2``, ...)
+    appended if that name is taken, with its data files renamed to match. Bags outside
+    staging are repaired where they are. Empty folders left in staging (a recorder
+    killed before its first message, or everything moved out) are removed, the staging
+    folder too. Failures are reported per bag; the others are still recovered.
+
+    Parameters
+    ----------
+    demo_dir : str or Path
+        The recorder's demo_dir, a bag, or any folder searched recursively.
+    fsync : bool, default True
+    keep_original : bool, default False
+        Keep each cut data file as ``<file>.truncated`` beside the rebuilt one.
+    dry_run : bool, default False
+        Change nothing; each result says where the bag would go (``final``) and
+        ``action`` is ``"would move"`` (complete, staged) or ``"would rebuild"``.
+    """
+    root = Path(os.path.abspath(Path(demo_dir).expanduser()))
+    results: list[RecoveredBag] = []
+    for bag in list_partials(root):
+        if dry_run:
+            complete = (bag / "metadata.yaml").is_file()
+            results.append(RecoveredBag(partial=str(bag), final=str(final_place(bag)), ok=True,
+                                        action="would move" if complete else "would rebuild"))
+            continue
+        results.append(_recover_one(bag, fsync=fsync, keep_original=keep_original))
+    if not dry_run:
+        for staging in _staging_folders(root):
+            _remove_empty_folders(staging, keep=root)
     return results
+
+
+def _remove_empty_folders(staging: Path, keep: Path) -> None:
+    # deepest first: a folder emptied by removing its children goes too
+    for d in sorted((p for p in staging.rglob("*") if p.is_dir()), reverse=True) + [staging]:
+        if d == keep:
+            continue
+        try:
+            d.rmdir()
+        except OSError:
+            pass  # not empty (or already gone)

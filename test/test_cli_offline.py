@@ -149,6 +149,33 @@ def test_recover_moves_staged_partial(tmp_path, capsys):
     assert rc == 2 and "nope" in err
 
 
+def test_recover_nested_staging_bare_partial_and_dry_run(tmp_path, capsys):
+    """One walk finds nested .partial folders, bare partial bags and closed-but-staged bags."""
+    top = tmp_path / "top"
+    data = (SAMPLES / "demo_02" / "demo_02_0.mcap").read_bytes()
+    for folder in (top / "sub" / ".partial" / "demo_0001", top / "bare"):
+        folder.mkdir(parents=True)
+        (folder / f"{folder.name}_0.mcap").write_bytes(data[: len(data) // 2])
+    shutil.copytree(SAMPLES / "demo_01", top / "sub" / "demo_0001")  # the staged name is taken
+    shutil.copytree(SAMPLES / "demo_03", top / ".partial" / "demo_03")  # complete, never moved
+    (top / ".partial" / "empty").mkdir()
+    before = sorted(p.relative_to(top) for p in top.rglob("*"))
+    rc, out, err = run(["recover", "--dry-run", top], capsys)
+    assert rc == 0, err
+    assert "3 partial bag(s)" in out and "would move to" in out and "demo_0001_recovered" in out
+    assert sorted(p.relative_to(top) for p in top.rglob("*")) == before
+    rc, out, err = run(["recover", top], capsys)
+    assert rc == 0, err
+    assert not (top / ".partial").exists() and not (top / "sub" / ".partial").exists()
+    assert read_demonstration(top / "demo_03").n_samples > 0
+    assert (top / "bare" / "metadata.yaml").is_file()
+    assert sorted(p.name for p in (top / "sub" / "demo_0001_recovered").iterdir()) == [
+        "demo_0001_recovered_0.mcap", "demo_0001_recovered_0.mcap.truncated", "metadata.yaml"]
+    assert 400 < read_demonstration(top / "sub" / "demo_0001_recovered").n_samples < 1191
+    rc, out, _ = run(["recover", top], capsys)
+    assert rc == 0 and "no partial bags" in out
+
+
 def test_make_samples_refuses_to_overwrite(tmp_path, capsys):
     (tmp_path / "demos").mkdir()
     rc, _, err = run(["make-samples", "-o", tmp_path], capsys)

@@ -12,7 +12,8 @@
   Chunks are written out every ``chunk_size`` bytes or ``flush_period`` s (fsync-ed
   with ``fsync: true``), which bounds what a SIGKILL loses.
 * Responses and ``~/status`` (std_msgs/String JSON, transient local) give the bag's
-  name, duration, message count and drops (gaps in header stamps); /diagnostics too.
+  name, duration, message count and drops (messages missing by the header stamps'
+  nominal period) and gaps (stamp intervals over ``gap_factor`` periods); /diagnostics too.
 """
 from __future__ import annotations
 
@@ -272,6 +273,10 @@ class Recorder(Node):
                     f"recovered partial bag {r.partial} -> {r.final} ({r.messages} messages)")
             else:
                 self.get_logger().error(f"could not recover {r.partial}: {'; '.join(r.notes)}")
+        io_errors = [r.error for r in results if r.error]
+        if io_errors:
+            self._error = (f"recovering partial bags under {self._demo_dir} failed: "
+                           + "; ".join(io_errors))
 
     def _settings_changed(self, s: RecorderSettings) -> None:
         self.get_logger().info(f"parameters changed: segmentation {s.segmentation}, "
