@@ -428,20 +428,47 @@ def train(cfg: LearnerConfig) -> tuple[Any, TrainResult]:
 
 
 def _save_atomically(skill: Any, path: Path) -> None:
-    """Write the skill next to ``path`` under a temporary name, check it loads, rename."""
+    """Write the skill next to ``path`` under a temporary name, check it loads, rename.
+
+    Raises
+    ------
+    TrainingError
+        ``path`` cannot be written (a directory, below a file, no permission, disk
+        full...): the message names the path, the reason and the fix.
+    """
     from gmmkvs_ros.core.skill import MotionSkill
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}",
+                                   dir=path.parent)
+    except OSError as err:
+        raise _unwritable(path, err) from err
     os.close(fd)
     try:
         skill.save(tmp)
         MotionSkill.load(tmp)  # never install a file that does not read back
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as err:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(err, OSError):
+            raise _unwritable(path, err) from err
         raise
+
+
+def _unwritable(path: Path, err: OSError) -> TrainingError:
+    """The error of a model file that cannot be written: what is wrong and what to do."""
+    if path.is_dir():
+        reason = "it is a directory"
+    else:
+        blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+        if blocking is not None:
+            reason = f"{blocking} is a file, not a folder"
+        else:
+            reason = err.strerror or str(err)
+    return TrainingError(f"cannot write the model to {path}: {reason}; "
+                         "set model_path to a writable file path")
 
 
 def _savefig_atomically(fig: Any, path: Path) -> None:
