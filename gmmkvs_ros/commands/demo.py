@@ -684,8 +684,8 @@ def _run_steps(session: _Session, procs: _Processes, clock: _Clock, bags: list[P
                          "duration": info.get("duration"), "messages": info.get("count"),
                          "drops": info.get("drops")})
         clock.log(f"recorded {name} from {bag.name}: {_fmt(info.get('duration'))} s, "
-                  f"{recorded[-1]['messages']} messages, {info.get('drops')} stamp gaps "
-                  "counted as drops")
+                  f"{recorded[-1]['messages']} messages, {info.get('drops')} missing "
+                  "(nominal stamp periods spanned minus intervals received)")
         procs.check_alive()
     clock.steps["record"] = time.monotonic() - t_rec
     res["recorded"] = recorded
