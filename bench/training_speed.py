@@ -10,8 +10,8 @@ Figures (issue 8 item 2):
   (KMeans(n_init=10) for k = 1..15, then GaussianMixture(k) with k-means init),
   so the ratio shows what the core's selection saves.
 * ``training_samples_read``: reading + preprocessing the 9 bags (no target).
-* ``training_samples_fit_joint`` (``--joint`` only): the same in joint space (held to
-  the same 1 s; repeated only when one fit takes < 5 s).
+* ``training_samples_fit_joint``: the same in joint space (held to the same 1 s;
+  repeated only when one fit takes < 5 s, so a slow fit cannot eat the bench budget).
 * ``training_scaling``: ``TrajectoryModel(n_components="kvs")`` fit time on
   1k, 10k and 100k points (d=2 converging demos); the log-log slope is the figure
   (target <= 1.2, "near linear").
@@ -34,7 +34,7 @@ from _common import (Target, base_parser, emit, log, loglog_slope, make_result, 
 from _data import sample_demo_dir, spiral_demos, state_features  # noqa: E402
 
 K_MAX = 15
-JOINT = False  # --joint: also time the joint-space fit (slow at the time of writing)
+JOINT = True  # --no-joint: skip the joint-space fit
 
 
 def _naive_train(X: np.ndarray, seed: int = 0) -> int:
@@ -109,9 +109,7 @@ def bench_samples(repeats: int) -> list[dict]:
 
     if not JOINT:
         out.append(make_skipped(
-            "training_samples_fit_joint", "not in the default run (one joint-space fit took "
-            "16-66 s here, depending on the machine's load: stability._fit_P); run "
-            "bench/training_speed.py --joint"))
+            "training_samples_fit_joint", "skipped (--no-joint)"))
         return out
 
     def fit_joint():
@@ -167,10 +165,10 @@ def bench_scaling(repeats: int, quick: bool) -> list[dict]:
 
 def main(argv: list[str] | None = None) -> int:
     p = base_parser(__doc__.splitlines()[0])
-    p.add_argument("--joint", action="store_true", help="also time the joint-space fit")
+    p.add_argument("--no-joint", action="store_true", help="skip the joint-space fit")
     args = p.parse_args(argv)
     global JOINT
-    JOINT = args.joint
+    JOINT = not args.no_joint
     t0 = time.perf_counter()
     results: list[dict] = []
     interrupted = False
