@@ -15,7 +15,7 @@ both, interleaved.
 
 ``kselect_bic_{set}``: ``select_k(X, 15, "bic")`` vs the naive loop
 ``GaussianMixture(k, covariance_type="full").fit(Xs).bic(Xs)`` for k = 1..15 on the
-same scaled data. BIC is expensive (EM per k, up to about a minute per seed on the
+same scaled data. BIC is expensive (EM per k, 6-20 s per seed single-threaded on the
 System 1 rows on this shared machine), so the default run (``make bench``) does 5
 seeds on the mixture set only and lists System 1 as skipped with that reason;
 ``--full`` runs 10 seeds on both sets (several minutes).
@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
             if method == "bic" and name not in bic_sets:
                 results.append(make_skipped(
                     f"kselect_bic_{name}", "not in the default run: BIC EM for k=1..15 on these "
-                    "5,000 rows takes ~20-75 s per seed here; run bench/kselect_speed.py --full"))
+                    "5,000 rows takes 6-20 s per seed here (both sides); run bench/kselect_speed.py --full"))
                 continue
             if INTERRUPTED:
                 results.append(make_skipped(f"kselect_{method}_{name}", "interrupted (run_all timeout)"))
