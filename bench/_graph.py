@@ -10,6 +10,7 @@ subscription to the controller topic). All processes use loopback-only DDS
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
 import signal
@@ -30,6 +31,20 @@ except ImportError:  # pragma: no cover - psutil is in the bench extra
 
 
 # --------------------------------------------------------------------------- processes
+_STARTED: list["NodeProcess"] = []
+
+
+def _stop_all_started() -> None:
+    for p in list(_STARTED):
+        try:
+            p.stop(timeout=5)
+        except Exception:  # best effort at interpreter exit
+            pass
+
+
+atexit.register(_stop_all_started)
+
+
 class NodeProcess:
     """One node in its own process, with its RSS and CPU sampled in the background.
 
@@ -75,6 +90,7 @@ class NodeProcess:
                                      stdout=self._log, stderr=subprocess.STDOUT)
         self._sampler = threading.Thread(target=self._sample, daemon=True)
         self._sampler.start()
+        _STARTED.append(self)
         return self
 
     def _sample(self) -> None:
@@ -126,6 +142,8 @@ class NodeProcess:
             self._sampler.join(2)
         self.returncode = self.proc.returncode
         self._log.close()
+        if self in _STARTED:
+            _STARTED.remove(self)
         return self.returncode
 
     def log_tail(self, n: int = 1500) -> str:

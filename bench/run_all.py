@@ -51,6 +51,15 @@ def discover() -> list[str]:
     return sorted(names, key=lambda n: (rank.get(n, len(rank)), n))
 
 
+def _signal_group(pgid: int, sig: int) -> bool:
+    """Send ``sig`` to the process group ``pgid`` (our own child's); False if it is gone."""
+    try:
+        os.killpg(pgid, sig)
+        return True
+    except (ProcessLookupError, PermissionError):
+        return False
+
+
 def run_one(name: str, timeout: float, extra_args: list[str], domain_id: int) -> dict:
     """Run one benchmark script; return its document plus rc / wall time / errors."""
     cmd = [sys.executable, os.path.join(HERE, f"{name}.py"), *extra_args]
@@ -59,13 +68,17 @@ def run_one(name: str, timeout: float, extra_args: list[str], domain_id: int) ->
                  "ros_domain_id": domain_id}
     # On timeout the script gets SIGINT first: the core benchmarks catch it and print the
     # figures they have so far (marked "interrupted"), so a slow machine loses the tail only.
+    # Own process group: on timeout SIGINT goes to the script AND the node processes it
+    # started, and whatever is left of the group afterwards is killed (no orphan nodes
+    # left on a bench DDS domain to answer the next benchmark's calls).
     proc = subprocess.Popen(cmd, cwd=os.path.dirname(HERE), env=ros_env(domain_id),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     try:
         stdout, stderr = proc.communicate(timeout=timeout)
         rec["rc"] = proc.returncode
     except subprocess.TimeoutExpired:
-        proc.send_signal(signal.SIGINT)
+        _signal_group(proc.pid, signal.SIGINT)
         try:
             stdout, stderr = proc.communicate(timeout=30)
         except subprocess.TimeoutExpired:
@@ -73,6 +86,11 @@ def run_one(name: str, timeout: float, extra_args: list[str], domain_id: int) ->
             stdout, stderr = proc.communicate()
         rec["rc"] = proc.returncode
         rec["error"] = f"timed out after {timeout:.0f} s (SIGINT sent; partial figures kept)"
+    if _signal_group(proc.pid, 0):  # leftovers of this script's group
+        rec["leftover_processes_killed"] = True
+        _signal_group(proc.pid, signal.SIGTERM)
+        time.sleep(2)
+        _signal_group(proc.pid, signal.SIGKILL)
     rec["wall_time_s"] = time.perf_counter() - t0
     rec["stderr_tail"] = stderr[-2000:]
     doc = None
