@@ -38,6 +38,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from nav_msgs.msg import Path as PathMsg
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -202,10 +203,7 @@ class GeneratorNode(Node):
         self._state_group = MutuallyExclusiveCallbackGroup()
         self._plan_group = MutuallyExclusiveCallbackGroup()
         self._model_group = MutuallyExclusiveCallbackGroup()
-        # Best effort receives from reliable and best-effort publishers alike; only the
-        # newest state matters here.
-        self.create_subscription(JointState, self.config.joint_states_topic, self._on_joint_state,
-                                 qos_profile_sensor_data, callback_group=self._state_group)
+        self._start_state_listener()
         self.create_subscription(String, self.config.model_topic, self._on_model_announcement,
                                  latched, callback_group=self._model_group)
         self.create_service(Trigger, "~/generate", self._on_generate,
@@ -233,6 +231,47 @@ class GeneratorNode(Node):
             self._load_model(cfg.model_file, reason="model_path changed")
 
     # -- inputs -----------------------------------------------------------------------
+    def _start_state_listener(self) -> None:
+        """Take /joint_states in a node and thread of their own.
+
+        rclpy's MultiThreadedExecutor busy-waits while a ready message waits for its
+        callback group: with /joint_states at 200 Hz the idle generator used a whole core
+        (103 %, against 11 % single-threaded), and plans took ~10x longer than in-process.
+        A listener node spun by a SingleThreadedExecutor in a thread takes the states; the
+        services and the model topic stay on this node's executor.
+        """
+        # The listener ignores the process's global ROS arguments (a `__node:=` remap would
+        # give it this node's name), so it subscribes to the name resolved here, remaps
+        # included.
+        topic = self.resolve_topic_name(self.config.joint_states_topic)
+        self._listener = Node(f"{self.get_name()}_state_listener", context=self.context,
+                              use_global_arguments=False, start_parameter_services=False)
+        # Best effort receives from reliable and best-effort publishers alike; only the
+        # newest state matters here.
+        self._listener.create_subscription(JointState, topic, self._on_joint_state,
+                                           qos_profile_sensor_data)
+        self._listener_executor = SingleThreadedExecutor(context=self.context)
+        self._listener_executor.add_node(self._listener)
+        self._listener_thread = threading.Thread(
+            target=self._spin_listener, name="joint_states_listener", daemon=True)
+        self._listener_thread.start()
+
+    def _spin_listener(self) -> None:
+        try:
+            self._listener_executor.spin()
+        except Exception:  # the context shut down under it (SIGINT/SIGTERM): just end
+            pass
+
+    def destroy_node(self) -> None:
+        """Stop and join the state listener before the node itself goes."""
+        listener = getattr(self, "_listener", None)
+        if listener is not None:
+            self._listener_executor.shutdown(timeout_sec=2.0)
+            self._listener_thread.join(timeout=5.0)
+            listener.destroy_node()
+            self._listener = None
+        super().destroy_node()
+
     def _on_joint_state(self, msg: JointState) -> None:
         try:
             sample = joint_state_to_arrays(msg, JOINT_NAMES)
