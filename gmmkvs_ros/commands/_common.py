@@ -9,12 +9,13 @@ import io
 import math
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
+
+from gmmkvs_ros.core.fileio import atomic_write_bytes
 
 K_METHODS = ("kvs", "elbow", "bic")
 
@@ -177,12 +178,7 @@ def save_figure(fig: Any, path: Path) -> Path:
     """PNG written atomically, without a software/time stamp (reproducible bytes)."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(buf.getvalue())
-    os.replace(tmp, path)
-    return path
+    return atomic_write_bytes(path, buf.getvalue(), fsync=False)
 
 
 def plot_selection(selection: Any, path: Path, title: str | None = None) -> Path:

@@ -6,12 +6,12 @@ import json
 import os
 import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from gmmkvs_ros.commands._common import check_output_path, fail, float_list, positive_float
+from gmmkvs_ros.core.fileio import atomic_write_text
 
 NAME = "generate"
 HELP = ("Plan a validated joint trajectory (trajectory_msgs/JointTrajectory) from a start "
@@ -158,11 +158,7 @@ def run(args: argparse.Namespace) -> int:
             if args.output is None:
                 sys.stdout.write(text)
             else:
-                fd, tmp = tempfile.mkstemp(dir=args.output.resolve().parent,
-                                           prefix=f".{args.output.name}.", suffix=".tmp")
-                with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                    fh.write(text)
-                os.replace(tmp, args.output)
+                atomic_write_text(args.output, text)
         else:
             write_trajectory_bag(traj, args.output)
     except (OSError, ValueError) as err:

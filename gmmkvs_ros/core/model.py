@@ -21,7 +21,6 @@ import json
 import math
 import numbers
 import os
-import tempfile
 import warnings
 import zipfile
 from typing import Any, Sequence
@@ -32,6 +31,7 @@ from sklearn.cluster import KMeans
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import GaussianMixture
 
+from .fileio import atomic_path
 from .gmr import GMR, GMRError
 from .kselect import (
     KSelection,
@@ -630,21 +630,8 @@ class TrajectoryModel:
         }
         if st is not None:
             arrays["stabilizer_P"] = st.P
-        path = os.fspath(path)
-        directory = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=directory)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, **arrays)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
+        with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
         self.metadata_ = meta
 
     @classmethod

@@ -13,13 +13,14 @@ import io
 import json
 import math
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
+
+from gmmkvs_ros.core.fileio import atomic_write_bytes
 
 __all__ = [
     "ArmConfig",
@@ -348,19 +349,6 @@ def table_markdown(results: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _atomic_write(path: Path, data: bytes) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def _figures(results: dict[str, Any], trajs: dict[str, np.ndarray], out: Path) -> list[Path]:
     from gmmkvs_ros.commands._common import pyplot, save_figure
 
@@ -437,12 +425,12 @@ def write_outputs(results: dict[str, Any], trajs: dict[str, np.ndarray], out_dir
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = [
-        _atomic_write(out / "results.json", (json.dumps(results, indent=1) + "\n").encode()),
-        _atomic_write(out / "table.md", table_markdown(results).encode()),
+        atomic_write_bytes(out / "results.json", (json.dumps(results, indent=1) + "\n").encode()),
+        atomic_write_bytes(out / "table.md", table_markdown(results).encode()),
     ]
     buf = io.BytesIO()
     np.savez_compressed(buf, **{k.replace("/", "__"): v for k, v in trajs.items()})
-    written.append(_atomic_write(out / "trajectories.npz", buf.getvalue()))
+    written.append(atomic_write_bytes(out / "trajectories.npz", buf.getvalue()))
     if figures:
         written += _figures(results, trajs, out)
     return written

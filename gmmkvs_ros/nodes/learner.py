@@ -22,7 +22,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import threading
 import time
 from dataclasses import asdict, dataclass, field, fields
@@ -37,6 +36,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from gmmkvs_ros.conversions import trigger_message
+from gmmkvs_ros.core.fileio import atomic_path
 from gmmkvs_ros.nodes._common import (
     OK,
     WARN,
@@ -439,22 +439,11 @@ def _save_atomically(skill: Any, path: Path) -> None:
     from gmmkvs_ros.core.skill import MotionSkill
 
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}",
-                                   dir=path.parent)
+        with atomic_path(path, suffix=f".tmp{path.suffix}") as tmp:
+            skill.save(tmp)
+            MotionSkill.load(tmp)  # never install a file that does not read back
     except OSError as err:
         raise _unwritable(path, err) from err
-    os.close(fd)
-    try:
-        skill.save(tmp)
-        MotionSkill.load(tmp)  # never install a file that does not read back
-        os.replace(tmp, path)
-    except BaseException as err:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        if isinstance(err, OSError):
-            raise _unwritable(path, err) from err
-        raise
 
 
 def _unwritable(path: Path, err: OSError) -> TrainingError:
@@ -472,15 +461,8 @@ def _unwritable(path: Path, err: OSError) -> TrainingError:
 
 
 def _savefig_atomically(fig: Any, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp.png", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=".tmp.png", fsync=False) as tmp:
         fig.savefig(tmp, dpi=90)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def write_plots(skill: Any, demos: Sequence[Any], folder: Path) -> list[str]:
