@@ -7,12 +7,12 @@ All figures are drawn with matplotlib's Agg backend (no display needed) from
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from gmmkvs_ros.core.fileio import atomic_write_bytes
 
 __all__ = ["make_all"]
 
@@ -47,11 +47,7 @@ def _pyplot():
 def _save(fig, path: Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, metadata={"Software": None})
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "wb") as fh:
-        fh.write(buf.getvalue())
-    os.replace(tmp, path)
-    return path
+    return atomic_write_bytes(path, buf.getvalue(), fsync=False)
 
 
 def _window(ax, so: dict[str, Any]) -> None:

@@ -17,17 +17,16 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
-from scipy import stats
 
 from gmmkvs_ros.core import systems as S
 from gmmkvs_ros.core.baselines import DMPBaseline
+from gmmkvs_ros.core.fileio import atomic_write_bytes
 
 __all__ = [
     "METHODS",
@@ -168,6 +167,8 @@ def mean_ci95(values: Sequence[float]) -> dict[str, Any]:
     if n < 2:
         return {"n": n, "mean": mean, "std": None, "ci95": None}
     sd = float(v.std(ddof=1))
+    from scipy import stats  # here, not at import: `gmmkvs --help` loads this module
+
     half = float(stats.t.ppf(0.975, n - 1) * sd / math.sqrt(n))
     return {"n": n, "mean": mean, "std": sd, "ci95": [mean - half, mean + half]}
 
@@ -656,21 +657,6 @@ def table_markdown(results: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 def write_outputs(
     results: dict[str, Any],
     trajectories: dict[str, np.ndarray],
@@ -690,10 +676,10 @@ def write_outputs(
     out.mkdir(parents=True, exist_ok=True)
     written = []
     p = out / "results.json"
-    _atomic_write_bytes(p, (json.dumps(results, indent=1, sort_keys=True) + "\n").encode())
+    atomic_write_bytes(p, (json.dumps(results, indent=1, sort_keys=True) + "\n").encode())
     written.append(p)
     p = out / "table.md"
-    _atomic_write_bytes(p, table_markdown(results).encode())
+    atomic_write_bytes(p, table_markdown(results).encode())
     written.append(p)
     if trajectories:
         import io
@@ -701,7 +687,7 @@ def write_outputs(
         buf = io.BytesIO()
         np.savez_compressed(buf, **{k.replace("/", "__"): v for k, v in trajectories.items()})
         p = out / "trajectories.npz"
-        _atomic_write_bytes(p, buf.getvalue())
+        atomic_write_bytes(p, buf.getvalue())
         written.append(p)
     if figures and trajectories:
         from gmmkvs_ros.experiments import figures as _figures
@@ -716,8 +702,8 @@ def write_seed_study(study: dict[str, Any], out_dir: str | os.PathLike) -> list[
     """Write DIR/seeds.json and append the seed table to DIR/table.md (atomically)."""
     out = Path(out_dir)
     p_json = out / "seeds.json"
-    _atomic_write_bytes(p_json, (json.dumps(study, indent=1, sort_keys=True) + "\n").encode())
+    atomic_write_bytes(p_json, (json.dumps(study, indent=1, sort_keys=True) + "\n").encode())
     p_md = out / "table.md"
     old = p_md.read_text() if p_md.exists() else ""
-    _atomic_write_bytes(p_md, (old + "\n" + seeds_markdown(study)).encode())
+    atomic_write_bytes(p_md, (old + "\n" + seeds_markdown(study)).encode())
     return [p_json]
