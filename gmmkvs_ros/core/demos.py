@@ -455,7 +455,6 @@ def _assemble(
     min_samples: int,
     notes: list[str],
 ) -> Demonstration:
-    d = len(names)
     n_msgs = len(items)
     order_cache: dict[tuple[str, ...], np.ndarray | None] = {}
     stamps: list[int] = []

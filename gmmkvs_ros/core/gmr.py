@@ -20,7 +20,6 @@ from typing import Callable, Sequence
 
 import numpy as np
 from scipy.linalg import solve_triangular
-from scipy.special import logsumexp
 
 __all__ = ["GMR", "GMRError"]
 

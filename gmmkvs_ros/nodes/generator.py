@@ -26,7 +26,6 @@ Nothing reaches the controller topic without passing
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 import threading
