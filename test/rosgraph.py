@@ -316,7 +316,7 @@ class Probe:
     def __init__(self, domain_id: int, name: str = "gmmkvs_test_probe") -> None:
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import MultiThreadedExecutor
+        from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
         from rclpy.signals import SignalHandlerOptions
 
@@ -325,7 +325,10 @@ class Probe:
         rclpy.init(context=self.context, domain_id=int(domain_id),
                    signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node(name, context=self.context)
-        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        # Single-threaded on purpose: rclpy's MultiThreadedExecutor busy-waits while a ready
+        # message waits for its callback group, and with /joint_states at 200 Hz it starved
+        # the collectors (probe saw 10-23 Hz, large stamp gaps) on this 2-core machine.
+        self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._clients: dict[tuple[Any, str], Any] = {}
         self._thread = threading.Thread(target=self._spin, name=f"{name}-spin", daemon=True)
