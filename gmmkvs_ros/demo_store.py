@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from gmmkvs_ros.core.bag import BagError, RecoveryReport, find_partial_bags, recover_bag
+from gmmkvs_ros.core.fileio import fsync_dir
 
 __all__ = [
     "STAGING",
@@ -113,19 +114,6 @@ def next_demo_name(demo_dir: str | os.PathLike, prefix: str = "demo") -> str:
     return f"{prefix}_{highest + 1:04d}"
 
 
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def finalize(staged: str | os.PathLike, final: str | os.PathLike) -> Path:
     """Move a closed bag from the staging area to its final place (one rename).
 
@@ -139,7 +127,7 @@ def finalize(staged: str | os.PathLike, final: str | os.PathLike) -> Path:
         raise DemoPathError(f"{final} exists already; bags are never overwritten")
     final.parent.mkdir(parents=True, exist_ok=True)
     os.replace(staged, final)
-    _fsync_dir(final.parent)
+    fsync_dir(final.parent)
     _prune_empty(staged.parent, stop=_staging_root(staged))
     return final
 

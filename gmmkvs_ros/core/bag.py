@@ -40,6 +40,8 @@ from mcap.records import Channel, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from .fileio import atomic_write_text
+
 __all__ = [
     "BagError",
     "BagWriteError",
@@ -166,31 +168,6 @@ def default_qos_profile(reliability: str = "reliable", depth: int = 10) -> dict[
 
 def _dump_yaml(data: Any) -> str:
     return yaml.safe_dump(data, default_flow_style=False, sort_keys=False, allow_unicode=True)
-
-
-def _write_text_atomic(path: Path, text: str, fsync: bool) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        if fsync:
-            os.fsync(fh.fileno())
-    os.replace(tmp, path)
-    if fsync:
-        _fsync_dir(path.parent)
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # some filesystems refuse fsync on directories
-        pass
-    finally:
-        os.close(fd)
 
 
 @dataclass
@@ -517,7 +494,7 @@ class Rosbag2McapWriter:
                 {"serialized_metadata": _dump_yaml(info), "ROS_DISTRO": self.ros_distro},
             )
             self._file.finish()
-            _write_text_atomic(self.bag_dir / "metadata.yaml", _dump_yaml(meta), self.fsync)
+            atomic_write_text(self.bag_dir / "metadata.yaml", _dump_yaml(meta), fsync=self.fsync)
         except OSError as err:
             self._file.abort()
             self.closed = True
@@ -897,7 +874,7 @@ def recover_bag(
     meta = build_metadata(files=files_meta, topics=[tuple(t) for t in topics.values()])
     info = meta["rosbag2_bagfile_information"]
     info["custom_data"] = {"recovered_by": "gmmkvs recover"}
-    _write_text_atomic(bag / "metadata.yaml", _dump_yaml(meta), fsync)
+    atomic_write_text(bag / "metadata.yaml", _dump_yaml(meta), fsync=fsync)
     report.ok, report.action = True, "rebuilt"
     return report
 

@@ -13,7 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text"]
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "fsync_dir"]
 
 
 @contextmanager
@@ -47,7 +47,7 @@ def atomic_path(path: str | os.PathLike, *, suffix: str = ".tmp", fsync: bool = 
         tmp.unlink(missing_ok=True)
         raise
     if fsync:
-        _fsync_dir(dest.parent)
+        fsync_dir(dest.parent)
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, fsync: bool = True) -> Path:
@@ -62,8 +62,8 @@ def atomic_write_text(path: str | os.PathLike, text: str, *, fsync: bool = True)
     return atomic_write_bytes(path, text.encode("utf-8"), fsync=fsync)
 
 
-def _fsync_dir(folder: Path) -> None:
-    # Makes the rename itself durable; not every file system allows opening a folder.
+def fsync_dir(folder: str | os.PathLike) -> None:
+    """Make renames in ``folder`` durable (ignored where the file system refuses it)."""
     try:
         fd = os.open(folder, os.O_RDONLY)
     except OSError:
