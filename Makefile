@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.gmmkvs-installed
-EXTRAS ?= ros,test,bench,colcon
+EXTRAS ?= ros,test,bench,colcon,interfaces
 
 # DDS stays on loopback for every process started from here (tests, demo, benchmarks).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
