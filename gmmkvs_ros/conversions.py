@@ -186,6 +186,13 @@ def seconds_from_time(t: Time) -> float:
     return t.sec + t.nanosec * 1e-9
 
 
+def uuid_text(uuid: Sequence[int] | bytes) -> str:
+    """An action goal id (unique_identifier_msgs/UUID ``uuid``, 16 bytes) as canonical text."""
+    import uuid as _uuid
+
+    return str(_uuid.UUID(bytes=bytes(bytearray(uuid))))
+
+
 def trajectory_to_msg(traj: Any, joint_names: Sequence[str] | None = JOINT_NAMES) -> JointTrajectoryMsg:
     """Controller message of a :class:`gmmkvs_ros.core.timing.JointTrajectory`.
 

@@ -280,7 +280,7 @@ def test_rejections_are_logged_counted_and_do_not_move(graph):
     mark = len(states)
     states.wait_for(mark + 5)
     np.testing.assert_allclose(_current(states), before, atol=1e-12)
-    assert "trajectory rejected: empty trajectory" in graph["arm"].output()
+    assert "trajectory rejected (topic): empty trajectory" in graph["arm"].output()
 
 
 def test_diagnostics_report_mode_and_rejections(graph):
@@ -374,3 +374,69 @@ def test_hand_guided_plays_the_demonstration(graph, tmp_path):
     assert demo.duration > 0.9 * (t[-1] - t[0])
     dist = np.linalg.norm(demo.positions[:, None, :] - q[None, :, :], axis=2).min(axis=1)
     assert dist.max() < 3e-3  # the recorded drag lies on the demonstrated path
+
+
+# ------------------------------------------------- action tolerances (no graph, no control_msgs)
+def _settings(**over):
+    from gmmkvs_ros.nodes.sim_arm import SimArmSettings
+
+    base = dict(joint_names=JOINT_NAMES, initial_positions=READY_POSE, publish_rate=200.0,
+                joint_states_topic="/joint_states", trajectory_topic="/t", action_name="/a",
+                path_tolerance=0.0, goal_tolerance=0.0, stopped_velocity_tolerance=0.01,
+                goal_time=0.0, fault_stalled_joint="", fault_stall_after=0.0,
+                fault_lagging_joint="", fault_lag=0.0, check_limits=True, hand_guided_bag="",
+                hand_guided_speed=1.0, hand_guided_approach_time=0.0, hand_guided_hold_before=0.5,
+                hand_guided_hold_after=1.0)
+    base.update(over)
+    return SimArmSettings(**base)
+
+
+def _tol(name, position=0.0, velocity=0.0, acceleration=0.0):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(name=name, position=position, velocity=velocity, acceleration=acceleration)
+
+
+def _goal(path=(), goal=(), goal_time=0.0):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(path_tolerance=list(path), goal_tolerance=list(goal),
+                           goal_time_tolerance=Duration(sec=int(goal_time),
+                                                        nanosec=int(round((goal_time % 1) * 1e9))))
+
+
+def test_goal_tolerances_zero_keeps_default_negative_disables_positive_replaces():
+    from gmmkvs_ros.nodes.sim_arm import goal_tolerances
+
+    s = _settings(path_tolerance=0.2, goal_tolerance=0.05, goal_time=1.5)
+    tol = goal_tolerances(_goal(path=[_tol("wrist1_joint", position=-1.0),
+                                      _tol("foreArm_joint", position=0.0, velocity=0.3)],
+                                goal=[_tol("shoulder_joint", position=0.001)]), JOINT_NAMES, s)
+    w, e, sh = JOINT_NAMES.index("wrist1_joint"), JOINT_NAMES.index("foreArm_joint"), 0
+    assert tol.path[0, w] == 0.0            # negative: not checked
+    assert tol.path[0, e] == 0.2            # 0: the controller's default
+    assert tol.path[1, e] == 0.3            # positive: replaces
+    assert tol.goal[0, sh] == 0.001 and tol.goal[0, 1] == 0.05
+    assert np.all(tol.goal[1] == 0.01)      # stopped velocity tolerance
+    assert tol.goal_time == 1.5             # goal_time_tolerance 0: the default
+    assert goal_tolerances(_goal(goal_time=0.25), JOINT_NAMES, s).goal_time == 0.25
+
+
+def test_goal_tolerance_for_an_unknown_joint_is_a_rejection_reason():
+    from gmmkvs_ros.nodes.sim_arm import goal_tolerances
+
+    why = goal_tolerances(_goal(goal=[_tol("elbow", position=0.1)]), JOINT_NAMES, _settings())
+    assert isinstance(why, str) and "'elbow'" in why and "goal_tolerance" in why
+
+
+def test_tolerance_violation_names_the_joint_and_quantity():
+    from gmmkvs_ros.nodes.sim_arm import tolerance_violation
+
+    tol = np.zeros((3, 6))
+    tol[0, 3] = 0.05
+    err = np.zeros((3, 6))
+    err[0, 2] = 5.0                          # unchecked joint: no violation
+    assert tolerance_violation(err, tol, JOINT_NAMES) is None
+    err[0, 3] = -0.06
+    why = tolerance_violation(err, tol, JOINT_NAMES)
+    assert JOINT_NAMES[3] in why and "position" in why and "-0.06" in why

@@ -21,10 +21,27 @@ It stands in for the AUBO ROS 2 driver + ``joint_trajectory_controller`` (JTC):
   operator switches the arm to hand-guiding on the pendant). While hand-guided, the
   arm ignores (rejects) controller trajectories, like a real arm in drag-teach mode.
   ``~/hand_guide_cancel`` stops the playback where it is.
+* serves ``action_name`` (control_msgs/action/FollowJointTrajectory) as JTC does, when
+  control_msgs is importable (else it says so and serves the topic only): a goal is
+  rejected for the topic's reasons (or a tolerance naming an unknown joint); an accepted
+  goal replaces the running motion and ABORTS the previous goal (INVALID_GOAL, "Current
+  goal preempted by new incoming action."); feedback (desired, actual, error) each cycle;
+  a path tolerance violated while moving ABORTS it (PATH_TOLERANCE_VIOLATED) and holds;
+  after the last point it SUCCEEDS once inside the goal tolerances, or ABORTS
+  (GOAL_TOLERANCE_VIOLATED) and holds when still outside after goal_time_tolerance (0:
+  no limit); a cancel is always accepted: CANCELED, then it holds where the arm is.
+  Tolerances in a goal override the defaults ``path_tolerance``, ``goal_tolerance``,
+  ``stopped_velocity_tolerance`` and ``goal_time`` (0 keeps the default, negative: no check).
+* fault injection (the trajectory is fine, the arm is not), for both interfaces:
+  ``fault_stalled_joint`` freezes ``fault_stall_after`` s into each motion;
+  ``fault_lagging_joint`` follows the commanded motion ``fault_lag`` s late. /joint_states
+  and the action's ``actual`` show the faulty arm; ``desired`` the commanded motion.
 
 ``~/events`` (std_msgs/String, JSON, reliable, depth 100) reports ``accepted``,
-``rejected`` (with ``reason``), ``finished``, ``hand_guide_started`` and
-``hand_guide_done`` events so tests and scripts can wait for them.
+``rejected`` (with ``reason`` and ``source``: topic or action), ``finished``,
+``goal_succeeded``, ``goal_aborted``, ``goal_canceled`` (with ``goal_id``, ``error_code``,
+``error_string``), ``hand_guide_started`` and ``hand_guide_done`` events so tests and
+scripts can wait for them.
 """
 from __future__ import annotations
 
@@ -33,21 +50,32 @@ import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
+from action_msgs.msg import GoalStatus
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy
+from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
+from trajectory_msgs.msg import JointTrajectoryPoint
 
-from gmmkvs_ros.conversions import joint_state_msg, seconds_from_duration, trigger_message
+from gmmkvs_ros.conversions import (
+    duration_from_seconds,
+    joint_state_msg,
+    seconds_from_duration,
+    time_from_seconds,
+    trigger_message,
+    uuid_text,
+)
 from gmmkvs_ros.core.kinematics import JOINT_NAMES
 from gmmkvs_ros.nodes._common import OK, WARN, DiagnosticsPublisher, ParameterBinding, ParamSpec, run_node
 
-__all__ = ["READY_POSE", "SimArm", "Spline", "check_trajectory_msg", "main"]
+__all__ = ["READY_POSE", "SimArm", "Spline", "check_trajectory_msg", "goal_tolerances", "main"]
 
 #: Default start pose (rad): elbow bent, wrist2 at 90 deg, tool about (0.55, -0.12, 0.27) m;
 #: manipulability 0.083, whereas all zeros is the stretched singular pose of this arm.
@@ -65,6 +93,21 @@ def _check_names(names: Sequence[str]) -> str | None:
     return None
 
 
+def _joint_or_empty(value: str) -> str | None:
+    if value and value not in JOINT_NAMES:
+        return f"{value!r} is not a joint; give one of {list(JOINT_NAMES)} or \"\" for none"
+    return None
+
+
+def _import_action() -> tuple[Any, str]:
+    """control_msgs' FollowJointTrajectory, or (None, why it cannot be imported)."""
+    try:
+        from control_msgs.action import FollowJointTrajectory
+    except ImportError as err:
+        return None, str(err)
+    return FollowJointTrajectory, ""
+
+
 SPECS = (
     ParamSpec("joint_names", list(JOINT_NAMES), "Joint names in driver order (controller joints).",
               kind="str_list", length=6, read_only=True,
@@ -78,6 +121,33 @@ SPECS = (
               read_only=True),
     ParamSpec("trajectory_topic", "/joint_trajectory_controller/joint_trajectory",
               "Topic the simulated joint_trajectory_controller follows.", read_only=True),
+    ParamSpec("action_name", "/joint_trajectory_controller/follow_joint_trajectory",
+              "control_msgs/FollowJointTrajectory action served like JTC's (when control_msgs "
+              "is importable).", read_only=True),
+    # JTC's `constraints` defaults (Jazzy): no path or goal position check, a stopped
+    # velocity tolerance of 0.01 rad/s, no time limit for settling.
+    ParamSpec("path_tolerance", 0.0,
+              "Default path position tolerance (rad) of every joint; 0 = not checked.",
+              min=0.0, max=10.0),
+    ParamSpec("goal_tolerance", 0.0,
+              "Default goal position tolerance (rad) of every joint; 0 = not checked.",
+              min=0.0, max=10.0),
+    ParamSpec("stopped_velocity_tolerance", 0.01,
+              "Default goal velocity tolerance (rad/s); 0 = not checked.", min=0.0, max=10.0),
+    ParamSpec("goal_time", 0.0,
+              "Default seconds after the last point to reach the goal tolerance; 0 = no limit.",
+              min=0.0, max=600.0),
+    # Fault injection, so that tolerance aborts happen for real (the trajectory is fine,
+    # the arm is not).
+    ParamSpec("fault_stalled_joint", "",
+              "Joint that stops following (\"\" = none): it freezes fault_stall_after s into "
+              "each motion.", check=_joint_or_empty),
+    ParamSpec("fault_stall_after", 0.0, "Seconds into a motion when fault_stalled_joint freezes.",
+              min=0.0, max=600.0),
+    ParamSpec("fault_lagging_joint", "",
+              "Joint that follows the commanded motion fault_lag s late (\"\" = none).",
+              check=_joint_or_empty),
+    ParamSpec("fault_lag", 0.0, "Delay (s) of fault_lagging_joint.", min=0.0, max=10.0),
     ParamSpec("check_limits", True, "Count and log commanded positions outside the URDF limits."),
     ParamSpec("hand_guided_bag", "",
               "Demonstration bag ~/hand_guide plays; empty = msg_samples/demos/demo_01."),
@@ -103,6 +173,15 @@ class SimArmSettings:
     publish_rate: float
     joint_states_topic: str
     trajectory_topic: str
+    action_name: str
+    path_tolerance: float
+    goal_tolerance: float
+    stopped_velocity_tolerance: float
+    goal_time: float
+    fault_stalled_joint: str
+    fault_stall_after: float
+    fault_lagging_joint: str
+    fault_lag: float
     check_limits: bool
     hand_guided_bag: str
     hand_guided_speed: float
@@ -224,6 +303,80 @@ def check_trajectory_msg(msg: JointTrajectoryMsg, joint_names: Sequence[str], no
     return None
 
 
+#: error_string values of joint_trajectory_controller (Jazzy) for each outcome.
+PREEMPTED_TEXT = "Current goal preempted by new incoming action."
+SUCCESS_TEXT = "Goal successfully reached!"
+CANCELED_TEXT = "Goal canceled"
+
+
+@dataclass
+class _Tolerance:
+    """Per-joint tolerances of one goal, rows position / velocity / acceleration, shape (3, 6).
+
+    0 means "not checked" (JTC stores a "no check" request, a negative tolerance in the
+    goal, as 0 too).
+    """
+
+    path: np.ndarray
+    goal: np.ndarray
+    goal_time: float  # s after the last point; 0 = no limit
+
+
+def goal_tolerances(goal: Any, names: Sequence[str], settings: "SimArmSettings") -> _Tolerance | str:
+    """Tolerances of a FollowJointTrajectory goal over the controller's defaults.
+
+    In a goal's JointTolerance a value 0 keeps the controller's default, a negative value
+    disables the check, a positive one replaces the default. Returns the reason string when
+    a tolerance names a joint the controller does not have.
+    """
+    default_path = np.zeros((3, len(names)))
+    default_path[0] = settings.path_tolerance
+    default_goal = np.zeros((3, len(names)))
+    default_goal[0] = settings.goal_tolerance
+    default_goal[1] = settings.stopped_velocity_tolerance
+    out = []
+    for what, tolerances, default in (("path_tolerance", goal.path_tolerance, default_path),
+                                      ("goal_tolerance", goal.goal_tolerance, default_goal)):
+        tol = default.copy()
+        for t in tolerances:
+            if t.name not in names:
+                return f"{what} names joint {t.name!r}; the controller's joints are {list(names)}"
+            j = list(names).index(t.name)
+            for row, value in enumerate((t.position, t.velocity, t.acceleration)):
+                if not math.isfinite(value):
+                    return f"{what} of {t.name} has a non-finite value"
+                if value < 0:
+                    tol[row, j] = 0.0
+                elif value > 0:
+                    tol[row, j] = value
+        out.append(tol)
+    goal_time = seconds_from_duration(goal.goal_time_tolerance)
+    if goal_time < 0:
+        return f"goal_time_tolerance {goal_time} s is negative"
+    return _Tolerance(path=out[0], goal=out[1],
+                      goal_time=goal_time if goal_time > 0 else settings.goal_time)
+
+
+def tolerance_violation(error: np.ndarray, tol: np.ndarray, names: Sequence[str]) -> str | None:
+    """First violated tolerance as text, or None; ``error`` and ``tol`` are (3, 6)."""
+    bad = (tol > 0) & (np.abs(error) > tol)
+    if not bad.any():
+        return None
+    row, j = (int(i[0]) for i in np.nonzero(bad))
+    what = ("position", "velocity", "acceleration")[row]
+    return f"{names[j]} {what} error {error[row, j]:+.4g} exceeds the tolerance {tol[row, j]:.4g}"
+
+
+@dataclass
+class _ActiveGoal:
+    """The FollowJointTrajectory goal being executed and how it will end."""
+
+    handle: Any                  # rclpy ServerGoalHandle
+    tolerance: _Tolerance
+    outcome: Future              # (state, error_code, error_string), set from the timer
+    id: str
+
+
 class SimArm(Node):
     """Simulated AUBO-C5: /joint_states publisher + JTC-like trajectory follower."""
 
@@ -237,16 +390,21 @@ class SimArm(Node):
         self._v = np.zeros(6)
         self._a = np.zeros(6)
         self._lower, self._upper = self._limits()
+        # The commanded motion (JTC's desired state); kept past its end so a faulty joint
+        # stays off it. None = hold self._q.
         self._spline: Spline | None = None
         self._spline_start = 0.0
         self._mode = "holding"  # holding | executing | hand_guided
         self._guide: Spline | None = None
         self._guide_start = 0.0
         self._guide_name = ""
+        self._goal: _ActiveGoal | None = None
         self.counters = {"received": 0, "accepted": 0, "rejected": 0, "finished": 0,
                          "hand_guided": 0, "trajectories_outside_limits": 0,
-                         "states_outside_limits": 0}
+                         "states_outside_limits": 0, "goals_succeeded": 0, "goals_aborted": 0,
+                         "goals_canceled": 0}
         self._last_rejection = ""
+        self._last_goal = ""
 
         qos_ctrl = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                               history=HistoryPolicy.KEEP_LAST)
@@ -255,12 +413,27 @@ class SimArm(Node):
         self.create_subscription(JointTrajectoryMsg, s.trajectory_topic, self._on_trajectory, qos_ctrl)
         self.create_service(Trigger, "~/hand_guide", self._on_hand_guide)
         self.create_service(Trigger, "~/hand_guide_cancel", self._on_hand_guide_cancel)
+        self._action_type, self._action_error = _import_action()
+        self._action_server = None
+        if self._action_type is not None:
+            self._action_server = ActionServer(
+                self, self._action_type, s.action_name, execute_callback=self._execute_goal,
+                goal_callback=self._on_goal, handle_accepted_callback=self._on_goal_accepted,
+                cancel_callback=lambda _goal: CancelResponse.ACCEPT)
+            serving = f" and the action {s.action_name}"
+        else:
+            serving = ""
+            self.get_logger().warning(
+                f"control_msgs is not importable ({self._action_error}): the FollowJointTrajectory "
+                f"action {s.action_name} is NOT served, only the topic. Install "
+                "ros-jazzy-control-msgs (on PyPI-only machines: `python test/build_interfaces.py` "
+                "and export what it prints).")
         self._diag = DiagnosticsPublisher(self, self._status, hardware_id="aubo_c5_simulated")
         self._timer = self.create_timer(1.0 / s.publish_rate, self._tick)
         self.get_logger().info(
             f"SIMULATED AUBO-C5 at {np.round(self._q, 3).tolist()}; /joint_states at "
             f"{s.publish_rate:g} Hz on {s.joint_states_topic}, following {s.trajectory_topic}"
-        )
+            f"{serving}")
 
     # -- helpers ---------------------------------------------------------------------------
     def _limits(self) -> tuple[np.ndarray, np.ndarray]:
@@ -277,27 +450,60 @@ class SimArm(Node):
         self._events.publish(String(data=json.dumps({"event": kind, **fields}, default=str)))
 
     def _status(self):
+        s = self._params.settings
         values = {"mode": self._mode, **self.counters, "last_rejection": self._last_rejection,
+                  "last_goal": self._last_goal, "action_served": self._action_server is not None,
+                  "goal_active": self._goal is not None,
                   "positions": np.round(self._q, 4).tolist()}
+        faults = self._faults_text(s)
+        if faults:
+            values["faults"] = faults
         if self.counters["states_outside_limits"] or self.counters["trajectories_outside_limits"]:
             return WARN, "SIMULATED arm: commanded positions outside the joint limits", values
+        if faults:
+            return WARN, f"SIMULATED arm: {self._mode}, fault injected ({faults})", values
         if self._mode == "hand_guided":
             return OK, f"SIMULATED arm: hand-guided ({self._guide_name})", values
         return OK, f"SIMULATED arm: {self._mode}", values
 
+    @staticmethod
+    def _faults_text(s: "SimArmSettings") -> str:
+        parts = []
+        if s.fault_stalled_joint:
+            parts.append(f"{s.fault_stalled_joint} stalls {s.fault_stall_after:g} s into each motion")
+        if s.fault_lagging_joint and s.fault_lag > 0:
+            parts.append(f"{s.fault_lagging_joint} lags {s.fault_lag:g} s")
+        return "; ".join(parts)
+
+    def _reject(self, reason: str, source: str) -> None:
+        self.counters["rejected"] += 1
+        self._last_rejection = reason
+        self.get_logger().error(f"trajectory rejected ({source}): {reason}")
+        self._event("rejected", reason=reason, source=source, count=self.counters["rejected"])
+
     # -- trajectory following ---------------------------------------------------------------
-    def _on_trajectory(self, msg: JointTrajectoryMsg) -> None:
-        self.counters["received"] += 1
-        now = self._now()
+    def _check(self, msg: JointTrajectoryMsg, now: float) -> str | None:
         reason = check_trajectory_msg(msg, self._names, now)
         if reason is None and self._mode == "hand_guided":
             reason = "the arm is being hand-guided; trajectories are ignored until the drag ends"
+        return reason
+
+    def _on_trajectory(self, msg: JointTrajectoryMsg) -> None:
+        self.counters["received"] += 1
+        reason = self._check(msg, self._now())
         if reason is not None:
-            self.counters["rejected"] += 1
-            self._last_rejection = reason
-            self.get_logger().error(f"trajectory rejected: {reason}")
-            self._event("rejected", reason=reason, count=self.counters["rejected"])
+            self._reject(reason, "topic")
             return
+        if self._goal is not None:
+            # JTC would go on judging the goal against the new trajectory; the simulator
+            # ends it instead, so a client never waits for a motion it no longer commands.
+            self._end_goal(GoalStatus.STATUS_ABORTED, -1,
+                           "Current goal preempted by a trajectory on the topic.")
+        self._follow(msg, "topic")
+
+    def _follow(self, msg: JointTrajectoryMsg, source: str) -> None:
+        """Replace the running motion by ``msg`` (already checked), starting from the state now."""
+        now = self._now()
         names = list(msg.joint_names)
         index = [names.index(n) for n in self._names]
         m = len(msg.points)
@@ -305,7 +511,7 @@ class SimArm(Node):
         q = np.empty((m + 1, 6))
         v = np.full((m + 1, 6), np.nan)
         a = np.full((m + 1, 6), np.nan)
-        q0, v0, a0 = self._sample(now)
+        q0, v0, a0 = self._actual(now)
         times[0], q[0], v[0], a[0] = 0.0, q0, v0, a0
         for i, p in enumerate(msg.points, start=1):
             times[i] = seconds_from_duration(p.time_from_start)
@@ -332,23 +538,59 @@ class SimArm(Node):
             if outside:
                 self.counters["trajectories_outside_limits"] += 1
                 self.get_logger().warning("trajectory commands positions outside the joint limits")
-        self.get_logger().info(f"trajectory accepted: {m} points, {self._spline.duration:.3f} s")
-        self._event("accepted", points=m, duration=self._spline.duration,
+        self.get_logger().info(
+            f"trajectory accepted ({source}): {m} points, {self._spline.duration:.3f} s")
+        self._event("accepted", points=m, duration=self._spline.duration, source=source,
                     count=self.counters["accepted"])
 
-    def _sample(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """State at ``now`` from the active motion (without changing the mode)."""
-        if self._mode == "executing" and self._spline is not None:
-            return self._spline.sample(max(0.0, now - self._spline_start))
+    def _desired(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The commanded state (JTC's desired) at ``now``."""
         if self._mode == "hand_guided" and self._guide is not None:
             return self._guide.sample(max(0.0, now - self._guide_start))
+        if self._spline is not None:
+            return self._spline.sample(max(0.0, now - self._spline_start))
         return self._q.copy(), np.zeros(6), np.zeros(6)
+
+    def _actual(self, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The measured state at ``now``: the desired one, bent by the injected faults."""
+        q, v, a = self._desired(now)
+        if self._mode == "hand_guided" or self._spline is None:
+            return q, v, a
+        s = self._params.settings
+        elapsed = max(0.0, now - self._spline_start)
+        if s.fault_lagging_joint and s.fault_lag > 0:
+            j = self._names.index(s.fault_lagging_joint)
+            lq, lv, la = self._spline.sample(max(0.0, elapsed - s.fault_lag))
+            q[j], v[j], a[j] = lq[j], lv[j], la[j]
+        if s.fault_stalled_joint:
+            j = self._names.index(s.fault_stalled_joint)
+            q[j] = self._spline.sample(min(elapsed, s.fault_stall_after))[0][j]
+            if elapsed >= s.fault_stall_after:
+                v[j] = a[j] = 0.0
+        return q, v, a
+
+    def _settle_time(self) -> float:
+        """Seconds after the end of the commanded motion until the measured one ends too."""
+        s = self._params.settings
+        return s.fault_lag if s.fault_lagging_joint else 0.0
+
+    def _hold(self, now: float) -> None:
+        """Stop where the arm is (JTC's hold after an abort or a cancel)."""
+        self._q, _, _ = self._actual(now)
+        self._v[:] = 0.0
+        self._a[:] = 0.0
+        self._spline = None
+        if self._mode == "executing":
+            self._mode = "holding"
 
     def _tick(self) -> None:
         now = self._now()
-        q, v, a = self._sample(now)
+        q, v, a = self._actual(now)
         self._q, self._v, self._a = q, v, a
-        if self._mode == "executing" and now - self._spline_start >= self._spline.duration:
+        if self._goal is not None:
+            self._judge_goal(now)
+        if (self._mode == "executing" and self._spline is not None
+                and now - self._spline_start >= self._spline.duration + self._settle_time()):
             self._mode = "holding"
             self._v[:] = 0.0
             self.counters["finished"] += 1
@@ -365,6 +607,100 @@ class SimArm(Node):
         self._pub.publish(joint_state_msg(self._q, self._v, self._names, stamp=now,
                                           efforts=_NO_EFFORT))
 
+    # -- FollowJointTrajectory ------------------------------------------------------------
+    def _on_goal(self, goal: Any) -> GoalResponse:
+        """Accept or reject a goal as JTC does (same checks as the topic, plus tolerances)."""
+        self.counters["received"] += 1
+        reason = self._check(goal.trajectory, self._now())
+        if reason is None:
+            tol = goal_tolerances(goal, self._names, self._params.settings)
+            reason = tol if isinstance(tol, str) else None
+        if reason is not None:
+            self._reject(reason, "action")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _on_goal_accepted(self, handle: Any) -> None:
+        if self._goal is not None:
+            self._end_goal(GoalStatus.STATUS_ABORTED, self._action_type.Result.INVALID_GOAL,
+                           PREEMPTED_TEXT)
+        goal = handle.request
+        tol = goal_tolerances(goal, self._names, self._params.settings)
+        gid = uuid_text(handle.goal_id.uuid)
+        self._follow(goal.trajectory, "action")
+        self._goal = _ActiveGoal(handle=handle, tolerance=tol, outcome=Future(), id=gid)
+        handle.execute()
+
+    async def _execute_goal(self, handle: Any) -> Any:
+        """Wait for the timer to decide the goal's end, then report it."""
+        goal = self._goal
+        if goal is None or goal.handle is not handle:  # preempted before it started
+            state, code, text = GoalStatus.STATUS_ABORTED, -1, PREEMPTED_TEXT
+        else:
+            state, code, text = await goal.outcome
+        if state == GoalStatus.STATUS_SUCCEEDED:
+            handle.succeed()
+        elif state == GoalStatus.STATUS_CANCELED:
+            handle.canceled()
+        else:
+            handle.abort()
+        return self._action_type.Result(error_code=int(code), error_string=text)
+
+    def _end_goal(self, state: int, code: int, text: str) -> None:
+        goal, self._goal = self._goal, None
+        if goal is None:
+            return
+        key = {GoalStatus.STATUS_SUCCEEDED: "goals_succeeded",
+               GoalStatus.STATUS_CANCELED: "goals_canceled"}.get(state, "goals_aborted")
+        self.counters[key] += 1
+        name = key[len("goals_"):]
+        self._last_goal = f"{name}: {text}"
+        log = self.get_logger().info if state == GoalStatus.STATUS_SUCCEEDED else self.get_logger().warning
+        log(f"goal {goal.id[:8]} {name} (error_code {code}): {text}")
+        self._event(f"goal_{name}", goal_id=goal.id, error_code=int(code), error_string=text,
+                    positions=self._q.tolist())
+        goal.outcome.set_result((state, code, text))
+
+    def _judge_goal(self, now: float) -> None:
+        """JTC's per-cycle goal handling: cancel, feedback, path and goal tolerances."""
+        goal = self._goal
+        result = self._action_type.Result
+        if goal.handle.is_cancel_requested:
+            self._hold(now)
+            self._end_goal(GoalStatus.STATUS_CANCELED, result.SUCCESSFUL, CANCELED_TEXT)
+            return
+        qd, vd, ad = self._desired(now)
+        error = np.vstack([qd - self._q, vd - self._v, ad - self._a])
+        fb = self._action_type.Feedback()
+        fb.header.stamp = time_from_seconds(now)
+        fb.joint_names = list(self._names)
+        fb.desired = JointTrajectoryPoint(positions=qd.tolist(), velocities=vd.tolist(),
+                                          accelerations=ad.tolist())
+        fb.actual = JointTrajectoryPoint(positions=self._q.tolist(), velocities=self._v.tolist(),
+                                         accelerations=self._a.tolist())
+        fb.error = JointTrajectoryPoint(positions=error[0].tolist(), velocities=error[1].tolist(),
+                                        accelerations=error[2].tolist())
+        elapsed = now - self._spline_start
+        duration = self._spline.duration
+        fb.desired.time_from_start = fb.actual.time_from_start = duration_from_seconds(
+            min(max(elapsed, 0.0), duration))
+        goal.handle.publish_feedback(fb)
+        if elapsed < duration:
+            why = tolerance_violation(error, goal.tolerance.path, self._names)
+            if why is not None:
+                self._hold(now)
+                self._end_goal(GoalStatus.STATUS_ABORTED, result.PATH_TOLERANCE_VIOLATED,
+                               f"Aborted due to path tolerance violation: {why}")
+            return
+        why = tolerance_violation(error, goal.tolerance.goal, self._names)
+        if why is None:
+            self._end_goal(GoalStatus.STATUS_SUCCEEDED, result.SUCCESSFUL, SUCCESS_TEXT)
+        elif goal.tolerance.goal_time > 0 and elapsed > duration + goal.tolerance.goal_time:
+            self._hold(now)
+            self._end_goal(GoalStatus.STATUS_ABORTED, result.GOAL_TOLERANCE_VIOLATED,
+                           f"Aborted due to goal tolerance violation "
+                           f"{goal.tolerance.goal_time:g} s after the last point: {why}")
+
     # -- hand guiding -----------------------------------------------------------------------
     def _on_hand_guide(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         s = self._params.settings
@@ -380,6 +716,10 @@ class SimArm(Node):
             self.get_logger().error(response.message)
             return response
         now = self._now()
+        if self._goal is not None:  # like a controller switched off for drag-teach
+            self._hold(now)
+            self._end_goal(GoalStatus.STATUS_ABORTED, self._action_type.Result.INVALID_GOAL,
+                           "the arm was switched to hand-guiding")
         self._guide = guide
         self._guide_start = now
         self._guide_name = info["bag"]
@@ -398,7 +738,7 @@ class SimArm(Node):
             response.success = False
             response.message = "not hand-guided: nothing to cancel"
             return response
-        self._q, _, _ = self._sample(self._now())
+        self._q, _, _ = self._actual(self._now())
         self._mode = "holding"
         self._guide = None
         self._event("hand_guide_done", bag=self._guide_name, cancelled=True, positions=self._q.tolist())
@@ -428,7 +768,7 @@ class SimArm(Node):
         v[-1] = 0.0
         nan = np.full((1, 6), np.nan)
         rest = np.zeros((1, 6))
-        q_now = self._sample(self._now())[0]
+        q_now = self._actual(self._now())[0]
         parts_t, parts_q, parts_v, parts_a = [], [], [], []
         t0 = 0.0
         if s.hand_guided_approach_time > 0:
