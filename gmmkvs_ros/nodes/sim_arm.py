@@ -74,6 +74,7 @@ from gmmkvs_ros.conversions import (
 )
 from gmmkvs_ros.core.kinematics import JOINT_NAMES
 from gmmkvs_ros.nodes._common import OK, WARN, DiagnosticsPublisher, ParameterBinding, ParamSpec, run_node
+from gmmkvs_ros.nodes._execution import import_follow_joint_trajectory
 
 __all__ = ["READY_POSE", "SimArm", "Spline", "check_trajectory_msg", "goal_tolerances", "main"]
 
@@ -97,15 +98,6 @@ def _joint_or_empty(value: str) -> str | None:
     if value and value not in JOINT_NAMES:
         return f"{value!r} is not a joint; give one of {list(JOINT_NAMES)} or \"\" for none"
     return None
-
-
-def _import_action() -> tuple[Any, str]:
-    """control_msgs' FollowJointTrajectory, or (None, why it cannot be imported)."""
-    try:
-        from control_msgs.action import FollowJointTrajectory
-    except ImportError as err:
-        return None, str(err)
-    return FollowJointTrajectory, ""
 
 
 SPECS = (
@@ -413,7 +405,7 @@ class SimArm(Node):
         self.create_subscription(JointTrajectoryMsg, s.trajectory_topic, self._on_trajectory, qos_ctrl)
         self.create_service(Trigger, "~/hand_guide", self._on_hand_guide)
         self.create_service(Trigger, "~/hand_guide_cancel", self._on_hand_guide_cancel)
-        self._action_type, self._action_error = _import_action()
+        self._action_type, self._action_error = import_follow_joint_trajectory()
         self._action_server = None
         if self._action_type is not None:
             self._action_server = ActionServer(
