@@ -1,0 +1,240 @@
+"""~/stop's braking plan (gmmkvs_ros.core.braking): it always brakes, within the limits.
+
+The motion is judged independently of the module under test: test/safety_oracle.py's
+``sample_motion`` re-derives the controller's interpolation (cubic without accelerations,
+quintic with), and the limits come from the oracle's own loader.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gmmkvs_ros.core.braking import (
+    DURATION_MARGIN,
+    braking_plan,
+    check_braking,
+    commanded_state,
+)
+from gmmkvs_ros.core.timing import JointTrajectory, load_joint_limits, validate_joint_trajectory
+from safety_oracle import load_oracle_limits, sample_motion
+
+LIM = load_joint_limits()
+ORACLE = load_oracle_limits()
+READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
+
+
+def _motions(plan, q, v):
+    """Oracle samples of what the controller executes: cubic and quintic first segment."""
+    tr = plan.trajectory
+    out = []
+    for acc in (None, tr.accelerations):
+        out.append(sample_motion(tr.times, tr.positions, tr.velocities, acc, q, v, n_sub=400))
+    return out
+
+
+def _assert_brakes(plan, q, v, accel_scaling=1.0):
+    """Independent check: within the acceleration limits, speed never increases, no joint
+    reverses, a joint at rest stays put, at rest at the end."""
+    amax = np.asarray(ORACLE.acceleration) * accel_scaling
+    for t, p, vel, acc in _motions(plan, q, v):
+        assert np.all(np.abs(acc) <= amax * (1 + 1e-6)), np.max(np.abs(acc) / amax)
+        speed = np.abs(vel)
+        assert np.all(np.diff(speed, axis=0) <= 1e-9 * (1 + np.abs(v))), "a joint speeds up"
+        assert np.all(vel * np.sign(v) >= -1e-9), "a joint reverses"
+        still = v == 0.0
+        assert np.all(np.abs(p[:, still] - q[still]) <= 1e-12), "a joint at rest moves"
+        np.testing.assert_allclose(vel[-1], 0.0, atol=1e-12)
+        np.testing.assert_allclose(p[-1], plan.stop_positions, atol=1e-12)
+    # the last point is at rest and the plan passes its own gate
+    assert np.all(plan.trajectory.velocities[-1] == 0.0)
+    assert np.all(plan.trajectory.accelerations[-1] == 0.0)
+    report = check_braking(plan.trajectory, q, v, LIM, acceleration_scaling=accel_scaling)
+    assert report.ok, report.reasons
+
+
+# ---------------------------------------------------------- the three states issue 15 found refused
+def test_at_rest_within_0_02_rad_of_a_limit_holds():
+    q = READY.copy()
+    q[1] = LIM.upper[1] - 0.015
+    plan = braking_plan(q, np.zeros(6), LIM)
+    assert plan.mode == "hold" and not plan.notes
+    np.testing.assert_array_equal(plan.stop_positions, q)
+    np.testing.assert_array_equal(plan.trajectory.positions[0], q)
+    assert plan.duration == pytest.approx(0.2 * DURATION_MARGIN)
+    _assert_brakes(plan, q, np.zeros(6))
+    # the normal gate refuses exactly this hold (position margin): the stop has its own gate
+    assert "position_limit" in validate_joint_trajectory(plan.trajectory, LIM, q).codes
+
+
+def test_at_3_02_moving_toward_the_limit_brakes_and_never_reverses():
+    q = READY.copy()
+    q[0] = 3.02
+    v = np.zeros(6)
+    v[0] = 0.3
+    plan = braking_plan(q, v, LIM)
+    assert plan.mode == "brake"
+    assert plan.stop_positions[0] > q[0]  # it keeps going forward while braking: no snap back
+    _assert_brakes(plan, q, v)
+    # the old stop (hold at q) reverses the joint: the stop's gate says so
+    hold = JointTrajectory(plan.trajectory.joint_names, np.array([0.2]), q[None], np.zeros((1, 6)),
+                           np.zeros((1, 6)))
+    assert "reversal:" in " ".join(check_braking(hold, q, v, LIM).reasons)
+
+
+def test_1_5_rad_s_over_the_scaled_velocity_limit_brakes():
+    q = READY.copy()
+    v = np.array([1.5, 0.0, -1.5, 0.0, 0.0, 0.0])  # 1.17 x the limit x velocity_scaling 0.5
+    assert np.max(np.abs(v) / (LIM.velocity * 0.5)) > 1.0
+    plan = braking_plan(q, v, LIM, acceleration_scaling=0.5)
+    # the slowest joint to stop sets the time: 1.5 |v| / a at the scaled limit
+    assert plan.duration == pytest.approx(1.5 * 1.5 / (3.0 * 0.5) * DURATION_MARGIN)
+    _assert_brakes(plan, q, v, accel_scaling=0.5)
+    # all joints stop together, on the line they move along
+    d = plan.stop_positions - q
+    np.testing.assert_allclose(d / np.linalg.norm(d), v / np.linalg.norm(v), atol=1e-12)
+
+
+# ------------------------------------------------------------------- boundary and over-speed cases
+@pytest.mark.parametrize("side", ["upper", "lower"])
+def test_exactly_at_a_limit_at_rest_holds(side):
+    q = READY.copy()
+    q[3] = getattr(LIM, side)[3]
+    plan = braking_plan(q, np.zeros(6), LIM)
+    assert plan.mode == "hold" and not plan.notes
+    _assert_brakes(plan, q, np.zeros(6))
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_beyond_a_limit_moving_outward_still_brakes_and_says_so(sign):
+    q = READY.copy()
+    q[5] = sign * 3.1  # outside the +-3.05 rad limits
+    v = np.zeros(6)
+    v[5] = sign * 1.0
+    plan = braking_plan(q, v, LIM)
+    assert plan.mode == "brake"
+    assert any("starts outside its limits" in n for n in plan.notes)
+    assert any("past its" in n and "wrist3_joint" in n for n in plan.notes)
+    _assert_brakes(plan, q, v)
+
+
+def test_moving_away_from_a_near_limit_has_no_note():
+    q = READY.copy()
+    q[2] = LIM.upper[2] - 0.001
+    v = np.zeros(6)
+    v[2] = -0.5
+    plan = braking_plan(q, v, LIM)
+    assert not plan.notes and plan.stop_positions[2] < q[2]
+    _assert_brakes(plan, q, v)
+
+
+@pytest.mark.parametrize("factor", [0.999, 1.0, 1.001, 2.0, 5.0])
+def test_at_and_over_the_velocity_limit(factor):
+    v = LIM.velocity * factor * np.array([1, -1, 1, -1, 1, -1])
+    plan = braking_plan(READY, v, LIM)
+    need = np.max(1.5 * np.abs(v) / LIM.acceleration)
+    assert plan.duration == pytest.approx(need * DURATION_MARGIN)
+    ratio = check_braking(plan.trajectory, READY, v, LIM).max_acceleration_ratio
+    assert ratio == pytest.approx(1.0 / DURATION_MARGIN, rel=1e-6)
+    _assert_brakes(plan, READY, v)
+
+
+def test_tiny_speed_brakes_over_the_minimum_duration():
+    v = np.zeros(6)
+    v[0] = 1e-9
+    plan = braking_plan(READY, v, LIM, min_duration=0.3)
+    assert plan.mode == "brake" and plan.duration == pytest.approx(0.3 * DURATION_MARGIN)
+    _assert_brakes(plan, READY, v)
+
+
+@pytest.mark.parametrize("bad", [
+    (np.full(6, np.nan), np.zeros(6)), (READY, np.r_[np.inf, np.zeros(5)]), (READY[:5], np.zeros(5)),
+])
+def test_non_finite_or_short_state_raises(bad):
+    with pytest.raises(ValueError):
+        braking_plan(bad[0], bad[1], LIM)
+
+
+@pytest.mark.parametrize("scaling", [0.0, 1.5])
+def test_bad_scaling_raises(scaling):
+    with pytest.raises(ValueError, match="acceleration_scaling"):
+        braking_plan(READY, np.zeros(6), LIM, acceleration_scaling=scaling)
+
+
+# ------------------------------------------------------------------------- the stop's own gate
+def _one_point(q, t, v_end=None, a_end=None):
+    z = np.zeros((1, 6))
+    return JointTrajectory(tuple(LIM.joint_names), np.array([t]), np.asarray(q, float)[None],
+                           z if v_end is None else np.asarray(v_end, float)[None],
+                           z.copy() if a_end is None else np.asarray(a_end, float)[None])
+
+
+def test_check_rejects_each_kind_of_non_braking_motion():
+    v = np.array([1.0, 0, 0, 0, 0, 0])
+    good = braking_plan(READY, v, LIM)
+    T = good.duration
+    assert check_braking(good.trajectory, READY, v, LIM).ok
+    cases = {
+        # too short: the quintic peak is 1.5 |v| / T
+        "acceleration_limit": _one_point(READY + 0.5 * v * T / 3, T / 3),
+        # a stop point beyond v T / 2: the cubic first speeds up
+        "speed_increase": _one_point(READY + 0.9 * v * T, T),
+        # behind the arm: it reverses
+        "reversal": _one_point(READY - 0.01 * v, T),
+        "final_state": _one_point(good.stop_positions, T, v_end=0.01 * v),
+        "drift": _one_point(good.stop_positions + np.r_[0, 0.01, 0, 0, 0, 0], T),
+    }
+    for code, traj in cases.items():
+        report = check_braking(traj, READY, v, LIM)
+        assert not report.ok and code in {r.split(":")[0] for r in report.reasons}, (code, report)
+    # the tighter scaling rejects what the full limits allow
+    assert not check_braking(good.trajectory, READY, v, LIM, acceleration_scaling=0.5).ok
+    bad_names = JointTrajectory(tuple(LIM.joint_names[:5]) + ("gripper",), good.trajectory.times,
+                                good.trajectory.positions, good.trajectory.velocities)
+    assert check_braking(bad_names, READY, v, LIM).reasons[0].startswith("joint_names:")
+    nan = _one_point(np.r_[np.nan, READY[1:]], T)
+    assert check_braking(nan, READY, v, LIM).reasons[0].startswith("non_finite:")
+    zero_t = _one_point(good.stop_positions, 0.0)
+    assert check_braking(zero_t, READY, v, LIM).reasons[0].startswith("times:")
+
+
+# --------------------------------------------------------------------------- property
+finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    q_frac=st.lists(st.floats(-0.02, 1.02), min_size=6, max_size=6),
+    v_frac=st.lists(st.one_of(st.just(0.0), st.floats(-2.0, 2.0)), min_size=6, max_size=6),
+    accel_scaling=st.floats(0.05, 1.0),
+    min_duration=st.floats(0.01, 1.0),
+)
+def test_property_every_state_brakes_within_the_limits(q_frac, v_frac, accel_scaling, min_duration):
+    q = LIM.lower + np.asarray(q_frac) * (LIM.upper - LIM.lower)  # includes a little outside
+    v = np.asarray(v_frac) * LIM.velocity                           # up to 2x the limit
+    plan = braking_plan(q, v, LIM, acceleration_scaling=accel_scaling, min_duration=min_duration)
+    assert plan.duration >= min_duration
+    assert plan.mode == ("hold" if np.all(v == 0) else "brake")
+    _assert_brakes(plan, q, v, accel_scaling)
+
+
+# --------------------------------------------------------------------------- commanded state
+def test_commanded_state_follows_the_controller_interpolation():
+    rng = np.random.default_rng(3)
+    t = np.array([0.3, 0.7, 1.2])
+    P = READY + rng.normal(0, 0.05, (3, 6))
+    V = np.vstack([rng.normal(0, 0.1, (2, 6)), np.zeros((1, 6))])
+    A = np.vstack([rng.normal(0, 0.1, (2, 6)), np.zeros((1, 6))])
+    q0, v0 = READY, rng.normal(0, 0.05, 6)
+    for acc in (None, A):
+        tr = JointTrajectory(tuple(LIM.joint_names), t, P, V, acc)
+        ts, ps, vs, _ = sample_motion(t, P, V, acc, q0, v0, n_sub=10)
+        for k in range(0, len(ts), 7):
+            q, v = commanded_state(tr, q0, v0, float(ts[k]))
+            np.testing.assert_allclose(q, ps[k], atol=1e-9)
+            np.testing.assert_allclose(v, vs[k], atol=1e-9)
+        q, v = commanded_state(tr, q0, v0, 5.0)
+        np.testing.assert_array_equal(q, P[-1]) and np.testing.assert_array_equal(v, 0.0)
+        q, v = commanded_state(tr, q0, v0, -1.0)
+        np.testing.assert_array_equal(q, q0) and np.testing.assert_array_equal(v, v0)
