@@ -65,12 +65,17 @@ class JointStateSample:
         ``header.stamp`` in seconds.
     positions : ndarray, shape (d,)
     velocities : ndarray, shape (d,) or None
-        None when the message carries no (or not all) velocities.
+        None when the message carries no velocities, or not one per joint name.
+    velocity_problem : str
+        Why ``velocities`` is None (``"no velocities"``, or the length mismatch), empty
+        when they are given. A reader that needs speeds must estimate them or refuse;
+        it must never take a missing velocity as rest.
     """
 
     stamp: float
     positions: np.ndarray
     velocities: np.ndarray | None
+    velocity_problem: str = ""
 
 
 def joint_name_mismatch(names: Sequence[str], expected: Sequence[str] = JOINT_NAMES) -> str | None:
@@ -103,6 +108,9 @@ def joint_state_to_arrays(
 ) -> JointStateSample:
     """Positions (and velocities) of ``msg`` reordered to ``joint_names``.
 
+    Velocities are optional in a JointState: when the field is empty or its length differs
+    from ``name``'s, ``velocities`` is None and ``velocity_problem`` says which.
+
     Raises
     ------
     JointNameError
@@ -120,10 +128,15 @@ def joint_state_to_arrays(
         )
     index = [names.index(n) for n in joint_names]
     pos = np.asarray(msg.position, dtype=float)[index]
-    vel = None
+    vel, problem = None, ""
     if len(msg.velocity) == len(names):
         vel = np.asarray(msg.velocity, dtype=float)[index]
-    return JointStateSample(seconds_from_time(msg.header.stamp), pos, vel)
+    elif len(msg.velocity) == 0:
+        problem = "no velocities"
+    else:
+        problem = (f"JointState has {len(names)} names but {len(msg.velocity)} velocities "
+                   "(malformed; ignored)")
+    return JointStateSample(seconds_from_time(msg.header.stamp), pos, vel, problem)
 
 
 def joint_state_msg(

@@ -49,6 +49,19 @@ def test_joint_state_without_velocity_and_roundtrip_through_cdr():
         cv.joint_state_msg(np.zeros(5))
 
 
+@pytest.mark.parametrize("velocity,problem", [
+    ([], "no velocities"), ([0.0] * 5, "6 names but 5 velocities"), ([0.0] * 7, "6 names but 7"),
+])
+def test_joint_state_missing_or_malformed_velocities_are_reported(velocity, problem):
+    msg = cv.joint_state_msg(np.zeros(6))
+    msg.velocity = velocity
+    s = cv.joint_state_to_arrays(msg)
+    assert s.velocities is None and problem in s.velocity_problem
+    msg.velocity = [0.5] * 6
+    s = cv.joint_state_to_arrays(msg)
+    assert s.velocity_problem == "" and np.all(s.velocities == 0.5)
+
+
 @pytest.mark.parametrize("seconds, sec, nsec", [
     (0.0, 0, 0), (0.1, 0, 100_000_000), (1.999999999, 1, 999_999_999),
     (2.9999999999, 3, 0), (12345.005, 12345, 5_000_000),

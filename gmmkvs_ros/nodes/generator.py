@@ -3,25 +3,33 @@
 Interfaces
 ----------
 ~/generate : std_srvs/Trigger
-    Takes the latest ``/joint_states`` (rejected when older than ``max_state_age``, when a
-    joint is missing or a value is not finite), plans model -> path -> IK -> timing ->
-    validation from it, re-validates the trajectory against the newest measured state
-    right before publishing, and publishes a trajectory_msgs/JointTrajectory (stamp 0,
-    six joints, velocities in every point, last point at rest) on ``trajectory_topic``.
+    Takes the newest good ``/joint_states`` (see :mod:`gmmkvs_ros.core.state_monitor`:
+    refused when older than ``max_state_age`` by receive time or header stamp, when the
+    newest message with the arm's joints is malformed, when two streams of the arm's
+    joints are seen, or when the arm moves or its speed cannot be told), plans model ->
+    path -> IK -> timing -> validation from it and hands the trajectory to
+    :meth:`GeneratorNode._send_to_controller`, which re-checks everything against the
+    newest state and publishes a trajectory_msgs/JointTrajectory (stamp 0, six joints,
+    velocities in every point, last point at rest) on ``trajectory_topic``.
     ``dry_run: true`` publishes only the preview. The response says the duration, the
     number of points and the predicted final distance to the target.
 ~/stop : std_srvs/Trigger
-    Sends a one-point trajectory holding the current measured position (an empty
-    trajectory does not stop joint_trajectory_controller). Sent also in dry-run mode:
-    stopping never adds motion.
+    Invalidates every plan in progress, then sends the braking plan of
+    :func:`gmmkvs_ros.core.braking.braking_plan` from the last good joint state (or, with
+    none, from the controller's setpoint of the last trajectory sent): one point where the
+    arm comes to rest within the acceleration limits, or a hold at rest. It is never
+    refused because the arm is near a limit or fast. Sent also in dry-run mode: stopping
+    never adds motion.
 ~/planned_path : nav_msgs/Path, ~/planned_markers : visualization_msgs/MarkerArray
     Preview of the planned tool path (latched), for RViz and Foxglove.
 ``model_topic`` (default /learner/model) : std_msgs/String, latched
     Each announcement (JSON with ``model_path``) makes the generator load that model.
 /diagnostics : diagnostic_msgs/DiagnosticArray
 
-Nothing reaches the controller topic without passing
-:func:`gmmkvs_ros.core.timing.validate_joint_trajectory` against the latest measured state.
+Nothing reaches the controller except through ``_send_to_controller``: a plan must carry
+the stop token it was started with (a ``~/stop`` since then cancels it) and pass
+:func:`gmmkvs_ros.core.timing.validate_joint_trajectory` against the newest measured state;
+a stop must pass :func:`gmmkvs_ros.core.braking.check_braking`.
 """
 from __future__ import annotations
 
@@ -55,12 +63,14 @@ from visualization_msgs.msg import MarkerArray
 from gmmkvs_ros.conversions import (
     JointNameError,
     joint_state_to_arrays,
+    msg_to_trajectory,
     tool_path_markers,
     tool_path_to_path_msg,
     trajectory_to_msg,
     trigger_message,
 )
 from gmmkvs_ros.core.kinematics import JOINT_NAMES
+from gmmkvs_ros.core.state_monitor import JointStateMonitor, MotionState, StateError
 from gmmkvs_ros.nodes._common import (
     ERROR,
     OK,
@@ -83,6 +93,10 @@ class GenerationError(ValueError):
     """A trajectory was not generated; the message says why and what to do."""
 
 
+class CancelledByStop(GenerationError):
+    """A ``~/stop`` came while the plan was being computed: it is never sent."""
+
+
 @dataclass(frozen=True)
 class GeneratorConfig:
     """Validated generator parameters (see :data:`PARAMS` for their meaning)."""
@@ -100,6 +114,8 @@ class GeneratorConfig:
     acceleration_scaling: float = 0.5
     waypoint_period: float = 0.01
     stop_duration: float = 0.2
+    stop_acceleration_scaling: float = 1.0
+    state_conflict_window: float = 10.0
     diagnostics_period: float = 1.0
 
     @property
@@ -130,7 +146,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("joint_limits_path", "",
               "Joint limits YAML (empty: the package's config/joint_limits.yaml)", read_only=True),
     ParamSpec("max_state_age", 0.5,
-              "Oldest /joint_states (seconds since it was received) a plan may start from",
+              "Oldest /joint_states (seconds since it was received, and of its header stamp "
+              "against this node's clock) a plan may start from",
               min=0.001, max=10.0),
     ParamSpec("max_start_speed", 0.01,
               "rad/s; a plan starts only when every measured joint speed is below this",
@@ -143,7 +160,14 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("waypoint_period", 0.01, "Seconds between trajectory points sent to the controller",
               min=0.001, max=1.0),
     ParamSpec("stop_duration", 0.2,
-              "time_from_start of the one-point hold trajectory sent by ~/stop", min=0.01, max=5.0),
+              "Shortest time_from_start of the ~/stop point (the hold time of an arm at rest)",
+              min=0.01, max=5.0),
+    ParamSpec("stop_acceleration_scaling", 1.0,
+              "Fraction of the joint acceleration limits ~/stop may brake with, in (0, 1]",
+              min=0.0, max=1.0, check=_positive("stop_acceleration_scaling")),
+    ParamSpec("state_conflict_window", 10.0,
+              "Seconds ~/generate is refused after two streams of the arm's joints were seen "
+              "(stamps or sequence numbers going back)", min=0.0, max=3600.0),
     ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
               min=0.05, max=60.0, read_only=True),
 )
@@ -181,9 +205,18 @@ class GeneratorNode(Node):
         self._skill: Any = None
         self._model_info: dict[str, Any] = {"loaded": False}
         self._model_error = ""
-        # (monotonic receive time, q (6,), v (6,)); v is zero when the driver sends none
-        self._state: tuple[float, np.ndarray, np.ndarray] | None = None
-        self._state_error = ""
+        self._states = JointStateMonitor(self.config.joint_states_topic, len(JOINT_NAMES),
+                                         conflict_window=self.config.state_conflict_window)
+        # Stop token: a plan takes it when it starts; ~/stop bumps it, so a plan computed
+        # across a stop is never sent. _send_lock makes "check the token, send" atomic
+        # against a stop's "bump, brake".
+        self._send_lock = threading.RLock()
+        self._token = 0
+        self._n_stops = 0
+        self._n_cancelled = 0
+        # What the controller was last sent: (monotonic send time, q (6,), v (6,) it was
+        # checked against, core JointTrajectory); a stop without joint states brakes from it.
+        self._commanded: tuple[float, np.ndarray, np.ndarray, Any] | None = None
         self._last: dict[str, Any] = {"result": "nothing generated yet"}
         self._n_published = 0
         self._planned_with: dict[str, Any] = {}  # model info of the latest plan
@@ -226,6 +259,7 @@ class GeneratorNode(Node):
     def _on_config(self, cfg: GeneratorConfig) -> None:
         old = self.config
         self.config = cfg
+        self._states.conflict_window = cfg.state_conflict_window
         if cfg.model_path != old.model_path and cfg.model_file.is_file():
             self._load_model(cfg.model_file, reason="model_path changed")
 
@@ -271,17 +305,21 @@ class GeneratorNode(Node):
             self._listener = None
         super().destroy_node()
 
-    def _on_joint_state(self, msg: JointState) -> None:
+    def _on_joint_state(self, msg: JointState, info: Any) -> None:
+        """Feed one message to the state monitor (``info``: rclpy's message info dict)."""
+        received = time.monotonic()
+        clock = self.get_clock().now().nanoseconds * 1e-9
         try:
             sample = joint_state_to_arrays(msg, JOINT_NAMES)
         except JointNameError as err:
-            with self._lock:
-                self._state_error = str(err)
+            if set(JOINT_NAMES) - set(msg.name):
+                self._states.ignore(str(err))  # not the arm's state (a gripper, another arm)
+            else:
+                self._states.malformed(str(err), received)
             return
-        vel = sample.velocities if sample.velocities is not None else np.zeros_like(sample.positions)
-        with self._lock:
-            self._state = (time.monotonic(), sample.positions, vel)
-            self._state_error = ""
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+        self._states.add(received, clock, sample.stamp, sample.positions, sample.velocities,
+                         sample.velocity_problem, seq, max_stamp_offset=self.config.max_state_age)
 
     def _warm_up(self) -> None:
         self._warmup_timer.cancel()
@@ -329,33 +367,44 @@ class GeneratorNode(Node):
         self.get_logger().info(f"loaded model {path} (k={info['k']}, space {info['space']}; {reason})")
         return True
 
-    def latest_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """The newest measured joint positions (6,) and velocities (6,), checked.
+    def _state_publishers(self) -> str:
+        """Who publishes on the state topic (graph), for refusals and diagnostics."""
+        try:
+            infos = self.get_publishers_info_by_topic(
+                self.resolve_topic_name(self.config.joint_states_topic))
+        except Exception:  # the graph is unavailable (shutting down): say nothing
+            return ""
+        return f"{len(infos)}: " + ", ".join(
+            sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)) if infos else "0"
+
+    def motion_state(self) -> MotionState:
+        """The newest good joint state a plan may start from, with its speed, checked.
 
         Raises
         ------
         GenerationError
-            No state yet, too old, a joint missing or a value not finite.
+            See :meth:`gmmkvs_ros.core.state_monitor.JointStateMonitor.motion_state`, plus
+            the arm moving faster than ``max_start_speed``.
         """
-        with self._lock:
-            state, problem = self._state, self._state_error
-        topic = self.config.joint_states_topic
-        if problem:
-            raise GenerationError(f"latest {topic} rejected: {problem}")
-        if state is None:
+        cfg = self.config
+        try:
+            state = self._states.motion_state(
+                time.monotonic(), self.get_clock().now().nanoseconds * 1e-9, cfg.max_state_age,
+                publishers=self._state_publishers())
+        except StateError as err:
+            raise GenerationError(str(err)) from err
+        speed = float(np.max(state.peak_speed))
+        if speed > cfg.max_start_speed:
+            how = "" if state.velocity_source == "published" else f", {state.velocity_source}"
             raise GenerationError(
-                f"no {topic} received yet; is the arm driver (or sim_arm) running?")
-        age = time.monotonic() - state[0]
-        if age > self.config.max_state_age:
-            raise GenerationError(
-                f"latest {topic} is {age:.3f} s old (max_state_age {self.config.max_state_age} s); "
-                "check that the driver publishes joint states")
-        q, v = state[1], state[2]
-        if not np.all(np.isfinite(q)):
-            raise GenerationError(f"latest {topic} holds non-finite positions {q.tolist()}")
-        if not np.all(np.isfinite(v)):
-            raise GenerationError(f"latest {topic} holds non-finite velocities {v.tolist()}")
-        return q.copy(), v.copy()
+                f"the arm is moving (largest joint speed {speed:.3f} rad/s{how} > "
+                f"max_start_speed {cfg.max_start_speed}); wait until it is at rest or call ~/stop")
+        return state
+
+    def latest_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (6,) and velocities (6,) of :meth:`motion_state` (an arm at rest)."""
+        state = self.motion_state()
+        return state.sample.positions.copy(), state.velocities.copy()
 
     # -- planning ---------------------------------------------------------------------
     def _validate(self, traj: Any, q_now: np.ndarray, v_now: np.ndarray) -> None:
@@ -369,7 +418,7 @@ class GeneratorNode(Node):
             raise GenerationError("trajectory rejected by validation: " + "; ".join(report.reasons))
 
     def plan(self) -> tuple[Any, np.ndarray, dict[str, float]]:
-        """Plan from the latest state; returns (Plan, tool path (n, 3), timings)."""
+        """Plan from the newest good state; returns (Plan, tool path (n, 3), timings)."""
         from gmmkvs_ros.core.skill import PlanningError
 
         cfg = self.config
@@ -384,10 +433,6 @@ class GeneratorNode(Node):
             raise GenerationError(
                 f"no model loaded{extra}; train one (call /learner/train) or set model_path")
         q0, v0 = self.latest_state()
-        if np.max(np.abs(v0)) > cfg.max_start_speed:
-            raise GenerationError(
-                f"the arm is moving (largest joint speed {np.max(np.abs(v0)):.3f} rad/s > "
-                f"max_start_speed {cfg.max_start_speed}); wait until it is at rest or call ~/stop")
         t0 = time.perf_counter()
         try:
             plan = skill.plan(q0, velocity_scaling=cfg.velocity_scaling,
@@ -416,21 +461,93 @@ class GeneratorNode(Node):
         self._path_pub.publish(tool_path_to_path_msg(tool_path, self.config.frame_id, stamp))
         self._marker_pub.publish(tool_path_markers(tool_path, self.config.frame_id, stamp))
 
+    # -- the one way to the controller ---------------------------------------------------
+    def _take_token(self) -> int:
+        """The stop token a plan starts with; a later ~/stop makes it stale."""
+        with self._send_lock:
+            return self._token
+
+    def _send_to_controller(self, msg: JointTrajectoryMsg, token: int, *,
+                            brake_from: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Check ``msg`` once more and hand it to the controller: the ONLY way there.
+
+        Under ``_send_lock`` (a stop cannot slip between the check and the send):
+
+        1. ``token`` must still be current: a ``~/stop`` since the plan started cancels it
+           (:class:`CancelledByStop`);
+        2. the message as the controller receives it (converted back) must pass its gate:
+           a motion (``brake_from`` None) :func:`validate_joint_trajectory` against the
+           NEWEST state, which must itself pass every state check (fresh, one stream, at
+           rest), so the approach segment from where the arm is now stays within the
+           limits; a stop :func:`check_braking` from the state it was planned from;
+        3. :meth:`_deliver` sends it, and it becomes the commanded trajectory.
+
+        Raises
+        ------
+        GenerationError
+            Cancelled, or refused by a check; nothing was sent.
+        """
+        from gmmkvs_ros.core.braking import check_braking
+
+        with self._send_lock:
+            if token != self._token:
+                self._n_cancelled += 1
+                raise CancelledByStop(
+                    f"cancelled: ~/stop was called while this plan was computed (stop "
+                    f"#{self._n_stops}); nothing was sent")
+            traj = msg_to_trajectory(msg, JOINT_NAMES)
+            if brake_from is None:
+                q, v = self.latest_state()
+                self._validate(traj, q, v)
+            else:
+                q, v = brake_from
+                report = check_braking(traj, q, v, self._limits,
+                                       acceleration_scaling=self.config.stop_acceleration_scaling)
+                if not report.ok:
+                    raise GenerationError("braking plan refused by its check: "
+                                          + "; ".join(report.reasons))
+            self._deliver(msg)
+            self._commanded = (time.monotonic(), np.array(q, float), np.array(v, float), traj)
+
+    def _deliver(self, msg: JointTrajectoryMsg) -> None:
+        """Put a checked trajectory on the controller's interface (here: its topic).
+
+        Called only by :meth:`_send_to_controller`, under ``_send_lock``. An action-client
+        interface (FollowJointTrajectory) replaces this method and :meth:`_cancel_motion`.
+        """
+        self._traj_pub.publish(msg)
+
+    def _cancel_motion(self) -> str:
+        """Cancel the controller's active motion without a new trajectory, if possible.
+
+        Returns what was done, or "" when the interface cannot cancel: a topic has no goal
+        to cancel (the controller follows its newest message until it ends). Used by
+        ``~/stop`` when it has no state to brake from. Called under ``_send_lock``.
+        """
+        return ""
+
+    def _commanded_now(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The controller's setpoint now (q (6,), v (6,)) from the last trajectory sent."""
+        from gmmkvs_ros.core.braking import commanded_state
+
+        with self._send_lock:
+            sent = self._commanded
+        if sent is None:
+            return None
+        t_sent, q0, v0, traj = sent
+        return commanded_state(traj, q0, v0, time.monotonic() - t_sent)
+
     def _on_generate(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         t_start = time.perf_counter()
         cfg = self.config
+        token = self._take_token()
         try:
             plan, tool_path, timings = self.plan()
             traj = plan.trajectory
             if not cfg.dry_run:
-                # The only gate: validate against the newest state, right before sending.
                 t0 = time.perf_counter()
-                self._validate(traj, *self.latest_state())
-                msg = trajectory_to_msg(traj)
+                self._send_to_controller(trajectory_to_msg(traj), token)
                 timings["final_validation"] = time.perf_counter() - t0
-                t0 = time.perf_counter()
-                self._traj_pub.publish(msg)
-                timings["publish"] = time.perf_counter() - t0
             # The preview follows the trajectory: the arm waits for nothing it does not need.
             t0 = time.perf_counter()
             self._publish_preview(tool_path)
@@ -478,51 +595,117 @@ class GeneratorNode(Node):
         response.success = False
         response.message = trigger_message(f"not generated: {reason}", {"reason": reason})
 
-    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        from gmmkvs_ros.core.timing import JointTrajectory
+    def _brake_source(self) -> tuple[np.ndarray, np.ndarray, str] | None:
+        """(q (6,), v (6,), how) a stop brakes from, or None when nothing is known.
 
-        try:
-            q, v = self.latest_state()
-            duration = self.stop_time(v)
-            hold = JointTrajectory(
-                joint_names=tuple(JOINT_NAMES),
-                times=np.array([duration]),
-                positions=q[None, :],
-                velocities=np.zeros((1, q.shape[0])),
-                accelerations=np.zeros((1, q.shape[0])),
-            )
-            self._validate(hold, q, v)
-            self._traj_pub.publish(trajectory_to_msg(hold))
-        except (GenerationError, ValueError) as err:
-            response.success = False
-            response.message = trigger_message(f"stop not sent: {err}", {"reason": str(err)})
-            self.get_logger().error(response.message)
-            return response
+        1. the last GOOD joint state if it is younger than ``max_state_age`` (whatever
+           came after it: a gripper's message, a malformed one), moved on by its age at its
+           velocity (the latency a real stream has); its velocity as published, else
+           estimated from positions, else the controller's setpoint velocity, else zero;
+           while two streams of the arm's joints are seen, the controller's setpoint is
+           preferred (the "good" state may be the other stream's);
+        2. else the controller's setpoint from the last trajectory this node sent;
+        3. else None.
+        """
+        now = time.monotonic()
+        good = self._states.last_good()
+        commanded = self._commanded_now()
+        conflict = self._states.conflict(now)
+        if conflict and commanded is not None:
+            return commanded[0], commanded[1], (
+                f"the controller's setpoint of the last trajectory sent ({self.config.joint_states_topic} "
+                f"is not one consistent stream: {conflict})")
+        if good is not None and now - good.received <= self.config.max_state_age:
+            age = now - good.received
+            v, _, source = self._states.velocities_of(good)
+            if v is None:
+                if commanded is not None:
+                    v, source = commanded[1], f"{source}: the setpoint velocity of the last trajectory sent"
+                else:
+                    v, source = np.zeros_like(good.positions), (
+                        f"{source}, nothing sent by this node: velocity taken as zero")
+            return good.positions + v * age, v, (
+                f"the last good joint state ({age * 1e3:.0f} ms old, velocities {source})")
+        if commanded is not None:
+            what = ("none received" if good is None else
+                    f"the last good one is {now - good.received:.3f} s old")
+            return commanded[0], commanded[1], (
+                f"the controller's setpoint of the last trajectory sent (no usable joint state: {what})")
+        return None
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Invalidate every plan in progress and brake (or hold); see :mod:`core.braking`."""
+        from gmmkvs_ros.core.braking import braking_plan
+
+        cfg = self.config
+        with self._send_lock:  # no plan is sent between the token bump and the brake
+            self._token += 1
+            self._n_stops += 1
+            token = self._token
+            source = None
+            try:
+                source = self._brake_source()
+                if source is not None:
+                    q, v, how = source
+                    plan = braking_plan(q, v, self._limits,
+                                        acceleration_scaling=cfg.stop_acceleration_scaling,
+                                        min_duration=cfg.stop_duration)
+                    self._send_to_controller(trajectory_to_msg(plan.trajectory), token,
+                                             brake_from=(q, v))
+            except (GenerationError, ValueError) as err:  # a bug: still try to cancel
+                cancelled = self._cancel_motion()
+                return self._stop_answer(response, False if not cancelled else True,
+                                         f"braking plan not sent ({err})"
+                                         + (f"; {cancelled}" if cancelled else
+                                            "; use the emergency stop if the arm moves"),
+                                         {"reason": str(err), "cancelled": cancelled})
+            if source is None:
+                cancelled = self._cancel_motion()
+                if cancelled:
+                    return self._stop_answer(response, True, f"no joint state to brake from: {cancelled}",
+                                             {"mode": "cancel", "cancelled": cancelled})
+                reason = (f"no usable {cfg.joint_states_topic} and no trajectory sent by this "
+                          "node: nothing to brake from and no goal to cancel; plans in progress are "
+                          "cancelled. Use the emergency stop if the arm moves")
+                return self._stop_answer(response, False, f"stop not sent: {reason}",
+                                         {"reason": reason, "mode": "none"})
+        what = ("holding the current position" if plan.mode == "hold"
+                else f"braking to rest over {plan.duration:.3f} s")
+        headline = f"{what} (from {how})" + (f"; WARNING: {'; '.join(plan.notes)}" if plan.notes else "")
+        fields = {"mode": plan.mode, "positions": plan.stop_positions.tolist(),
+                  "time_from_start": plan.duration, "from_positions": q.tolist(),
+                  "from_velocities": v.tolist(), "source": how, "notes": plan.notes,
+                  "peak_deceleration": plan.peak_deceleration.tolist()}
         with self._lock:
-            self._last = {"result": "stopped", "hold": q.tolist()}
+            self._last = {"result": "stopped", "stop_mode": plan.mode}
+        self.get_logger().info(f"stop: {headline}; rest at {np.round(plan.stop_positions, 4).tolist()}")
+        if plan.notes:
+            self.get_logger().warning("stop: " + "; ".join(plan.notes))
         response.success = True
-        response.message = trigger_message(
-            f"holding the current position (braking over {duration:.3f} s)",
-            {"positions": q.tolist(), "time_from_start": duration})
-        self.get_logger().info(f"stop: holding {np.round(q, 4).tolist()}")
+        response.message = trigger_message(headline, fields)
         return response
 
-    def stop_time(self, v: np.ndarray) -> float:
-        """time_from_start of the hold point so braking stays within the acceleration limits.
-
-        The controller interpolates a cubic from (q, v) to (q, 0) over T; its largest
-        acceleration is 4 |v| / T, so T >= 4 |v| / (scaled acceleration limit).
-        """
-        amax = np.asarray(self._limits.acceleration, float) * self.config.acceleration_scaling
-        need = float(np.max(4.0 * np.abs(v) / amax)) * 1.05
-        return max(self.config.stop_duration, need)
+    def _stop_answer(self, response: Trigger.Response, ok: bool, text: str,
+                     fields: dict[str, Any]) -> Trigger.Response:
+        with self._lock:
+            self._last = {"result": "stopped" if ok else "stop failed", "reason": text}
+        (self.get_logger().warning if ok else self.get_logger().error)(f"stop: {text}")
+        response.success = ok
+        response.message = trigger_message(text, fields)
+        return response
 
     # -- diagnostics ------------------------------------------------------------------
     def _status(self) -> tuple[int, str, dict[str, Any]]:
         with self._lock:
             info, model_error, last = dict(self._model_info), self._model_error, dict(self._last)
-            state, state_error, n_pub = self._state, self._state_error, self._n_published
-        age = None if state is None else time.monotonic() - state[0]
+            n_pub = self._n_published
+        with self._send_lock:
+            n_stops, n_cancelled = self._n_stops, self._n_cancelled
+        now = time.monotonic()
+        good = self._states.last_good()
+        age = None if good is None else now - good.received
+        state_error = self._states.newest_is_bad()
+        conflict = self._states.conflict(now)
         values: dict[str, Any] = {
             "model_loaded": info.get("loaded", False),
             "model_path": info.get("path", str(self.config.model_file)),
@@ -531,12 +714,18 @@ class GeneratorNode(Node):
             "dry_run": self.config.dry_run,
             "joint_state_age": "none" if age is None else f"{age:.3f}",
             "trajectories_published": n_pub,
-            **{f"last_{k}": v for k, v in last.items() if k != "hold"},
+            "stops": n_stops,
+            "plans_cancelled_by_stop": n_cancelled,
+            "joint_states_publishers": self._state_publishers(),
+            **self._states.snapshot(),
+            **{f"last_{k}": v for k, v in last.items()},
         }
         if model_error:
             values["model_error"] = model_error
+        if conflict:
+            return ERROR, f"{self.config.joint_states_topic} is not one stream: {conflict}", values
         if state_error:
-            return ERROR, state_error, values
+            return ERROR, f"latest {self.config.joint_states_topic} rejected: {state_error}", values
         if not info.get("loaded"):
             return WARN, "no model loaded", values
         if age is None or age > self.config.max_state_age:
