@@ -84,7 +84,7 @@ def run(args) -> list[dict]:
     node = NodeProcess("generator", {
         "model_path": model_path, "model_topic": "/bench_gen/model", "dry_run": False,
         "velocity_scaling": 0.5, "acceleration_scaling": 0.5, "waypoint_period": 0.01,
-        "max_state_age": 0.5,
+        "max_state_age": 0.5, "execution": "topic",  # measured: plan + publish on the topic
     }, DOMAIN, work).start()
     client = GraphClient("bench_generator_client", DOMAIN)
     results: list[dict] = []

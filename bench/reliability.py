@@ -127,7 +127,7 @@ def generate_load(clients, n_back_to_back: int, n_concurrent: int) -> dict:
 
 
 def run(args) -> list[dict]:
-    from _graph import GraphClient, JointStatePublisher, NodeProcess
+    from _graph import Collector, GraphClient, JointStatePublisher, NodeProcess
     from _data import train_sample_model
 
     work = tempfile.mkdtemp(prefix="bench_rel_")
@@ -143,7 +143,8 @@ def run(args) -> list[dict]:
                                       "model_path": os.path.join(work, "learned.json"),
                                       "write_plots": False}, DOMAIN, work).start()
     gen = NodeProcess("generator", {"model_path": model_path, "model_topic": "/bench_rel/none",
-                                    "waypoint_period": 0.01}, DOMAIN, work).start()
+                                    "waypoint_period": 0.01, "execution": "topic"},
+                      DOMAIN, work).start()
     procs = {"recorder": rec, "learner": learner, "generator": gen}
     clients = [GraphClient("bench_rel_client", DOMAIN)]
     results: list[dict] = []
@@ -200,6 +201,10 @@ def run(args) -> list[dict]:
         js = JointStatePublisher(c, 200.0, q_start)
         js.start()
         js.wait_for_subscribers(1, 10)
+        # stands in for the controller: the generator refuses a topic nobody subscribes to
+        from trajectory_msgs.msg import JointTrajectory
+
+        Collector(c, JointTrajectory, "/joint_trajectory_controller/joint_trajectory", depth=10)
         time.sleep(0.5)
         clients += [GraphClient(f"bench_rel_client_{i}", DOMAIN) for i in range(1, 5)]
         for cl in clients[1:]:

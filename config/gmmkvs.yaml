@@ -33,6 +33,16 @@ sim_arm:
     publish_rate: 200.0              # Hz of /joint_states (the AUBO driver's controller rate)
     joint_states_topic: /joint_states
     trajectory_topic: /joint_trajectory_controller/joint_trajectory
+    # FollowJointTrajectory served like JTC's when control_msgs is importable
+    action_name: /joint_trajectory_controller/follow_joint_trajectory
+    path_tolerance: 0.0              # rad, default of every joint; 0 = not checked (JTC default)
+    goal_tolerance: 0.0              # rad, default of every joint; 0 = not checked (JTC default)
+    stopped_velocity_tolerance: 0.01 # rad/s at the goal (JTC default)
+    goal_time: 0.0                   # s to settle after the last point; 0 = no limit (JTC default)
+    fault_stalled_joint: ""          # fault injection: this joint freezes (see fault_stall_after)
+    fault_stall_after: 0.0           # s into each motion when the stalled joint freezes
+    fault_lagging_joint: ""          # fault injection: this joint follows fault_lag s late
+    fault_lag: 0.0                   # s
     check_limits: true               # count/log samples outside the URDF limits
     hand_guided_bag: ""              # demonstration bag ~/hand_guide plays; "" = msg_samples/demos/demo_01
     hand_guided_speed: 1.0           # playback speed factor of the hand-guided demonstration
@@ -69,7 +79,14 @@ generator:
     model_path: ~/gmmkvs_models/skill.json   # loaded at start-up if present
     model_topic: /learner/model      # latched announcements of new models
     joint_states_topic: /joint_states
-    trajectory_topic: /joint_trajectory_controller/joint_trajectory
+    trajectory_topic: /joint_trajectory_controller/joint_trajectory   # with execution: topic
+    execution: action                # action (FollowJointTrajectory: results, cancel) | topic
+    action_name: /joint_trajectory_controller/follow_joint_trajectory
+    server_timeout: 2.0              # s to wait for the action server, then for its answer
+    goal_time_tolerance: 0.5         # s after the last point to get within goal_tolerance
+    path_tolerance: 0.1              # rad, every joint; 0 = controller default, -1 = no check
+    goal_tolerance: 0.01             # rad, every joint; 0 = controller default, -1 = no check
+    wait_for_result: false           # true: ~/generate answers when the motion has ended
     frame_id: base_link              # frame of the previewed tool path
     joint_limits_path: ""            # "" = the package's config/joint_limits.yaml
     max_state_age: 0.5               # s; an older /joint_states is not planned from

@@ -176,7 +176,7 @@ def generator(domain, work, probe):
     proc = rg.NodeProcess(
         "generator", domain,
         params={"model_path": str(work / "no_model_here.json"), "model_topic": MODEL_TOPIC,
-                "trajectory_topic": TRAJ_TOPIC, "max_state_age": 0.3},
+                "trajectory_topic": TRAJ_TOPIC, "max_state_age": 0.3, "execution": "topic"},
         log_dir=work / "logs",
     )
     try:

@@ -90,7 +90,10 @@ def nodes(domain, probe, models, work, watch):
                          params={"initial_positions": list(map(float, READY))})
     gen = rg.NodeProcess("generator", domain, log_dir=work / "logs",
                          params={"model_path": str(models["a"]), "velocity_scaling": 0.8,
-                                 "acceleration_scaling": 0.8})
+                                 "acceleration_scaling": 0.8,
+                                 # this module checks what reaches the topic; the action
+                                 # is test_action_execution.py's
+                                 "execution": "topic"})
     try:
         probe.client(Trigger, "/generator/generate", timeout=30.0)
         probe.client(Trigger, "/sim_arm/hand_guide", timeout=30.0)

@@ -66,7 +66,6 @@ class ExecutionSettings:
 
     execution: str = "action"
     action_name: str = DEFAULT_ACTION
-    trajectory_topic: str = "/joint_trajectory_controller/joint_trajectory"
     server_timeout: float = 2.0
     goal_time_tolerance: float = 0.5
     path_tolerance: float = 0.1
@@ -194,6 +193,8 @@ class ControllerExecution:
     node : rclpy.node.Node
         The generator node: it owns the parameters of :data:`EXECUTION_PARAMS` (declared
         here), the ``~/execution`` publisher and the action client.
+    trajectory_topic : str
+        The controller's JointTrajectory topic (``execution: topic``).
     on_outcome : callable, optional
         Called with each :class:`Outcome` when it changes (e.g. to publish diagnostics).
 
@@ -203,8 +204,10 @@ class ControllerExecution:
         A parameter is rejected, or ``execution: action`` without control_msgs.
     """
 
-    def __init__(self, node: Node, on_outcome: Callable[[Outcome], None] | None = None) -> None:
+    def __init__(self, node: Node, trajectory_topic: str,
+                 on_outcome: Callable[[Outcome], None] | None = None) -> None:
         self._node = node
+        self._topic = trajectory_topic
         self._binding = ParameterBinding(node, EXECUTION_PARAMS, ExecutionSettings)
         self._on_outcome = on_outcome
         self._lock = threading.Lock()
@@ -239,8 +242,7 @@ class ControllerExecution:
         else:
             reliable = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
                                   reliability=ReliabilityPolicy.RELIABLE)
-            self._topic_pub = node.create_publisher(JointTrajectoryMsg, s.trajectory_topic,
-                                                    reliable)
+            self._topic_pub = node.create_publisher(JointTrajectoryMsg, trajectory_topic, reliable)
 
     @property
     def settings(self) -> ExecutionSettings:
@@ -251,7 +253,7 @@ class ControllerExecution:
     def target(self) -> str:
         """Where trajectories go, for messages: the action or topic name."""
         s = self.settings
-        return f"action {s.action_name}" if s.execution == "action" else f"topic {s.trajectory_topic}"
+        return f"action {s.action_name}" if s.execution == "action" else f"topic {self._topic}"
 
     # -- sending ----------------------------------------------------------------------
     def send(self, msg: JointTrajectoryMsg) -> Outcome:
@@ -333,10 +335,9 @@ class ControllerExecution:
         return record
 
     def _send_topic(self, msg: JointTrajectoryMsg, planned: float) -> Outcome:
-        s = self.settings
         if self._topic_pub.get_subscription_count() == 0:
             raise ExecutionError(
-                f"nobody subscribes to {s.trajectory_topic}: the trajectory would be lost; start "
+                f"nobody subscribes to {self._topic}: the trajectory would be lost; start "
                 "the controller (or sim_arm), or use execution: action to learn what it does")
         self._topic_pub.publish(msg)
         record = Outcome(goal_id="", state="sent", planned_duration=planned,
@@ -380,7 +381,11 @@ class ControllerExecution:
                 f"{text!r}, {record.duration:.2f} s")
         if record.final_joint_error is not None:
             line += f", final joint error {np.max(np.abs(record.final_joint_error)):.4g} rad"
-        (log.info if state in ("succeeded", "preempted", "canceled") else log.error)(line)
+        # one severity per call site: rclpy refuses a second one from the same line
+        if state in ("succeeded", "preempted", "canceled"):
+            log.info(line)
+        else:
+            log.error(line)
         self._report(record)
         record.done.set()
 

@@ -9,12 +9,18 @@ Interfaces
     joints are seen, or when the arm moves or its speed cannot be told), plans model ->
     path -> IK -> timing -> validation from it and hands the trajectory to
     :meth:`GeneratorNode._send_to_controller`, which re-checks everything against the
-    newest state and publishes a trajectory_msgs/JointTrajectory (stamp 0, six joints,
-    velocities in every point, last point at rest) on ``trajectory_topic``.
-    ``dry_run: true`` publishes only the preview. The response says the duration, the
-    number of points and the predicted final distance to the target.
+    newest state and sends a trajectory_msgs/JointTrajectory (stamp 0, six joints,
+    velocities in every point, last point at rest) as a FollowJointTrajectory goal to
+    ``action_name`` (``execution: action``, the default) or on ``trajectory_topic``
+    (``execution: topic``); see :mod:`gmmkvs_ros.nodes._execution`. It succeeds only once
+    the goal is accepted (or, with ``wait_for_result: true``, after the motion ended, with
+    its result); it fails with the reason when no server answers within
+    ``server_timeout``, the controller rejects the goal, the topic has no subscriber, or
+    planning refused. ``dry_run: true`` publishes only the preview. The response says the
+    duration, the number of points and the predicted final distance to the target.
 ~/stop : std_srvs/Trigger
-    Invalidates every plan in progress, then sends the braking plan of
+    Invalidates every plan in progress. With a goal active (``execution: action``) it
+    cancels it: the controller then holds. Otherwise it sends the braking plan of
     :func:`gmmkvs_ros.core.braking.braking_plan` from the last good joint state (or, with
     none, from the controller's setpoint of the last trajectory sent): one point where the
     arm comes to rest within the acceleration limits, or a hold at rest. It is never
@@ -24,6 +30,10 @@ Interfaces
     Preview of the planned tool path (latched), for RViz and Foxglove.
 ``model_topic`` (default /learner/model) : std_msgs/String, latched
     Each announcement (JSON with ``model_path``) makes the generator load that model.
+~/execution : std_msgs/String, latched
+    JSON of each goal's state: executing, then succeeded, aborted (path or goal
+    tolerance), canceled or preempted by a newer goal, with error_code, error_string,
+    duration and the final joint error.
 /diagnostics : diagnostic_msgs/DiagnosticArray
 
 Nothing reaches the controller except through ``_send_to_controller``: a plan must carry
@@ -81,6 +91,7 @@ from gmmkvs_ros.nodes._common import (
     ParamSpec,
     run_node,
 )
+from gmmkvs_ros.nodes._execution import ControllerExecution, ExecutionError, Outcome, headline
 
 NODE_NAME = "generator"
 #: Largest number of poses in the ~/planned_path / ~/planned_markers preview.
@@ -226,8 +237,10 @@ class GeneratorNode(Node):
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         reliable = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
                               reliability=ReliabilityPolicy.RELIABLE)
-        self._traj_pub = self.create_publisher(JointTrajectoryMsg, self.config.trajectory_topic,
-                                               reliable)
+        # Exits (ParameterError) when execution: action and control_msgs is missing.
+        self._execution = ControllerExecution(
+            self, self.config.trajectory_topic,
+            on_outcome=lambda _o: getattr(self, "_diagnostics", None) and self._diagnostics.publish())
         self._path_pub = self.create_publisher(PathMsg, "~/planned_path", latched)
         self._marker_pub = self.create_publisher(MarkerArray, "~/planned_markers", latched)
         # Three groups: joint states keep arriving while a plan is computed, and a model
@@ -253,7 +266,7 @@ class GeneratorNode(Node):
             self._warmup_timer = self.create_timer(0.01, self._warm_up,
                                                    callback_group=self._model_group)
         self.get_logger().info(
-            f"generator ready: trajectories to {self.config.trajectory_topic}"
+            f"generator ready: trajectories to the {self._execution.target}"
             f"{' (dry run)' if self.config.dry_run else ''}")
 
     def _on_config(self, cfg: GeneratorConfig) -> None:
@@ -303,6 +316,8 @@ class GeneratorNode(Node):
             self._listener_thread.join(timeout=5.0)
             listener.destroy_node()
             self._listener = None
+        if getattr(self, "_execution", None) is not None:
+            self._execution.destroy()
         super().destroy_node()
 
     def _on_joint_state(self, msg: JointState, info: Any) -> None:
@@ -468,7 +483,7 @@ class GeneratorNode(Node):
             return self._token
 
     def _send_to_controller(self, msg: JointTrajectoryMsg, token: int, *,
-                            brake_from: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                            brake_from: tuple[np.ndarray, np.ndarray] | None = None) -> Outcome:
         """Check ``msg`` once more and hand it to the controller: the ONLY way there.
 
         Under ``_send_lock`` (a stop cannot slip between the check and the send):
@@ -480,7 +495,8 @@ class GeneratorNode(Node):
            NEWEST state, which must itself pass every state check (fresh, one stream, at
            rest), so the approach segment from where the arm is now stays within the
            limits; a stop :func:`check_braking` from the state it was planned from;
-        3. :meth:`_deliver` sends it, and it becomes the commanded trajectory.
+        3. :meth:`_deliver` sends it, and it becomes the commanded trajectory; returns the
+           :class:`~gmmkvs_ros.nodes._execution.Outcome` (goal accepted, or published).
 
         Raises
         ------
@@ -506,25 +522,36 @@ class GeneratorNode(Node):
                 if not report.ok:
                     raise GenerationError("braking plan refused by its check: "
                                           + "; ".join(report.reasons))
-            self._deliver(msg)
+            outcome = self._deliver(msg)
             self._commanded = (time.monotonic(), np.array(q, float), np.array(v, float), traj)
+            return outcome
 
-    def _deliver(self, msg: JointTrajectoryMsg) -> None:
-        """Put a checked trajectory on the controller's interface (here: its topic).
+    def _deliver(self, msg: JointTrajectoryMsg) -> Outcome:
+        """Put a checked trajectory on the controller's interface (action or topic).
 
-        Called only by :meth:`_send_to_controller`, under ``_send_lock``. An action-client
-        interface (FollowJointTrajectory) replaces this method and :meth:`_cancel_motion`.
+        Called only by :meth:`_send_to_controller`, under ``_send_lock``.
         """
-        self._traj_pub.publish(msg)
+        try:
+            return self._execution.send(msg)
+        except ExecutionError as err:
+            raise GenerationError(str(err)) from err
 
     def _cancel_motion(self) -> str:
         """Cancel the controller's active motion without a new trajectory, if possible.
 
         Returns what was done, or "" when the interface cannot cancel: a topic has no goal
         to cancel (the controller follows its newest message until it ends). Used by
-        ``~/stop`` when it has no state to brake from. Called under ``_send_lock``.
+        ``~/stop`` for the active goal, and when it has no state to brake from. Called under
+        ``_send_lock``.
         """
-        return ""
+        try:
+            record = self._execution.cancel()
+        except ExecutionError as err:
+            self.get_logger().error(f"stop: {err}")
+            return ""
+        if record is None:
+            return ""
+        return f"canceled goal {record.goal_id[:8]}: the controller holds"
 
     def _commanded_now(self) -> tuple[np.ndarray, np.ndarray] | None:
         """The controller's setpoint now (q (6,), v (6,)) from the last trajectory sent."""
@@ -541,12 +568,13 @@ class GeneratorNode(Node):
         t_start = time.perf_counter()
         cfg = self.config
         token = self._take_token()
+        outcome = None
         try:
             plan, tool_path, timings = self.plan()
             traj = plan.trajectory
             if not cfg.dry_run:
                 t0 = time.perf_counter()
-                self._send_to_controller(trajectory_to_msg(traj), token)
+                outcome = self._send_to_controller(trajectory_to_msg(traj), token)
                 timings["final_validation"] = time.perf_counter() - t0
             # The preview follows the trajectory: the arm waits for nothing it does not need.
             t0 = time.perf_counter()
@@ -559,6 +587,9 @@ class GeneratorNode(Node):
         except Exception as err:  # never let a planning bug kill the node
             self._fail(response, f"{type(err).__name__}: {err}")
             return response
+        waited = outcome is not None and self._execution.settings.wait_for_result
+        if waited:
+            outcome = self._execution.wait_result(outcome)
         times = np.asarray(traj.times)
         fields = {
             "duration": float(times[-1]),
@@ -572,6 +603,7 @@ class GeneratorNode(Node):
             "published": not cfg.dry_run,
             "timings": timings,
             "total_time": time.perf_counter() - t_start,
+            "execution": None if outcome is None else outcome.as_dict(),
         }
         with self._lock:
             self._last = {"result": "ok", **{k: fields[k] for k in ("duration", "points",
@@ -579,13 +611,21 @@ class GeneratorNode(Node):
             if not cfg.dry_run:
                 self._n_published += 1
         unit = fields["final_distance_unit"]
-        headline = (
+        text = (
             f"{'planned (dry run, not sent)' if cfg.dry_run else 'sent'} trajectory: "
             f"{fields['duration']:.2f} s, {fields['points']} points, predicted final distance "
-            f"to target {fields['final_distance']:.4g} {unit}")
-        self.get_logger().info(headline)
-        response.success = True
-        response.message = trigger_message(headline, fields)
+            f"to target {fields['final_distance']:.4g} {unit}"
+            + ("" if outcome is None else f"; {headline(outcome)}"))
+        # wait_for_result: the answer is the motion's result, not the acceptance
+        response.success = not waited or outcome.state == "succeeded"
+        if not response.success:
+            with self._lock:
+                self._last = {"result": f"motion {outcome.state}", "reason": outcome.reason}
+        if response.success:  # (one severity per call site: rclpy refuses a second one)
+            self.get_logger().info(text)
+        else:
+            self.get_logger().error(text)
+        response.message = trigger_message(text, fields)
         return response
 
     def _fail(self, response: Trigger.Response, reason: str) -> None:
@@ -642,6 +682,11 @@ class GeneratorNode(Node):
             self._token += 1
             self._n_stops += 1
             token = self._token
+            if self._execution.active() is not None:
+                cancelled = self._cancel_motion()  # the controller holds (JTC's cancel)
+                if cancelled:
+                    return self._stop_answer(response, True, cancelled,
+                                             {"mode": "cancel", "cancelled": cancelled})
             source = None
             try:
                 source = self._brake_source()
@@ -719,6 +764,7 @@ class GeneratorNode(Node):
             "joint_states_publishers": self._state_publishers(),
             **self._states.snapshot(),
             **{f"last_{k}": v for k, v in last.items()},
+            **self._execution.diagnostic_values(),
         }
         if model_error:
             values["model_error"] = model_error

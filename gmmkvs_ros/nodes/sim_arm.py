@@ -35,7 +35,8 @@ It stands in for the AUBO ROS 2 driver + ``joint_trajectory_controller`` (JTC):
 * fault injection (the trajectory is fine, the arm is not), for both interfaces:
   ``fault_stalled_joint`` freezes ``fault_stall_after`` s into each motion;
   ``fault_lagging_joint`` follows the commanded motion ``fault_lag`` s late. /joint_states
-  and the action's ``actual`` show the faulty arm; ``desired`` the commanded motion.
+  and the action's ``actual`` show the faulty arm; ``desired`` the commanded motion. The
+  faults set when a motion starts apply to that motion (a change never makes the arm jump).
 
 ``~/events`` (std_msgs/String, JSON, reliable, depth 100) reports ``accepted``,
 ``rejected`` (with ``reason`` and ``source``: topic or action), ``finished``,
@@ -359,6 +360,26 @@ def tolerance_violation(error: np.ndarray, tol: np.ndarray, names: Sequence[str]
     return f"{names[j]} {what} error {error[row, j]:+.4g} exceeds the tolerance {tol[row, j]:.4g}"
 
 
+@dataclass(frozen=True)
+class _Faults:
+    """Injected faults of one motion: taken from the parameters when the motion starts, so
+    a parameter change never makes the simulated arm jump in the middle of one."""
+
+    stalled: int | None = None      # joint index
+    stall_after: float = 0.0        # s into the motion
+    lagging: int | None = None      # joint index
+    lag: float = 0.0                # s
+
+    @classmethod
+    def of(cls, s: "SimArmSettings", names: Sequence[str]) -> "_Faults":
+        names = list(names)
+        return cls(
+            stalled=names.index(s.fault_stalled_joint) if s.fault_stalled_joint else None,
+            stall_after=s.fault_stall_after,
+            lagging=names.index(s.fault_lagging_joint) if s.fault_lagging_joint and s.fault_lag > 0 else None,
+            lag=s.fault_lag)
+
+
 @dataclass
 class _ActiveGoal:
     """The FollowJointTrajectory goal being executed and how it will end."""
@@ -386,6 +407,7 @@ class SimArm(Node):
         # stays off it. None = hold self._q.
         self._spline: Spline | None = None
         self._spline_start = 0.0
+        self._faults = _Faults()  # as set when the current motion started
         self._mode = "holding"  # holding | executing | hand_guided
         self._guide: Spline | None = None
         self._guide_start = 0.0
@@ -523,6 +545,7 @@ class SimArm(Node):
                 q, v, a = np.vstack([q, q]), np.vstack([v, v]), np.vstack([a, a])
         self._spline = Spline(times, q, v, a)
         self._spline_start = start
+        self._faults = _Faults.of(self._params.settings, self._names)
         self._mode = "executing"
         self.counters["accepted"] += 1
         if self._params.settings.check_limits:
@@ -548,23 +571,22 @@ class SimArm(Node):
         q, v, a = self._desired(now)
         if self._mode == "hand_guided" or self._spline is None:
             return q, v, a
-        s = self._params.settings
+        f = self._faults
         elapsed = max(0.0, now - self._spline_start)
-        if s.fault_lagging_joint and s.fault_lag > 0:
-            j = self._names.index(s.fault_lagging_joint)
-            lq, lv, la = self._spline.sample(max(0.0, elapsed - s.fault_lag))
+        if f.lagging is not None:
+            j = f.lagging
+            lq, lv, la = self._spline.sample(max(0.0, elapsed - f.lag))
             q[j], v[j], a[j] = lq[j], lv[j], la[j]
-        if s.fault_stalled_joint:
-            j = self._names.index(s.fault_stalled_joint)
-            q[j] = self._spline.sample(min(elapsed, s.fault_stall_after))[0][j]
-            if elapsed >= s.fault_stall_after:
+        if f.stalled is not None:
+            j = f.stalled
+            q[j] = self._spline.sample(min(elapsed, f.stall_after))[0][j]
+            if elapsed >= f.stall_after:
                 v[j] = a[j] = 0.0
         return q, v, a
 
     def _settle_time(self) -> float:
         """Seconds after the end of the commanded motion until the measured one ends too."""
-        s = self._params.settings
-        return s.fault_lag if s.fault_lagging_joint else 0.0
+        return self._faults.lag if self._faults.lagging is not None else 0.0
 
     def _hold(self, now: float) -> None:
         """Stop where the arm is (JTC's hold after an abort or a cancel)."""
@@ -647,8 +669,11 @@ class SimArm(Node):
         self.counters[key] += 1
         name = key[len("goals_"):]
         self._last_goal = f"{name}: {text}"
-        log = self.get_logger().info if state == GoalStatus.STATUS_SUCCEEDED else self.get_logger().warning
-        log(f"goal {goal.id[:8]} {name} (error_code {code}): {text}")
+        line = f"goal {goal.id[:8]} {name} (error_code {code}): {text}"
+        if state == GoalStatus.STATUS_SUCCEEDED:  # one severity per call site (rclpy)
+            self.get_logger().info(line)
+        else:
+            self.get_logger().warning(line)
         self._event(f"goal_{name}", goal_id=goal.id, error_code=int(code), error_string=text,
                     positions=self._q.tolist())
         goal.outcome.set_result((state, code, text))
