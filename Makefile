@@ -21,7 +21,10 @@ $(STAMP): setup.py setup.cfg package.xml
 
 venv: $(STAMP)
 
+# The generator executes through FollowJointTrajectory: control_msgs is not on PyPI, so the
+# test-only interface is built (once, cached in .cache/) and put on the paths first.
 demo: $(STAMP)
+	exports="$$($(BIN)/python test/build_interfaces.py)" && eval "$$exports" && \
 	$(BIN)/gmmkvs demo --out demo_output
 
 test: $(STAMP)

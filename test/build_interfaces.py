@@ -124,12 +124,20 @@ def patch_cmake_paths(prefix: Path = Path(sys.prefix)) -> int:
     return changed
 
 
+def _version(dist: str) -> str:
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return "-"
+
+
 def definitions_key() -> str:
-    """Hash of the definitions, the interpreter version and the venv (the cache key)."""
+    """Hash of the definitions, the interpreter, the venv and the ROS runtime (the cache key)."""
     h = hashlib.sha256()
     for path in sorted(p for p in (DEFINITIONS / PACKAGE).rglob("*") if p.is_file()):
         h.update(str(path.relative_to(DEFINITIONS)).encode() + b"\0" + path.read_bytes() + b"\0")
-    h.update(f"{sys.version_info[:2]}|{Path(sys.prefix).resolve()}".encode())
+    h.update(f"{sys.version_info[:2]}|{Path(sys.prefix).resolve()}|{_version('ros-rclpy')}|"
+             f"{_version('ros-rosidl-generator-py')}".encode())
     return h.hexdigest()[:16]
 
 
@@ -261,8 +269,10 @@ def main() -> int:
     except InterfaceBuildError as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
+    import shlex
+
     for var, value in interface_env(install).items():
-        print(f"export {var}={value}")
+        print(f"export {var}={shlex.quote(value)}")
     return 0
 
 

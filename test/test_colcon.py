@@ -71,14 +71,23 @@ def workspace(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return ws
 
 
-def _run_env(ws: Path, domain_id: int) -> dict[str, str]:
+def _run_env(ws: Path, domain_id: int, underlay: dict[str, str] | None = None) -> dict[str, str]:
+    """As after sourcing install/setup.bash; ``underlay``: an interface package beneath it
+    (control_msgs, which apt provides on a robot)."""
     prefix = ws / "install" / PKG
     site = prefix / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
+    below = underlay or {}
+
+    def chain(first: Path, var: str) -> str:
+        return os.pathsep.join([str(first)] + ([below[var]] if below.get(var) else []))
+
     env = ros_env(domain_id, {
-        "AMENT_PREFIX_PATH": str(prefix),  # what sourcing install/setup.bash provides
-        "PYTHONPATH": str(site),
+        "AMENT_PREFIX_PATH": chain(prefix, "AMENT_PREFIX_PATH"),
+        "PYTHONPATH": chain(site, "PYTHONPATH"),
         "HOME": str(ws / "home"),  # nodes default to ~/...; keep the user's home clean
     })
+    if below.get("LD_LIBRARY_PATH"):
+        env["LD_LIBRARY_PATH"] = below["LD_LIBRARY_PATH"]
     env.pop("GMMKVS_SHARE_DIR", None)
     (ws / "home").mkdir(exist_ok=True)
     return env
@@ -114,9 +123,11 @@ def test_installed_package_resolves_from_install_space(workspace: Path) -> None:
     assert out[2] == str(Path(prefix) / "share" / PKG)
 
 
-def test_installed_nodes_start_with_params_file_and_exit_0_on_sigterm(workspace: Path) -> None:
+def test_installed_nodes_start_with_params_file_and_exit_0_on_sigterm(
+        workspace: Path, control_msgs_env: dict) -> None:
     domain = allocate_domain_id()
-    env = _run_env(workspace, domain)
+    # the default params file executes through FollowJointTrajectory: control_msgs needed
+    env = _run_env(workspace, domain, control_msgs_env)
     # As `ros2 run`: the package prefix comes from the ament index, then lib/<pkg>/<exe>.
     prefix = Path(subprocess.run(
         [sys.executable, "-c",

@@ -68,7 +68,8 @@ def domain() -> int:
 
 @pytest.mark.ros
 @pytest.mark.slow
-def test_shortened_demo_runs_end_to_end(domain, tmp_path):
+def test_shortened_demo_runs_end_to_end(domain, tmp_path, control_msgs_env):
+    """As `make demo` runs it: with control_msgs, so the generator uses the action."""
     from rosbags.highlevel import AnyReader
 
     out = tmp_path / "demo"
@@ -82,6 +83,7 @@ def test_shortened_demo_runs_end_to_end(domain, tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     res = json.loads((out / "results.json").read_text())
     assert res["ok"] and res["domain_id"] == domain
+    assert res["execution"] == "action" and "FollowJointTrajectory" in proc.stdout
     assert res["exit_codes"] == {n: 0 for n in ("sim_arm", "recorder", "learner", "generator")}
     assert not any(_pid_alive(p) for p in res["pids"].values())
     assert [r["name"] for r in res["recorded"]] == [f"demo_0{i}" for i in range(1, 5)]

@@ -403,6 +403,19 @@ def _move_to(session: _Session, pub: Any, q_goal: np.ndarray, limits: Any) -> fl
 # --------------------------------------------------------------------------------------
 # Processes
 # --------------------------------------------------------------------------------------
+def _execution_mode() -> tuple[str, str]:
+    """("action" | "topic", what to tell the user): the action whenever control_msgs imports."""
+    from gmmkvs_ros.nodes._execution import import_follow_joint_trajectory
+
+    action, why = import_follow_joint_trajectory()
+    if action is not None:
+        return "action", ("the generator executes through FollowJointTrajectory "
+                          "(sim_arm serves it as joint_trajectory_controller does)")
+    return "topic", (f"control_msgs is not importable ({why}): the generator runs with "
+                     "execution: topic (no results, no cancel); `make demo` builds the "
+                     "interface first, a robot has ros-jazzy-control-msgs")
+
+
 def _session_params(out: Path, args: argparse.Namespace) -> Path:
     import yaml
 
@@ -421,7 +434,8 @@ def _session_params(out: Path, args: argparse.Namespace) -> Path:
                                "plot_dir": str(out / "plots"), "space": args.space,
                                "k_method": args.k_method})
     section("generator").update({"model_path": str(model),
-                                 "velocity_scaling": float(args.velocity_scaling)})
+                                 "velocity_scaling": float(args.velocity_scaling),
+                                 "execution": _execution_mode()[0]})
     path = out / "params.yaml"
     tmp = path.with_suffix(".yaml.tmp")
     tmp.write_text(yaml.safe_dump(base, sort_keys=False))
@@ -597,6 +611,8 @@ def run(args: argparse.Namespace) -> int:
         held = _holdout(args.holdout, len(bags))
         session_bag = out / f"session_{time.strftime('%Y%m%d_%H%M%S')}"
         params = _session_params(out, args)
+        results["execution"], note = _execution_mode()
+        clock.log(note)
         clock.log(f"starting {', '.join(NODES)} on ROS_DOMAIN_ID={domain} (loopback only)")
         procs = _Processes(params, out / "logs", env)
         results["pids"] = {n: p.pid for n, p in procs.procs.items()}
