@@ -734,7 +734,10 @@ class GeneratorNode(Node):
                      fields: dict[str, Any]) -> Trigger.Response:
         with self._lock:
             self._last = {"result": "stopped" if ok else "stop failed", "reason": text}
-        (self.get_logger().warning if ok else self.get_logger().error)(f"stop: {text}")
+        if ok:  # one severity per call site: rclpy raises on a second one from the same line
+            self.get_logger().warning(f"stop: {text}")
+        else:
+            self.get_logger().error(f"stop: {text}")
         response.success = ok
         response.message = trigger_message(text, fields)
         return response
