@@ -82,7 +82,7 @@ generator:
     trajectory_topic: /joint_trajectory_controller/joint_trajectory   # with execution: topic
     execution: action                # action (FollowJointTrajectory: results, cancel) | topic
     action_name: /joint_trajectory_controller/follow_joint_trajectory
-    server_timeout: 2.0              # s to wait for the action server, then for its answer
+    server_timeout: 2.0              # s to wait for the action server (topic: a subscriber), then its answer
     goal_time_tolerance: 0.5         # s after the last point to get within goal_tolerance
     path_tolerance: 0.1              # rad, every joint; 0 = controller default, -1 = no check
     goal_tolerance: 0.01             # rad, every joint; 0 = controller default, -1 = no check

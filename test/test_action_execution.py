@@ -414,6 +414,33 @@ def test_stop_cancels_the_active_goal_and_the_arm_holds(nodes, probe, watch):
     assert len(_events(watch, "accepted", n_ev)) == 1
 
 
+def test_stop_while_generate_waits_for_the_result_answers_canceled(nodes, probe, watch):
+    import threading
+
+    _home(probe, watch)
+    _set(probe, "generator", {"wait_for_result": True, "velocity_scaling": 0.2,
+                              "acceleration_scaling": 0.2})
+    answer: dict = {}
+    waiter = threading.Thread(target=lambda: answer.update(r=_generate(probe, timeout=60.0)))
+    try:
+        n_states = len(watch["states"])
+        waiter.start()
+        watch["states"].wait_for(
+            lambda ms: len(ms) > n_states and np.max(np.abs(ms[-1].velocity)) > 0.02,
+            15.0, "the arm moving")
+        assert "r" not in answer  # still waiting for the result
+        stop = probe.trigger("/generator/stop", timeout=15.0)
+        waiter.join(30.0)
+    finally:
+        waiter.join(60.0)
+        _set(probe, "generator", {"wait_for_result": False, "velocity_scaling": 0.8,
+                                  "acceleration_scaling": 0.8})
+    assert stop.success and "canceled goal" in stop.message, stop.message
+    resp = answer["r"]
+    assert not resp.success, resp.message
+    assert _fields(resp)["execution"]["state"] == "canceled" and "canceled" in resp.message
+
+
 def test_second_generate_preempts_a_goal_still_settling(nodes, probe, watch, model):
     """Goal 1 cannot settle (a stalled joint, no time limit); goal 2 preempts it."""
     joint, _ = _moving_joint(model)

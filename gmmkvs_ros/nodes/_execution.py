@@ -13,7 +13,8 @@ executor use the action. :class:`ControllerExecution` is the client side for the
   :meth:`~ControllerExecution.wait_result` blocks until the motion ends;
   :meth:`~ControllerExecution.cancel` cancels the active goal (JTC then holds).
 * ``execution: topic``: publishes on ``trajectory_topic`` (reliable), refusing when nobody
-  subscribes, since a message nobody receives would be reported as sent.
+  subscribes within ``server_timeout``, since a message nobody receives would be reported
+  as sent.
 
 Every goal's life goes to the latched ``~/execution`` topic (std_msgs/String, JSON with
 ``goal_id``, ``state`` (executing, succeeded, aborted, canceled, preempted, sent),
@@ -88,7 +89,8 @@ EXECUTION_PARAMS: tuple[ParamSpec, ...] = (
               read_only=True,
               check=lambda v: None if v.startswith("/") else f"action_name={v!r} must start with /"),
     ParamSpec("server_timeout", 2.0,
-              "Seconds to wait for the action server, and then for its accept/reject answer",
+              "Seconds to wait for the action server (execution: topic: for a subscriber), and then "
+              "for its accept/reject answer",
               min=0.01, max=60.0),
     ParamSpec("goal_time_tolerance", 0.5,
               "Seconds after the last point the arm may take to get within goal_tolerance; "
@@ -335,10 +337,15 @@ class ControllerExecution:
         return record
 
     def _send_topic(self, msg: JointTrajectoryMsg, planned: float) -> Outcome:
-        if self._topic_pub.get_subscription_count() == 0:
-            raise ExecutionError(
-                f"nobody subscribes to {self._topic}: the trajectory would be lost; start "
-                "the controller (or sim_arm), or use execution: action to learn what it does")
+        # like the action's server: up to server_timeout for the controller to be discovered
+        deadline = time.monotonic() + self.settings.server_timeout
+        while self._topic_pub.get_subscription_count() == 0:
+            if time.monotonic() > deadline:
+                raise ExecutionError(
+                    f"nobody subscribes to {self._topic} (waited server_timeout "
+                    f"{self.settings.server_timeout:g} s): the trajectory would be lost; start "
+                    "the controller (or sim_arm), or use execution: action to learn what it does")
+            time.sleep(0.01)
         self._topic_pub.publish(msg)
         record = Outcome(goal_id="", state="sent", planned_duration=planned,
                          sent_at=time.monotonic(), execution="topic",
