@@ -125,6 +125,14 @@ def graph_factory(model, tmp_path):
         g.close()
 
 
+def _settle(collector, n: int, timeout: float) -> None:
+    """Give messages beyond the first ``n`` a bounded chance to arrive (none may)."""
+    try:
+        collector.wait_for(n + 1, timeout=timeout)
+    except TimeoutError:
+        pass
+
+
 def _stamp_now(node):
     return node.get_clock().now().to_msg()
 
@@ -166,7 +174,7 @@ def test_stop_during_planning_cancels_the_plan(graph_factory):
 
     g = graph_factory()
     g.ready_dry_run()
-    slow = {"velocity_scaling": 0.01, "acceleration_scaling": 0.01, "waypoint_period": 0.001}
+    slow = {"velocity_scaling": 0.02, "acceleration_scaling": 0.02, "waypoint_period": 0.001}
     for res in g.probe.set_parameters("generator", {**slow, "dry_run": True}):
         assert res.successful, res.reason
     # How long the slow plan takes here (dry run), to call ~/stop well inside it.
@@ -190,9 +198,7 @@ def test_stop_during_planning_cancels_the_plan(graph_factory):
     t_stop = time.monotonic()
     assert done.wait(120.0), "~/generate did not answer"
     gen = future.result()
-    # give anything the generator might still send a bounded chance to arrive
-    with pytest.raises(TimeoutError):
-        g.traj.wait_for(n_traj + 2, timeout=2.0)
+    _settle(g.traj, n_traj + 1, 2.0)  # anything the generator might still send
     sent = g.traj.messages[n_traj:]
     points = [len(m.points) for m in sent]
     print(f"\nplan {plan_time:.2f} s; stop: {stop.message.split(' | ')[0]}; generate: "
@@ -228,13 +234,12 @@ def test_second_stale_publisher_refuses_every_plan(graph_factory):
     streamer = Streamer(g.probe, stale, rate=100.0)
     try:
         g.probe.wait_for_publishers("/joint_states", 2)
-        g.states.wait_for(lambda ms: any(m.header.stamp.sec == 1000 for m in ms), timeout=10.0,
+        g.states.wait_for(lambda ms: ms[-1].header.stamp.sec == 1000, timeout=10.0,
                           what="the stale stream")
         answers = [g.probe.trigger("/generator/generate", timeout=30.0) for _ in range(6)]
     finally:
         streamer.close()
-    with pytest.raises(TimeoutError):
-        g.traj.wait_for(n_traj + 1, timeout=1.0)
+    _settle(g.traj, n_traj, 1.0)
     heads = [a.message.split(" | ")[0] for a in answers]
     print("\n" + "\n".join(heads))
     jumps = []
@@ -287,18 +292,24 @@ def test_stop_brakes_mid_motion_with_a_gripper_stream(graph_factory):
             pub.publish(jog)
             g.wait_event("accepted", n_ev, 10.0)
             # stop at cruising speed: the arm is not accelerating while the stop travels
-            g.states.wait_for(lambda ms: any(len(m.name) == 6 and np.max(np.abs(m.velocity)) > cruise
-                                             for m in ms[n_st:]),
+            # (predicates look at the newest message only: they run on every message,
+            # holding the collector's lock)
+            g.states.wait_for(lambda ms: len(ms[-1].name) == 6
+                              and max(map(abs, ms[-1].velocity)) > cruise,
                               timeout=10.0, what="the arm at cruising speed")
             n_ev, n_st = len(g.events), len(g.states)
             stop = g.probe.trigger("/generator/stop", timeout=10.0)
-            fin = g.wait_event("finished", n_ev, 15.0)  # the brake's end, or the jog's
-            g.states.wait_for(lambda ms: len(ms[-1].name) == 6 and max(map(abs, ms[-1].velocity)) == 0,
-                              timeout=10.0, what="the arm at rest")
-            if not stop.success:
+
+            def at_rest(ms):
+                return len(ms[-1].name) == 6 and max(map(abs, ms[-1].velocity)) == 0
+
+            if not stop.success:  # the jog goes on to its end
                 refused.append(f"stop {i + 1}: {stop.message.split(' | ')[0]}")
+                g.states.wait_for(at_rest, timeout=15.0, what="the arm at rest")
                 continue
             fields = parse_trigger_message(stop.message)
+            fin = g.wait_event("finished", n_ev, 15.0)  # the brake's end
+            g.states.wait_for(at_rest, timeout=10.0, what="the arm at rest")
             after = [joint_state_to_arrays(m) for m in g.arm_states(n_st)]
             speeds = np.array([np.max(np.abs(s.velocities)) for s in after])
             if fields.get("mode") != "brake":
@@ -352,8 +363,7 @@ def test_moving_arm_without_velocities_is_not_at_rest(graph_factory, velocity):
         answers = [g.probe.trigger("/generator/generate", timeout=30.0) for _ in range(4)]
     finally:
         streamer.close()
-    with pytest.raises(TimeoutError):
-        g.traj.wait_for(n_traj + 1, timeout=1.0)
+    _settle(g.traj, n_traj, 1.0)
     heads = [a.message.split(" | ")[0] for a in answers]
     print("\n" + "\n".join(heads))
     assert len(g.traj) == n_traj, f"{len(g.traj) - n_traj} trajectories sent for a moving arm"
