@@ -368,3 +368,43 @@ def test_moving_arm_without_velocities_is_not_at_rest(graph_factory, velocity):
     print("\n" + "\n".join(heads))
     assert len(g.traj) == n_traj, f"{len(g.traj) - n_traj} trajectories sent for a moving arm"
     assert all(not a.success and "moving" in h for a, h in zip(answers, heads)), heads
+
+
+# ------------------------------------------------------ ~/stop without any usable joint state
+def test_stop_without_joint_states_brakes_from_the_commanded_setpoint(graph_factory):
+    from gmmkvs_ros.conversions import parse_trigger_message
+
+    g = graph_factory()
+    g.ready_dry_run()
+    n_traj = len(g.traj)
+    resp = g.probe.trigger("/generator/generate", timeout=30.0)
+    assert resp.success, resp.message
+    g.traj.wait_for(n_traj + 1, timeout=10.0, what="the planned trajectory")
+    # the driver dies mid-motion: no joint states any more
+    time.sleep(0.5)  # part-way into the ~4 s motion (a moment, not a readiness wait)
+    g.procs[0].kill()
+    n_states = len(g.states)
+    rg.wait_until(lambda: len(g.states) == n_states, 5.0, "no more joint states")
+    time.sleep(0.6)  # older than max_state_age (0.5 s)
+    stop = g.probe.trigger("/generator/stop", timeout=10.0)
+    head = stop.message.split(" | ")[0]
+    print(f"\n{head}")
+    assert stop.success, stop.message
+    fields = parse_trigger_message(stop.message)
+    assert "setpoint of the last trajectory sent" in fields["source"], head
+    g.traj.wait_for(n_traj + 2, timeout=10.0, what="the brake")
+    msg = g.traj.messages[n_traj + 1]
+    assert len(msg.points) == 1
+    np.testing.assert_allclose(msg.points[0].positions, fields["positions"], atol=1e-9)
+    assert np.all(np.asarray(msg.points[0].velocities) == 0.0)
+
+
+def test_stop_with_nothing_to_brake_from_says_so(graph_factory):
+    g = graph_factory(sim=False)
+    n_traj = len(g.traj)
+    stop = g.probe.trigger("/generator/stop", timeout=10.0)
+    print(f"\n{stop.message.split(' | ')[0]}")
+    assert not stop.success
+    assert "nothing to brake from" in stop.message and "emergency stop" in stop.message
+    _settle(g.traj, n_traj, 0.5)
+    assert len(g.traj) == n_traj

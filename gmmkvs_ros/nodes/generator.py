@@ -652,7 +652,7 @@ class GeneratorNode(Node):
                                         min_duration=cfg.stop_duration)
                     self._send_to_controller(trajectory_to_msg(plan.trajectory), token,
                                              brake_from=(q, v))
-            except (GenerationError, ValueError) as err:  # a bug: still try to cancel
+            except Exception as err:  # a bug, or the interface failed: still try to cancel
                 cancelled = self._cancel_motion()
                 return self._stop_answer(response, False if not cancelled else True,
                                          f"braking plan not sent ({err})"
