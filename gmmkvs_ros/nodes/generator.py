@@ -63,7 +63,6 @@ from visualization_msgs.msg import MarkerArray
 from gmmkvs_ros.conversions import (
     JointNameError,
     joint_state_to_arrays,
-    msg_to_trajectory,
     tool_path_markers,
     tool_path_to_path_msg,
     trajectory_to_msg,
@@ -467,20 +466,31 @@ class GeneratorNode(Node):
         with self._send_lock:
             return self._token
 
-    def _send_to_controller(self, msg: JointTrajectoryMsg, token: int, *,
+    def _send_to_controller(self, traj: Any, token: int, *,
                             brake_from: tuple[np.ndarray, np.ndarray] | None = None) -> None:
-        """Check ``msg`` once more and hand it to the controller: the ONLY way there.
+        """Check ``traj`` once more and hand it to the controller: the ONLY way there.
 
-        Under ``_send_lock`` (a stop cannot slip between the check and the send):
-
-        1. ``token`` must still be current: a ``~/stop`` since the plan started cancels it
-           (:class:`CancelledByStop`);
-        2. the message as the controller receives it (converted back) must pass its gate:
-           a motion (``brake_from`` None) :func:`validate_joint_trajectory` against the
-           NEWEST state, which must itself pass every state check (fresh, one stream, at
-           rest), so the approach segment from where the arm is now stays within the
-           limits; a stop :func:`check_braking` from the state it was planned from;
+        1. its message is built, then its gate runs on it: a motion (``brake_from`` None)
+           must pass every state check on the NEWEST state (fresh, one stream, at rest) and
+           :func:`validate_joint_trajectory` from it, so the approach segment from where
+           the arm is now stays within the limits; a stop :func:`check_braking` from the
+           state it was planned from;
+        2. under ``_send_lock`` (a stop's "bump the token, send the brake" holds it too, so
+           nothing slips between), ``token`` must still be current: a ``~/stop`` since the
+           plan started cancels it (:class:`CancelledByStop`);
         3. :meth:`_deliver` sends it, and it becomes the commanded trajectory.
+
+        The gate runs outside the lock, so a stop never waits for a long validation; the
+        state it checks is as old as the validation takes (tens of ms at the defaults).
+
+        Parameters
+        ----------
+        traj : gmmkvs_ros.core.timing.JointTrajectory
+            In :data:`JOINT_NAMES` order.
+        token : int
+            From :meth:`_take_token` when the plan started (a stop passes its own).
+        brake_from : (q (6,), v (6,)) or None
+            The state a braking plan starts from; None for a motion.
 
         Raises
         ------
@@ -489,23 +499,22 @@ class GeneratorNode(Node):
         """
         from gmmkvs_ros.core.braking import check_braking
 
+        msg = trajectory_to_msg(traj)
+        if brake_from is None:
+            q, v = self.latest_state()
+            self._validate(traj, q, v)
+        else:
+            q, v = brake_from
+            report = check_braking(traj, q, v, self._limits,
+                                   acceleration_scaling=self.config.stop_acceleration_scaling)
+            if not report.ok:
+                raise GenerationError("braking plan refused by its check: " + "; ".join(report.reasons))
         with self._send_lock:
             if token != self._token:
                 self._n_cancelled += 1
                 raise CancelledByStop(
                     f"cancelled: ~/stop was called while this plan was computed (stop "
                     f"#{self._n_stops}); nothing was sent")
-            traj = msg_to_trajectory(msg, JOINT_NAMES)
-            if brake_from is None:
-                q, v = self.latest_state()
-                self._validate(traj, q, v)
-            else:
-                q, v = brake_from
-                report = check_braking(traj, q, v, self._limits,
-                                       acceleration_scaling=self.config.stop_acceleration_scaling)
-                if not report.ok:
-                    raise GenerationError("braking plan refused by its check: "
-                                          + "; ".join(report.reasons))
             self._deliver(msg)
             self._commanded = (time.monotonic(), np.array(q, float), np.array(v, float), traj)
 
@@ -546,7 +555,7 @@ class GeneratorNode(Node):
             traj = plan.trajectory
             if not cfg.dry_run:
                 t0 = time.perf_counter()
-                self._send_to_controller(trajectory_to_msg(traj), token)
+                self._send_to_controller(traj, token)
                 timings["final_validation"] = time.perf_counter() - t0
             # The preview follows the trajectory: the arm waits for nothing it does not need.
             t0 = time.perf_counter()
@@ -650,8 +659,7 @@ class GeneratorNode(Node):
                     plan = braking_plan(q, v, self._limits,
                                         acceleration_scaling=cfg.stop_acceleration_scaling,
                                         min_duration=cfg.stop_duration)
-                    self._send_to_controller(trajectory_to_msg(plan.trajectory), token,
-                                             brake_from=(q, v))
+                    self._send_to_controller(plan.trajectory, token, brake_from=(q, v))
             except Exception as err:  # a bug, or the interface failed: still try to cancel
                 cancelled = self._cancel_motion()
                 return self._stop_answer(response, False if not cancelled else True,
