@@ -610,20 +610,19 @@ class GeneratorNode(Node):
         1. the last GOOD joint state if it is younger than ``max_state_age`` (whatever
            came after it: a gripper's message, a malformed one), moved on by its age at its
            velocity (the latency a real stream has); its velocity as published, else
-           estimated from positions, else the controller's setpoint velocity, else zero;
-           while two streams of the arm's joints are seen, the controller's setpoint is
-           preferred (the "good" state may be the other stream's);
-        2. else the controller's setpoint from the last trajectory this node sent;
+           estimated from positions, else the controller's setpoint velocity, else zero.
+           Also while two streams of the arm's joints are seen (the answer says so): the
+           setpoint of a trajectory sent long ago is no better a guess, and a stale stream
+           is rejected by its stamps before it can become the good state;
+        2. else the controller's setpoint from the last trajectory this node sent (a hold
+           at its last point once it has ended);
         3. else None.
         """
         now = time.monotonic()
         good = self._states.last_good()
         commanded = self._commanded_now()
         conflict = self._states.conflict(now)
-        if conflict and commanded is not None:
-            return commanded[0], commanded[1], (
-                f"the controller's setpoint of the last trajectory sent ({self.config.joint_states_topic} "
-                f"is not one consistent stream: {conflict})")
+        warn = f"; WARNING: {conflict}" if conflict else ""
         if good is not None and now - good.received <= self.config.max_state_age:
             age = now - good.received
             v, _, source = self._states.velocities_of(good)
@@ -634,7 +633,7 @@ class GeneratorNode(Node):
                     v, source = np.zeros_like(good.positions), (
                         f"{source}, nothing sent by this node: velocity taken as zero")
             return good.positions + v * age, v, (
-                f"the last good joint state ({age * 1e3:.0f} ms old, velocities {source})")
+                f"the last good joint state ({age * 1e3:.0f} ms old, velocities {source}){warn}")
         if commanded is not None:
             what = ("none received" if good is None else
                     f"the last good one is {now - good.received:.3f} s old")
