@@ -73,7 +73,6 @@ from visualization_msgs.msg import MarkerArray
 from gmmkvs_ros.conversions import (
     JointNameError,
     joint_state_to_arrays,
-    msg_to_trajectory,
     tool_path_markers,
     tool_path_to_path_msg,
     trajectory_to_msg,
@@ -482,21 +481,32 @@ class GeneratorNode(Node):
         with self._send_lock:
             return self._token
 
-    def _send_to_controller(self, msg: JointTrajectoryMsg, token: int, *,
+    def _send_to_controller(self, traj: Any, token: int, *,
                             brake_from: tuple[np.ndarray, np.ndarray] | None = None) -> Outcome:
-        """Check ``msg`` once more and hand it to the controller: the ONLY way there.
+        """Check ``traj`` once more and hand it to the controller: the ONLY way there.
 
-        Under ``_send_lock`` (a stop cannot slip between the check and the send):
-
-        1. ``token`` must still be current: a ``~/stop`` since the plan started cancels it
-           (:class:`CancelledByStop`);
-        2. the message as the controller receives it (converted back) must pass its gate:
-           a motion (``brake_from`` None) :func:`validate_joint_trajectory` against the
-           NEWEST state, which must itself pass every state check (fresh, one stream, at
-           rest), so the approach segment from where the arm is now stays within the
-           limits; a stop :func:`check_braking` from the state it was planned from;
+        1. its message is built, then its gate runs on it: a motion (``brake_from`` None)
+           must pass every state check on the NEWEST state (fresh, one stream, at rest) and
+           :func:`validate_joint_trajectory` from it, so the approach segment from where
+           the arm is now stays within the limits; a stop :func:`check_braking` from the
+           state it was planned from;
+        2. under ``_send_lock`` (a stop's "bump the token, send the brake" holds it too, so
+           nothing slips between), ``token`` must still be current: a ``~/stop`` since the
+           plan started cancels it (:class:`CancelledByStop`);
         3. :meth:`_deliver` sends it, and it becomes the commanded trajectory; returns the
            :class:`~gmmkvs_ros.nodes._execution.Outcome` (goal accepted, or published).
+
+        The gate runs outside the lock, so a stop never waits for a long validation; the
+        state it checks is as old as the validation takes (tens of ms at the defaults).
+
+        Parameters
+        ----------
+        traj : gmmkvs_ros.core.timing.JointTrajectory
+            In :data:`JOINT_NAMES` order.
+        token : int
+            From :meth:`_take_token` when the plan started (a stop passes its own).
+        brake_from : (q (6,), v (6,)) or None
+            The state a braking plan starts from; None for a motion.
 
         Raises
         ------
@@ -505,23 +515,22 @@ class GeneratorNode(Node):
         """
         from gmmkvs_ros.core.braking import check_braking
 
+        msg = trajectory_to_msg(traj)
+        if brake_from is None:
+            q, v = self.latest_state()
+            self._validate(traj, q, v)
+        else:
+            q, v = brake_from
+            report = check_braking(traj, q, v, self._limits,
+                                   acceleration_scaling=self.config.stop_acceleration_scaling)
+            if not report.ok:
+                raise GenerationError("braking plan refused by its check: " + "; ".join(report.reasons))
         with self._send_lock:
             if token != self._token:
                 self._n_cancelled += 1
                 raise CancelledByStop(
                     f"cancelled: ~/stop was called while this plan was computed (stop "
                     f"#{self._n_stops}); nothing was sent")
-            traj = msg_to_trajectory(msg, JOINT_NAMES)
-            if brake_from is None:
-                q, v = self.latest_state()
-                self._validate(traj, q, v)
-            else:
-                q, v = brake_from
-                report = check_braking(traj, q, v, self._limits,
-                                       acceleration_scaling=self.config.stop_acceleration_scaling)
-                if not report.ok:
-                    raise GenerationError("braking plan refused by its check: "
-                                          + "; ".join(report.reasons))
             outcome = self._deliver(msg)
             self._commanded = (time.monotonic(), np.array(q, float), np.array(v, float), traj)
             return outcome
@@ -574,7 +583,7 @@ class GeneratorNode(Node):
             traj = plan.trajectory
             if not cfg.dry_run:
                 t0 = time.perf_counter()
-                outcome = self._send_to_controller(trajectory_to_msg(traj), token)
+                outcome = self._send_to_controller(traj, token)
                 timings["final_validation"] = time.perf_counter() - t0
             # The preview follows the trajectory: the arm waits for nothing it does not need.
             t0 = time.perf_counter()
@@ -641,20 +650,19 @@ class GeneratorNode(Node):
         1. the last GOOD joint state if it is younger than ``max_state_age`` (whatever
            came after it: a gripper's message, a malformed one), moved on by its age at its
            velocity (the latency a real stream has); its velocity as published, else
-           estimated from positions, else the controller's setpoint velocity, else zero;
-           while two streams of the arm's joints are seen, the controller's setpoint is
-           preferred (the "good" state may be the other stream's);
-        2. else the controller's setpoint from the last trajectory this node sent;
+           estimated from positions, else the controller's setpoint velocity, else zero.
+           Also while two streams of the arm's joints are seen (the answer says so): the
+           setpoint of a trajectory sent long ago is no better a guess, and a stale stream
+           is rejected by its stamps before it can become the good state;
+        2. else the controller's setpoint from the last trajectory this node sent (a hold
+           at its last point once it has ended);
         3. else None.
         """
         now = time.monotonic()
         good = self._states.last_good()
         commanded = self._commanded_now()
         conflict = self._states.conflict(now)
-        if conflict and commanded is not None:
-            return commanded[0], commanded[1], (
-                f"the controller's setpoint of the last trajectory sent ({self.config.joint_states_topic} "
-                f"is not one consistent stream: {conflict})")
+        warn = f"; WARNING: {conflict}" if conflict else ""
         if good is not None and now - good.received <= self.config.max_state_age:
             age = now - good.received
             v, _, source = self._states.velocities_of(good)
@@ -665,7 +673,7 @@ class GeneratorNode(Node):
                     v, source = np.zeros_like(good.positions), (
                         f"{source}, nothing sent by this node: velocity taken as zero")
             return good.positions + v * age, v, (
-                f"the last good joint state ({age * 1e3:.0f} ms old, velocities {source})")
+                f"the last good joint state ({age * 1e3:.0f} ms old, velocities {source}){warn}")
         if commanded is not None:
             what = ("none received" if good is None else
                     f"the last good one is {now - good.received:.3f} s old")
@@ -695,9 +703,8 @@ class GeneratorNode(Node):
                     plan = braking_plan(q, v, self._limits,
                                         acceleration_scaling=cfg.stop_acceleration_scaling,
                                         min_duration=cfg.stop_duration)
-                    self._send_to_controller(trajectory_to_msg(plan.trajectory), token,
-                                             brake_from=(q, v))
-            except (GenerationError, ValueError) as err:  # a bug: still try to cancel
+                    self._send_to_controller(plan.trajectory, token, brake_from=(q, v))
+            except Exception as err:  # a bug, or the interface failed: still try to cancel
                 cancelled = self._cancel_motion()
                 return self._stop_answer(response, False if not cancelled else True,
                                          f"braking plan not sent ({err})"
