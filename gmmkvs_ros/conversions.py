@@ -77,25 +77,39 @@ def joint_name_mismatch(names: Sequence[str], expected: Sequence[str] = JOINT_NA
     """Describe how ``names`` differ from the ``expected`` set, or None if they match.
 
     Extra joints are tolerated (a driver may publish grippers too); missing or repeated
-    expected joints are not.
+    expected joints are not.  Linear time in ``len(names)`` (one pass with a counter and
+    set look-ups): a message with tens of thousands of names must not stall a node.
+    The message lists at most a few names of each kind, so it stays short too.
     """
+    from collections import Counter
+
     names = list(names)
-    missing = [n for n in expected if n not in names]
-    repeated = sorted({n for n in names if names.count(n) > 1})
+    counts = Counter(names)
+    wanted = set(expected)
+    missing = [n for n in expected if n not in counts]
+    repeated = sorted(n for n, c in counts.items() if c > 1)
     if not missing and not repeated:
         return None
     parts = []
     if missing:
-        parts.append("missing " + ", ".join(missing))
+        parts.append("missing " + _few(missing))
     if repeated:
-        parts.append("repeated " + ", ".join(repeated))
-    unknown = [n for n in names if n not in expected]
+        parts.append("repeated " + _few(repeated))
+    unknown = [n for n in counts if n not in wanted]
     if unknown:
-        parts.append("unknown " + ", ".join(unknown))
+        parts.append("unknown " + _few(unknown))
+    got = _few(names) if names else "none"
     return (
         "joint names do not match the arm: " + "; ".join(parts)
-        + f" (expected {', '.join(expected)}; got {', '.join(names) or 'none'})"
+        + f" (expected {', '.join(expected)}; got {got})"
     )
+
+
+def _few(items: Sequence[str], limit: int = 12) -> str:
+    """``a, b, c`` or ``a, b, ... (+N more)``: names in messages stay readable."""
+    if len(items) <= limit:
+        return ", ".join(items)
+    return ", ".join(items[:limit]) + f", ... (+{len(items) - limit} more)"
 
 
 def joint_state_to_arrays(

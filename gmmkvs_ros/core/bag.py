@@ -210,6 +210,8 @@ class _McapFile:
             raise BagWriteError(f"{path} exists already; choose another bag name") from err
         except OSError as err:
             raise BagWriteError(f"cannot create {path}: {err}") from err
+        st = os.fstat(self._fh.fileno())
+        self._identity = (st.st_dev, st.st_ino)
         # The chunk limit inside mcap's Writer is set far away: this class decides when a
         # chunk ends (bytes OR log-time span), so the crash loss is bounded in time too.
         self._writer = Writer(
@@ -256,7 +258,13 @@ class _McapFile:
             self.flush()
 
     def flush(self) -> None:
-        """Finish the chunk in progress and hand it to the OS (and the disk if fsync)."""
+        """Finish the chunk in progress and hand it to the OS (and the disk if fsync).
+
+        Raises
+        ------
+        BagWriteError
+            The data file is no longer at its path (see :meth:`check_on_disk`).
+        """
         if self.closed:
             return
         self._writer.flush()
@@ -264,6 +272,31 @@ class _McapFile:
             os.fsync(self._fh.fileno())
         self._pending_bytes = 0
         self._pending_start = None
+        self.check_on_disk()
+
+    def check_on_disk(self) -> None:
+        """Raise :class:`BagWriteError` unless ``path`` is still the file being written.
+
+        Writes to a file that was deleted (or whose folder was deleted, or that was
+        replaced by another file) succeed without error on POSIX: they go to an inode no
+        path leads to, and are lost when it is closed.  So the identity (device, inode)
+        of the open file is compared with what the path holds now, and the link count
+        must be positive.
+        """
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            st = None
+        except OSError as err:
+            raise BagWriteError(f"cannot check {self.path}: {err}") from err
+        if st is None or (st.st_dev, st.st_ino) != self._identity:
+            what = "was deleted" if st is None else "was replaced by another file"
+            raise BagWriteError(
+                f"{self.path} {what} while it was being written (its folder may have been "
+                "removed): the data written to it is not on disk"
+            )
+        if os.fstat(self._fh.fileno()).st_nlink < 1:
+            raise BagWriteError(f"{self.path} was deleted while it was being written")
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name, data)
@@ -275,6 +308,7 @@ class _McapFile:
         self._fh.flush()
         if self.fsync:
             os.fsync(self._fh.fileno())
+        self.check_on_disk()
         self._fh.close()
         self.closed = True
 
@@ -455,12 +489,39 @@ class Rosbag2McapWriter:
         info.count += 1
 
     def flush(self) -> None:
-        """Finish the current chunk and hand it to the OS (fsync if enabled)."""
+        """Finish the current chunk and hand it to the OS (fsync if enabled).
+
+        Raises
+        ------
+        BagWriteError
+            Writing failed, or the data file is gone or replaced (see
+            :meth:`check_on_disk`).
+        """
         self._check_open()
         try:
             self._file.flush()
         except OSError as err:
             raise BagWriteError(f"flushing {self.data_path} failed: {err}") from err
+
+    def check_on_disk(self) -> None:
+        """Raise :class:`BagWriteError` unless the data file being written is still at its path.
+
+        Called by :meth:`flush` and :meth:`close`; a writer that flushes on a timer
+        learns within one period that its bag directory was deleted or its file replaced.
+        """
+        self._check_open()
+        self._file.check_on_disk()
+
+    def update_custom_data(self, values: Mapping[str, str]) -> None:
+        """Add or replace ``custom_data`` entries written to metadata.yaml at :meth:`close`.
+
+        For what is only known at the end of a recording (e.g. counts of messages the
+        recorder refused).  Keys and values must be strings, as rosbag2 stores them.
+        """
+        self._check_open()
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in values.items()):
+            raise BagWriteError("custom_data keys and values must all be strings")
+        self.custom_data = {**(self.custom_data or {}), **values}
 
     @property
     def message_count(self) -> int:
@@ -493,8 +554,14 @@ class Rosbag2McapWriter:
                 "rosbag2",
                 {"serialized_metadata": _dump_yaml(info), "ROS_DISTRO": self.ros_distro},
             )
-            self._file.finish()
+            self._file.finish()  # checks the data file is still ours (check_on_disk)
+            if not self.bag_dir.is_dir():  # never re-create a removed bag as metadata only
+                raise BagWriteError(f"{self.bag_dir} was removed while the bag was written")
             atomic_write_text(self.bag_dir / "metadata.yaml", _dump_yaml(meta), fsync=self.fsync)
+        except BagWriteError:
+            self._file.abort()
+            self.closed = True
+            raise
         except OSError as err:
             self._file.abort()
             self.closed = True

@@ -14,6 +14,12 @@
 * Responses and ``~/status`` (std_msgs/String JSON, transient local) give the bag's
   name, duration, message count and drops (messages missing by the header stamps'
   nominal period) and gaps (stamp intervals over ``gap_factor`` periods); /diagnostics too.
+* Every message is judged on its own: larger than ``max_message_bytes`` (refused
+  unread), undecodable, without the arm's joints, or with positions not matching its
+  names: refused and counted (``rejected``) in the answer, the bag's metadata.yaml
+  ``custom_data`` and diagnostics. Non-finite positions and header stamps that jump
+  (backwards, or ahead of the receive clock by more than ``stamp_tolerance``) are kept
+  (a bag is a record) but counted and flagged; time limits never trust such a stamp.
 """
 from __future__ import annotations
 
@@ -89,6 +95,13 @@ SPECS = (
               min=1.0, max=86400.0),
     ParamSpec("gap_factor", 1.5, "A stamp gap above gap_factor x the nominal period counts as a gap.",
               min=1.01, max=100.0),
+    ParamSpec("max_message_bytes", 65536,
+              "Bytes; a serialized JointState larger than this is refused unread and counted.",
+              min=256, max=64 * 1024 * 1024),
+    ParamSpec("stamp_tolerance", 1.0,
+              "s; a header stamp going backwards, or ahead of the receive clock by more than "
+              "this since the last trusted stamp, is a stamp jump (counted, not trusted).",
+              min=0.01, max=60.0),
     ParamSpec("chunk_size", 32768, "Bytes per MCAP chunk.", min=1024, max=64 * 1024 * 1024,
               read_only=True),
     ParamSpec("flush_period", 0.5, "s; a chunk is written out at least this often.",
@@ -119,6 +132,8 @@ class RecorderSettings:
     pre_roll: float
     max_duration: float
     gap_factor: float
+    max_message_bytes: int
+    stamp_tolerance: float
     chunk_size: int
     flush_period: float
     fsync: bool
@@ -126,8 +141,58 @@ class RecorderSettings:
     status_period: float
 
 
+#: Kinds of refused messages, in the order reports list them.
+REJECT_KINDS = ("oversize", "undecodable", "mismatched", "malformed")
+
+
+class _StampClock:
+    """Header stamps checked against the receive clock: the time axis of segmentation.
+
+    A stamp is trusted when it does not go backwards and has not advanced more than
+    the receive clock plus ``tolerance`` since the last trusted stamp (stamps may lag:
+    a backlog delivered after a stall arrives in a burst). Otherwise it is a *jump*:
+    counted, and the time advances by the receive interval instead. A stream whose
+    stamps stepped and then go on consistently from the new value (a clock reset) is
+    followed from the second message on, so one bad stamp counts one jump.
+    """
+
+    def __init__(self, tolerance: float) -> None:
+        self.tolerance = tolerance
+        self._anchor: tuple[float, float, float] | None = None     # (stamp, recv, t) trusted
+        self._candidate: tuple[float, float, float] | None = None  # after a jump
+        self._last: tuple[float, float] | None = None               # (recv, t) of the last message
+
+    def _fits(self, ref: tuple[float, float, float], stamp: float, recv: float) -> bool:
+        ds, dr = stamp - ref[0], recv - ref[1]
+        return 0.0 <= ds <= dr + self.tolerance
+
+    def __call__(self, stamp: float, recv: float) -> tuple[float, bool]:
+        """Time (s) of a message stamped ``stamp`` received at ``recv``, and whether it jumped."""
+        jumped = False
+        if self._anchor is None:
+            t = stamp
+            self._anchor = (stamp, recv, t)
+        elif self._fits(self._anchor, stamp, recv):
+            t = self._anchor[2] + (stamp - self._anchor[0])
+            self._anchor, self._candidate = (stamp, recv, t), None
+        elif self._candidate is not None and self._fits(self._candidate, stamp, recv):
+            t = self._candidate[2] + (stamp - self._candidate[0])
+            self._anchor, self._candidate = (stamp, recv, t), None
+        else:
+            last_recv, last_t = self._last
+            t = last_t + max(0.0, recv - last_recv)
+            self._candidate = (stamp, recv, t)
+            jumped = True
+        self._last = (recv, t)
+        return t, jumped
+
+
 class _Recording:
-    """One bag being written plus the statistics the response reports."""
+    """One bag being written plus the statistics the response reports.
+
+    Durations and the drop/gap statistics use the checked time axis of
+    :class:`_StampClock` (``t``); ``receive_duration`` is what ``max_duration`` limits.
+    """
 
     def __init__(self, name: str, staged: Path, final: Path, writer: Rosbag2McapWriter,
                  topic: str, gap_factor: float, how: str) -> None:
@@ -135,6 +200,11 @@ class _Recording:
         self.gap_factor = gap_factor
         self.how = how
         self.count = 0
+        self.rejected = dict.fromkeys(REJECT_KINDS, 0)
+        self.nonfinite = 0
+        self.stamp_jumps = 0
+        self.first_recv: int | None = None
+        self.last_recv: int | None = None
         self.first_t: float | None = None
         self.last_t: float | None = None
         self.periods: list[float] = []  # first few stamp periods: nominal rate estimate
@@ -145,11 +215,23 @@ class _Recording:
         self.max_gap = 0.0
         self.backwards = 0
 
-    def add(self, data: bytes, recv_ns: int, stamp_s: float) -> None:
+    def add(self, data: bytes, recv_ns: int, stamp_s: float, t: float | None = None, *,
+            nonfinite: bool = False, jumped: bool = False) -> None:
+        """Write one message (raw CDR) and update the statistics.
+
+        ``t`` is the message's time on the checked axis (default: its stamp, or the
+        receive time when unstamped); ``nonfinite`` / ``jumped`` flag a message with
+        NaN/inf positions or a stamp jump (written all the same: a bag is a record).
+        """
         stamp_ns = int(round(stamp_s * 1e9)) if stamp_s > 0 else recv_ns
         self.writer.write_raw(self.topic, data, recv_ns, stamp_ns)
         self.count += 1
-        t = stamp_s if stamp_s > 0 else recv_ns * 1e-9
+        self.nonfinite += bool(nonfinite)
+        self.stamp_jumps += bool(jumped)
+        self.first_recv = recv_ns if self.first_recv is None else self.first_recv
+        self.last_recv = recv_ns
+        if t is None:
+            t = stamp_s if stamp_s > 0 else recv_ns * 1e-9
         if self.last_t is not None:
             dt = t - self.last_t
             if dt <= 0:
@@ -187,7 +269,21 @@ class _Recording:
 
     @property
     def duration(self) -> float:
+        """s from the first to the last message on the checked time axis."""
         return 0.0 if self.first_t is None else float(self.last_t - self.first_t)
+
+    @property
+    def receive_duration(self) -> float:
+        """s from the first to the last message by the recorder's clock."""
+        return 0.0 if self.first_recv is None else (self.last_recv - self.first_recv) * 1e-9
+
+    def counters(self) -> dict[str, str]:
+        """What was refused or flagged, as metadata.yaml ``custom_data`` strings."""
+        out = {"rejected_messages": str(sum(self.rejected.values()))}
+        out.update({f"rejected_{k}": str(v) for k, v in self.rejected.items()})
+        out["nonfinite_messages"] = str(self.nonfinite)
+        out["stamp_jumps"] = str(self.stamp_jumps)
+        return out
 
     def summary(self) -> dict[str, Any]:
         period = self.period or (float(np.median(self.periods)) if self.periods else None)
@@ -201,6 +297,11 @@ class _Recording:
             "max_gap": round(self.max_gap, 6),
             "rate": round(1.0 / period, 3) if period else None,
             "out_of_order": self.backwards,
+            "rejected": sum(self.rejected.values()),
+            "rejected_by_kind": dict(self.rejected),
+            "nonfinite": self.nonfinite,
+            "stamp_jumps": self.stamp_jumps,
+            "receive_duration": round(self.receive_duration, 6),
             "started_by": self.how,
         }
 
@@ -215,16 +316,24 @@ class Recorder(Node):
         self._demo_dir = Path(s.demo_dir).expanduser().resolve()
         self._names = tuple(s.joint_names)
         self._rec: _Recording | None = None
-        self._pre: deque[tuple[bytes, int, float, float]] = deque()
+        self._pre: deque[tuple[bytes, int, float, float, bool, bool]] = deque()
         self._auto_blocked = False
         self._prev: tuple[float, np.ndarray] | None = None
         self._last_motion: float | None = None
         self._motion_start: float | None = None
-        self._last_names: tuple[str, ...] | None = None
-        self._last_mismatch: str | None = None
-        self._mismatched = 0
+        # joint-name check cached per name list (the verdict depends on the names only);
+        # everything else about a message is checked on every message
+        self._names_key: tuple[str, ...] | None = None
+        self._names_problem: str | None = None
+        self._names_index: list[int] | None = None
+        self._last_problem: tuple[str, str] | None = None  # (kind, reason) if the newest was bad
+        self._logged_problem: str | None = None
+        self._last_good_ns: int | None = None
+        self._rejected = dict.fromkeys(REJECT_KINDS, 0)
+        self._nonfinite = 0
+        self._stamp_jumps = 0
+        self._stamps = _StampClock(s.stamp_tolerance)
         self._received = 0
-        self._undecodable = 0
         self._saved = 0
         self._discarded = 0
         self._blips = 0
@@ -287,55 +396,94 @@ class Recorder(Node):
     def _on_msg(self, data: bytes) -> None:
         recv_ns = self.get_clock().now().nanoseconds
         self._received += 1
+        s = self._params.settings
+        if len(data) > s.max_message_bytes:  # refused unread: decoding it would stall us
+            self._reject("oversize", f"a {len(data)}-byte JointState is larger than "
+                                     f"max_message_bytes {s.max_message_bytes}")
+            return
         try:
             msg = deserialize_message(data, JointState)
         except Exception as err:  # noqa: BLE001 - malformed bytes must not kill the node
-            self._undecodable += 1
-            self.get_logger().warning(f"undecodable JointState skipped: {err}", throttle_duration_sec=5.0)
+            self._reject("undecodable", f"undecodable JointState: {err}")
             return
         names = tuple(msg.name)
-        if names != self._last_names:
-            self._last_names = names
-            self._last_mismatch = joint_name_mismatch(names, self._names)
-            if self._last_mismatch is None and len(msg.position) != len(names):
-                self._last_mismatch = f"{len(names)} joint names but {len(msg.position)} positions"
-            if self._last_mismatch:
-                self.get_logger().error(f"/joint_states: {self._last_mismatch}")
-        if self._last_mismatch is None and len(msg.position) != len(names):
-            self._last_mismatch = f"{len(names)} joint names but {len(msg.position)} positions"
-        if self._last_mismatch:
-            self._mismatched += 1
+        if names != self._names_key:
+            self._names_key = names
+            self._names_problem = joint_name_mismatch(names, self._names)
+            where = {n: i for i, n in enumerate(names)}
+            self._names_index = None if self._names_problem else [where[n] for n in self._names]
+        if self._names_problem:
+            self._reject("mismatched", self._names_problem)
             return  # never mix another arm's (or a broken publisher's) data into a demo
+        if len(msg.position) != len(names):
+            self._reject("malformed", f"{len(names)} joint names but {len(msg.position)} positions")
+            return
+        self._last_problem = None
+        self._last_good_ns = recv_ns
+        q = np.asarray(msg.position, float)[self._names_index]
+        nonfinite = not bool(np.all(np.isfinite(q)))
+        if nonfinite:
+            self._nonfinite += 1
+            self.get_logger().warning("/joint_states: non-finite joint position recorded as is "
+                                      "(counted; preprocessing repairs or refuses it)",
+                                      throttle_duration_sec=5.0)
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        t = stamp if stamp > 0 else recv_ns * 1e-9
-        speed = self._speed(msg, names, t)
-        s = self._params.settings
+        t, jumped = self._stamps(stamp if stamp > 0 else recv_ns * 1e-9, recv_ns * 1e-9)
+        if jumped:
+            self._stamp_jumps += 1
+            self.get_logger().warning(
+                f"/joint_states: header stamp {stamp:.6f} s jumped (backwards or more than "
+                f"stamp_tolerance {s.stamp_tolerance:g} s ahead of the receive clock); "
+                "counted, timed by receive time", throttle_duration_sec=5.0)
+        speed = self._speed(msg, q, t, nonfinite)
         if s.segmentation == "auto":
-            self._auto(data, recv_ns, stamp, t, speed, s)
+            self._auto(data, recv_ns, stamp, t, speed, s, nonfinite, jumped)
         elif self._rec is not None:
-            self._write(data, recv_ns, stamp)
-        if self._rec is not None and self._rec.duration >= s.max_duration:
+            self._write(data, recv_ns, stamp, t, nonfinite, jumped)
+        # the limit follows the receive clock: a stamp, however wrong, cannot end a recording
+        if self._rec is not None and self._rec.receive_duration >= s.max_duration:
             self.get_logger().warning(f"{self._rec.name} reached max_duration {s.max_duration:g} s; saving")
             self._finish()
 
-    def _speed(self, msg: JointState, names: tuple[str, ...], t: float) -> float:
-        idx = [names.index(n) for n in self._names]
-        q = np.asarray(msg.position, float)[idx]
+    def _reject(self, kind: str, reason: str) -> None:
+        """Count a refused message (totals, and the recording in progress)."""
+        self._rejected[kind] += 1
+        if self._rec is not None:
+            self._rec.rejected[kind] += 1
+        self._last_problem = (kind, reason)
+        if reason != self._logged_problem:  # each new problem once, repeats throttled
+            self._logged_problem = reason
+            self.get_logger().error(f"/joint_states message refused ({kind}): {reason}")
+        else:
+            self.get_logger().error(f"/joint_states messages refused ({kind}): {reason}",
+                                    throttle_duration_sec=5.0)
+
+    def _stream_problem(self) -> str | None:
+        """Why no good state is arriving: the newest message was bad and none was good lately."""
+        if self._last_problem is None:
+            return None
+        now = self.get_clock().now().nanoseconds
+        if self._last_good_ns is not None and now - self._last_good_ns < 500_000_000:
+            return None  # good messages are arriving too (e.g. a gripper's own states interleaved)
+        return self._last_problem[1]
+
+    def _speed(self, msg: JointState, q: np.ndarray, t: float, nonfinite: bool) -> float:
         speed = math.nan
-        if len(msg.velocity) == len(names):
-            v = np.asarray(msg.velocity, float)[idx]
+        if len(msg.velocity) == len(msg.name):
+            v = np.asarray(msg.velocity, float)[self._names_index]
             if np.all(np.isfinite(v)):
                 speed = float(np.max(np.abs(v)))
-        if math.isnan(speed) and self._prev is not None and t > self._prev[0]:
+        if math.isnan(speed) and not nonfinite and self._prev is not None and t > self._prev[0]:
             speed = float(np.max(np.abs(q - self._prev[1]))) / (t - self._prev[0])
-        self._prev = (t, q)
+        if not nonfinite:
+            self._prev = (t, q)
         return 0.0 if math.isnan(speed) else speed
 
     def _auto(self, data: bytes, recv_ns: int, stamp: float, t: float, speed: float,
-              s: RecorderSettings) -> None:
+              s: RecorderSettings, nonfinite: bool, jumped: bool) -> None:
         moving = speed > s.speed_threshold
         if self._rec is None:
-            self._pre.append((data, recv_ns, stamp, t))
+            self._pre.append((data, recv_ns, stamp, t, nonfinite, jumped))
             while self._pre and t - self._pre[0][3] > s.pre_roll:
                 self._pre.popleft()
             if not moving:
@@ -349,13 +497,13 @@ class Recorder(Node):
                 return
             self._motion_start = t
             self._last_motion = t
-            for data_i, recv_i, stamp_i, _t in self._pre:
-                self._write(data_i, recv_i, stamp_i)
+            for data_i, recv_i, stamp_i, t_i, bad_i, jump_i in self._pre:
+                self._write(data_i, recv_i, stamp_i, t_i, bad_i, jump_i)
                 if self._rec is None:
                     break
             self._pre.clear()
             return
-        self._write(data, recv_ns, stamp)
+        self._write(data, recv_ns, stamp, t, nonfinite, jumped)
         if self._rec is None:
             return
         if moving:
@@ -371,10 +519,11 @@ class Recorder(Node):
             else:
                 self._finish()
 
-    def _write(self, data: bytes, recv_ns: int, stamp: float) -> None:
+    def _write(self, data: bytes, recv_ns: int, stamp: float, t: float, nonfinite: bool,
+               jumped: bool) -> None:
         rec = self._rec
         try:
-            rec.add(data, recv_ns, stamp)
+            rec.add(data, recv_ns, stamp, t, nonfinite=nonfinite, jumped=jumped)
         except (BagError, OSError) as err:
             self._fail(f"writing {rec.staged} failed: {err}")
 
@@ -387,15 +536,26 @@ class Recorder(Node):
             self._fail(f"flushing {self._rec.staged} failed: {err}")
 
     def _fail(self, reason: str) -> None:
-        """A write error (disk full, removed directory): stop, keep what is on disk."""
+        """A write error (disk full, bag directory removed, file replaced): stop, say what is left."""
         rec = self._rec
         self._rec = None
-        self._error = reason + "; the data on disk can be restored with `gmmkvs recover`"
-        self.get_logger().error(self._error)
+        self._last_motion = self._motion_start = None
+        try:
+            rec.writer.check_on_disk()
+            on_disk = True
+        except (BagError, OSError):
+            on_disk = False  # deleted or replaced: nothing of this recording can be recovered
         try:
             rec.writer.abort()
-        except Exception:  # noqa: BLE001 - already failing; the report above is what matters
+        except Exception:  # noqa: BLE001 - already failing; the report below is what matters
             pass
+        if on_disk:
+            kept = (f"; {rec.name} is NOT saved: what reached the disk stays in {rec.staged} "
+                    f"(`gmmkvs recover {self._demo_dir}` restores it)")
+        else:
+            kept = f"; {rec.name} is NOT saved: none of its {rec.count} messages is on disk"
+        self._error = reason + kept
+        self.get_logger().error(self._error)
         self._last_result = {**rec.summary(), "saved": False, "error": self._error}
         self._publish_status()
 
@@ -453,19 +613,19 @@ class Recorder(Node):
         self._rec = None
         self._last_motion = self._motion_start = None
         try:
-            rec.writer.close()
-            demo_store.finalize(rec.staged, rec.final)
+            _close_bag(rec)
         except (ValueError, OSError) as err:
-            self._error = (f"saving {rec.name} failed: {err}; the partial bag stays in "
-                           f"{rec.staged} (`gmmkvs recover {self._demo_dir}`)")
+            left = (f"the partial bag stays in {rec.staged} (`gmmkvs recover {self._demo_dir}`)"
+                    if rec.writer.data_path.is_file() else "none of its data is on disk")
+            self._error = f"saving {rec.name} failed, it is NOT saved: {err}; {left}"
             self.get_logger().error(self._error)
             self._last_result = {**rec.summary(), "saved": False, "error": self._error}
             self._publish_status()
             return self._error
         self._saved += 1
         result = {**rec.summary(), "saved": True}
-        if self._mismatched:
-            result["mismatched_total"] = self._mismatched
+        if self._rejected["mismatched"]:
+            result["mismatched_total"] = self._rejected["mismatched"]
         self._last_result = result
         self.get_logger().info(_headline("saved", result))
         self._publish_status()
@@ -499,9 +659,10 @@ class Recorder(Node):
             response.message = ("segmentation is auto: demonstrations start when the arm moves; "
                                 "set segmentation to manual to start by hand")
             return response
-        if self._last_mismatch:
-            response.message = (f"not started: /joint_states {self._last_mismatch}; fix the publisher "
-                                "or the recorder's joint_names")
+        problem = self._stream_problem()
+        if problem:
+            response.message = (f"not started: no usable /joint_states (the latest was refused: "
+                                f"{problem}); fix the publisher or the recorder's joint_names")
             return response
         reason = self._begin("manual")
         if reason:
@@ -517,9 +678,15 @@ class Recorder(Node):
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         if self._rec is None:
             response.success = False
-            response.message = "not recording: nothing to stop (call ~/start first)"
-            if self._error:
-                response.message += f"; last error: {self._error}"
+            last = self._last_result or {}
+            if last.get("error"):
+                response.message = trigger_message(
+                    f"not recording: {last['name']} was stopped by an error and is NOT saved: "
+                    f"{last['error']}", last)
+            else:
+                response.message = "not recording: nothing to stop (call ~/start first)"
+                if self._error:
+                    response.message += f"; last error: {self._error}"
             return response
         result = self._finish()
         if isinstance(result, str):
@@ -545,8 +712,7 @@ class Recorder(Node):
         rec, self._rec = self._rec, None
         if rec is not None:
             try:
-                rec.writer.close()
-                demo_store.finalize(rec.staged, rec.final)
+                _close_bag(rec)
                 self.get_logger().info(_headline("saved at shutdown", rec.summary()))
             except (ValueError, OSError) as err:
                 self.get_logger().error(
@@ -572,9 +738,16 @@ class Recorder(Node):
             "discarded": self._discarded,
             "blips": self._blips,
             "received": self._received,
-            "mismatched": self._mismatched,
-            "joint_name_mismatch": self._last_mismatch,
-            "undecodable": self._undecodable,
+            "rejected": sum(self._rejected.values()),
+            **self._rejected,
+            "nonfinite": self._nonfinite,
+            "stamp_jumps": self._stamp_jumps,
+            "joint_name_mismatch": (self._last_problem[1] if self._last_problem
+                                    and self._last_problem[0] == "mismatched" else None),
+            "last_rejected": (None if self._last_problem is None else
+                              {"kind": self._last_problem[0], "reason": self._last_problem[1]}),
+            "last_good_age": (None if self._last_good_ns is None else round(
+                (self.get_clock().now().nanoseconds - self._last_good_ns) * 1e-9, 3)),
             "error": self._error,
             "recovered": self._recovered,
         }
@@ -585,22 +758,38 @@ class Recorder(Node):
     def _diag_status(self):
         st = self.status_dict()
         values = {k: st[k] for k in ("state", "segmentation", "demo_dir", "saved", "discarded",
-                                     "blips", "received", "mismatched", "undecodable")}
+                                     "blips", "received", "rejected", *REJECT_KINDS,
+                                     "nonfinite", "stamp_jumps")}
         cur = st["current"] or {}
-        values.update({f"current_{k}": cur.get(k, "") for k in ("name", "count", "duration", "drops")})
+        values.update({f"current_{k}": cur.get(k, "") for k in (
+            "name", "count", "duration", "drops", "rejected", "nonfinite", "stamp_jumps")})
         if self._error:
             return ERROR, self._error, values
-        if self._last_mismatch:
-            return WARN, f"/joint_states {self._last_mismatch}", values
-        if cur.get("drops"):
-            return WARN, f"recording {cur['name']}: {cur['drops']} messages missing (stamp gaps)", values
+        problem = self._stream_problem()
+        if problem:
+            return WARN, f"/joint_states refused: {problem}", values
+        flagged = [f"{cur[k]} {label}" for k, label in (
+            ("drops", "messages missing (stamp gaps)"), ("rejected", "messages refused"),
+            ("nonfinite", "non-finite samples"), ("stamp_jumps", "stamp jumps")) if cur.get(k)]
+        if flagged:
+            return WARN, f"recording {cur['name']}: " + ", ".join(flagged), values
         msg = f"recording {cur['name']}" if cur else st["state"]
         return OK, msg, values
 
 
+def _close_bag(rec: _Recording) -> None:
+    """Write the counters into metadata.yaml, close the bag and move it into place."""
+    rec.writer.update_custom_data(rec.counters())
+    rec.writer.close()  # raises if the data file is gone or replaced: never "saved" then
+    demo_store.finalize(rec.staged, rec.final)
+
+
 def _headline(verb: str, r: dict[str, Any]) -> str:
+    extra = "".join(f", {r[k]} {label}" for k, label in (
+        ("rejected", "refused"), ("nonfinite", "non-finite"), ("stamp_jumps", "stamp jumps"))
+        if r.get(k))
     return (f"{verb} {r['name']} ({r['duration']:.2f} s, {r['count']} messages, "
-            f"{r['drops']} drops)")
+            f"{r['drops']} drops{extra})")
 
 
 def main(args: Sequence[str] | None = None) -> int:
