@@ -56,7 +56,7 @@ def world(tmp_path_factory):
     f = mcap_of(b)
     f.write_bytes(f.read_bytes()[:40] + bytes(range(256)) * 8)
     t, q = motion(seed=8)
-    q[30, 0] = np.nan
+    q[30:130, 0] = np.nan  # a third of it: refused (an isolated NaN is repaired, issue 14)
     write_joint_bag(bad / "nan_bag", t, q)
     from bad_bags import write_string_bag
 

@@ -123,31 +123,45 @@ def check_output_path(path: Path) -> str | None:
 
 
 def read_and_preprocess(paths: Sequence[Path], args: Any, progress: Progress):
-    """Read every bag under ``paths`` and preprocess it; DemoError propagates."""
-    from gmmkvs_ros.core.demos import find_bags, preprocess, read_demonstration
+    """Read every bag under ``paths`` and preprocess it (core.demos.load_training_set).
 
-    bags: list[Path] = []
-    for p in paths:
-        for b in find_bags(p):
-            if b not in bags:
-                bags.append(b)
-    raws, demos, reports = [], [], []
-    for i, b in enumerate(bags, 1):
-        raw = read_demonstration(b, topic=args.topic, use_header_stamp=not args.receive_time)
-        demo, rep = preprocess(
-            raw,
+    Unusable bags found inside a folder are skipped with a warning naming them; a bag
+    given by its own path must be usable (DemoError propagates).
+
+    Returns
+    -------
+    bags, raws, demos, reports, skipped
+        ``skipped`` lists ``{"path", "reason"}`` per bag left out.
+    """
+    import warnings
+
+    from gmmkvs_ros.core.demos import DemoWarning, load_training_set
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DemoWarning)
+        loaded = load_training_set(
+            paths, skip="found", topic=args.topic, use_header_stamp=not args.receive_time,
             motion_threshold=args.motion_threshold,
             rate=args.rate if args.rate > 0 else None,
             smoothing_window=args.smoothing if args.smoothing > 0 else None,
         )
-        raws.append(raw)
-        demos.append(demo)
-        reports.append(rep)
-        progress(f"read {i}/{len(bags)} {b}: {raw.n_samples} joint states "
+    for w in caught:  # partly read bags, skipped bags: one plain line each
+        print(f"warning: {w.message}", file=sys.stderr)
+    n = len(loaded.bags)
+    for i, (b, raw, demo, rep) in enumerate(zip(loaded.bags, loaded.raws, loaded.demos,
+                                                loaded.reports), 1):
+        fixed = rep["nonfinite"]["repaired"] + rep["nonfinite"]["dropped"]
+        progress(f"read {i}/{n} {b}: {raw.n_samples} joint states "
                  f"({raw.duration:.2f} s, {raw.stats['rate_hz']:.0f} Hz), trimmed "
                  f"{rep['trim']['removed_start_s']:.2f} s + {rep['trim']['removed_end_s']:.2f} s, "
-                 f"{demo.n_samples} samples kept")
-    return bags, raws, demos, reports
+                 f"{demo.n_samples} samples kept"
+                 + (f", {fixed} non-finite samples repaired or dropped" if fixed else ""))
+    if not loaded.demos:
+        from gmmkvs_ros.core.demos import DemoError
+
+        raise DemoError("no usable demonstration: " + "; ".join(
+            f"{s['path']}: {s['reason']}" for s in loaded.skipped))
+    return loaded.bags, loaded.raws, loaded.demos, loaded.reports, loaded.skipped
 
 
 def add_demo_options(parser: argparse.ArgumentParser) -> None:

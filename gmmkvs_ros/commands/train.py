@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     if missing:
         return fail(NAME, f"no such bag or folder: {', '.join(missing)}")
     try:
-        bags, raws, demos, reports = read_and_preprocess(args.inputs, args, progress)
+        bags, raws, demos, reports, skipped = read_and_preprocess(args.inputs, args, progress)
     except DemoError as err:
         return fail(NAME, str(err))
     n_points = sum(d.n_samples for d in demos)
@@ -108,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
         "model": str(args.output),
         "space": args.space,
         "demonstrations": [str(b) for b in bags],
+        "skipped": skipped,
         "points": n_points,
         "k": int(model.n_components_),
         "k_method": args.k if isinstance(args.k, str) else "fixed",

@@ -37,10 +37,13 @@ __all__ = [
     "DemoWarning",
     "Demonstration",
     "JOINT_STATE_TYPE",
+    "TrainingSet",
     "find_bags",
+    "load_training_set",
     "preprocess",
     "read_demonstration",
     "read_demonstrations",
+    "repair_nonfinite",
     "write_demonstration",
 ]
 
@@ -365,6 +368,7 @@ def read_demonstration(
     *,
     min_samples: int = 10,
     strict: bool = False,
+    keep_nonfinite: bool = False,
 ) -> Demonstration:
     """Read one demonstration (``sensor_msgs/msg/JointState`` on ``topic``) from a bag.
 
@@ -384,6 +388,11 @@ def read_demonstration(
         Fewer usable samples than this is an error.
     strict : bool, default False
         Raise instead of warning when a file was read only in part (truncated/corrupt).
+    keep_nonfinite : bool, default False
+        Keep samples whose positions hold NaN/inf (a bag is a record: the recorder
+        stores them raw) and count them in ``stats["nonfinite_samples"]``, for
+        :func:`preprocess` to repair or refuse. By default they are an error, since the
+        other readers (replay, evaluation) use the samples as they are.
 
     Returns
     -------
@@ -396,7 +405,7 @@ def read_demonstration(
     ------
     DemoError
         Missing topic, wrong message type, missing joints, empty or too short,
-        NaN/inf positions, unreadable file.
+        NaN/inf positions (unless ``keep_nonfinite``), unreadable file.
     """
     p = Path(path)
     names = tuple(joint_names)
@@ -438,7 +447,7 @@ def read_demonstration(
         )
     if not items:
         raise DemoError(f"{p}: topic {topic!r} has no messages: the demonstration is empty")
-    demo = _assemble(p, items, names, use_header_stamp, min_samples, notes)
+    demo = _assemble(p, items, names, use_header_stamp, min_samples, notes, keep_nonfinite)
     demo.stats["trailing_bytes_trimmed"] = tally.get("trimmed", 0)
     if notes:
         if strict:
@@ -454,6 +463,7 @@ def _assemble(
     use_header_stamp: bool,
     min_samples: int,
     notes: list[str],
+    keep_nonfinite: bool = False,
 ) -> Demonstration:
     n_msgs = len(items)
     order_cache: dict[tuple[str, ...], np.ndarray | None] = {}
@@ -512,7 +522,11 @@ def _assemble(
     v = v[keep] if v is not None else None
 
     bad = ~np.isfinite(q).all(axis=1)
-    if bad.any():
+    if bad.any() and keep_nonfinite:
+        first = int(np.argmax(bad))
+        notes.append(f"{int(bad.sum())} of {q.shape[0]} joint states hold NaN or inf positions "
+                     f"(first at {(t_ns[first] - t_ns[0]) / 1e9:.3f} s): kept for preprocessing")
+    elif bad.any():
         first = int(np.argmax(bad))
         raise DemoError(
             f"{path}: {int(bad.sum())} of {q.shape[0]} joint states hold NaN or inf positions "
@@ -536,6 +550,7 @@ def _assemble(
         "duplicates": duplicates,
         "out_of_order": out_of_order,
         "time_source": time_source,
+        "nonfinite_samples": int(bad.sum()),
         "start_time_ns": int(t_ns[0]),
         "rate_hz": float(1.0 / np.median(dt)),
         "max_gap_s": float(dt.max()),
@@ -581,6 +596,99 @@ def read_demonstrations(
             if b not in bags:
                 bags.append(b)
     return [read_demonstration(b, **kwargs) for b in bags]
+
+
+@dataclass
+class TrainingSet:
+    """What :func:`load_training_set` read: the usable demonstrations and the skipped bags.
+
+    Attributes
+    ----------
+    bags : list of Path
+        The bag of each usable demonstration.
+    raws : list of Demonstration
+        As read (non-finite samples kept).
+    demos : list of Demonstration
+        Preprocessed.
+    reports : list of dict
+        One :func:`preprocess` report per demonstration.
+    skipped : list of dict
+        ``{"path": str, "reason": str}`` per bag left out, in path order.
+    """
+
+    bags: list[Path] = field(default_factory=list)
+    raws: list[Demonstration] = field(default_factory=list)
+    demos: list[Demonstration] = field(default_factory=list)
+    reports: list[dict[str, Any]] = field(default_factory=list)
+    skipped: list[dict[str, str]] = field(default_factory=list)
+
+
+_READ_KEYS = ("topic", "joint_names", "use_header_stamp", "min_samples")
+
+
+def load_training_set(
+    paths: str | os.PathLike[str] | Iterable[str | os.PathLike[str]],
+    *,
+    skip: str = "found",
+    **kwargs: Any,
+) -> TrainingSet:
+    """Read and preprocess every bag under ``paths`` for training; skip the unusable ones.
+
+    The one read path of the learner node and ``gmmkvs train``. A bag that cannot be
+    used (unreadable, e.g. metadata.yaml without its data; wrong topic; too much
+    non-finite; standing still...) is *skipped* with a :class:`DemoWarning` naming it
+    and the reason, instead of refusing the whole folder, when ``skip`` allows it:
+
+    * ``"found"``: bags found by searching a folder argument are skipped; a bag given
+      by its own path is an error (it was asked for explicitly).
+    * ``"all"``: every unusable bag is skipped.
+    * ``"none"``: the first unusable bag is an error.
+
+    Parameters
+    ----------
+    paths : path or iterable of paths
+        Bags and folders of bags (searched with :func:`find_bags`).
+    skip : {"found", "all", "none"}
+    **kwargs
+        ``topic``, ``joint_names``, ``use_header_stamp``, ``min_samples`` go to
+        :func:`read_demonstration` (always with ``keep_nonfinite=True``: preprocessing
+        repairs or refuses non-finite samples); the rest to :func:`preprocess`.
+
+    Returns
+    -------
+    TrainingSet
+
+    Raises
+    ------
+    DemoError
+        A path holds no bag, or an unusable bag may not be skipped (message names it).
+    """
+    if skip not in ("found", "all", "none"):
+        raise ValueError(f"skip must be 'found', 'all' or 'none', got {skip!r}")
+    read_kw = {k: kwargs.pop(k) for k in _READ_KEYS if k in kwargs}
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    bags: list[tuple[Path, bool]] = []
+    for p in paths:
+        for b in find_bags(p):
+            if all(b != seen for seen, _ in bags):
+                bags.append((b, Path(p) != b))
+    out = TrainingSet()
+    for b, found in bags:
+        try:
+            raw = read_demonstration(b, keep_nonfinite=True, **read_kw)
+            demo, report = preprocess(raw, **kwargs)
+        except DemoError as err:
+            if skip == "none" or (skip == "found" and not found):
+                raise
+            out.skipped.append({"path": str(b), "reason": str(err)})
+            warnings.warn(f"skipped {b}: {err}", DemoWarning, stacklevel=2)
+            continue
+        out.bags.append(b)
+        out.raws.append(raw)
+        out.demos.append(demo)
+        out.reports.append(report)
+    return out
 
 
 # ---------------------------------------------------------------------------------------
@@ -668,6 +776,97 @@ def _moving_average(q: np.ndarray, w: int) -> np.ndarray:
     return np.column_stack([np.convolve(qp[:, j], kernel, mode="valid") for j in range(q.shape[1])])
 
 
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index of each run of True in a 1-D boolean array."""
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    return list(zip(np.nonzero(edges == 1)[0].tolist(), (np.nonzero(edges == -1)[0] - 1).tolist()))
+
+
+def repair_nonfinite(
+    times: np.ndarray,
+    positions: np.ndarray,
+    *,
+    max_bad_fraction: float = 0.05,
+    max_bad_gap: float = 0.1,
+    source: str = "demonstration",
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    """Repair isolated NaN/inf joint positions, or refuse when too much is bad.
+
+    A sample is *bad* when any of its joint positions is not finite. Bad samples at the
+    start or the end are dropped (nothing to interpolate from on one side); inside the
+    demonstration the non-finite entries are replaced by linear interpolation, joint by
+    joint, between the finite samples around each run of bad samples.
+
+    Parameters
+    ----------
+    times : ndarray, shape (n,)
+        Seconds, strictly increasing.
+    positions : ndarray, shape (n, d)
+        Joint positions, rad.
+    max_bad_fraction : float, default 0.05
+        Refuse when more than this fraction of the samples is bad.
+    max_bad_gap : float, default 0.1
+        s. Refuse when a run of bad samples inside the demonstration leaves a gap longer
+        than this between its finite neighbours: interpolation would invent the motion.
+        At 100-200 Hz this allows runs of about 10-20 samples; 0.1 s of a hand-guided
+        motion is close to a straight line in joint space.
+    source : str
+        Named in the error and the report.
+
+    Returns
+    -------
+    (keep, times, positions, report)
+        ``keep`` (n,) bool, the samples kept; ``times`` (m,) and ``positions`` (m, d) of
+        the kept samples with bad entries repaired; the report (counts, runs, longest gap).
+
+    Raises
+    ------
+    DemoError
+        Too large a fraction of bad samples, a gap longer than ``max_bad_gap``, or no
+        finite sample at all.
+    """
+    t = np.asarray(times, dtype=float)
+    q = np.array(positions, dtype=float)
+    bad = ~np.isfinite(q).all(axis=1)
+    n_bad = int(bad.sum())
+    report: dict[str, Any] = {"samples": n_bad, "repaired": 0, "dropped": 0, "runs": 0,
+                              "longest_gap_s": 0.0, "max_bad_fraction": max_bad_fraction,
+                              "max_bad_gap_s": max_bad_gap}
+    keep = np.ones(t.shape[0], dtype=bool)
+    if n_bad == 0:
+        return keep, t, q, report
+    if n_bad == t.shape[0]:
+        raise DemoError(f"{source}: every joint state holds NaN or inf positions: the encoder "
+                        "stream is broken; record the demonstration again")
+    if n_bad > max_bad_fraction * t.shape[0]:
+        raise DemoError(
+            f"{source}: {n_bad} of {t.shape[0]} joint states ({100 * n_bad / t.shape[0]:.1f} %) "
+            f"hold NaN or inf positions, more than max_bad_fraction {100 * max_bad_fraction:g} %: "
+            "too much is broken to repair; record the demonstration again")
+    runs = _runs(bad)
+    report["runs"] = len(runs)
+    for i0, i1 in runs:
+        if i0 == 0 or i1 == t.shape[0] - 1:
+            keep[i0:i1 + 1] = False
+            continue
+        gap = float(t[i1 + 1] - t[i0 - 1])
+        report["longest_gap_s"] = max(report["longest_gap_s"], gap)
+        if gap > max_bad_gap:
+            raise DemoError(
+                f"{source}: {i1 - i0 + 1} consecutive joint states from {t[i0] - t[0]:.3f} s hold "
+                f"NaN or inf positions, a gap of {gap:.3f} s (max_bad_gap {max_bad_gap:g} s): "
+                "too long to interpolate; record the demonstration again")
+    for j in range(q.shape[1]):
+        col = q[:, j]
+        fin = np.isfinite(col)
+        inner = ~fin & keep
+        if inner.any():
+            col[inner] = np.interp(t[inner], t[fin], col[fin])
+    report["dropped"] = int((~keep).sum())
+    report["repaired"] = n_bad - report["dropped"]
+    return keep, t[keep], q[keep], report
+
+
 def preprocess(
     demo: Demonstration,
     *,
@@ -677,11 +876,16 @@ def preprocess(
     smoothing_window: float | None = None,
     smoothing_order: int = 3,
     min_duration: float = 0.2,
+    max_bad_fraction: float = 0.05,
+    max_bad_gap: float = 0.1,
 ) -> tuple[Demonstration, dict[str, Any]]:
-    """Trim idle start/end, resample to a common rate, optionally smooth.
+    """Repair isolated non-finite samples, trim idle start/end, resample, optionally smooth.
 
     Steps (each reported):
 
+    0. **Non-finite samples** (read with ``keep_nonfinite=True``): repaired or refused by
+       :func:`repair_nonfinite` with ``max_bad_fraction`` and ``max_bad_gap``;
+       the report's ``"nonfinite"`` entry says how many were repaired and dropped.
     1. **Trim** (``trim=True``): the motion starts at the first sample whose largest
        joint displacement from the starting pose exceeds ``motion_threshold`` rad,
        and ends at the last sample farther than that from the final pose.  The
@@ -705,6 +909,11 @@ def preprocess(
     smoothing_order : int, default 3
     min_duration : float, default 0.2
         Seconds of motion needed after trimming.
+    max_bad_fraction : float, default 0.05
+        Largest fraction of samples with NaN/inf positions that is repaired; more refuses
+        the demonstration.
+    max_bad_gap : float, default 0.1
+        s; the longest gap a run of bad samples may leave inside the demonstration.
 
     Returns
     -------
@@ -715,7 +924,8 @@ def preprocess(
     ------
     DemoError
         The arm never moves more than ``motion_threshold`` (standing still), the motion
-        is shorter than ``min_duration``, or a parameter is out of range.
+        is shorter than ``min_duration``, too much is non-finite (see
+        :func:`repair_nonfinite`), or a parameter is out of range.
     """
     src = demo.source or "demonstration"
     if not (motion_threshold > 0 and math.isfinite(motion_threshold)):
@@ -724,13 +934,26 @@ def preprocess(
         raise DemoError(f"rate must be a positive number of Hz or None, got {rate}")
     if smoothing_window is not None and not smoothing_window > 0:
         raise DemoError(f"smoothing_window must be positive seconds or None, got {smoothing_window}")
-    t, q, v = demo.times, demo.positions, demo.velocities
+    if not 0.0 <= max_bad_fraction <= 1.0:
+        raise DemoError(f"max_bad_fraction must be in [0, 1], got {max_bad_fraction}")
+    if not (max_bad_gap >= 0 and math.isfinite(max_bad_gap)):
+        raise DemoError(f"max_bad_gap must be a finite number of seconds >= 0, got {max_bad_gap}")
     report: dict[str, Any] = {
         "source": demo.source,
         "input_samples": demo.n_samples,
         "input_duration_s": demo.duration,
         "input_rate_hz": demo.rate,
     }
+    keep, t, q, report["nonfinite"] = repair_nonfinite(
+        demo.times, demo.positions, max_bad_fraction=max_bad_fraction, max_bad_gap=max_bad_gap,
+        source=src)
+    v = None if demo.velocities is None else demo.velocities[keep]
+    if not keep.all():  # bad samples dropped at an end: the demonstration starts later
+        demo = replace(demo, times=t - t[0], positions=q, velocities=v,
+                       stamps_ns=None if demo.stamps_ns is None else demo.stamps_ns[keep])
+        t = demo.times
+    elif report["nonfinite"]["repaired"]:
+        demo = replace(demo, positions=q)
     i0, i1 = 0, demo.n_samples - 1
     if trim:
         w = max(1, int(round(0.05 * demo.rate))) if demo.n_samples > 1 else 1

@@ -249,6 +249,8 @@ class TrainResult:
     plots: list[str] = field(default_factory=list)
     sources: list[str] = field(default_factory=list)
     preprocess_reports: list[dict] = field(default_factory=list)
+    skipped: list[dict] = field(default_factory=list)  # unusable bags left out: path, reason
+    repaired_samples: int = 0  # non-finite joint states interpolated by preprocessing
 
     def summary(self) -> dict[str, Any]:
         """JSON-serialisable summary (the ~/model announcement)."""
@@ -259,11 +261,17 @@ class TrainResult:
 
     def message(self) -> str:
         theta = "auto" if self.theta is None else f"{self.theta:.4g}"
-        return (
+        text = (
             f"trained k={self.k} (method {self.method}, theta {theta}, space {self.space}) "
             f"from {self.n_demos} demonstrations, {self.n_points} points in "
             f"{self.training_time:.2f} s; model {self.model_path}"
         )
+        if self.repaired_samples:
+            text += f"; repaired {self.repaired_samples} non-finite samples"
+        if self.skipped:
+            text += (f"; skipped {len(self.skipped)} unusable bag(s): "
+                     + "; ".join(f"{s['path']} ({s['reason']})" for s in self.skipped))
+        return text
 
 
 def _jsonable(obj: Any) -> Any:
@@ -299,8 +307,13 @@ def _hidden_bag_dirs(root: Path) -> list[str]:
     return sorted(out)
 
 
-def load_training_demos(cfg: LearnerConfig) -> tuple[list, list[dict], list[str]]:
+def load_training_demos(cfg: LearnerConfig, skipped_out: list | None = None
+                        ) -> tuple[list, list[dict], list[str]]:
     """Read and preprocess the demonstrations the config points at.
+
+    Unusable bags found in ``demo_dir`` (or in a folder of ``bag_paths``) are skipped
+    (:func:`gmmkvs_ros.core.demos.load_training_set`) and appended to ``skipped_out``
+    as ``{"path", "reason"}``; a bag listed in ``bag_paths`` itself must be usable.
 
     Returns
     -------
@@ -311,7 +324,7 @@ def load_training_demos(cfg: LearnerConfig) -> tuple[list, list[dict], list[str]
     sources : list of str
         The file each demonstration came from.
     """
-    from gmmkvs_ros.core.demos import DemoError, find_bags, preprocess, read_demonstrations
+    from gmmkvs_ros.core.demos import DemoError, find_bags, load_training_set
 
     paths = cfg.sources()
     missing = [p for p in paths if not os.path.exists(p)]
@@ -339,24 +352,24 @@ def load_training_demos(cfg: LearnerConfig) -> tuple[list, list[dict], list[str]
                 + "; record demonstrations first"
             )
         paths = bags
-    raw = read_demonstrations(paths, topic=cfg.topic, use_header_stamp=cfg.use_header_stamp)
-    if len(raw) < cfg.min_demos:
+    loaded = load_training_set(
+        paths, skip="found" if cfg.bag_list else "all",
+        topic=cfg.topic, use_header_stamp=cfg.use_header_stamp,
+        motion_threshold=cfg.motion_threshold,
+        rate=cfg.resample_rate if cfg.resample_rate > 0 else None,
+        smoothing_window=cfg.smoothing_window if cfg.smoothing_window > 0 else None,
+    )
+    if skipped_out is not None:
+        skipped_out.extend(loaded.skipped)
+    if len(loaded.demos) < cfg.min_demos:
+        why = "".join(f"; skipped {s['path']}: {s['reason']}" for s in loaded.skipped)
         raise TrainingError(
-            f"found {len(raw)} demonstration(s) in {', '.join(cfg.sources())}, need at least "
-            f"{cfg.min_demos}; record more or lower min_demos"
+            f"found {len(loaded.demos)} usable demonstration(s) in {', '.join(cfg.sources())}, "
+            f"need at least {cfg.min_demos}; record more or lower min_demos{why}"
         )
-    demos, reports, sources = [], [], []
-    for demo in raw:
-        clean, report = preprocess(
-            demo,
-            motion_threshold=cfg.motion_threshold,
-            rate=cfg.resample_rate if cfg.resample_rate > 0 else None,
-            smoothing_window=cfg.smoothing_window if cfg.smoothing_window > 0 else None,
-        )
-        demos.append(clean)
-        reports.append(_jsonable(report))
-        sources.append(str(getattr(demo, "source", None) or ""))
-    return demos, reports, sources
+    reports = [_jsonable(r) for r in loaded.reports]
+    sources = [str(getattr(d, "source", None) or "") for d in loaded.raws]
+    return loaded.demos, reports, sources
 
 
 def train(cfg: LearnerConfig) -> tuple[Any, TrainResult]:
@@ -382,7 +395,8 @@ def train(cfg: LearnerConfig) -> tuple[Any, TrainResult]:
 
     cfg.validate()
     t0 = time.perf_counter()
-    demos, reports, sources = load_training_demos(cfg)
+    skipped: list[dict] = []
+    demos, reports, sources = load_training_demos(cfg, skipped)
     t_read = time.perf_counter()
     times = [np.asarray(d.times, dtype=float) for d in demos]
     positions = [np.asarray(d.positions, dtype=float) for d in demos]
@@ -416,6 +430,8 @@ def train(cfg: LearnerConfig) -> tuple[Any, TrainResult]:
         timings={"read": t_read - t0, "fit": t_fit - t_read, "save": t_save - t_fit},
         sources=sources,
         preprocess_reports=reports,
+        skipped=skipped,
+        repaired_samples=sum(int((r.get("nonfinite") or {}).get("repaired", 0)) for r in reports),
     )
     if cfg.write_plots:
         t_p = time.perf_counter()
@@ -712,6 +728,8 @@ class LearnerNode(Node):
                 f"training failed (previous model kept): {reason}", {"reason": reason}
             )
             return response
+        for skipped in result.skipped:
+            self.get_logger().warning(f"skipped unusable bag {skipped['path']}: {skipped['reason']}")
         summary = result.summary()
         with self._lock:
             self._state = "idle"
