@@ -67,6 +67,17 @@ def g(tmp_path_factory):
         rosgraph.release_domain_id(dom)
 
 
+@pytest.fixture(autouse=True)
+def _independent(request):
+    """Each test starts with no open recording, whatever the previous one left."""
+    yield
+    if "g" in request.fixturenames:
+        g = request.getfixturevalue("g")
+        g["probe"].trigger("/recorder/discard")  # refused (harmless) when nothing is open
+        if g["probe"].get_parameters("recorder", ["segmentation"])["segmentation"] != "manual":
+            g["probe"].set_parameters("recorder", {"segmentation": "manual"})
+
+
 def _status(g, pred, what, timeout=15.0):
     g["status"].wait_for(lambda ms: ms and pred(json.loads(ms[-1].data)), timeout, what)
     return json.loads(g["status"].last().data)
@@ -215,7 +226,6 @@ def test_nonfinite_positions_are_recorded_raw_and_counted(g):
     content = BagContent(bag)
     assert int(np.sum(~np.isfinite(content.positions).all(axis=1))) == 1  # kept raw
     assert _custom_data(bag)["nonfinite_messages"] == "1"
-    g["nan_bag"] = bag
 
 
 # ------------------------------------------------ item 8 in auto mode (stamps during still)
@@ -234,7 +244,7 @@ def test_future_stamp_does_not_end_an_auto_demonstration(g):
                 "one auto demonstration")
     finally:
         assert probe.set_parameters("recorder", {"segmentation": "manual"})[0].successful
-    new = sorted({p.name for p in g["dir"].iterdir()} - before)
+    new = sorted({p.name for p in g["dir"].iterdir() if not p.name.startswith(".")} - before)
     assert len(new) == 1, new
     res = json.loads(g["status"].last().data)["last"]
     above = 1 - 2 * np.arcsin(0.05 / 0.3) / np.pi
@@ -244,15 +254,15 @@ def test_future_stamp_does_not_end_an_auto_demonstration(g):
 
 # ------------------------------------- items 6 and 9, learner side: the folder still trains
 def test_learner_skips_a_broken_bag_and_repairs_an_isolated_nan(g, tmp_path):
-    if "nan_bag" not in g:
-        pytest.skip("needs the NaN recording of test_nonfinite_positions_are_recorded_raw_and_counted")
     folder = tmp_path / "demos"
     for seed in range(2):
         t, q = motion(seed=seed, duration=2.0, rate=100.0)
         write_joint_bag(folder / f"good_{seed}", t, q)
-    shutil.copytree(g["nan_bag"], folder / "recorded_nan")
-    broken = folder / "broken_0001"  # what main's recorder left: metadata.yaml, no data
-    shutil.copytree(g["nan_bag"], broken)
+    t, q = motion(seed=5, duration=2.0, rate=100.0)
+    q[77, 2] = math.nan  # one NaN sample, as the recorder stores it (raw)
+    write_joint_bag(folder / "one_nan", t, q)
+    broken = folder / "broken_0001"  # what the old recorder left: metadata.yaml, no data
+    shutil.copytree(folder / "good_0", broken)
     for f in broken.glob("*.mcap"):
         f.unlink()
     learner = rosgraph.NodeProcess(
@@ -267,6 +277,7 @@ def test_learner_skips_a_broken_bag_and_repairs_an_isolated_nan(g, tmp_path):
         assert info["n_demos"] == 3, info
         assert [Path(s["path"]).name for s in info["skipped"]] == ["broken_0001"], info["skipped"]
         assert "broken_0001" in resp.message and "skipped 1" in resp.message
+        assert info["repaired_samples"] == 1 and "repaired 1 non-finite" in resp.message
         assert (tmp_path / "model.json").is_file()
     finally:
         learner.close()
