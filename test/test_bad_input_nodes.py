@@ -499,18 +499,30 @@ LEARNER_BAD_DEMOS = [("corrupt_bag", _corrupt_bag), ("nan_demo", _nan_bag), ("st
 
 
 @pytest.mark.parametrize("case,make", LEARNER_BAD_DEMOS, ids=[c[0] for c in LEARNER_BAD_DEMOS])
-def test_learner_bad_demo_keeps_previous_model(case, make, learner, probe, learner_dirs):
+def test_learner_bad_demo_is_skipped_in_a_folder_and_refused_by_name(case, make, learner, probe,
+                                                                      learner_dirs):
+    """In demo_dir an unusable bag is skipped and named (issue 14 item 6); named in
+    bag_paths it is refused and the previous model is kept."""
     model = learner_dirs / "model.json"
     assert model.is_file(), "needs the good training first"
     bad = make(learner_dirs / "demos")
-    before_model = file_digest(model)
     before_bags = tree_digest(learner_dirs / "demos")
     try:
         resp = _train(probe)
-        assert not resp.success, f"trained despite {case}: {resp.message}"
+        assert resp.success, f"{case} in the folder blocked the training: {resp.message}"
+        assert bad.name in resp.message and "skipped 1" in resp.message, resp.message
+        assert tree_digest(learner_dirs / "demos") == before_bags, "a bag changed"
+        before_model = file_digest(model)
+        (res,) = probe.set_parameters("learner", {"bag_paths": [str(bad)]})
+        assert res.successful, res.reason
+        try:
+            resp = _train(probe)
+        finally:
+            (res,) = probe.set_parameters("learner", {"bag_paths": [""]})
+            assert res.successful, res.reason
+        assert not resp.success, f"trained on {case} named in bag_paths: {resp.message}"
         assert bad.name in resp.message, f"the message does not name {bad.name}: {resp.message}"
         assert file_digest(model) == before_model, "previous model changed"
-        assert tree_digest(learner_dirs / "demos") == before_bags, "a bag changed"
         _alive(learner, probe, "learner")
     finally:
         shutil.rmtree(bad)

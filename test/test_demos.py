@@ -327,3 +327,107 @@ def test_find_bags_skips_the_recorders_staging_area(tmp_path):
     write_demonstration(_demo(50), tmp_path / ".partial" / "demo_0002", fsync=False)
     assert find_bags(tmp_path) == [tmp_path / "demo_0001"]
     assert find_bags(tmp_path / ".partial" / "demo_0002") == [tmp_path / ".partial" / "demo_0002"]
+
+
+# -- non-finite samples: kept raw when asked, repaired or refused by preprocessing (issue 14.9)
+def _nan_bag(path: Path, bad_rows, n: int = 600) -> tuple[Path, np.ndarray]:
+    stamps, q = _motion(n)
+    q = q.copy()
+    for i, j in bad_rows:
+        q[i, j] = np.nan if (i + j) % 2 else np.inf
+    rows = [(int(s), _msg(JOINT_NAMES, row, int(s))) for s, row in zip(stamps, q)]
+    return _raw_bag(path, rows), q
+
+
+def test_nonfinite_kept_when_asked_and_counted(tmp_path):
+    bag, q = _nan_bag(tmp_path / "b", [(300, 2)])
+    with pytest.raises(DemoError, match="1 of 600 joint states hold NaN"):
+        read_demonstration(bag)  # the default for replay/evaluation: refuse
+    with pytest.warns(DemoWarning, match="1 of 600 joint states hold NaN.*kept for preprocessing"):
+        demo = read_demonstration(bag, keep_nonfinite=True)
+    assert demo.n_samples == 600 and demo.stats["nonfinite_samples"] == 1
+    assert not np.isfinite(demo.positions[300, 2])
+
+
+def test_isolated_nonfinite_samples_are_repaired_by_interpolation(tmp_path):
+    bag, q = _nan_bag(tmp_path / "b", [(200, 2), (201, 2), (201, 4), (400, 0)])
+    with pytest.warns(DemoWarning):
+        demo = read_demonstration(bag, keep_nonfinite=True)
+    clean, report = preprocess(demo, rate=None, trim=False)
+    nf = report["nonfinite"]
+    assert (nf["samples"], nf["repaired"], nf["dropped"], nf["runs"]) == (3, 3, 0, 2)
+    assert nf["longest_gap_s"] == pytest.approx(3 * 0.005)
+    assert np.all(np.isfinite(clean.positions)) and clean.n_samples == 600
+    _, q_true = _motion(600)
+    # interpolated values lie on the chord between the neighbours (the motion is smooth)
+    np.testing.assert_allclose(clean.positions[[200, 201, 400]], q_true[[200, 201, 400]], atol=1e-4)
+    # finite joints of a bad row are kept as measured
+    assert clean.positions[200, 0] == q_true[200, 0]
+
+
+def test_nonfinite_at_the_ends_are_dropped(tmp_path):
+    bag, _ = _nan_bag(tmp_path / "b", [(0, 1), (1, 1), (599, 3)])
+    with pytest.warns(DemoWarning):
+        demo = read_demonstration(bag, keep_nonfinite=True)
+    clean, report = preprocess(demo, rate=None, trim=False)
+    assert report["nonfinite"]["dropped"] == 3 and report["nonfinite"]["repaired"] == 0
+    assert clean.n_samples == 597 and clean.times[0] == 0.0
+    assert np.all(np.isfinite(clean.positions))
+
+
+def test_too_much_nonfinite_is_refused_with_the_threshold(tmp_path):
+    scattered = [(i, 1) for i in range(10, 600, 15)]  # 40 isolated of 600 = 6.7 %
+    bag, _ = _nan_bag(tmp_path / "b", scattered)
+    with pytest.warns(DemoWarning):
+        demo = read_demonstration(bag, keep_nonfinite=True)
+    with pytest.raises(DemoError, match=r"40 of 600 joint states \(6\.7 %\).*max_bad_fraction 5 %"):
+        preprocess(demo)
+    clean, report = preprocess(demo, max_bad_fraction=0.1)  # the threshold is the parameter
+    assert report["nonfinite"]["repaired"] == 40 and np.all(np.isfinite(clean.positions))
+
+
+def test_a_long_nonfinite_run_is_refused_with_the_gap_threshold(tmp_path):
+    bag, _ = _nan_bag(tmp_path / "b", [(i, 2) for i in range(300, 325)])  # 25 samples: 0.13 s
+    with pytest.warns(DemoWarning):
+        demo = read_demonstration(bag, keep_nonfinite=True)
+    with pytest.raises(DemoError, match=r"25 consecutive joint states from 1\.500 s.*gap of "
+                                        r"0\.130 s \(max_bad_gap 0\.1 s\)"):
+        preprocess(demo)
+    _, report = preprocess(demo, max_bad_gap=0.2)
+    assert report["nonfinite"]["repaired"] == 25
+
+
+def test_preprocess_threshold_parameters_are_checked():
+    with pytest.raises(DemoError, match="max_bad_fraction"):
+        preprocess(_demo(), max_bad_fraction=1.5)
+    with pytest.raises(DemoError, match="max_bad_gap"):
+        preprocess(_demo(), max_bad_gap=float("nan"))
+
+
+# -- the training read path: unusable bags in a folder are skipped and named (issue 14.6)
+def test_load_training_set_skips_unusable_bags_found_in_a_folder(tmp_path):
+    from gmmkvs_ros.core.demos import load_training_set
+
+    folder = tmp_path / "demos"
+    for name in ("a_good", "b_good"):
+        write_demonstration(_demo(), folder / name, fsync=False)
+    broken = folder / "c_broken"  # metadata.yaml without its data file
+    shutil.copytree(folder / "a_good", broken)
+    (broken / "a_good_0.mcap").unlink()
+    _nan_bag(folder / "d_one_nan", [(300, 1)])
+    _nan_bag(folder / "e_mostly_nan", [(i, 0) for i in range(0, 600, 2)])
+    with pytest.warns(DemoWarning, match="skipped .*c_broken"):
+        ts = load_training_set([folder], rate=None)
+    assert [b.name for b in ts.bags] == ["a_good", "b_good", "d_one_nan"]
+    assert [Path(s["path"]).name for s in ts.skipped] == ["c_broken", "e_mostly_nan"]
+    assert "cannot be read" in ts.skipped[0]["reason"]
+    assert "max_bad_fraction" in ts.skipped[1]["reason"]
+    assert ts.reports[2]["nonfinite"]["repaired"] == 1
+    assert all(np.all(np.isfinite(d.positions)) for d in ts.demos)
+    # a bag named by its own path must be usable
+    with pytest.raises(DemoError, match="c_broken"):
+        load_training_set([folder / "a_good", broken])
+    with pytest.warns(DemoWarning, match="skipped"):
+        assert len(load_training_set([folder / "a_good", broken], skip="all").skipped) == 1
+    with pytest.raises(DemoError, match="c_broken"):
+        load_training_set([folder], skip="none")

@@ -281,3 +281,53 @@ def test_learner_skips_a_broken_bag_and_repairs_an_isolated_nan(g, tmp_path):
         assert (tmp_path / "model.json").is_file()
     finally:
         learner.close()
+
+
+# ------------------------------------------------------------------------- no graph
+def test_joint_name_check_is_linear_and_its_message_short():
+    from gmmkvs_ros.conversions import joint_name_mismatch
+    from gmmkvs_ros.core.kinematics import JOINT_NAMES
+
+    n = 200_000  # quadratic names.count() took minutes here; one pass is instant
+    names = [f"j{i}" for i in range(n)] + [JOINT_NAMES[0]] * 2
+    msg = joint_name_mismatch(names, JOINT_NAMES)
+    assert msg.startswith("joint names do not match the arm: missing upperArm_joint")
+    assert f"repeated {JOINT_NAMES[0]}" in msg and f"(+{n - 12} more)" in msg
+    assert len(msg) < 2000
+    assert joint_name_mismatch(list(JOINT_NAMES) + ["finger_l", "finger_r"], JOINT_NAMES) is None
+
+
+def test_stamp_clock_flags_jumps_once_and_follows_a_clock_reset():
+    from gmmkvs_ros.nodes.recorder import _StampClock
+
+    clock = _StampClock(tolerance=1.0)
+    out = [clock(100.0 + 0.005 * k, 5.0 + 0.005 * k) for k in range(10)]
+    out.append(clock(100.05 + 3600.0, 5.05))                  # one future stamp
+    out += [clock(100.0 + 0.005 * k, 5.0 + 0.005 * k) for k in range(11, 20)]
+    out += [clock(0.005 * k, 5.0 + 0.005 * k) for k in range(20, 30)]  # the clock reset to 0
+    t = np.array([o[0] for o in out])
+    assert [i for i, o in enumerate(out) if o[1]] == [10, 20]  # the future stamp, the reset
+    assert t[-1] - t[0] == pytest.approx(29 * 0.005, abs=1e-9)
+    burst = _StampClock(tolerance=1.0)  # a backlog delivered at once: stamps lag, trusted
+    assert not any(burst(1.0 + 0.005 * k, 7.0)[1] for k in range(100))
+
+
+@pytest.mark.parametrize("attack", [_delete_bag_dir, _replace_data_file],
+                         ids=["bag_dir_deleted", "data_file_replaced"])
+def test_writer_detects_its_data_file_gone_and_writes_no_metadata(tmp_path, attack):
+    from gmmkvs_ros.core.bag import BagWriteError, Rosbag2McapWriter
+    from rclpy.serialization import serialize_message
+
+    bag = tmp_path / "bag"
+    w = Rosbag2McapWriter(bag, fsync=False)
+    w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    data = serialize_message(joint_state_msg(np.zeros(6), stamp=1.0))
+    w.write_raw("/joint_states", data, 1)
+    w.flush()
+    attack(bag)
+    w.write_raw("/joint_states", data, 2)
+    with pytest.raises(BagWriteError, match="deleted|replaced"):
+        w.flush()
+    with pytest.raises(BagWriteError, match="deleted|replaced|removed"):
+        w.close()
+    assert not (bag / "metadata.yaml").exists()
