@@ -69,10 +69,13 @@ def g(tmp_path_factory):
 
 @pytest.fixture(autouse=True)
 def _independent(request):
-    """Each test starts with no open recording, whatever the previous one left."""
+    """Each test starts with no open recording and no backlog, whatever the previous one left."""
     yield
     if "g" in request.fixturenames:
         g = request.getfixturevalue("g")
+        sent = len(g["stream"].sent)  # the recorder has handled all of them (no backlog)
+        _status(g, lambda s: s["received"] >= sent, f"the recorder to receive all {sent} messages",
+                timeout=30.0)
         g["probe"].trigger("/recorder/discard")  # refused (harmless) when nothing is open
         if g["probe"].get_parameters("recorder", ["segmentation"])["segmentation"] != "manual":
             g["probe"].set_parameters("recorder", {"segmentation": "manual"})
@@ -98,6 +101,7 @@ def _start(g):
 
 def _stop(g):
     r = g["probe"].trigger("/recorder/stop")
+    print(f"\n[~/stop] {r.success} {r.message.split(' | ')[0]}")  # observed answers, for the docs
     return r, parse_trigger_message(r.message)
 
 
@@ -157,6 +161,7 @@ def test_bag_removed_mid_recording_is_detected_and_never_saved(g, attack):
     attack(staged)
     stream.still(0.5)  # messages keep coming: the recorder must notice within a flush period
     st = _status(g, lambda s: s["error"] and s["state"] == "idle", "an error in ~/status")
+    print(f"\n[~/status error] {st['error']}")
     assert name in st["error"] and "NOT saved" in st["error"], st["error"]
     assert st["last"]["saved"] is False
     r, res = _stop(g)

@@ -290,10 +290,11 @@ class _McapFile:
         except OSError as err:
             raise BagWriteError(f"cannot check {self.path}: {err}") from err
         if st is None or (st.st_dev, st.st_ino) != self._identity:
-            what = "was deleted" if st is None else "was replaced by another file"
+            what = ("was deleted (or its folder was)" if st is None
+                    else "was replaced by another file")
             raise BagWriteError(
-                f"{self.path} {what} while it was being written (its folder may have been "
-                "removed): the data written to it is not on disk"
+                f"{self.path} {what} while it was being written: the data written to it "
+                "is not on disk"
             )
         if os.fstat(self._fh.fileno()).st_nlink < 1:
             raise BagWriteError(f"{self.path} was deleted while it was being written")

@@ -681,8 +681,11 @@ def load_training_set(
         except DemoError as err:
             if skip == "none" or (skip == "found" and not found):
                 raise
-            out.skipped.append({"path": str(b), "reason": str(err)})
-            warnings.warn(f"skipped {b}: {err}", DemoWarning, stacklevel=2)
+            reason = str(err)
+            if reason.startswith(f"{b}: "):  # the path is said once, in front
+                reason = reason[len(f"{b}: "):]
+            out.skipped.append({"path": str(b), "reason": reason})
+            warnings.warn(f"skipped {b}: {reason}", DemoWarning, stacklevel=2)
             continue
         out.bags.append(b)
         out.raws.append(raw)
