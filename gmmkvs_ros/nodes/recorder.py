@@ -615,9 +615,13 @@ class Recorder(Node):
         try:
             _close_bag(rec)
         except (ValueError, OSError) as err:
-            left = (f"the partial bag stays in {rec.staged} (`gmmkvs recover {self._demo_dir}`)"
-                    if rec.writer.data_path.is_file() else "none of its data is on disk")
-            self._error = f"saving {rec.name} failed, it is NOT saved: {err}; {left}"
+            if not rec.writer.data_path.is_file():
+                left = "; none of its data is on disk"
+            elif "gmmkvs recover" in str(err):
+                left = ""  # the writer's message already says how to restore it
+            else:
+                left = f"; the partial bag stays in {rec.staged} (`gmmkvs recover {self._demo_dir}`)"
+            self._error = f"saving {rec.name} failed, it is NOT saved: {err}{left}"
             self.get_logger().error(self._error)
             self._last_result = {**rec.summary(), "saved": False, "error": self._error}
             self._publish_status()
