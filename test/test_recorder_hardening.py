@@ -128,7 +128,20 @@ def test_one_malformed_message_drops_only_itself_and_blocks_nothing(g):
     cd = _custom_data(bag)
     assert cd["rejected_messages"] == "1" and cd["rejected_malformed"] == "1", cd
     st = _status(g, lambda s: s["state"] == "idle", "idle")
-    assert st["malformed"] >= 1
+    assert st["malformed"] >= 1 and st["rejected"] >= 1
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diag = g["probe"].subscribe(DiagnosticArray, "/diagnostics", 50)
+
+    def counted(msgs):
+        for m in reversed(msgs):
+            for d in m.status:
+                if d.name == "gmmkvs_ros: /recorder":
+                    return {kv.key: kv.value for kv in d.values}
+        return None
+
+    values = diag.wait_for(counted, 15, "recorder diagnostics")
+    assert int(values["malformed"]) >= 1 and int(values["rejected"]) >= 1, values
     # later recordings are not blocked
     again = _start(g)
     stream.still(0.05)
