@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 import yaml
 from rclpy.qos import QoSProfile
-from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 

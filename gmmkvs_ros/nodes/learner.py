@@ -69,7 +69,7 @@ class LearnerConfig:
     Attributes
     ----------
     demo_dir : str
-        Folder searched (recursively by ``read_demonstrations``) for demonstration bags.
+        Folder searched (recursively, by ``core.demos.load_training_set``) for demonstration bags.
     bag_paths : tuple of str
         When not empty, exactly these bags/folders are used instead of ``demo_dir``
         (empty strings are ignored).
