@@ -15,11 +15,11 @@
   <link name="world"/>
   <joint name="world_joint" type="fixed">
     <parent link="world"/>
-    <child link="base_link"/>
+    <child link="aubo_base"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
 
-  <link name="base_link">
+  <link name="aubo_base">
     <inertial>
       <origin xyz="0.000129 0.001249 0.016678" rpy="0 0 0"/>
       <mass value="1.539"/>
@@ -28,7 +28,7 @@
   </link>
 
   <joint name="shoulder_joint" type="revolute">
-    <parent link="base_link"/>
+    <parent link="aubo_base"/>
     <child link="shoulder_Link"/>
     <origin xyz="0 0 0.122" rpy="0 0 3.141592653589793"/>
     <axis xyz="0 0 1"/>
