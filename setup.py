@@ -28,6 +28,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/launch", _files("launch/*.launch.py")),
         *_tree("config"),
         *_tree("msg_samples"),
     ],

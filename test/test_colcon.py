@@ -94,6 +94,7 @@ def test_build_installs_executables_and_data(workspace: Path) -> None:
     assert (share / "package.xml").is_file()
     assert (share / "config" / "gmmkvs.yaml").is_file()
     assert (share / "config" / "aubo_c5.urdf").is_file()
+    assert (share / "launch" / "gmmkvs.launch.py").is_file()
     assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / PKG).is_file()
 
 
