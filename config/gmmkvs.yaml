@@ -70,7 +70,10 @@ generator:
     model_topic: /learner/model      # latched announcements of new models
     joint_states_topic: /joint_states
     trajectory_topic: /joint_trajectory_controller/joint_trajectory
-    frame_id: base_link              # frame of the previewed tool path
+    robot_description_source: file   # file (urdf_path) | topic (the driver's latched /robot_description)
+    urdf_path: ""                    # URDF file for source file; "" = the package's config/aubo_c5.urdf
+    base_frame: aubo_base            # link plans and the preview are expressed in (the driver's base)
+    tool_frame: wrist3_Link          # flange link the learned tool path is of
     joint_limits_path: ""            # "" = the package's config/joint_limits.yaml
     max_state_age: 0.5               # s; an older /joint_states is not planned from
     max_start_speed: 0.01            # rad/s; plans start only from an arm at rest

@@ -185,7 +185,7 @@ def test_load_refuses_other_arm_and_plain_model(cart, tmp_path):
     f = tmp_path / "skill.npz"
     cart.save(f)
     other = config_path("aubo_c5.urdf").read_text().replace('xyz="0.408 0 0"', 'xyz="0.5 0 0"')
-    with pytest.raises(ModelFileError, match="different URDF"):
+    with pytest.raises(ModelFileError, match="different arm"):
         MotionSkill.load(f, urdf=other)
     plain = tmp_path / "plain.npz"
     cart.model_.save(plain, metadata={})

@@ -1,8 +1,11 @@
 """Kinematics of the AUBO-C5 arm on Pinocchio: forward kinematics, Jacobian, IK, limits.
 
 The model is built once per :class:`ArmKinematics` from ``config/aubo_c5.urdf`` (or any
-URDF path / XML string); a tool frame is added on top of the ``flange`` frame with a
-configurable offset, so a different tool never needs an edited URDF.
+URDF path / XML string, e.g. the robot's own /robot_description). Poses are expressed in a
+chosen ``base_frame`` (a link fixed to the URDF root; default the driver's ``aubo_base``),
+and the flange is a chosen ``tool_frame`` link (default the driver's ``wrist3_Link``); a
+``tool`` frame is added on top of it with a configurable offset, so a different tool never
+needs an edited URDF.
 
 IK is a Levenberg-Marquardt damped least-squares iteration (damping grows with the squared
 error, as in Sugihara 2011, so it is Gauss-Newton near the solution and heavily damped far
@@ -24,11 +27,15 @@ from scipy.linalg.lapack import dgetrf as _dgetrf
 from scipy.linalg.lapack import dposv as _dposv
 
 __all__ = [
+    "DEFAULT_BASE_FRAME",
+    "DEFAULT_TOOL_FRAME",
     "JOINT_NAMES",
     "ArmKinematics",
     "IKResult",
     "KinematicsError",
     "PathIKResult",
+    "RobotDescription",
+    "load_robot_description",
 ]
 
 #: The six AUBO-C5 joints in the driver's (and the trajectory controller's) order.
@@ -43,6 +50,20 @@ JOINT_NAMES: tuple[str, ...] = (
 
 FLANGE_FRAME = "flange"
 TOOL_FRAME = "tool"
+#: Defaults matching the AUBO ROS 2 driver's robot description (and config/aubo_c5.urdf).
+DEFAULT_BASE_FRAME = "aubo_base"
+DEFAULT_TOOL_FRAME = "wrist3_Link"
+
+
+#: Joint vectors (rad, :data:`JOINT_NAMES` order) at which :meth:`ArmKinematics.reference_poses`
+#: compares two descriptions of the arm: spread over the joint range, none singular.
+REFERENCE_Q = np.array([
+    [0.0, -0.26, 1.74, 0.43, 1.57, 0.0],
+    [0.7, 0.3, 1.2, -0.5, 1.0, 0.4],
+    [-1.1, -0.8, 2.0, 1.1, -1.3, -2.0],
+    [2.4, 0.9, -1.5, 0.2, 0.6, 1.5],
+    [-2.6, -1.4, 0.8, -1.9, 2.2, -0.7],
+])
 
 
 class KinematicsError(ValueError):
@@ -133,11 +154,19 @@ class ArmKinematics:
     tool_offset : array_like of shape (3,) or (4, 4), default (0, 0, 0)
         Tool point (metres) or full transform of the tool frame in the flange frame.
     joint_names : sequence of str, default :data:`JOINT_NAMES`
-        Joints, in the order used by every ``q`` argument and result.
+        Joints, in the order used by every ``q`` argument and result. The URDF's movable
+        joints must be exactly these (the controller matches joints by name).
+    base_frame : str, default :data:`DEFAULT_BASE_FRAME`
+        Link every pose, position, Jacobian and IK target is expressed in. It must be fixed
+        to the URDF root (no joint between them).
+    tool_frame : str, default :data:`DEFAULT_TOOL_FRAME`
+        The flange: the link ``frame="flange"`` names and ``tool_offset`` is applied to. It
+        must move with all six joints.
 
     Attributes
     ----------
     joint_names : tuple of str
+    base_frame, tool_frame : str
     lower, upper : ndarray of shape (6,)
         Position limits (rad) from the URDF.
     velocity_limits : ndarray of shape (6,)
@@ -153,21 +182,23 @@ class ArmKinematics:
         urdf: str | Path | None = None,
         tool_offset: np.ndarray | Sequence[float] = (0.0, 0.0, 0.0),
         joint_names: Sequence[str] = JOINT_NAMES,
+        *,
+        base_frame: str = DEFAULT_BASE_FRAME,
+        tool_frame: str = DEFAULT_TOOL_FRAME,
     ) -> None:
         self.model = self._build_model(urdf)
         self.joint_names = tuple(joint_names)
-        if len(self.joint_names) != self.model.nq:
+        in_urdf = list(self.model.names)[1:]  # [0] is Pinocchio's "universe"
+        missing = [n for n in self.joint_names if n not in in_urdf]
+        extra = [n for n in in_urdf if n not in self.joint_names]
+        if missing or extra:
             raise KinematicsError(
-                f"the URDF has {self.model.nq} position variables but {len(self.joint_names)} "
-                "joint names were given; pass one name per actuated joint"
+                f"the URDF's movable joints {in_urdf} are not the controller's "
+                f"{list(self.joint_names)}: missing {missing}, extra {extra}; use a description "
+                "of this arm with the driver's joint names (fixed joints may be added freely)"
             )
         idx = []
         for name in self.joint_names:
-            if not self.model.existJointName(name):
-                raise KinematicsError(
-                    f"joint {name!r} is not in the URDF (joints: "
-                    f"{list(self.model.names)[1:]}); use the driver's joint names"
-                )
             jid = self.model.getJointId(name)
             if self.model.nqs[jid] != 1:
                 raise KinematicsError(f"joint {name!r} is not a bounded 1-DOF joint")
@@ -176,13 +207,25 @@ class ArmKinematics:
         # identity order is the normal case: skip the permutation then
         self._identity_order = bool(np.array_equal(self._idx, np.arange(self.model.nq)))
 
-        if not self.model.existFrame(FLANGE_FRAME):
+        self.base_frame, self.tool_frame = str(base_frame), str(tool_frame)
+        base = self.model.frames[self._link_id(self.base_frame, "base_frame")]
+        if base.parentJoint != 0:
             raise KinematicsError(
-                f"the URDF has no {FLANGE_FRAME!r} link; add a fixed joint from the last "
-                f"link to a link named {FLANGE_FRAME!r} (see config/aubo_c5.urdf)"
+                f"base_frame {self.base_frame!r} moves with joint "
+                f"{self.model.names[base.parentJoint]!r}; choose a link fixed to the URDF root "
+                "(the arm's base)"
             )
-        flange_id = self.model.getFrameId(FLANGE_FRAME)
+        # base <- world, applied to every output (skipped when the base is the world)
+        self._bMo = base.placement.inverse()
+        self._base_is_world = bool(np.array_equal(base.placement.homogeneous, np.eye(4)))
+        flange_id = self._link_id(self.tool_frame, "tool_frame")
         flange = self.model.frames[flange_id]
+        if list(self.model.supports[flange.parentJoint]) != list(range(self.model.njoints)):
+            moved_by = [self.model.names[j] for j in self.model.supports[flange.parentJoint]][1:]
+            raise KinematicsError(
+                f"tool_frame {self.tool_frame!r} moves only with {moved_by}; choose the flange "
+                "link at the end of the chain (the driver's wrist3_Link)"
+            )
         self._tool_se3 = _as_se3(tool_offset)
         placement = flange.placement * self._tool_se3
         tool = pin.Frame(
@@ -223,6 +266,27 @@ class ArmKinematics:
         except (RuntimeError, ValueError) as err:
             raise KinematicsError(f"cannot parse the URDF ({err}); check the XML") from err
 
+    def _link_id(self, name: str, what: str) -> int:
+        """Frame id of a URDF link (a BODY frame; any frame of that name otherwise)."""
+        if self.model.existFrame(name, pin.FrameType.BODY):
+            return self.model.getFrameId(name, pin.FrameType.BODY)
+        if self.model.existFrame(name):
+            return self.model.getFrameId(name)
+        links = [f.name for f in self.model.frames if f.type == pin.FrameType.BODY]
+        raise KinematicsError(f"{what} {name!r} is not a link of the URDF (links: {links})")
+
+    def _in_base(self, oMf: pin.SE3) -> np.ndarray:
+        """(4, 4) pose of a world placement in the base frame."""
+        return oMf.homogeneous if self._base_is_world else (self._bMo * oMf).homogeneous
+
+    def _to_world(self, p: np.ndarray, R: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+        """A base-frame target (position (..., 3), rotation (..., 3, 3) or None) in the world."""
+        if self._base_is_world:
+            return p, R
+        oMb = self._bMo.inverse()
+        Rw = None if R is None else oMb.rotation @ R
+        return p @ oMb.rotation.T + oMb.translation, Rw
+
     def _to_model(self, q: np.ndarray) -> np.ndarray:
         if self._identity_order:
             return q
@@ -254,6 +318,15 @@ class ArmKinematics:
             raise KinematicsError("joint vector contains NaN or inf")
         return arr
 
+    def reference_poses(self) -> np.ndarray:
+        """Flange poses at :data:`REFERENCE_Q`, shape (5, 4, 4), in the base frame.
+
+        Two descriptions with equal reference poses put the flange in the same place for
+        the same joint values (whatever their link names, extra links or comments), so a
+        skill learned with one plans correctly with the other.
+        """
+        return self.fk_poses(REFERENCE_Q, FLANGE_FRAME)
+
     @property
     def tool_offset(self) -> np.ndarray:
         """Transform flange -> tool, shape (4, 4)."""
@@ -276,7 +349,7 @@ class ArmKinematics:
         qm = self._to_model(self._check_q(q))
         fid = self._frame(frame)
         pin.forwardKinematics(self.model, self.data, qm)
-        return pin.updateFramePlacement(self.model, self.data, fid).homogeneous
+        return self._in_base(pin.updateFramePlacement(self.model, self.data, fid))
 
     def fk_positions(self, Q: np.ndarray, frame: str | None = None) -> np.ndarray:
         """Frame positions for many joint vectors.
@@ -303,7 +376,7 @@ class ArmKinematics:
         model, data = self.model, self.data
         for i, q in enumerate(arr):
             pin.forwardKinematics(model, data, self._to_model(q))
-            out[i] = pin.updateFramePlacement(model, data, fid).homogeneous
+            out[i] = self._in_base(pin.updateFramePlacement(model, data, fid))
         return out
 
     def jacobian(self, q: np.ndarray | Sequence[float], frame: str | None = None) -> np.ndarray:
@@ -319,7 +392,11 @@ class ArmKinematics:
         J = pin.computeFrameJacobian(
             self.model, self.data, qm, self._frame(frame), pin.LOCAL_WORLD_ALIGNED
         )
-        return J[:, self._idx] if not self._identity_order else J.copy()
+        J = J[:, self._idx] if not self._identity_order else J.copy()
+        if not self._base_is_world:  # both halves are world-aligned vectors
+            R = self._bMo.rotation
+            J[:3], J[3:] = R @ J[:3], R @ J[3:]
+        return J
 
     def manipulability(
         self, q: np.ndarray | Sequence[float], frame: str | None = None, part: str = "full"
@@ -421,6 +498,7 @@ class ArmKinematics:
             )
         if max_iterations < 1:
             raise KinematicsError("max_iterations must be >= 1")
+        p_des, R_des = self._to_world(p_des, R_des)  # the solver works in Pinocchio's world
 
         gen = None
         total_iters = 0
@@ -600,6 +678,7 @@ class ArmKinematics:
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(R))):
             raise KinematicsError("IK path contains NaN or inf")
         fid = self._frame(frame)
+        X, R = self._to_world(X, R)
         q_prev = self._to_model(self._check_q(q_start)).copy()
         q_prev2 = None
         out = np.empty((X.shape[0], self.model.nq))
@@ -630,3 +709,72 @@ class ArmKinematics:
         if not self._identity_order:
             Q = Q[:, self._idx]
         return PathIKResult(Q.copy(), failed, manip[:m].copy(), total, err[0], err[1])
+
+
+@dataclass(frozen=True)
+class RobotDescription:
+    """A URDF of the arm checked against the controller's joints and the chosen frames.
+
+    Attributes
+    ----------
+    urdf : str
+        The URDF XML.
+    source : str
+        Where it came from (a file path or a topic name), for messages.
+    base_frame, tool_frame : str
+        See :class:`ArmKinematics`.
+    """
+
+    urdf: str
+    source: str
+    base_frame: str = DEFAULT_BASE_FRAME
+    tool_frame: str = DEFAULT_TOOL_FRAME
+
+    def kinematics(self, tool_offset: np.ndarray | Sequence[float] = (0.0, 0.0, 0.0)) -> ArmKinematics:
+        """A new :class:`ArmKinematics` of this description (one per thread)."""
+        return ArmKinematics(self.urdf, tool_offset, base_frame=self.base_frame,
+                             tool_frame=self.tool_frame)
+
+
+def load_robot_description(
+    urdf: str | Path | None = None,
+    *,
+    base_frame: str = DEFAULT_BASE_FRAME,
+    tool_frame: str = DEFAULT_TOOL_FRAME,
+    source: str | None = None,
+) -> RobotDescription:
+    """Read and check a robot description (a URDF file, or the XML of /robot_description).
+
+    Parameters
+    ----------
+    urdf : str or Path, optional
+        URDF path or XML. Default the package's ``config/aubo_c5.urdf``.
+    base_frame, tool_frame : str
+        Frames to plan in and to move (see :class:`ArmKinematics`).
+    source : str, optional
+        Name of the origin for messages (default the path, or "URDF XML").
+
+    Raises
+    ------
+    KinematicsError
+        Unreadable file, XML Pinocchio cannot parse, movable joints that are not the
+        controller's six (missing and extra ones named), or a frame that is not a suitable
+        link.
+    """
+    if urdf is None:
+        from gmmkvs_ros.paths import config_path
+
+        urdf = config_path("aubo_c5.urdf")
+    text = str(urdf)
+    if isinstance(urdf, Path) or "<robot" not in text:
+        try:
+            text = Path(text).read_text()
+        except OSError as err:
+            raise KinematicsError(f"cannot read the URDF {urdf}: {err}") from err
+        source = source or str(urdf)
+    where = source or "URDF XML"
+    try:
+        ArmKinematics(text, base_frame=base_frame, tool_frame=tool_frame)
+    except KinematicsError as err:
+        raise KinematicsError(f"robot description from {where}: {err}") from err
+    return RobotDescription(text, where, base_frame, tool_frame)

@@ -29,7 +29,13 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from .kinematics import JOINT_NAMES, ArmKinematics, KinematicsError
+from .kinematics import (
+    DEFAULT_BASE_FRAME,
+    DEFAULT_TOOL_FRAME,
+    JOINT_NAMES,
+    ArmKinematics,
+    KinematicsError,
+)
 from .model import ModelFileError, TrajectoryModel
 from .timing import (
     JointLimits,
@@ -158,6 +164,9 @@ class MotionSkill:
         demonstrated orientation; "start" holds the start orientation.
     urdf : str or Path, optional
         URDF path or XML (default config/aubo_c5.urdf).
+    base_frame, tool_frame : str
+        Frame the Cartesian path is expressed in and the flange link (see
+        :class:`~gmmkvs_ros.core.kinematics.ArmKinematics`; defaults the driver's).
     limits : JointLimits or path, optional
         Joint limits (default :func:`load_joint_limits`).
     rollout_dt : float
@@ -201,6 +210,8 @@ class MotionSkill:
         *,
         orientation: str = "demonstrated",
         urdf: str | Path | None = None,
+        base_frame: str = DEFAULT_BASE_FRAME,
+        tool_frame: str = DEFAULT_TOOL_FRAME,
         limits: JointLimits | str | Path | None = None,
         rollout_dt: float = 0.01,
         rollout_tol: float | None = None,
@@ -220,6 +231,8 @@ class MotionSkill:
         self.tool_offset = tuple(float(v) for v in np.asarray(tool_offset, dtype=float).ravel())
         self.orientation = orientation
         self.urdf = urdf
+        self.base_frame = base_frame
+        self.tool_frame = tool_frame
         self.limits = limits
         self.rollout_dt = rollout_dt
         self.rollout_tol = rollout_tol
@@ -260,12 +273,14 @@ class MotionSkill:
     def _setup(self) -> None:
         self._validate_params()
         try:
-            self.kinematics_ = ArmKinematics(self.urdf, tool_offset=self.tool_offset)
+            self.kinematics_ = ArmKinematics(self.urdf, tool_offset=self.tool_offset,
+                                             base_frame=self.base_frame, tool_frame=self.tool_frame)
         except KinematicsError as err:
             raise SkillInputError(str(err)) from err
         lim = self.limits
         try:
-            self.limits_ = lim if isinstance(lim, JointLimits) else load_joint_limits(lim, self.urdf)
+            self.limits_ = lim if isinstance(lim, JointLimits) else load_joint_limits(
+                lim, kinematics=self.kinematics_)
         except TimingError as err:
             raise SkillInputError(str(err)) from err
         if tuple(self.limits_.joint_names) != tuple(self.kinematics_.joint_names):
@@ -504,7 +519,10 @@ class MotionSkill:
             "held_orientation": None if self.held_orientation_ is None
             else self.held_orientation_.tolist(),
             "target_joints": self.target_joints_.tolist(),
-            "urdf": _urdf_identity(self.urdf),
+            "urdf": {**_urdf_identity(self.urdf), "base_frame": self.base_frame,
+                     "tool_frame": self.tool_frame,
+                     # where this arm puts the flange: what load() compares
+                     "reference_poses": self.kinematics_.reference_poses().tolist()},
             "params": {
                 "n_components": self.n_components, "k_max": self.k_max, "theta": self.theta,
                 "stabilize": self.stabilize, "random_state": self.random_state,
@@ -521,15 +539,18 @@ class MotionSkill:
     @classmethod
     def load(cls, path: str | os.PathLike, *, urdf: str | Path | None = None,
              limits: JointLimits | str | Path | None = None,
-             check_urdf: bool = True) -> "MotionSkill":
+             check_urdf: bool = True, base_frame: str = DEFAULT_BASE_FRAME,
+             tool_frame: str = DEFAULT_TOOL_FRAME) -> "MotionSkill":
         """Read a file written by :meth:`save`.
 
         Parameters
         ----------
-        urdf, limits : optional
-            The arm to plan for (default the package's). With ``check_urdf`` the URDF must
-            be the one the skill was trained with (same SHA-256), since a Cartesian skill's
-            tool path means nothing on a different arm.
+        urdf, limits, base_frame, tool_frame : optional
+            The arm to plan for (default the package's). With ``check_urdf`` that arm must
+            be kinematically the one the skill was trained with, since a Cartesian skill's
+            tool path means nothing on a different arm: its flange poses at reference joint
+            values must agree within 1e-6 (link names, extra fixed links and comments may
+            differ). Files without those poses need the same URDF text (SHA-256).
 
         Raises
         ------
@@ -551,6 +572,7 @@ class MotionSkill:
                 space=meta["space"], n_components=p["n_components"], k_max=p["k_max"],
                 theta=p["theta"], stabilize=p["stabilize"], random_state=p["random_state"],
                 tool_offset=meta["tool_offset"], urdf=urdf, limits=limits,
+                base_frame=base_frame, tool_frame=tool_frame,
                 model_params=p.get("model_params") or {},
                 **{k: p[k] for k in cls._PLAN_PARAMS},
             )
@@ -558,7 +580,18 @@ class MotionSkill:
             if tuple(meta["joint_names"]) != tuple(skill.kinematics_.joint_names):
                 raise ModelFileError(f"{path}: trained for joints {meta['joint_names']}, "
                                      f"this arm has {skill.kinematics_.joint_names}")
-            if check_urdf and meta["urdf"]["sha256"] != _urdf_identity(urdf)["sha256"]:
+            trained = meta["urdf"]
+            if check_urdf and "reference_poses" in trained:
+                diff = np.abs(np.asarray(trained["reference_poses"], dtype=float)
+                              - skill.kinematics_.reference_poses())
+                if not diff.max() <= 1e-6:  # also refuses NaN
+                    raise ModelFileError(
+                        f"{path}: trained for a different arm: the flange "
+                        f"({trained.get('tool_frame')} in {trained.get('base_frame')}, from "
+                        f"{trained['source']}) lies {diff.max():.3g} away from where this "
+                        f"description puts {tool_frame} in {base_frame}; retrain with this "
+                        "robot description, or fix base_frame/tool_frame")
+            elif check_urdf and trained["sha256"] != _urdf_identity(urdf)["sha256"]:
                 raise ModelFileError(
                     f"{path}: trained with a different URDF ({meta['urdf']['source']}); "
                     "retrain for this arm or pass check_urdf=False if only comments changed")

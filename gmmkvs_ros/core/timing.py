@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .kinematics import JOINT_NAMES
+from .kinematics import JOINT_NAMES, ArmKinematics
 
 __all__ = [
     "JointLimits",
@@ -118,7 +118,8 @@ def _check_scaling(name: str, value: float) -> None:
         raise TimingError(f"{name} must be in (0, 1], got {value!r}")
 
 
-def load_joint_limits(path: str | Path | None = None, urdf: str | Path | None = None) -> JointLimits:
+def load_joint_limits(path: str | Path | None = None, urdf: str | Path | None = None, *,
+                      kinematics: ArmKinematics | None = None) -> JointLimits:
     """Limits from ``config/joint_limits.yaml`` and the URDF.
 
     Position and velocity limits come from the URDF (the YAML's ``max_velocity`` is used
@@ -131,10 +132,11 @@ def load_joint_limits(path: str | Path | None = None, urdf: str | Path | None = 
         YAML file (MoveIt ``joint_limits`` layout). Default ``config/joint_limits.yaml``.
     urdf : str or Path, optional
         URDF path or XML. Default ``config/aubo_c5.urdf``.
+    kinematics : ArmKinematics, optional
+        An already built model of the arm (e.g. of the robot's own description), used
+        instead of ``urdf``.
     """
     import yaml
-
-    from .kinematics import ArmKinematics
 
     if path is None:
         from gmmkvs_ros.paths import config_path
@@ -149,7 +151,7 @@ def load_joint_limits(path: str | Path | None = None, urdf: str | Path | None = 
         raise TimingError(f"{path} is not valid YAML ({err}); fix the syntax") from err
     if not isinstance(doc, dict) or not isinstance(doc.get("joint_limits"), dict):
         raise TimingError(f"{path} needs a 'joint_limits:' mapping with one entry per joint")
-    kin = ArmKinematics(urdf)
+    kin = kinematics if kinematics is not None else ArmKinematics(urdf)
     table = doc["joint_limits"]
     vel = kin.velocity_limits.copy()
     acc = np.empty(6)

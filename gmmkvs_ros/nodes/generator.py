@@ -18,6 +18,11 @@ Interfaces
     Preview of the planned tool path (latched), for RViz and Foxglove.
 ``model_topic`` (default /learner/model) : std_msgs/String, latched
     Each announcement (JSON with ``model_path``) makes the generator load that model.
+/robot_description : std_msgs/String, latched (``robot_description_source: topic``)
+    The arm's URDF as the driver publishes it; planning waits for it, and a new one
+    reloads the model for it. ``file`` reads ``urdf_path`` (default the package's URDF).
+    Either is checked against the controller's six joints, ``base_frame`` and
+    ``tool_frame``; the preview is published in ``base_frame``.
 /diagnostics : diagnostic_msgs/DiagnosticArray
 
 Nothing reaches the controller topic without passing
@@ -60,7 +65,14 @@ from gmmkvs_ros.conversions import (
     trajectory_to_msg,
     trigger_message,
 )
-from gmmkvs_ros.core.kinematics import JOINT_NAMES
+from gmmkvs_ros.core.kinematics import (
+    DEFAULT_BASE_FRAME,
+    DEFAULT_TOOL_FRAME,
+    JOINT_NAMES,
+    KinematicsError,
+    RobotDescription,
+    load_robot_description,
+)
 from gmmkvs_ros.nodes._common import (
     ERROR,
     OK,
@@ -77,6 +89,8 @@ NODE_NAME = "generator"
 MAX_PREVIEW_POINTS = 200
 #: Seconds ~/generate waits for a model announced just before it to finish loading.
 MODEL_LOAD_WAIT = 15.0
+#: Latched URDF of the arm (robot_state_publisher), read with robot_description_source: topic.
+ROBOT_DESCRIPTION_TOPIC = "/robot_description"
 
 
 class GenerationError(ValueError):
@@ -91,7 +105,10 @@ class GeneratorConfig:
     model_topic: str = "/learner/model"
     joint_states_topic: str = "/joint_states"
     trajectory_topic: str = "/joint_trajectory_controller/joint_trajectory"
-    frame_id: str = "base_link"
+    robot_description_source: str = "file"
+    urdf_path: str = ""
+    base_frame: str = DEFAULT_BASE_FRAME
+    tool_frame: str = DEFAULT_TOOL_FRAME
     joint_limits_path: str = ""
     max_state_age: float = 0.5
     max_start_speed: float = 0.01
@@ -126,7 +143,17 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("trajectory_topic", "/joint_trajectory_controller/joint_trajectory",
               "trajectory_msgs/JointTrajectory topic of the controller (published reliable)",
               read_only=True, check=_topic("trajectory_topic")),
-    ParamSpec("frame_id", "base_link", "Frame of the previewed tool path"),
+    ParamSpec("robot_description_source", "file",
+              "file: the URDF at urdf_path; topic: the latched /robot_description the driver "
+              "publishes", choices=("file", "topic"), read_only=True),
+    ParamSpec("urdf_path", "", "URDF file when robot_description_source is file (empty: the "
+              "package's config/aubo_c5.urdf)", read_only=True),
+    ParamSpec("base_frame", DEFAULT_BASE_FRAME,
+              "Link the plan and the preview are expressed in (fixed to the URDF root)",
+              read_only=True),
+    ParamSpec("tool_frame", DEFAULT_TOOL_FRAME,
+              "Flange link the learned tool path is of (tool_offset is applied to it)",
+              read_only=True),
     ParamSpec("joint_limits_path", "",
               "Joint limits YAML (empty: the package's config/joint_limits.yaml)", read_only=True),
     ParamSpec("max_state_age", 0.5,
@@ -187,6 +214,18 @@ class GeneratorNode(Node):
         self._last: dict[str, Any] = {"result": "nothing generated yet"}
         self._n_published = 0
         self._planned_with: dict[str, Any] = {}  # model info of the latest plan
+        self._description: RobotDescription | None = None
+        self._description_error = ""
+        self._pending_model: tuple[Path, str, Mapping | None] | None = None
+        if self.config.robot_description_source == "file":  # before any thread starts
+            try:
+                self._set_description(load_robot_description(
+                    self.config.urdf_path or None, base_frame=self.config.base_frame,
+                    tool_frame=self.config.tool_frame))
+            except (KinematicsError, ValueError, OSError) as err:
+                raise ParameterError(
+                    f"node 'generator': {err}; set urdf_path, base_frame and tool_frame for "
+                    "this arm, or robot_description_source: topic") from err
 
         latched = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE,
@@ -203,6 +242,10 @@ class GeneratorNode(Node):
         self._plan_group = MutuallyExclusiveCallbackGroup()
         self._model_group = MutuallyExclusiveCallbackGroup()
         self._start_state_listener()
+        if self.config.robot_description_source == "topic":
+            self._description_error = f"nothing received on {ROBOT_DESCRIPTION_TOPIC} yet"
+            self.create_subscription(String, ROBOT_DESCRIPTION_TOPIC, self._on_robot_description,
+                                     latched, callback_group=self._model_group)
         self.create_subscription(String, self.config.model_topic, self._on_model_announcement,
                                  latched, callback_group=self._model_group)
         self.create_service(Trigger, "~/generate", self._on_generate,
@@ -304,12 +347,61 @@ class GeneratorNode(Node):
                 self._loading -= 1
                 self._loaded.notify_all()
 
+    def _set_description(self, desc: RobotDescription) -> None:
+        """Plan for this description from now on: its limits, then the model reloaded for it."""
+        from gmmkvs_ros.core.timing import load_joint_limits
+
+        limits = load_joint_limits(self.config.joint_limits_path or None,
+                                   kinematics=desc.kinematics())
+        with self._lock:
+            if desc == self._description:  # the same URDF latched again
+                return
+            loaded = self._model_info.get("path") if self._model_info.get("loaded") else None
+            if self._description is not None and self._description != desc:
+                # the skill's kinematics are the old arm's: nothing plans with them again
+                self._skill, self._model_info = None, {"loaded": False}
+                self._model_error = "unloaded: the robot description changed"
+            self._description, self._limits, self._description_error = desc, limits, ""
+            pending, self._pending_model = self._pending_model, None
+            self._loading += 1  # a ~/generate arriving now waits for the model reload
+        self.get_logger().info(
+            f"robot description from {desc.source}: base {desc.base_frame}, flange {desc.tool_frame}")
+        try:
+            if pending is not None:
+                self._load_model(pending[0], reason=pending[1], announcement=pending[2])
+            elif loaded is not None:  # a new description: the model must fit it
+                self._load_model(Path(loaded), reason=f"robot description from {desc.source}")
+        finally:
+            with self._lock:
+                self._loading -= 1
+                self._loaded.notify_all()
+
+    def _on_robot_description(self, msg: String) -> None:
+        cfg = self.config
+        try:
+            desc = load_robot_description(msg.data, base_frame=cfg.base_frame,
+                                          tool_frame=cfg.tool_frame,
+                                          source=self.resolve_topic_name(ROBOT_DESCRIPTION_TOPIC))
+            self._set_description(desc)
+        except (KinematicsError, ValueError, OSError) as err:  # keep what was in use
+            with self._lock:
+                self._description_error = str(err)
+            self.get_logger().error(f"robot description not used: {err}")
+
     def _load_model(self, path: Path, *, reason: str, announcement: Mapping | None = None) -> bool:
         from gmmkvs_ros.core.skill import MotionSkill
 
+        with self._lock:
+            desc = self._description
+            if desc is None:  # topic source: loaded once the description arrives
+                self._pending_model = (path, reason, announcement)
+        if desc is None:
+            self.get_logger().info(f"model {path} waits for the robot description")
+            return False
         t0 = time.perf_counter()
         try:
-            skill = MotionSkill.load(str(path))
+            skill = MotionSkill.load(str(path), urdf=desc.urdf, base_frame=desc.base_frame,
+                                     tool_frame=desc.tool_frame)
         except Exception as err:  # a bad file keeps the previous model in service
             text = str(err) if isinstance(err, ValueError) else f"{type(err).__name__}: {err}"
             with self._lock:
@@ -379,6 +471,11 @@ class GeneratorNode(Node):
             skill = self._skill
             model_error = self._model_error
             info = dict(self._model_info)
+            desc, desc_error = self._description, self._description_error
+        if desc is None:
+            raise GenerationError(
+                f"no robot description: {desc_error}; start the driver's robot_state_publisher "
+                "or set robot_description_source: file")
         if skill is None:
             extra = f" ({model_error})" if model_error else ""
             raise GenerationError(
@@ -413,8 +510,8 @@ class GeneratorNode(Node):
             idx = np.unique(np.linspace(0, len(tool_path) - 1, MAX_PREVIEW_POINTS).round().astype(int))
             tool_path = tool_path[idx]
         stamp = self.get_clock().now().to_msg()
-        self._path_pub.publish(tool_path_to_path_msg(tool_path, self.config.frame_id, stamp))
-        self._marker_pub.publish(tool_path_markers(tool_path, self.config.frame_id, stamp))
+        self._path_pub.publish(tool_path_to_path_msg(tool_path, self.config.base_frame, stamp))
+        self._marker_pub.publish(tool_path_markers(tool_path, self.config.base_frame, stamp))
 
     def _on_generate(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         t_start = time.perf_counter()
@@ -522,6 +619,7 @@ class GeneratorNode(Node):
         with self._lock:
             info, model_error, last = dict(self._model_info), self._model_error, dict(self._last)
             state, state_error, n_pub = self._state, self._state_error, self._n_published
+            desc, desc_error = self._description, self._description_error
         age = None if state is None else time.monotonic() - state[0]
         values: dict[str, Any] = {
             "model_loaded": info.get("loaded", False),
@@ -535,6 +633,11 @@ class GeneratorNode(Node):
         }
         if model_error:
             values["model_error"] = model_error
+        values["robot_description"] = desc.source if desc is not None else "none"
+        if desc_error:
+            values["robot_description_error"] = desc_error
+        if desc is None:
+            return WARN, f"no robot description ({desc_error})", values
         if state_error:
             return ERROR, state_error, values
         if not info.get("loaded"):

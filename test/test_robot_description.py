@@ -1,0 +1,275 @@
+"""The robot's own description: a URDF with other link names and a tool link, from a file
+or from the latched /robot_description topic (over a real rclpy graph).
+
+ROBOT below is the AUBO-C5 chain of shared/facts/aubo_c5.md with the controller's joint
+names but none of the package URDF's link names, no ``world`` link, no inertials, and an
+extra ``tool0`` link 0.1 m beyond the flange, as a driver's description of an arm with a
+tool would have.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gmmkvs_ros.core.kinematics import ArmKinematics, KinematicsError, load_robot_description
+
+ROBOT = """<?xml version="1.0"?>
+<robot name="customer_c5">
+  <link name="base"/>
+  <link name="link1"/><link name="link2"/><link name="link3"/>
+  <link name="link4"/><link name="link5"/><link name="link6"/>
+  <link name="tool0"/>
+  <joint name="shoulder_joint" type="revolute">
+    <parent link="base"/><child link="link1"/>
+    <origin xyz="0 0 0.122" rpy="0 0 3.141592653589793"/><axis xyz="0 0 1"/>
+    <limit lower="-3.05" upper="3.05" effort="133" velocity="2.566"/>
+  </joint>
+  <joint name="upperArm_joint" type="revolute">
+    <parent link="link1"/><child link="link2"/>
+    <origin xyz="0 0.1215 0" rpy="-1.5707963267948966 -1.5707963267948966 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3.05" upper="3.05" effort="133" velocity="2.566"/>
+  </joint>
+  <joint name="foreArm_joint" type="revolute">
+    <parent link="link2"/><child link="link3"/>
+    <origin xyz="0.408 0 0" rpy="-3.141592653589793 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3.05" upper="3.05" effort="133" velocity="2.566"/>
+  </joint>
+  <joint name="wrist1_joint" type="revolute">
+    <parent link="link3"/><child link="link4"/>
+    <origin xyz="0.376 0 0" rpy="3.141592653589793 0 1.5707963267948966"/><axis xyz="0 0 1"/>
+    <limit lower="-3.05" upper="3.05" effort="13.5" velocity="3.107"/>
+  </joint>
+  <joint name="wrist2_joint" type="revolute">
+    <parent link="link4"/><child link="link5"/>
+    <origin xyz="0 0.1025 0" rpy="-1.5707963267948966 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3.05" upper="3.05" effort="13.5" velocity="3.107"/>
+  </joint>
+  <joint name="wrist3_joint" type="revolute">
+    <parent link="link5"/><child link="link6"/>
+    <origin xyz="0 -0.094 0" rpy="1.5707963267948966 0 0"/><axis xyz="0 0 1"/>
+    <limit lower="-3.05" upper="3.05" effort="13.5" velocity="3.107"/>
+  </joint>
+  <joint name="tool0_joint" type="fixed">
+    <parent link="link6"/><child link="tool0"/>
+    <origin xyz="0 0 0.1" rpy="0 0 0"/>
+  </joint>
+</robot>
+"""
+FRAMES = {"base_frame": "base", "tool_frame": "link6"}
+Q = np.array([[0.0, -0.26, 1.74, 0.43, 1.57, 0.0], [0.4, 0.2, 1.1, -0.3, 1.2, 0.8]])
+
+
+def _fit(seeds=range(4)):
+    from bad_bags import motion
+
+    from gmmkvs_ros.core.skill import MotionSkill
+
+    times, pos = zip(*(motion(seed=s, duration=2.5, rate=100.0) for s in seeds))
+    return MotionSkill(space="cartesian", n_components=2, random_state=0).fit(list(times), list(pos))
+
+
+# -- the description itself (no ROS) ---------------------------------------------------------
+def test_other_link_names_give_the_package_arm() -> None:
+    desc = load_robot_description(ROBOT, source="test", **FRAMES)
+    assert (desc.base_frame, desc.tool_frame, desc.source) == ("base", "link6", "test")
+    kin, ref = desc.kinematics(), ArmKinematics()
+    np.testing.assert_allclose(kin.fk_poses(Q), ref.fk_poses(Q), atol=1e-12)
+    np.testing.assert_allclose(kin.reference_poses(), ref.reference_poses(), atol=1e-12)
+
+
+def test_the_tool_link_is_the_flange_moved_along_z() -> None:
+    kin = load_robot_description(ROBOT, base_frame="base", tool_frame="tool0").kinematics()
+    ref = ArmKinematics()
+    for q in Q:
+        T = ref.fk(q, "flange")
+        np.testing.assert_allclose(kin.fk(q)[:3, 3], T[:3, 3] + 0.1 * T[:3, 2], atol=1e-12)
+
+
+def test_a_file_source_reads_the_file(tmp_path) -> None:
+    f = tmp_path / "robot.urdf"
+    f.write_text(ROBOT)
+    desc = load_robot_description(str(f), **FRAMES)
+    assert desc.urdf == ROBOT and desc.source == str(f)
+    with pytest.raises(KinematicsError, match="cannot read"):
+        load_robot_description(str(tmp_path / "none.urdf"), **FRAMES)
+
+
+@pytest.mark.parametrize("urdf, frames, match", [
+    # the package's default frames are not links of this URDF: the message lists the links
+    (ROBOT, {}, r"base_frame 'aubo_base' is not a link.*link6"),
+    (ROBOT, {"base_frame": "base", "tool_frame": "wrist3_Link"}, "tool_frame 'wrist3_Link'"),
+    (ROBOT, {"base_frame": "link2", "tool_frame": "link6"}, "moves with joint 'upperArm_joint'"),
+    (ROBOT, {"base_frame": "base", "tool_frame": "link4"}, "moves only with"),
+    (ROBOT.replace('"wrist3_joint"', '"wrist3"'), FRAMES,
+     r"missing \['wrist3_joint'\], extra \['wrist3'\]"),
+    (ROBOT.replace('name="tool0_joint" type="fixed"', 'name="gripper_joint" type="revolute"')
+     .replace('<origin xyz="0 0 0.1" rpy="0 0 0"/>',
+              '<origin xyz="0 0 0.1"/><axis xyz="0 0 1"/><limit lower="0" upper="1" '
+              'effort="1" velocity="1"/>'), FRAMES, r"missing \[\], extra \['gripper_joint'\]"),
+    ("<robot name='x'><link name='a'/>", FRAMES, "parse"),
+])
+def test_unusable_descriptions_are_refused_with_the_reason(urdf, frames, match) -> None:
+    with pytest.raises(KinematicsError, match=match):
+        load_robot_description(urdf, source="/robot_description", **frames)
+
+
+def test_a_skill_plans_on_the_robots_description_and_refuses_another_arm(tmp_path) -> None:
+    from gmmkvs_ros.core.model import ModelFileError
+    from gmmkvs_ros.core.skill import MotionSkill
+
+    f = tmp_path / "skill.json"
+    skill = _fit()
+    skill.save(f)
+    # the same arm under other link names: plans exactly as with the package URDF
+    mine = MotionSkill.load(f, urdf=ROBOT, **FRAMES)
+    a, b = skill.plan(Q[0]), mine.plan(Q[0])
+    np.testing.assert_allclose(b.trajectory.positions, a.trajectory.positions, atol=1e-9)
+    np.testing.assert_allclose(b.tool_path, a.tool_path, atol=1e-9)
+    # the tool link as flange puts the learned path 0.1 m elsewhere: refused
+    with pytest.raises(ModelFileError, match="different arm"):
+        MotionSkill.load(f, urdf=ROBOT, base_frame="base", tool_frame="tool0")
+
+
+# -- the generator over a real rclpy graph ---------------------------------------------------
+
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory):
+    import rosgraph as rg
+    from bad_bags import READY
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+
+    work = tmp_path_factory.mktemp("robot_description")
+    model = work / "skill.json"
+    _fit().save(model)
+    domain = rg.allocate_domain_id()
+    probe = rg.Probe(domain, name="robot_description_probe")
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    watch = {
+        "states": probe.subscribe(JointState, "/joint_states", 100),
+        "path": probe.subscribe(PathMsg, "/generator/planned_path", latched),
+        "diag": probe.subscribe(DiagnosticArray, "/diagnostics", 100),
+    }
+    gen_params = {"robot_description_source": "topic", "model_path": str(model), "dry_run": True,
+                  **FRAMES}
+    procs = {
+        "sim": rg.NodeProcess("sim_arm", domain, log_dir=work / "logs",
+                              params={"initial_positions": list(map(float, READY))}),
+        # started before anything is on /robot_description
+        "gen": rg.NodeProcess("generator", domain, log_dir=work / "logs", params=gen_params),
+    }
+    try:
+        probe.client(Trigger, "/generator/generate", timeout=30.0)
+        watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
+        yield {"rg": rg, "probe": probe, "watch": watch, "procs": procs, "domain": domain,
+               "work": work, "model": model, "String": String, "latched": latched,
+               "gen_params": gen_params}
+    finally:
+        for p in procs.values():
+            p.close()
+        probe.close()
+
+
+def _generate(g, service="/generator/generate"):
+    """~/generate once the generator has fresh joint states (discovery is not instant)."""
+    def attempt():
+        r = g["probe"].trigger(service, timeout=30.0)
+        return r if r.success or "received yet" not in r.message else None
+
+    return g["rg"].wait_until(attempt, 20.0, f"{service} with joint states", interval=0.1)
+
+
+def _publish_description(g) -> None:
+    """As the driver's robot_state_publisher: one latched String, kept alive."""
+    if "pub" not in g:
+        g["pub"] = g["probe"].publisher(g["String"], "/robot_description", g["latched"])
+        g["pub"].publish(g["String"](data=ROBOT))
+
+
+@pytest.mark.ros
+def test_generator_waits_for_then_uses_the_latched_robot_description(graph) -> None:
+    g = graph
+    resp = _generate(g)
+    assert not resp.success and "no robot description" in resp.message, resp.message
+    assert "/robot_description" in resp.message
+    _publish_description(g)
+
+    def planned():
+        r = g["probe"].trigger("/generator/generate", timeout=30.0)
+        return r if r.success else None
+
+    resp = g["rg"].wait_until(planned, 20.0, "a plan once the description arrived", interval=0.2)
+    assert resp.message.startswith("planned (dry run")
+    g["watch"]["path"].wait_for(1, timeout=10.0, what="the preview")
+    path = g["watch"]["path"].last()
+    assert path.header.frame_id == "base"  # base_frame, not a frame the driver lacks
+    # the preview is the package arm's tool path (same chain under other names)
+    from gmmkvs_ros.core.skill import MotionSkill
+
+    skill = MotionSkill.load(g["model"])
+    target = np.asarray(skill.model_.target_)
+    last = path.poses[-1].pose.position
+    assert np.linalg.norm([last.x - target[0], last.y - target[1], last.z - target[2]]) < 0.01
+
+
+@pytest.mark.ros
+def test_a_late_generator_reads_the_latched_sample_and_refuses_a_model_for_another_flange(graph) -> None:
+    g = graph
+    _publish_description(g)  # before this generator starts: it gets the latched sample
+    params = {**g["gen_params"], "tool_frame": "tool0"}
+    proc = g["rg"].NodeProcess("generator", g["domain"], log_dir=g["work"] / "logs",
+                               params=params, ros_args=["-r", "__node:=generator_tool0"])
+    g["procs"]["tool0"] = proc
+    from std_srvs.srv import Trigger
+
+    g["probe"].client(Trigger, "/generator_tool0/generate", timeout=30.0)
+
+    def answered():
+        r = g["probe"].trigger("/generator_tool0/generate", timeout=30.0)
+        return r if "no robot description" not in r.message and "received yet" not in r.message \
+            else None
+
+    resp = g["rg"].wait_until(answered, 20.0, "the late generator's description", interval=0.2)
+    # the description arrived (latched), the model does not fit its flange: nothing planned
+    assert not resp.success
+    assert "different arm" in resp.message and "tool0" in resp.message, resp.message
+
+    def status():
+        for arr in g["watch"]["diag"].messages[::-1]:
+            for st in arr.status:
+                if st.name.endswith("/generator_tool0"):
+                    values = {kv.key: kv.value for kv in st.values}
+                    # the newest status; older ones may predate the description
+                    return values if values["robot_description"] != "none" else None
+        return None
+
+    values = g["rg"].wait_until(status, 10.0, "generator diagnostics naming the description")
+    assert values["robot_description"] == "/robot_description"
+    assert "different arm" in values.get("model_error", ""), values
+    assert proc.alive
+
+
+@pytest.mark.ros
+def test_a_file_source_with_the_wrong_frames_exits_with_the_reason(graph, tmp_path) -> None:
+    g = graph
+    f = tmp_path / "robot.urdf"
+    f.write_text(ROBOT)
+    proc = g["rg"].NodeProcess("generator", g["domain"], log_dir=g["work"] / "logs",
+                               params={"urdf_path": str(f)},  # default frames: aubo_base...
+                               ros_args=["-r", "__node:=generator_file"])
+    try:
+        rc = proc.wait(timeout=60.0)
+        out = proc.output()
+    finally:
+        proc.close()
+    assert rc == 2, out
+    assert "base_frame 'aubo_base' is not a link" in out and "urdf_path" in out, out
