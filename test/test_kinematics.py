@@ -191,3 +191,101 @@ def test_ik_path_stops_at_the_first_unreachable_point(kin):
         kin.ik_path(np.zeros((5, 2)), np.eye(3), q0)
     with pytest.raises(KinematicsError, match="rotations"):
         kin.ik_path(X, np.zeros((3, 3, 3)), q0)
+
+
+# -- base_frame and tool_frame -------------------------------------------------------------
+READY_Q = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
+QS = np.array([READY_Q, [0.4, 0.2, 1.1, -0.3, 1.2, 0.8], [-1.0, -0.7, 1.9, 1.0, -1.2, -2.0]])
+
+
+def _homogeneous(xyz, rpy) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", rpy).as_matrix()  # URDF rpy: fixed-axis x, y, z
+    T[:3, 3] = xyz
+    return T
+
+
+def _with_tcp(xyz=(0.02, 0.0, 0.15), rpy=(0.0, np.pi / 2, 0.0)) -> str:
+    """The package URDF with a tool link ``tcp`` fixed to the flange."""
+    tcp = (f'<link name="tcp"/><joint name="tcp_joint" type="fixed"><parent link="wrist3_Link"/>'
+           f'<child link="tcp"/><origin xyz="{" ".join(map(str, xyz))}" '
+           f'rpy="{" ".join(map(str, rpy))}"/></joint></robot>')
+    return config_path("aubo_c5.urdf").read_text().replace("</robot>", tcp)
+
+
+def _mounted(xyz=(0.3, -0.2, 0.5), rpy=(0.0, 0.0, 0.7)) -> str:
+    """The package URDF with the base mounted away from the world origin (a pedestal)."""
+    text = config_path("aubo_c5.urdf").read_text()
+    old = '<child link="aubo_base"/>\n    <origin xyz="0 0 0" rpy="0 0 0"/>'
+    assert old in text
+    return text.replace(old, f'<child link="aubo_base"/>\n    <origin xyz="{" ".join(map(str, xyz))}" '
+                             f'rpy="{" ".join(map(str, rpy))}"/>')
+
+
+def test_tool_frame_moves_fk_by_the_tool_links_transform(kin):
+    xyz, rpy = (0.02, 0.0, 0.15), (0.0, np.pi / 2, 0.0)
+    tcp = ArmKinematics(_with_tcp(xyz, rpy), tool_frame="tcp")
+    T_ft = _homogeneous(xyz, rpy)
+    # the same tool given as a tool_offset on the flange
+    as_offset = ArmKinematics(tool_offset=T_ft)
+    for q in QS:
+        expected = kin.fk(q, "flange") @ T_ft
+        np.testing.assert_allclose(tcp.fk(q, "flange"), expected, atol=1e-12)
+        np.testing.assert_allclose(tcp.fk(q), expected, atol=1e-12)  # zero tool_offset
+        np.testing.assert_allclose(as_offset.fk(q), expected, atol=1e-12)
+        # not the flange any more: the tool point is 0.15 m out along the flange z axis
+        shift = tcp.fk(q)[:3, 3] - kin.fk(q)[:3, 3]
+        assert np.linalg.norm(shift) == pytest.approx(np.hypot(0.02, 0.15), abs=1e-12)
+        np.testing.assert_allclose(tcp.jacobian(q), as_offset.jacobian(q), atol=1e-12)
+    # IK moves the new tool frame to the target
+    goal = kin.fk(QS[1]) @ T_ft
+    res = tcp.ik(goal, READY_Q)
+    assert res.success
+    np.testing.assert_allclose(tcp.fk(res.q), goal, atol=1e-5)
+
+
+def test_base_frame_takes_out_the_mounting(kin):
+    xyz, rpy = (0.3, -0.2, 0.5), (0.0, 0.0, 0.7)
+    T_wb = _homogeneous(xyz, rpy)
+    on_base = ArmKinematics(_mounted(xyz, rpy))  # default base_frame: aubo_base
+    in_world = ArmKinematics(_mounted(xyz, rpy), base_frame="world")
+    for q in QS:
+        np.testing.assert_allclose(on_base.fk(q), kin.fk(q), atol=1e-12)
+        np.testing.assert_allclose(in_world.fk(q), T_wb @ kin.fk(q), atol=1e-12)
+        np.testing.assert_allclose(on_base.jacobian(q), kin.jacobian(q), atol=1e-12)
+        R = T_wb[:3, :3]
+        J = kin.jacobian(q)
+        np.testing.assert_allclose(in_world.jacobian(q), np.vstack([R @ J[:3], R @ J[3:]]),
+                                   atol=1e-12)
+    np.testing.assert_allclose(on_base.fk_poses(QS), kin.fk_poses(QS), atol=1e-12)
+    np.testing.assert_allclose(on_base.reference_poses(), kin.reference_poses(), atol=1e-12)
+    assert not np.allclose(in_world.reference_poses(), kin.reference_poses(), atol=1e-3)
+    # IK targets are in the base frame: the same target gives the same solution
+    goal = kin.fk(QS[1])
+    a, b = kin.ik(goal, READY_Q), on_base.ik(goal, READY_Q)
+    assert a.success and b.success
+    np.testing.assert_allclose(b.q, a.q, atol=1e-9)
+    c = in_world.ik(T_wb @ goal, READY_Q)
+    assert c.success
+    np.testing.assert_allclose(in_world.fk(c.q), T_wb @ goal, atol=1e-5)
+    s = np.linspace(0.0, 1.0, 50)[:, None]
+    T0 = kin.fk(READY_Q)
+    X = T0[:3, 3] + s * np.array([0.05, 0.1, 0.0])
+    ref, path = kin.ik_path(X, T0[:3, :3], READY_Q), in_world.ik_path(
+        X @ T_wb[:3, :3].T + T_wb[:3, 3], T_wb[:3, :3] @ T0[:3, :3], READY_Q)
+    assert ref.failed_index is None and path.failed_index is None
+    np.testing.assert_allclose(path.q, ref.q, atol=1e-6)
+
+
+def test_frames_and_joints_that_cannot_work_are_named():
+    with pytest.raises(KinematicsError, match=r"base_frame 'base_link' is not a link.*aubo_base"):
+        ArmKinematics(base_frame="base_link")
+    with pytest.raises(KinematicsError, match="base_frame 'shoulder_Link' moves with joint 'shoulder_joint'"):
+        ArmKinematics(base_frame="shoulder_Link")
+    with pytest.raises(KinematicsError, match=r"tool_frame 'wrist2_Link' moves only with \["):
+        ArmKinematics(tool_frame="wrist2_Link")
+    bad = config_path("aubo_c5.urdf").read_text().replace('"foreArm_joint"', '"elbow_joint"')
+    with pytest.raises(KinematicsError, match=r"missing \['foreArm_joint'\], extra \['elbow_joint'\]"):
+        ArmKinematics(bad)
