@@ -273,3 +273,18 @@ def test_a_file_source_with_the_wrong_frames_exits_with_the_reason(graph, tmp_pa
         proc.close()
     assert rc == 2, out
     assert "base_frame 'aubo_base' is not a link" in out and "urdf_path" in out, out
+
+
+def test_rounded_angles_are_the_same_arm_a_shorter_link_is_not(tmp_path) -> None:
+    """The flange-pose check tolerates rpy written to 4 decimals, not a 1 mm change."""
+    from gmmkvs_ros.core.model import ModelFileError
+    from gmmkvs_ros.core.skill import MotionSkill
+
+    f = tmp_path / "skill.json"
+    _fit().save(f)
+    rounded = ROBOT.replace("3.141592653589793", "3.1416").replace("1.5707963267948966", "1.5708")
+    assert rounded != ROBOT
+    MotionSkill.load(f, urdf=rounded, **FRAMES)
+    shorter = ROBOT.replace('xyz="0.376 0 0"', 'xyz="0.375 0 0"')
+    with pytest.raises(ModelFileError, match="different arm"):
+        MotionSkill.load(f, urdf=shorter, **FRAMES)

@@ -51,6 +51,10 @@ __all__ = ["MotionSkill", "Plan", "PlanningError", "SkillInputError", "SKILL_FOR
 
 SKILL_FORMAT = "gmmkvs_ros.MotionSkill"
 SKILL_VERSION = 1
+#: Largest difference of the flange poses (m for positions, rotation-matrix entries ~ rad)
+#: at the reference joint vectors for which two descriptions count as the same arm: far
+#: below what a learned path resolves, far above rounding (e.g. rpy written as 1.5708).
+FLANGE_POSE_TOLERANCE = 1e-4
 _SPACES = ("cartesian", "joint")
 _ORIENTATIONS = ("demonstrated", "start")
 
@@ -549,8 +553,9 @@ class MotionSkill:
             The arm to plan for (default the package's). With ``check_urdf`` that arm must
             be kinematically the one the skill was trained with, since a Cartesian skill's
             tool path means nothing on a different arm: its flange poses at reference joint
-            values must agree within 1e-6 (link names, extra fixed links and comments may
-            differ). Files without those poses need the same URDF text (SHA-256).
+            values must agree within :data:`FLANGE_POSE_TOLERANCE` (link names, extra fixed
+            links and comments may differ). Files without those poses need the same URDF
+            text (SHA-256).
 
         Raises
         ------
@@ -584,7 +589,7 @@ class MotionSkill:
             if check_urdf and "reference_poses" in trained:
                 diff = np.abs(np.asarray(trained["reference_poses"], dtype=float)
                               - skill.kinematics_.reference_poses())
-                if not diff.max() <= 1e-6:  # also refuses NaN
+                if not diff.max() <= FLANGE_POSE_TOLERANCE:  # also refuses NaN
                     raise ModelFileError(
                         f"{path}: trained for a different arm: the flange "
                         f"({trained.get('tool_frame')} in {trained.get('base_frame')}, from "
