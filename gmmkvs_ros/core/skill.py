@@ -592,10 +592,10 @@ class MotionSkill:
                 if not diff.max() <= FLANGE_POSE_TOLERANCE:  # also refuses NaN
                     raise ModelFileError(
                         f"{path}: trained for a different arm: the flange "
-                        f"({trained.get('tool_frame')} in {trained.get('base_frame')}, from "
+                        f"({trained.get('tool_frame')} in {trained.get('base_frame')}, URDF "
                         f"{trained['source']}) lies {diff.max():.3g} away from where this "
-                        f"description puts {tool_frame} in {base_frame}; retrain with this "
-                        "robot description, or fix base_frame/tool_frame")
+                        f"URDF puts {tool_frame} in {base_frame}; retrain with this robot "
+                        "description, or fix base_frame/tool_frame")
             elif check_urdf and trained["sha256"] != _urdf_identity(urdf)["sha256"]:
                 raise ModelFileError(
                     f"{path}: trained with a different URDF ({meta['urdf']['source']}); "
