@@ -115,8 +115,8 @@ def _nodes(context: Any) -> list:
     default = os.path.join(get_package_share_directory(PACKAGE), "config", "gmmkvs.yaml")
     namespace = args["namespace"].strip("/")
     return [
-        Node(package=PACKAGE, executable=name, name=name, namespace=namespace, output="screen",
-             parameters=[params])
+        Node(package=PACKAGE, executable=name, name=name, namespace=namespace or None,
+             output="screen", parameters=[params])
         for name, params in node_plan(args, default)
     ]
 
