@@ -201,6 +201,17 @@ def sample_motion(times, positions, velocities, accelerations, q_current, v_curr
     return np.concatenate(ts), np.vstack(ps), np.vstack(vs), np.vstack(as_)
 
 
+def _executed_samples(t, P, V, A, qc, vc, n_sub):
+    """Samples (p, v, a), each (m, 6), of every motion the controller may execute."""
+    _, ps, vs, as_ = sample_motion(t, P, V, A, qc, vc, n_sub=n_sub)
+    if A is not None:
+        # a driver that reports no acceleration state interpolates the first segment as a
+        # cubic (positions + velocities): that motion must be within the limits too
+        _, p1, v1, a1 = sample_motion(t[:1], P[:1], V[:1], None, qc, vc, n_sub=n_sub)
+        ps, vs, as_ = np.vstack([ps, p1]), np.vstack([vs, v1]), np.vstack([as_, a1])
+    return ps, vs, as_
+
+
 def check_trajectory(
     joint_names: Sequence[str],
     times: np.ndarray,
@@ -263,17 +274,19 @@ def check_trajectory(
         bad.append("time_from_start not strictly increasing from >= 0")
     qc = np.asarray(q_current, float)
     vc = np.zeros(6) if v_current is None else np.asarray(v_current, float)
-    if t[0] <= 0 and np.max(np.abs(P[0] - qc)) > start_tolerance:
-        bad.append(
-            f"first point at t=0 is {np.max(np.abs(P[0] - qc)):.4g} rad from the current state "
-            f"(> {start_tolerance}): a jump"
-        )
+    # whatever its time: at t=0 a first point away from the arm is a jump, later it is an
+    # approach nobody planned (the planner starts from the measured state)
+    dev = float(np.max(np.abs(P[0] - qc)))
+    if dev > start_tolerance:
+        what = "a jump" if t[0] <= 0 else "an unplanned approach"
+        bad.append(f"first point at t={t[0]:.3g} s is {dev:.4g} rad from the current state "
+                   f"(> {start_tolerance}): {what}")
     if np.max(np.abs(V[-1])) > 1e-9:
         bad.append(f"final velocity {np.max(np.abs(V[-1])):.3g} rad/s is not zero")
     if A is not None and np.max(np.abs(A[-1])) > 1e-6:
         bad.append(f"final acceleration {np.max(np.abs(A[-1])):.3g} is not zero")
 
-    _, ps, vs, as_ = sample_motion(t, P, V, A, qc, vc, n_sub=n_sub)
+    ps, vs, as_ = _executed_samples(t, P, V, A, qc, vc, n_sub)
     lo = limits.lower + position_margin
     hi = limits.upper - position_margin
     allp = np.vstack([ps, P])
@@ -300,3 +313,30 @@ def check_trajectory(
         bad.append(f"acceleration reaches {ar:.4f} x the scaled limit on {DRIVER_JOINTS[j]}")
     dist = float(np.min(np.minimum(allp - limits.lower, limits.upper - allp)))
     return OracleVerdict(not bad, bad, vr, ar, dist)
+
+
+def motion_extremes(times, positions, velocities, accelerations, q_current, v_current=None,
+                    n_sub=400):
+    """Per-joint extremes of the controller's motion, densely sampled (the reference the
+    gate's boundary tests scale against).
+
+    The first segment is sampled as a quintic (when accelerations are given) and as a
+    cubic, as :func:`check_trajectory` does. Dense sampling is below the true extreme by
+    at most ``max|f''| (h / n_sub)^2 / 8``; with n_sub=400 and h <= 0.5 s that is < 1e-6
+    of the values the tests use.
+
+    Returns
+    -------
+    vpeak, apeak, pmin, pmax : ndarray (6,)
+        max |velocity| (rad/s), max |acceleration| (rad/s^2), min and max position (rad),
+        over the samples and the waypoints.
+    """
+    t = np.asarray(times, float)
+    P = np.asarray(positions, float)
+    V = np.asarray(velocities, float)
+    qc = np.asarray(q_current, float)
+    vc = np.zeros(6) if v_current is None else np.asarray(v_current, float)
+    ps, vs, as_ = _executed_samples(t, P, V, accelerations, qc, vc, n_sub)
+    allp = np.vstack([ps, P])
+    return (np.abs(np.vstack([vs, V])).max(axis=0), np.abs(as_).max(axis=0),
+            allp.min(axis=0), allp.max(axis=0))

@@ -16,6 +16,7 @@ from gmmkvs_ros.core.kselect import (
     smp_literal,
     smp_log,
 )
+from hypothesis_profiles import examples
 
 
 def blobs(k, n_per=60, dim=2, sep=12.0, seed=0):
@@ -65,7 +66,7 @@ def test_literal_slope_rule_available():
     assert sel.k == slope_rule(sel.scores) + 1
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200))
 @given(
     sse=st.lists(st.floats(0.0, 50.0), min_size=3, max_size=12),
     theta=st.floats(0.05, 100.0),

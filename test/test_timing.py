@@ -5,7 +5,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from gmmkvs_ros.core.kinematics import JOINT_NAMES
@@ -17,11 +17,11 @@ from gmmkvs_ros.core.timing import (
     time_parameterize,
     validate_joint_trajectory,
 )
+from hypothesis_profiles import examples
 
 LIM = load_joint_limits()
 READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
-PROPS = settings(max_examples=30, deadline=None, derandomize=True, database=None,
-                 suppress_health_check=[HealthCheck.too_slow])
+PROPS = settings(max_examples=examples(30))  # derandomized in CI: test/hypothesis_profiles.py
 
 
 def smooth_path(waypoints: np.ndarray, n: int) -> np.ndarray:

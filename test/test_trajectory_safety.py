@@ -17,21 +17,14 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from safety_oracle import DRIVER_JOINTS, OracleLimits, check_trajectory, load_oracle_limits
-
-hyp = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-
-settings.register_profile(
-    "gmmkvs-ci",
-    max_examples=int(os.environ.get("GMMKVS_SAFETY_EXAMPLES", "30")),
-    deadline=None,
-    derandomize=True,  # CI must be reproducible: a failure names its example every run
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
-    database=None,
-)
+from gmmkvs_ros.core import timing
+from gmmkvs_ros.core.skill import PlanningError  # noqa: F401  (a broken planner import fails here)
+from hypothesis_profiles import examples
+from safety_cases import ModelSpec, run_case
+from safety_oracle import DRIVER_JOINTS, LIMITS_YAML, OracleLimits, check_trajectory, load_oracle_limits
 
 LIM = OracleLimits(
     lower=np.full(6, -3.05),
@@ -109,6 +102,14 @@ def test_oracle_flags_the_jump_from_the_current_state():
     t2 = t + 0.05
     verdict2 = _check(t2, p, v, a, q_now=far)
     assert not verdict2.ok and any("velocity" in r for r in verdict2.violations)
+    # whatever the first time: a slow approach nobody planned is flagged too, from 1.001 x
+    # the start tolerance (the gate refuses it with "start:")
+    for ratio, flagged in ((0.999, False), (1.001, True)):
+        near = Q0.copy()
+        near[4] += ratio * 0.01
+        slow = _check(t + 2.0, p, v, a, q_now=near)
+        assert any("unplanned approach" in r for r in slow.violations) == flagged, slow.violations
+        assert slow.ok != flagged, slow.violations
 
 
 def test_oracle_flags_nonzero_final_velocity_nan_and_names():
@@ -135,10 +136,7 @@ def test_oracle_reorders_joints_by_name():
 
 
 def test_oracle_reads_the_shipped_limits():
-    from safety_oracle import LIMITS_YAML
-
-    if not LIMITS_YAML.exists():
-        pytest.skip("config/joint_limits.yaml not there yet (kinematics helper)")
+    assert LIMITS_YAML.is_file()
     lim = load_oracle_limits()
     assert np.allclose(lim.lower, -3.05) and np.allclose(lim.upper, 3.05)
     assert np.all(lim.velocity <= np.array([2.566] * 3 + [3.107] * 3) + 1e-12)
@@ -146,26 +144,13 @@ def test_oracle_reads_the_shipped_limits():
 
 
 # ------------------------------------------------------- property over the planner
-skill_mod = None
-
-
-def _require_planner():
-    global skill_mod
-    skill_mod = pytest.importorskip("gmmkvs_ros.core.skill")
-    pytest.importorskip("gmmkvs_ros.core.timing")
-    from safety_oracle import LIMITS_YAML
-
-    if not LIMITS_YAML.exists():
-        pytest.skip("config/joint_limits.yaml not there yet")
-
-
 # One seed in CI: 8 distinct models (4 kinds x 2 spaces), each fitted once and cached. A
 # joint-space fit of the "normal" demos takes ~10 s here (the stabiliser's Powell search),
 # so more seeds would cost CI minutes; bench/trajectory_safety.py runs 10 seeds x k choices.
 MODEL_SEEDS = st.just(0)
 
 
-@settings(settings.get_profile("gmmkvs-ci"))
+@settings(max_examples=examples(int(os.environ.get("GMMKVS_SAFETY_EXAMPLES", "30"))))
 @given(
     seed=MODEL_SEEDS,
     kind=st.sampled_from(["normal", "few_points", "fast", "target_near_limit"]),
@@ -176,9 +161,6 @@ MODEL_SEEDS = st.just(0)
     as_=st.sampled_from([0.1, 0.5, 1.0]),
 )
 def test_whatever_the_planner_returns_is_safe(seed, kind, space, start_kind, start_seed, vs, as_):
-    _require_planner()
-    from safety_cases import ModelSpec, run_case
-
     spec = ModelSpec(seed=seed, kind=kind, space=space, n_components="kvs")
     res = run_case(spec, start_kind, start_seed, vs, as_)
     assert res.outcome in ("passed", "rejected", "train_rejected"), (spec, start_kind, start_seed, res)
@@ -188,9 +170,6 @@ def test_whatever_the_planner_returns_is_safe(seed, kind, space, start_kind, sta
 
 def test_gate_is_not_laxer_than_the_oracle():
     """Trajectories the oracle rejects are also rejected by validate_joint_trajectory."""
-    pytest.importorskip("gmmkvs_ros.core.timing")
-    from gmmkvs_ros.core import timing
-
     limits = timing.load_joint_limits()
     t, p, v, a = _min_jerk_traj(Q0, Q1, 3.0)
     t = t + 0.01  # the gate also refuses a first point at 0 s (stricter than the oracle)
@@ -235,15 +214,12 @@ def test_gate_is_not_laxer_than_the_oracle():
 @pytest.mark.parametrize("space", ["cartesian", "joint"])
 def test_a_normal_request_is_planned_and_passes_the_oracle(space):
     """Control: the property above is not vacuous; an ordinary request yields a trajectory."""
-    _require_planner()
-    from safety_cases import ModelSpec, run_case
-
     res = run_case(ModelSpec(seed=0, kind="normal", space=space, n_components="kvs"),
                    "demo_region", 1, 0.5, 0.5)
     assert res.outcome == "passed", res
 
 
-@settings(settings.get_profile("gmmkvs-ci"), max_examples=int(os.environ.get("GMMKVS_GATE_EXAMPLES", "150")))
+@settings(max_examples=examples(int(os.environ.get("GMMKVS_GATE_EXAMPLES", "150"))))
 @given(
     seed=st.integers(0, 2**31 - 1),
     duration=st.floats(0.3, 5.0),
@@ -265,11 +241,6 @@ def test_whatever_the_gate_accepts_the_oracle_accepts(seed, duration, period, of
     independent oracle must too. (Out of 3000 such cases drawn outside hypothesis: the gate
     accepted 524, the oracle all of those; the gate refused 52 the oracle would pass.)
     """
-    timing = pytest.importorskip("gmmkvs_ros.core.timing")
-    from safety_oracle import LIMITS_YAML
-
-    if not LIMITS_YAML.exists():
-        pytest.skip("config/joint_limits.yaml not there yet")
     limits = timing.load_joint_limits()
     rng = np.random.default_rng(seed)
     q0 = Q0 + rng.normal(0.0, 0.2, 6)

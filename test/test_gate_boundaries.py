@@ -1,0 +1,357 @@
+"""Boundary tests of the gate ``validate_joint_trajectory`` (issue 15, Deliver 2).
+
+Every reason code is exercised on both sides of its limit (upper and lower position,
+positive and negative velocity and acceleration), with and without accelerations, from an
+arm at rest and from a moving arm, by a just-inside (0.999 x) and a just-outside (1.001 x)
+case. The limit is scaled to the motion, not the other way round: the motion's true
+extremes come from the independent oracle's dense sampling (test/safety_oracle.py
+:func:`motion_extremes`), and the scaling / margin / tolerance given to the gate is chosen
+so that the extreme is exactly ``ratio`` times the limit.
+
+Documented tolerance of the gate (its docstring): velocity and acceleration are accepted
+up to ``1 + rel_tol`` (1e-6) times the scaled limit, positions up to 1e-9 rad beyond
+``[lower + margin, upper - margin]``; the sampling error bound the gate adds on flagged
+segments is below ``BAND`` for the waypoint periods the planner emits. The property test
+asserts acceptance is exactly ``ratio <= 1`` outside that band.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from gmmkvs_ros.core.kinematics import JOINT_NAMES
+from gmmkvs_ros.core.timing import JointTrajectory, load_joint_limits, validate_joint_trajectory
+from hypothesis_profiles import examples
+from safety_oracle import motion_extremes
+
+LIM = load_joint_limits()
+READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
+INSIDE, OUTSIDE = 0.999, 1.001
+#: |ratio - 1| below which the property test does not assert (sampling error bound + rel_tol)
+BAND = 1e-4
+
+
+@dataclasses.dataclass
+class Motion:
+    """A trajectory as sent plus the measured state it is sent from."""
+
+    traj: JointTrajectory
+    q_now: np.ndarray
+    v_now: np.ndarray
+
+    def gate(self, **kw):
+        kw.setdefault("velocity_scaling", 1.0)
+        kw.setdefault("acceleration_scaling", 1.0)
+        return validate_joint_trajectory(self.traj, LIM, self.q_now,
+                                         current_velocities=self.v_now, **kw)
+
+    def extremes(self):
+        tr = self.traj
+        return motion_extremes(tr.times, tr.positions, tr.velocities, tr.accelerations,
+                               self.q_now, self.v_now)
+
+
+def min_jerk_motion(start, delta, duration=1.5, period=0.01, with_acc=True, moving=False,
+                    vel_noise=0.0, rng=None):
+    """Rest-to-rest min-jerk from ``start`` by ``delta`` (6,), sampled exactly every period.
+
+    ``moving``: the arm is measured a quarter into the motion (moving, accelerating) and
+    the trajectory is the rest of it; otherwise the arm is at rest at ``start`` and the
+    first point is one period later. ``vel_noise`` perturbs the inner waypoint velocities
+    (the interpolation then overshoots between waypoints).
+    """
+    n = int(round(duration / period))
+    t = np.arange(n + 1) * period
+    s = t / duration
+    d = np.asarray(delta, float)[None, :]
+    p = start + d * (10 * s**3 - 15 * s**4 + 6 * s**5)[:, None]
+    v = d * ((30 * s**2 - 60 * s**3 + 30 * s**4) / duration)[:, None]
+    a = d * ((60 * s - 180 * s**2 + 120 * s**3) / duration**2)[:, None]
+    v[-1] = a[-1] = 0.0
+    if vel_noise:
+        v[1:-1] += rng.normal(0.0, vel_noise, v[1:-1].shape)
+    k = n // 4 if moving else 0
+    q_now, v_now = p[k].copy(), (v[k].copy() if moving else np.zeros(6))
+    tr = JointTrajectory(JOINT_NAMES, t[k + 1:] - t[k], p[k + 1:], v[k + 1:],
+                         a[k + 1:] if with_acc else None)
+    return Motion(tr, q_now, v_now)
+
+
+def one_joint(j, sign, with_acc, moving, start=None, dist=0.6):
+    delta = np.zeros(6)
+    delta[j] = sign * dist
+    return min_jerk_motion(READY if start is None else start, delta, with_acc=with_acc,
+                           moving=moving)
+
+
+def near_limit_start(j, sign, dist=0.6):
+    """A start from which joint j moves ``dist`` towards its limit on side ``sign``."""
+    q = READY.copy()
+    edge = LIM.upper[j] if sign > 0 else LIM.lower[j]
+    q[j] = edge - sign * (LIM.position_margin + dist)
+    return q
+
+
+STATES = [pytest.param(acc, mov, id=f"{'quintic' if acc else 'cubic'}-{'moving' if mov else 'rest'}")
+          for acc in (False, True) for mov in (False, True)]
+SIDES = [pytest.param(+1, id="upper"), pytest.param(-1, id="lower")]
+RATIOS = [pytest.param(INSIDE, id="inside"), pytest.param(OUTSIDE, id="outside")]
+
+
+def _reported(value, ratio):
+    """The gate reports a rigorous upper bound: never below the true ratio, and tight
+    (sampled) wherever the cheap enclosure reaches the limit."""
+    assert ratio * (1 - 1e-9) <= value <= max(ratio * (1 + 1e-5), 1 + 1e-6), (value, ratio)
+
+
+def _verdict(rep, ratio, code):
+    if ratio < 1:
+        assert rep.ok, rep.reasons
+    else:
+        assert not rep.ok and code in rep.codes, rep.reasons
+
+
+# ------------------------------------------------------------ velocity / acceleration
+@pytest.mark.parametrize("ratio", RATIOS)
+@pytest.mark.parametrize("sign", SIDES)
+@pytest.mark.parametrize("with_acc, moving", STATES)
+@pytest.mark.parametrize("code, j", [("velocity_limit", 0), ("velocity_limit", 4),
+                                     ("acceleration_limit", 1), ("acceleration_limit", 5)])
+def test_velocity_and_acceleration_limit_boundary(code, j, with_acc, moving, sign, ratio):
+    m = one_joint(j, sign, with_acc, moving)
+    vpeak, apeak, _, _ = m.extremes()
+    if code == "velocity_limit":
+        kw = dict(velocity_scaling=vpeak[j] / (LIM.velocity[j] * ratio), acceleration_scaling=1.0)
+    else:
+        kw = dict(velocity_scaling=1.0, acceleration_scaling=apeak[j] / (LIM.acceleration[j] * ratio))
+    rep = m.gate(**kw)
+    _verdict(rep, ratio, code)
+    _reported(rep.max_velocity_ratio if code == "velocity_limit" else rep.max_acceleration_ratio,
+              ratio)
+    if ratio > 1:
+        assert rep.codes == {code}, rep.reasons
+
+
+@pytest.mark.parametrize("ratio", RATIOS)
+@pytest.mark.parametrize("sign", SIDES)
+def test_cubic_first_segment_checked_when_accelerations_given(sign, ratio):
+    """A driver without acceleration state runs the approach as a cubic: a rest-to-rest
+    cubic accelerates 6 d / h^2, the quintic 5.77 d / h^2; at 1.001 x only the cubic is out."""
+    q = READY.copy()
+    p0 = q.copy()
+    p0[2] += sign * 0.008
+    z = np.zeros((2, 6))
+    h = 0.4
+    tr = JointTrajectory(JOINT_NAMES, np.array([h, h + 0.5]), np.vstack([p0, p0]), z, z.copy())
+    m = Motion(tr, q, np.zeros(6))
+    as_ = 6.0 * 0.008 / h**2 / (LIM.acceleration[2] * ratio)
+    rep = m.gate(velocity_scaling=1.0, acceleration_scaling=as_)
+    _verdict(rep, ratio, "acceleration_limit")
+    _reported(rep.max_acceleration_ratio, ratio)
+
+
+# ------------------------------------------------------------ position
+@pytest.mark.parametrize("ratio", RATIOS)
+@pytest.mark.parametrize("sign", SIDES)
+@pytest.mark.parametrize("with_acc, moving", STATES)
+@pytest.mark.parametrize("j", [0, 3])
+def test_position_limit_boundary(j, with_acc, moving, sign, ratio):
+    """ratio = how far the motion goes towards the limit / how far the limit is."""
+    m = one_joint(j, sign, with_acc, moving, start=near_limit_start(j, sign))
+    _, _, pmin, pmax = m.extremes()
+    q0 = m.q_now[j]
+    peak = pmax[j] if sign > 0 else pmin[j]
+    edge = LIM.upper[j] if sign > 0 else LIM.lower[j]
+    margin = sign * (edge - q0) - abs(peak - q0) / ratio
+    rep = m.gate(velocity_scaling=1.0, acceleration_scaling=1.0, position_margin=margin)
+    _verdict(rep, ratio, "position_limit")
+    if ratio > 1:
+        assert rep.codes == {"position_limit"}, rep.reasons
+    # closest approach to the hard limit, as the gate reports it (conservative, <= true)
+    assert rep.min_limit_distance <= margin + abs(peak - q0) * (1 / ratio - 1) + 1e-9
+
+
+@pytest.mark.parametrize("sign", SIDES)
+def test_waypoint_outside_the_margin_is_reported_with_a_times_error(sign):
+    """With a times error the motion is not interpolated: the waypoints alone must still
+    be checked against both limits."""
+    q = READY.copy()
+    p = q.copy()
+    p[1] = (LIM.upper[1] - 0.5 * LIM.position_margin) if sign > 0 else (LIM.lower[1] + 0.5 * LIM.position_margin)
+    z = np.zeros((2, 6))
+    tr = JointTrajectory(JOINT_NAMES, np.array([0.0, 1.0]), np.vstack([q, p]), z, z.copy())
+    rep = validate_joint_trajectory(tr, LIM, q)
+    assert {"times", "position_limit"} <= rep.codes, rep.reasons
+
+
+# ------------------------------------------------------------ start state
+@pytest.mark.parametrize("ratio", RATIOS)
+@pytest.mark.parametrize("sign", SIDES)
+@pytest.mark.parametrize("with_acc, moving", STATES)
+def test_start_tolerance_boundary(with_acc, moving, sign, ratio):
+    """First point ``ratio`` x start_tolerance from the measured joint 3 (others exact)."""
+    m = one_joint(0, +1, with_acc, moving)
+    tr = m.traj
+    q_now = m.q_now.copy()
+    q_now[3] = tr.positions[0, 3] - sign * ratio * LIM.start_tolerance
+    # a slow first segment, so the approach itself is well within the limits
+    slow = dataclasses.replace(tr, times=tr.times + 0.5)
+    rep = validate_joint_trajectory(slow, LIM, q_now, current_velocities=m.v_now,
+                                    velocity_scaling=1.0, acceleration_scaling=1.0)
+    assert ("start" in rep.codes) == (ratio > 1), rep.reasons
+    if not moving:  # from rest the approach is harmless: only the start check can refuse
+        _verdict(rep, ratio, "start")
+
+
+@pytest.mark.parametrize("ratio", RATIOS)
+@pytest.mark.parametrize("sign", SIDES)
+@pytest.mark.parametrize("with_acc, moving", STATES)
+def test_measured_state_outside_the_hard_limits(with_acc, moving, sign, ratio):
+    """Arm measured at ratio x the hard limit: planning from beyond it is refused."""
+    j = 2
+    edge = LIM.upper[j] if sign > 0 else LIM.lower[j]
+    q = READY.copy()
+    q[j] = edge + sign * abs(edge) * (ratio - 1.0)
+    v_now = np.zeros(6)
+    if moving:
+        v_now[j] = -sign * 0.05  # moving back inside
+    z = np.zeros((2, 6))
+    tr = JointTrajectory(JOINT_NAMES, np.array([0.5, 1.0]), np.vstack([q, q]), z,
+                         z.copy() if with_acc else None)
+    rep = validate_joint_trajectory(tr, LIM, q, current_velocities=v_now, position_margin=0.0)
+    _verdict(rep, ratio, "start")
+
+
+# ------------------------------------------------------------ ends at rest, times
+@pytest.mark.parametrize("eps", [pytest.param(0.0, id="inside"), pytest.param(1e-12, id="outside")])
+@pytest.mark.parametrize("sign", SIDES)
+@pytest.mark.parametrize("field, with_acc, moving", [
+    pytest.param(f, *st_.values, id=f"{f}-{st_.id}") for f in ("velocities", "accelerations")
+    for st_ in STATES if f == "velocities" or st_.values[0]])
+def test_final_velocity_and_acceleration_must_be_exactly_zero(field, with_acc, moving, sign, eps):
+    """The controller rejects a trajectory that does not end at rest: the limit is 0."""
+    m = one_joint(4, +1, with_acc, moving)
+    arr = getattr(m.traj, field).copy()
+    arr[-1, 1] = sign * eps
+    rep = dataclasses.replace(m, traj=dataclasses.replace(m.traj, **{field: arr})).gate()
+    if eps == 0:
+        assert rep.ok, rep.reasons
+    else:
+        assert rep.codes == {{"velocities": "final_velocity", "accelerations": "final_acceleration"}[field]}, rep.reasons
+
+
+def _hold(times, with_acc=False):
+    n = len(times)
+    z = np.zeros((n, 6))
+    return JointTrajectory(JOINT_NAMES, np.asarray(times, float), np.repeat(READY[None], n, 0), z,
+                           z.copy() if with_acc else None)
+
+
+@pytest.mark.parametrize("with_acc", [False, True])
+def test_times_boundaries(with_acc):
+    ok = validate_joint_trajectory(_hold([1e-3, 0.5], with_acc), LIM, READY)
+    assert ok.ok, ok.reasons
+    for bad in ([0.0, 0.5], [-1e-3, 0.5], [0.5, 0.5], [0.5, 0.5 - 1e-9], [0.2, 0.4, 0.3]):
+        rep = validate_joint_trajectory(_hold(bad, with_acc), LIM, READY)
+        assert rep.codes == {"times"}, (bad, rep.reasons)
+    assert validate_joint_trajectory(_hold([0.5, 0.5 + 1e-9], with_acc), LIM, READY).ok
+
+
+@pytest.mark.parametrize("field, where", [("times", None), ("positions", (3, 2)),
+                                          ("velocities", (1, 0)), ("accelerations", (2, 5)),
+                                          ("q_now", 4), ("v_now", 1)])
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
+def test_non_finite_anywhere(field, where, value):
+    m = one_joint(0, +1, True, True)
+    tr, q, v = m.traj, m.q_now.copy(), m.v_now.copy()
+    if field == "times":
+        t = tr.times.copy()
+        t[5] = value
+        tr = dataclasses.replace(tr, times=t)
+    elif field in ("positions", "velocities", "accelerations"):
+        a = getattr(tr, field).copy()
+        a[where] = value
+        tr = dataclasses.replace(tr, **{field: a})
+    elif field == "q_now":
+        q[where] = value
+    else:
+        v[where] = value
+    assert m.gate().ok  # the same motion without the bad value passes
+    rep = validate_joint_trajectory(tr, LIM, q, current_velocities=v)
+    assert rep.codes == {"non_finite"}, rep.reasons
+
+
+def test_shapes_and_names():
+    m = one_joint(0, +1, True, False)
+    tr = m.traj
+    assert m.gate().ok
+    for bad in (dict(positions=tr.positions[:, :5]), dict(velocities=tr.velocities[:-1]),
+                dict(accelerations=tr.accelerations[:, :5]), dict(velocities=None),
+                dict(times=tr.times[:, None])):
+        assert validate_joint_trajectory(dataclasses.replace(tr, **bad), LIM, m.q_now).codes == {"shape"}
+    assert validate_joint_trajectory(tr, LIM, m.q_now[:5]).codes == {"shape"}
+    assert validate_joint_trajectory(tr, LIM, m.q_now, current_velocities=np.zeros(5)).codes == {"shape"}
+    for names in (JOINT_NAMES[:5], JOINT_NAMES[:5] + ("elbow",), JOINT_NAMES[:5] + JOINT_NAMES[:1],
+                  None):
+        rep = validate_joint_trajectory(dataclasses.replace(tr, joint_names=names), LIM, m.q_now)
+        assert rep.codes == {"joint_names"}, names
+
+
+# ------------------------------------------------------------ property: exact boundary
+@settings(max_examples=examples(60))
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    code=st.sampled_from(["velocity_limit", "acceleration_limit", "position_limit"]),
+    ratio=st.floats(0.98, 1.02),
+    period=st.sampled_from([0.004, 0.008, 0.01, 0.02, 0.05]),
+    with_acc=st.booleans(),
+    moving=st.booleans(),
+    vel_noise=st.sampled_from([0.0, 0.0, 1e-3, 3e-3]),
+)
+def test_acceptance_is_exactly_ratio_at_most_one(seed, code, ratio, period, with_acc, moving,
+                                                 vel_noise):
+    """Valid trajectories scaled to ``ratio`` x a limit: accepted iff ratio <= 1 (outside BAND)."""
+    rng = np.random.default_rng(seed)
+    j = int(rng.integers(0, 6))
+    sign = float(rng.choice([-1.0, 1.0]))
+    delta = rng.uniform(-0.3, 0.3, 6)
+    delta[j] = sign * rng.uniform(0.2, 0.8)
+    start = near_limit_start(j, sign, abs(delta[j])) if code == "position_limit" else \
+        READY + rng.uniform(-0.3, 0.3, 6)
+    m = min_jerk_motion(start, delta, duration=float(rng.uniform(1.5, 3.0)), period=period,
+                        with_acc=with_acc, moving=moving, vel_noise=vel_noise * period / 0.05,
+                        rng=rng)
+    vpeak, apeak, pmin, pmax = m.extremes()
+    vr, ar = vpeak / LIM.velocity, apeak / LIM.acceleration
+    # a moving arm is a period ahead of its first point: the start check is not tested here
+    kw = dict(velocity_scaling=1.0, acceleration_scaling=1.0, start_tolerance=1.0)
+    if code == "velocity_limit":
+        kw["velocity_scaling"] = float(vr.max() / ratio)
+    elif code == "acceleration_limit":
+        kw["acceleration_scaling"] = float(ar.max() / ratio)
+    else:
+        edge = LIM.upper[j] if sign > 0 else LIM.lower[j]
+        q0 = m.q_now[j]
+        peak = pmax[j] if sign > 0 else pmin[j]
+        kw["position_margin"] = float(sign * (edge - q0) - abs(peak - q0) / ratio)
+        # every other joint stays clear of that margin on both sides
+        others = np.delete(np.arange(6), j)
+        assert np.all(pmax[others] < LIM.upper[others] - kw["position_margin"])
+        assert np.all(pmin[others] > LIM.lower[others] + kw["position_margin"])
+    # scalings are in (0, 1], and the other limit stays clear so that only ``code`` decides
+    assume(kw["velocity_scaling"] <= 1.0 and kw["acceleration_scaling"] <= 1.0)
+    other = {"velocity_limit": ar.max() / kw["acceleration_scaling"],
+             "acceleration_limit": vr.max() / kw["velocity_scaling"]}.get(code)
+    if other is None:
+        other = max(vr.max(), ar.max())
+    assume(other < 1.0 - BAND)
+    assume(abs(ratio - 1.0) > BAND)
+    rep = m.gate(**kw)
+    if ratio < 1.0:
+        assert rep.ok, (ratio, rep.reasons)
+    else:
+        assert not rep.ok and code in rep.codes, (ratio, rep.reasons)
