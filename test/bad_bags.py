@@ -110,3 +110,23 @@ def tree_digest(root: Path) -> dict[str, str]:
 def file_digest(path: Path) -> str | None:
     path = Path(path)
     return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+
+
+def chunk_table(mcap_path: Path) -> list[tuple[int, int, int]]:
+    """(start offset, end offset, message count) of every chunk of a complete MCAP file,
+    in file order (read with the mcap library, not the project's reader)."""
+    from mcap.reader import make_reader
+
+    with open(mcap_path, "rb") as fh:
+        reader = make_reader(fh)
+        times = [m.log_time for _s, _c, m in reader.iter_messages(log_time_order=False)]
+        idx = sorted(reader.get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    return [(c.chunk_start_offset, c.chunk_start_offset + c.chunk_length,
+             sum(1 for t in times if c.message_start_time <= t <= c.message_end_time))
+            for c in idx]
+
+
+def messages_before(mcap_path: Path, cut: int) -> int:
+    """Messages a recovery of ``mcap_path`` cut to its first ``cut`` bytes must keep: those
+    of the chunks that end before the cut (log times increase, so chunks do not overlap)."""
+    return sum(n for _start, end, n in chunk_table(mcap_path) if end <= cut)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
+from bad_bags import messages_before
 from gmmkvs_ros import cli
 from gmmkvs_ros.core.demos import read_demonstration
 from gmmkvs_ros.core.kinematics import JOINT_NAMES
@@ -141,7 +142,7 @@ def test_recover_moves_staged_partial(tmp_path, capsys):
     assert rc == 0, err
     assert "recovered demo_0002" in out
     demo = read_demonstration(demo_dir / "demo_0002")
-    assert 400 < demo.n_samples < 1191
+    assert demo.n_samples == messages_before(SAMPLES / "demo_02" / "demo_02_0.mcap", len(data) // 2)
     assert (demo_dir / "demo_0001" / "demo_01_0.mcap").read_bytes() == before
     rc, out, _ = run(["recover", demo_dir], capsys)
     assert rc == 0 and "no partial bags" in out
@@ -171,7 +172,8 @@ def test_recover_nested_staging_bare_partial_and_dry_run(tmp_path, capsys):
     assert (top / "bare" / "metadata.yaml").is_file()
     assert sorted(p.name for p in (top / "sub" / "demo_0001_recovered").iterdir()) == [
         "demo_0001_recovered_0.mcap", "demo_0001_recovered_0.mcap.truncated", "metadata.yaml"]
-    assert 400 < read_demonstration(top / "sub" / "demo_0001_recovered").n_samples < 1191
+    assert read_demonstration(top / "sub" / "demo_0001_recovered").n_samples == messages_before(
+        SAMPLES / "demo_02" / "demo_02_0.mcap", len(data) // 2)
     rc, out, _ = run(["recover", top], capsys)
     assert rc == 0 and "no partial bags" in out
 

@@ -1,0 +1,303 @@
+"""Integrity of the bag writer and of recovery (issue 15, Deliver 3), exact expectations.
+
+* every finished chunk is fsync-ed before the writer goes on (os.fsync counted, and the
+  file size at each fsync is exactly the end of a chunk);
+* recovery returns exactly the prefix of what was written: the same bytes, log and
+  publish times, sequence numbers and topics, for every message of every finished chunk,
+  and nothing after a cut;
+* a flipped byte inside a chunk is detected by its CRC: recovery stops before that chunk;
+* a full disk (OSError ENOSPC from the file, simulated: no root, no tmpfs) gives an error
+  that says so, and what reached the disk recovers as an exact prefix.
+"""
+from __future__ import annotations
+
+import errno
+import io
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from bad_bags import chunk_table
+
+import gmmkvs_ros.core.bag as bagmod
+from gmmkvs_ros.core.bag import (
+    BagWriteError,
+    Rosbag2McapWriter,
+    default_qos_profile,
+    jazzy_typestore,
+    recover_bag,
+)
+
+JS = "sensor_msgs/msg/JointState"
+STR = "std_msgs/msg/String"
+T0 = 1_700_000_000_000_000_000
+PERIOD = 5_000_000  # 200 Hz
+
+
+def _joint_state(i: int) -> bytes:
+    ts = jazzy_typestore()
+    t = ts.types
+    stamp = T0 + i * PERIOD
+    msg = t[JS](
+        header=t["std_msgs/msg/Header"](
+            stamp=t["builtin_interfaces/msg/Time"](sec=stamp // 10**9, nanosec=stamp % 10**9),
+            frame_id=""),
+        name=[f"j{k}" for k in range(6)], position=np.arange(6) * 1e-3 * i,
+        velocity=np.full(6, 0.01 * i), effort=np.zeros(0))
+    return bytes(ts.serialize_cdr(msg, JS))
+
+
+def _text(i: int) -> bytes:
+    ts = jazzy_typestore()
+    return bytes(ts.serialize_cdr(ts.types[STR](data="x" * (i % 37)), STR))
+
+
+def _stream(n: int) -> list[tuple[str, bytes, int, int]]:
+    """n messages on two topics: (topic, cdr, log_ns, publish_ns); every 7th is a String."""
+    out = []
+    for i in range(n):
+        topic, data = ("/note", _text(i)) if i % 7 == 3 else ("/joint_states", _joint_state(i))
+        out.append((topic, data, T0 + i * PERIOD, T0 + i * PERIOD - 1000 * i))
+    return out
+
+
+def _open(bag: Path, **kw) -> Rosbag2McapWriter:
+    w = Rosbag2McapWriter(bag, **kw)
+    w.add_topic("/joint_states", JS, [default_qos_profile()])
+    w.add_topic("/note", STR, [default_qos_profile("best_effort", 5)])
+    return w
+
+
+def _read(mcap_path: Path) -> list[tuple[str, bytes, int, int, int]]:
+    """Every message of a complete MCAP file: (topic, data, log, publish, sequence)."""
+    with open(mcap_path, "rb") as fh:
+        r = make_reader(fh)
+        return [(ch.topic, bytes(m.data), m.log_time, m.publish_time, m.sequence)
+                for _s, ch, m in r.iter_messages(log_time_order=False)]
+
+
+def _expected(stream, upto: int) -> list[tuple[str, bytes, int, int, int]]:
+    """The first ``upto`` messages of ``stream`` as a reader must return them."""
+    seq: dict[str, int] = {}
+    out = []
+    for topic, data, log, pub in stream[:upto]:
+        out.append((topic, data, log, pub, seq.get(topic, 0)))
+        seq[topic] = seq.get(topic, 0) + 1
+    return out
+
+
+def _write_all(bag: Path, stream, **kw) -> None:
+    with _open(bag, **kw) as w:
+        for topic, data, log, pub in stream:
+            w.write_raw(topic, data, log, pub)
+
+
+# ---------------------------------------------------------------- fsync
+@pytest.mark.parametrize("fsync", [True, False])
+def test_every_finished_chunk_is_fsynced_at_its_end(tmp_path, monkeypatch, fsync):
+    calls: list[tuple[str, int]] = []
+    real = os.fsync
+
+    def counting(fd):
+        path = os.readlink(f"/proc/self/fd/{fd}")
+        calls.append((os.path.basename(path), os.fstat(fd).st_size))
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", counting)
+    stream = _stream(700)  # 3.5 s at 200 Hz: chunks close on the 0.5 s span
+    bag = tmp_path / "b"
+    _write_all(bag, stream, fsync=fsync)
+    data = [size for name, size in calls if name == "b_0.mcap"]
+    if not fsync:
+        assert calls == []
+        return
+    chunks = chunk_table(bag / "b_0.mcap")
+    assert len(chunks) == 7 and sum(c[2] for c in chunks) == 700
+    # one fsync per chunk closed while writing, exactly when the file ends where the next
+    # chunk starts (the last chunk follows the rosbag2 metadata record close() adds), then
+    # one on close (whole file)
+    assert len(data) == len(chunks)
+    assert data[:-2] == [c[0] for c in chunks[1:-1]]
+    assert chunks[-2][1] < data[-2] < chunks[-1][0]
+    assert data[-1] == (bag / "b_0.mcap").stat().st_size
+    # metadata.yaml: written to a temporary file, fsync-ed, then renamed
+    meta = [name for name, _ in calls if name != "b_0.mcap"]
+    assert any(n.startswith(".metadata.yaml.") for n in meta), calls
+    assert meta[-1] == "b", calls  # and the folder entry made durable last
+
+
+def test_explicit_flush_is_fsynced(tmp_path, monkeypatch):
+    sizes = []
+    real = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (sizes.append(os.fstat(fd).st_size), real(fd)))
+    w = _open(tmp_path / "b", chunk_size=1 << 30, max_chunk_duration=1e6)
+    stream = _stream(50)
+    for topic, data, log, pub in stream[:20]:
+        w.write_raw(topic, data, log, pub)
+    assert sizes == []  # no chunk is due yet
+    w.flush()
+    assert len(sizes) == 1 and sizes[0] == (tmp_path / "b" / "b_0.mcap").stat().st_size
+    w.abort()
+
+
+# ---------------------------------------------------------------- exact prefix
+@pytest.mark.parametrize("flush_at", [[1], [13, 14], [5, 40, 41, 99], [120]])
+def test_recovery_returns_exactly_what_was_flushed(tmp_path, flush_at):
+    """Chunks end only at explicit flushes; the writer then dies (abort = no summary, no
+    metadata): recovery returns exactly the messages before the last flush."""
+    stream = _stream(120)
+    bag = tmp_path / "b"
+    w = _open(bag, chunk_size=1 << 30, max_chunk_duration=1e6, fsync=False)
+    for i, (topic, data, log, pub) in enumerate(stream, start=1):
+        w.write_raw(topic, data, log, pub)
+        if i in flush_at:
+            w.flush()
+    w.abort()
+    report = recover_bag(bag, fsync=False)
+    last = max(flush_at)
+    assert report.ok and report.action == "rebuilt", report.to_dict()
+    assert report.messages == last
+    got = _read(bag / "b_0.mcap")
+    assert got == _expected(stream, last)
+    want = _expected(stream, last)
+    assert report.topics == {t: sum(1 for m in want if m[0] == t) for t in {m[0] for m in want}}
+    assert report.start_ns == stream[0][2] and report.end_ns == stream[last - 1][2]
+    assert (bag / "b_0.mcap.truncated").exists()
+
+
+def test_recovery_of_a_cut_at_every_chunk_boundary_and_inside(tmp_path):
+    """Cutting a complete file anywhere keeps exactly the chunks that end before the cut."""
+    stream = _stream(600)
+    src = tmp_path / "src"
+    _write_all(src, stream, fsync=False)
+    raw = (src / "src_0.mcap").read_bytes()
+    chunks = chunk_table(src / "src_0.mcap")
+    cuts = sorted({c[1] for c in chunks[:-1]} | {c[1] + 1 for c in chunks[:-1]}
+                  | {c[1] - 1 for c in chunks[1:-1]} | {(c[0] + c[1]) // 2 for c in chunks})
+    for k, cut in enumerate(cuts):
+        bag = tmp_path / f"c{k}"
+        bag.mkdir()
+        (bag / f"c{k}_0.mcap").write_bytes(raw[:cut])
+        report = recover_bag(bag, keep_original=False, fsync=False)
+        n = sum(c[2] for c in chunks if c[1] <= cut)
+        assert report.messages == n, (cut, report.to_dict())
+        if n == 0:  # the schemas and channels live in the first chunk: nothing to rebuild
+            assert not report.ok and not (bag / "metadata.yaml").exists()
+            continue
+        assert report.ok, report.to_dict()
+        assert _read(bag / f"c{k}_0.mcap") == _expected(stream, n), cut
+
+
+_CHILD = textwrap.dedent(
+    """
+    import os, signal, sys
+    sys.path.insert(0, {testdir!r})
+    from test_bag_integrity import _open, _stream
+    from gmmkvs_ros.core import bag
+    flushed = []
+    real = os.fsync
+    w = None
+    def counting(fd):
+        real(fd)
+        flushed.append(w.message_count)
+    os.fsync = counting
+    w = _open(bag.Path({bag!r}), fsync=True)
+    for topic, data, log, pub in _stream({n}):
+        w.write_raw(topic, data, log, pub)
+    print(flushed[-1], flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)
+    """
+)
+
+
+def test_sigkill_then_recovery_is_the_exact_fsynced_prefix(tmp_path):
+    n = 1000
+    bag = tmp_path / "k"
+    code = _CHILD.format(testdir=str(Path(__file__).parent), bag=str(bag), n=n)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120, text=True)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    durable = int(proc.stdout.split()[-1])
+    # the 0.5 s chunk span at 200 Hz: 101 messages per chunk, 9 chunks done, 91 lost
+    assert durable == 909
+    report = recover_bag(bag, fsync=False)
+    assert report.ok and report.messages == durable, report.to_dict()
+    assert _read(bag / "k_0.mcap") == _expected(_stream(n), durable)
+
+
+# ---------------------------------------------------------------- CRC
+def test_flipped_byte_inside_a_chunk_is_caught_by_its_crc(tmp_path):
+    stream = _stream(600)
+    bag = tmp_path / "b"
+    _write_all(bag, stream, fsync=False)
+    path = bag / "b_0.mcap"
+    chunks = chunk_table(path)
+    raw = bytearray(path.read_bytes())
+    # a payload byte of a message in the 4th chunk: the records still parse, only the
+    # chunk CRC can tell
+    target = sum(c[2] for c in chunks[:3]) + 5
+    blob = stream[target][1]
+    at = raw.find(blob, chunks[3][0])
+    assert chunks[3][0] < at < chunks[3][1]
+    raw[at + len(blob) - 3] ^= 0x40
+    path.write_bytes(bytes(raw))
+    report = recover_bag(bag, fsync=False)
+    kept = sum(c[2] for c in chunks[:3])
+    assert report.ok and report.action == "rebuilt", report.to_dict()
+    assert report.messages == kept
+    assert any("crc" in note.lower() for note in report.notes), report.notes
+    assert _read(path) == _expected(stream, kept)
+    assert (bag / "b_0.mcap.truncated").read_bytes() == bytes(raw)
+
+
+# ---------------------------------------------------------------- disk full
+class _FullDisk(io.FileIO):
+    """A file on a disk with ``budget`` free bytes: short write, then ENOSPC."""
+
+    budget = 0
+
+    def write(self, b):
+        left = type(self).budget - self.tell()
+        if left <= 0:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return super().write(bytes(b)[:left])
+
+
+@pytest.mark.parametrize("chunk_in_flight", [False, True])
+def test_disk_full_is_reported_and_the_written_prefix_recovers(tmp_path, monkeypatch, chunk_in_flight):
+    stream = _stream(900)
+    ref = tmp_path / "ref"
+    _write_all(ref, stream, fsync=False)
+    chunks = chunk_table(ref / "ref_0.mcap")
+    # free space ends exactly at a chunk end, or in the middle of the next chunk
+    budget = chunks[4][1] + ((chunks[5][1] - chunks[5][0]) // 2 if chunk_in_flight else 0)
+    _FullDisk.budget = budget
+    real_open = open
+
+    def full_open(path, mode="r", *a, **kw):
+        if "x" in mode and "b" in mode:
+            return io.BufferedWriter(_FullDisk(path, "x"))
+        return real_open(path, mode, *a, **kw)
+
+    monkeypatch.setattr(bagmod, "open", full_open, raising=False)
+    bag = tmp_path / "full"
+    w = _open(bag, fsync=False)
+    with pytest.raises(BagWriteError, match="No space left on device") as info:
+        for topic, data, log, pub in stream:
+            w.write_raw(topic, data, log, pub)
+    assert "full_0.mcap" in str(info.value)
+    assert (bag / "full_0.mcap").stat().st_size <= budget
+    with pytest.raises(BagWriteError, match=r"gmmkvs recover"):
+        w.close()
+    monkeypatch.undo()
+    report = recover_bag(bag, fsync=False)
+    n = sum(c[2] for c in chunks if c[1] <= budget)
+    assert n == sum(c[2] for c in chunks[:5])
+    assert report.ok and report.messages == n, report.to_dict()
+    assert _read(bag / "full_0.mcap") == _expected(stream, n)
