@@ -212,3 +212,63 @@ def test_prefix_seeded_path_equals_explicit_restarts():
         for k in range(1, 10):
             best = min(KMeans(k, init=init[:k], n_init=1).fit(X).inertia_ for init in inits)
             assert sse[k - 1].sum() == pytest.approx(best, rel=1e-9)
+
+
+# ---------------------------------------------------------------- edges (issue 15)
+def _planted(units=(1.0, 1.0, 1.0), seed=5):
+    """Four clusters far from the origin: X (240, 3), centres (4, 3), noise sd ``units``
+    per column; the centres are 12 sd apart (in column 2 only two of them)."""
+    rng = np.random.default_rng(seed)
+    u = np.asarray(units)
+    centres = np.array([[100.0, -2.0, 5e3], [112.0, -2.0, 5e3], [100.0, 10.0, 5e3],
+                        [106.0, 4.0, 5e3 + 12.0]])
+    centres = centres.mean(axis=0) + (centres - centres.mean(axis=0)) * u  # 12 sd apart
+    X = np.concatenate([c + rng.normal(size=(60, 3)) * u for c in centres])
+    return X, centres
+
+
+@pytest.mark.parametrize("scale, units", [("standard", (1.0, 0.05, 40.0)), ("standard", (1.0, 1.0, 1.0)),
+                                          ("none", (1.0, 1.0, 1.0))])
+def test_centres_are_the_planted_centres_in_data_units(scale, units):
+    X, centres = _planted(units)
+    sel = select_k(X, k_max=8, scale=scale)
+    assert sel.k == 4
+    # each found centre is within 4 standard errors (sd / sqrt(60) per axis) of its own
+    # planted centre, in the units of X
+    z = (sel.centers[:, None, :] - centres[None, :, :]) / np.asarray(units)
+    d = np.linalg.norm(z, axis=2)
+    assert sorted(np.argmin(d, axis=1).tolist()) == [0, 1, 2, 3]
+    assert np.max(np.abs(z[np.arange(4), np.argmin(d, axis=1)])) < 4.0 / np.sqrt(60.0)
+    # and the centre of each label is the mean of its points (the clustering's own centres)
+    for lab in range(4):
+        np.testing.assert_allclose(sel.centers[lab], X[sel.labels == lab].mean(axis=0), atol=1e-6)
+
+
+def test_k_max_equal_to_the_number_of_distinct_points_is_accepted():
+    X = np.repeat(np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0], [5.0, 30.0]]), 8, axis=0)
+    sel = select_k(X, k_max=5)
+    assert sel.ks.tolist() == [1, 2, 3, 4, 5]
+    assert sel.sse_total[-1] == pytest.approx(0.0, abs=1e-9)  # one cluster per distinct point
+    with pytest.raises(SelectionInputError, match="k_max=6 exceeds the 5 distinct points"):
+        select_k(X, k_max=6)
+
+
+@pytest.mark.parametrize("scale", ["standard", "none"])
+def test_constant_data_uses_the_theta_fallback(scale):
+    """Every row identical: SSE(k=1) = 0 makes the auto theta 0; the documented fallback
+    theta = 1 keeps the scores finite and k = 1 with the centre at the data."""
+    X = np.tile([[3.0, -7.5, 1e4]], (25, 1))
+    sel = select_k(X, k_max=1, scale=scale)
+    assert sel.k == 1 and sel.theta == 1.0
+    assert np.all(np.isfinite(sel.log_scores))
+    np.testing.assert_allclose(sel.centers, [[3.0, -7.5, 1e4]])
+    with pytest.raises(SelectionInputError, match="k_max=2 exceeds the 1 distinct points"):
+        select_k(X, k_max=2, scale=scale)
+
+
+def test_constant_column_is_kept_in_data_units():
+    X, centres = _planted()
+    X = np.column_stack([X, np.full(len(X), -42.0)])
+    sel = select_k(X, k_max=8)
+    assert sel.k == 4
+    np.testing.assert_allclose(sel.centers[:, 3], -42.0)

@@ -119,6 +119,12 @@ def estimate_velocity(
 # --------------------------------------------------------------------------- model
 
 
+def _refuse_constant(name: str) -> float:
+    """json.loads hook: NaN/Infinity in a model file (save() never writes them) is refused,
+    whatever the model's mode or stabilize setting."""
+    raise ModelFileError(f"header or metadata holds {name}; the file is corrupt, retrain the model")
+
+
 def _is_int(v: Any) -> bool:
     return isinstance(v, numbers.Integral) and not isinstance(v, bool)
 
@@ -668,7 +674,7 @@ class TrajectoryModel:
                 raise ModelFileError(f"missing entry {key!r}; this is not a {FILE_FORMAT} file")
         if data["header"].dtype.kind != "U" or data["header"].ndim != 0:
             raise ModelFileError("header entry is not a JSON string")
-        header = json.loads(str(data["header"]))
+        header = json.loads(str(data["header"]), parse_constant=_refuse_constant)
         if not isinstance(header, dict) or header.get("format") != FILE_FORMAT:
             raise ModelFileError(f"not a {FILE_FORMAT} file")
         version = header.get("version")
@@ -677,7 +683,7 @@ class TrajectoryModel:
                 f"file version {version!r} is not supported (this code reads version "
                 f"{FILE_VERSION}); retrain the model with this version"
             )
-        metadata = json.loads(str(data["metadata"]))
+        metadata = json.loads(str(data["metadata"]), parse_constant=_refuse_constant)
         if not isinstance(metadata, dict):
             raise ModelFileError("metadata entry is not a JSON object")
         params = header["params"]
