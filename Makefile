@@ -6,12 +6,15 @@ STAMP := $(VENV)/.gmmkvs-installed
 EXTRAS ?= ros,test,bench,colcon
 
 # DDS stays on loopback for every process started from here (tests, demo, benchmarks).
+# `make demo` runs in DEMO_DOMAIN_ID; the tests never use it (test/conftest.py replaces it
+# with a free id of their own), so a demo and a test run on one machine never meet.
+DEMO_DOMAIN_ID ?= 37
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
-export ROS_DOMAIN_ID ?= 37
+export ROS_DOMAIN_ID ?= $(DEMO_DOMAIN_ID)
 export MPLBACKEND := Agg
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: venv demo test bench clean
+.PHONY: venv demo test bench mutation clean
 
 $(STAMP): setup.py setup.cfg package.xml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,5 +33,12 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py --out bench/results.json
 
+# Mutation testing of the gate, the stop braking function, the bag writer and recovery, the
+# model loader and select_k (mutmut, setup.cfg [mutmut]); not in CI: it takes long.
+# Prints the kill rate per module (target >= 90 %) and the surviving mutants.
+mutation: $(STAMP)
+	$(BIN)/python -c "import mutmut" 2>/dev/null || $(BIN)/python -m pip install --quiet -e ".[mutation]"
+	$(BIN)/python test/mutation.py
+
 clean:
-	rm -rf $(VENV) build install log demo_output .pytest_cache
+	rm -rf $(VENV) build install log demo_output .pytest_cache mutants

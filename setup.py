@@ -52,6 +52,7 @@ setup(
         ],
         "test": [
             "pytest>=7",
+            "pytest-randomly>=3.15",  # the suite must pass in any order
             "hypothesis>=6.80",
             "mcap-ros2-support>=0.5",
             "gmr>=1.6",
@@ -65,6 +66,8 @@ setup(
             "threadpoolctl>=3",
             "psutil>=5",
         ],
+        # `make mutation` (not CI): mutation testing of the safety- and data-critical code
+        "mutation": ["mutmut==3.8.1"],
         "colcon": [
             "colcon-core",
             "colcon-ros",

@@ -40,6 +40,9 @@ def main(argv=None) -> int:
     p = base_parser(__doc__.splitlines()[0])
     p.add_argument("--cases", type=int, default=1000, help="hypothesis examples to run (>= 1000)")
     p.add_argument("--model-seeds", type=int, default=10, help="distinct model seeds per kind")
+    p.add_argument("--seed", type=int, default=None,
+                   help="hypothesis seed (default: a fresh random one, printed; CI replays a "
+                        "fixed derandomized sequence, the bench explores new cases each run)")
     args = p.parse_args(argv)
     n_cases = 100 if args.quick else args.cases
     t_start = time.perf_counter()
@@ -51,6 +54,7 @@ def main(argv=None) -> int:
              args.out)
         return 0
     from hypothesis import HealthCheck, given, settings
+    from hypothesis import seed as hypothesis_seed
     from hypothesis import strategies as st
 
     from safety_cases import MODEL_KINDS, START_KINDS, ModelSpec, fitted_skill, run_case
@@ -64,7 +68,11 @@ def main(argv=None) -> int:
     by_start = collections.defaultdict(collections.Counter)
     by_model = collections.defaultdict(collections.Counter)
 
-    @settings(max_examples=n_cases, deadline=None, database=None, derandomize=True,
+    run_seed = args.seed if args.seed is not None else int.from_bytes(os.urandom(4), "little")
+    log(f"hypothesis seed {run_seed} (rerun these cases with --seed {run_seed})")
+
+    @hypothesis_seed(run_seed)
+    @settings(max_examples=n_cases, deadline=None, database=None, derandomize=False,
               suppress_health_check=list(HealthCheck), phases=[hypothesis.Phase.generate])
     @given(
         seed=st.integers(0, args.model_seeds - 1),
@@ -115,6 +123,7 @@ def main(argv=None) -> int:
         "violations": len(violations),
         "crashes": len(crashes),
         "models_fitted": fitted_skill.cache_info().currsize,
+        "hypothesis_seed": run_seed,
     }
     log(f"done: {summary}")
     result = make_result(

@@ -8,6 +8,8 @@
 """
 import os
 
+import pytest
+
 import hypothesis_profiles  # noqa: F401  (registers and loads the profile)
 from rosgraph import allocate_domain_id
 
@@ -18,3 +20,29 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 if os.environ.get("ROS_DOMAIN_ID", "") in ("", DEMO_DOMAIN_ID):
     os.environ["ROS_DOMAIN_ID"] = str(allocate_domain_id())
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "ends_module_nodes: the test stops the nodes its module's fixtures share (a SIGTERM "
+        "check); it runs after the other tests of its module whatever the order")
+
+
+def _file(item) -> str:
+    return item.nodeid.split("::", 1)[0]
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(session, config, items):
+    """After pytest-randomly's shuffle: within each module's run of tests, the ones that
+    end the shared nodes go last (everything else keeps its random order)."""
+    out, group = [], []
+    for item in items + [None]:
+        if group and (item is None or _file(item) != _file(group[0])):
+            out += [i for i in group if not i.get_closest_marker("ends_module_nodes")]
+            out += [i for i in group if i.get_closest_marker("ends_module_nodes")]
+            group = []
+        if item is not None:
+            group.append(item)
+    items[:] = out

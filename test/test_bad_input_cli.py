@@ -17,20 +17,6 @@ from bad_bags import READY, file_digest, mcap_of, motion, tree_digest, write_joi
 COMMANDS = Path(__file__).resolve().parent.parent / "gmmkvs_ros" / "commands"
 
 
-def _cli_commands() -> set[str]:
-    from gmmkvs_ros import cli
-
-    for action in cli.build_parser()._actions:  # the subparsers action holds the commands
-        if getattr(action, "choices", None) and isinstance(action.choices, dict):
-            return set(action.choices)
-    return set()
-
-
-def _need(cmd: str) -> None:
-    if cmd not in _cli_commands():
-        pytest.skip(f"`gmmkvs {cmd}` has not landed yet")
-
-
 def run_cli(argv, capsys) -> tuple[int, str, str]:
     from gmmkvs_ros import cli
 
@@ -72,7 +58,6 @@ def world(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def model(world):
-    _need("train")
     import contextlib
     import io
 
@@ -121,7 +106,6 @@ def test_train_refuses_and_keeps_the_model(case, args, pattern, world, model, ca
 
 
 def test_train_output_into_missing_folder_writes_nothing(world, model, capsys):
-    _need("train")
     target = world["root"] / "a_file"
     target.write_text("keep")
     rc, _, err = run_cli(["train", world["demos"], "-o", target / "model.json", "--space", "joint",
@@ -158,7 +142,6 @@ GEN_CASES = [
 
 @pytest.mark.parametrize("case,which,start,pattern", GEN_CASES, ids=[c[0] for c in GEN_CASES])
 def test_generate_refuses(case, which, start, pattern, world, model, capsys):
-    _need("generate")
     files = _bad_model_files(world, model)
     path = model if which == "good" else files[which]
     out_file = world["root"] / f"traj_{case}.yaml"
@@ -173,7 +156,6 @@ def test_generate_refuses(case, which, start, pattern, world, model, capsys):
 
 def test_generate_good_request_works(world, model, capsys):
     """Control case: the same model and a good start give a trajectory file."""
-    _need("generate")
     out_file = world["root"] / "traj_ok.yaml"
     rc, out, err = run_cli(["generate", model, "--start", START_OK, "-o", out_file], capsys)
     assert rc == 0, err
@@ -195,7 +177,6 @@ def _garbage(world):
 
 @pytest.mark.parametrize("case,arg,pattern", INSPECT_CASES, ids=[c[0] for c in INSPECT_CASES])
 def test_inspect_refuses(case, arg, pattern, world, capsys):
-    _need("inspect")
     before = tree_digest(world["bad"])
     rc, out, err = run_cli(["inspect", arg(world)], capsys)
     assert rc != 0, out[-500:]
@@ -211,14 +192,12 @@ RECOVER_CASES = [
 
 @pytest.mark.parametrize("case,arg,pattern", RECOVER_CASES, ids=[c[0] for c in RECOVER_CASES])
 def test_recover_refuses(case, arg, pattern, world, capsys):
-    _need("recover")
     rc, out, err = run_cli(["recover", arg(world)], capsys)
     assert rc != 0, out[-500:]
     assert re.search(pattern, err + out, re.IGNORECASE) and "Traceback" not in err, err
 
 
 def test_recover_leaves_complete_bags_alone(world, capsys):
-    _need("recover")
     before = tree_digest(world["demos"])
     rc, out, err = run_cli(["recover", world["demos"]], capsys)
     assert rc == 0, err

@@ -29,22 +29,12 @@ from bad_bags import (
     write_joint_bag,
     write_string_bag,
 )
+from gmmkvs_ros.core import demos as demos_mod
+from gmmkvs_ros.core import kselect
+from gmmkvs_ros.core import model as model_mod
+from gmmkvs_ros.core import skill as skill_mod
 
 # ----------------------------------------------------------------------------- bags
-class _Lazy:
-    """Import a module under test on first use; skip (not error) while it has not landed."""
-
-    def __init__(self, name):
-        self._name = name
-
-    def __getattr__(self, attr):
-        if attr.startswith("__") or attr in ("pytestmark",):  # pytest's collection probes
-            raise AttributeError(attr)
-        mod = pytest.importorskip(self._name)
-        return getattr(mod, attr)
-
-
-demos_mod = _Lazy("gmmkvs_ros.core.demos")
 
 
 def _good(tmp: Path, name="good", **kw) -> Path:
@@ -237,7 +227,6 @@ def test_one_bad_bag_in_a_folder_is_named(tmp_path):
 
 
 # ---------------------------------------------------------------------- k selection
-kselect = _Lazy("gmmkvs_ros.core.kselect")
 
 
 def _blobs(n=60, seed=0):
@@ -271,7 +260,6 @@ def test_bad_k_selection_input(case):
 
 
 # --------------------------------------------------------------------------- model
-model_mod = _Lazy("gmmkvs_ros.core.model")
 
 
 @pytest.fixture(scope="module")
@@ -464,7 +452,6 @@ def test_model_save_failure_keeps_the_old_file(saved_model, tmp_path):
 
 
 # ------------------------------------------------------------- skill files (arm identity)
-skill_mod = _Lazy("gmmkvs_ros.core.skill")
 
 
 @pytest.fixture(scope="module")

@@ -23,24 +23,13 @@ import numpy as np
 import pytest
 
 pytestmark = pytest.mark.ros
-pytest.importorskip("rclpy")
-rg = pytest.importorskip("rosgraph")
+pytest.importorskip("rclpy", reason="rclpy (ros extra) is not installed: node tests need a ROS graph")
 
+import rosgraph as rg  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from bad_bags import JOINTS, READY, file_digest, mcap_of, motion, tree_digest, write_joint_bag  # noqa: E402
 
-NODES = Path(__file__).resolve().parent.parent / "gmmkvs_ros" / "nodes"
-
-
-def _need(module: str) -> None:
-    if not (NODES / f"{module}.py").exists():
-        pytest.skip(f"gmmkvs_ros.nodes.{module} has not landed yet")
-
-
-def _need_core(*mods: str) -> None:
-    for m in mods:
-        pytest.importorskip(f"gmmkvs_ros.core.{m}")
 
 
 def _text(resp) -> str:
@@ -132,7 +121,6 @@ TRAJ_TOPIC = "/bad_input/joint_trajectory"
 @pytest.fixture(scope="module")
 def skill_files(work):
     """A good Cartesian model file, a truncated one and one with an unreachable target."""
-    _need_core("skill", "timing", "kinematics")
     from gmmkvs_ros.core.skill import MotionSkill
 
     times, pos = [], []
@@ -171,8 +159,6 @@ def skill_files(work):
 
 @pytest.fixture(scope="module")
 def generator(domain, work, probe):
-    _need("generator")
-    _need_core("skill", "timing")
     proc = rg.NodeProcess(
         "generator", domain,
         params={"model_path": str(work / "no_model_here.json"), "model_topic": MODEL_TOPIC,
@@ -284,7 +270,7 @@ def test_generator_refuses(case, setup, pattern, generator, probe, states, annou
         states.set(Q_OUT)
     elif setup == "announce_unreachable":
         if skill_files["unreachable"] is None:
-            pytest.skip("model file has no target field to make unreachable")
+            pytest.fail("the model file has no target field to make unreachable (format changed?)")
         states.set(READY)
         announcer(skill_files["unreachable"], 3)
     try:
@@ -421,8 +407,6 @@ def learner_dirs(work):
 
 @pytest.fixture(scope="module")
 def learner(domain, learner_dirs, probe):
-    _need("learner")
-    _need_core("skill", "demos")
     proc = rg.NodeProcess(
         "learner", domain,
         params={"demo_dir": str(learner_dirs / "missing_demos"),
@@ -568,7 +552,6 @@ def rec_dir(work):
 
 @pytest.fixture(scope="module")
 def recorder(domain, rec_dir, probe, work, states):
-    _need("recorder")
     proc = rg.NodeProcess("recorder", domain, params={"demo_dir": str(rec_dir)},
                           ros_args=["-r", f"__node:={REC}"], log_dir=work / "logs")
     try:

@@ -18,28 +18,13 @@ import numpy as np
 import pytest
 
 pytestmark = pytest.mark.ros
-pytest.importorskip("rclpy")
-rg = pytest.importorskip("rosgraph")
+pytest.importorskip("rclpy", reason="rclpy (ros extra) is not installed: node tests need a ROS graph")
+
+import rosgraph as rg  # noqa: E402
 
 from bad_bags import JOINTS, READY, motion, tree_digest, write_joint_bag  # noqa: E402
 
-NODES = Path(__file__).resolve().parent.parent / "gmmkvs_ros" / "nodes"
 RATE = 200.0
-
-
-def _cli_commands() -> set[str]:
-    from gmmkvs_ros import cli
-
-    parser = cli.build_parser()
-    for action in parser._actions:  # argparse keeps the subcommands in its subparsers action
-        if getattr(action, "choices", None) and isinstance(action.choices, dict):
-            return set(action.choices)
-    return set()
-
-
-def _need(module: str) -> None:
-    if not (NODES / f"{module}.py").exists():
-        pytest.skip(f"gmmkvs_ros.nodes.{module} has not landed yet")
 
 
 @pytest.fixture(scope="module")
@@ -154,7 +139,6 @@ def _finished_digest(d: Path, names: set[str]) -> dict[str, str]:
 
 
 def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
-    _need("recorder")
     from gmmkvs_ros.core.bag import find_partial_bags, is_partial_bag
     from gmmkvs_ros.core.demos import read_demonstration
 
@@ -201,8 +185,6 @@ def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
     assert _finished_digest(demo_dir, finished) == digest_finished
 
     # 3) recover with the CLI
-    if "recover" not in _cli_commands():
-        pytest.skip("`gmmkvs recover` has not landed yet (partial bag checks above passed)")
     proc = rg.run_command(["recover", str(demo_dir)], domain, timeout=120.0)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert partial.name in (proc.stdout + proc.stderr)
@@ -232,7 +214,6 @@ def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
 
 
 def test_recorder_start_recovers_automatically(domain, probe, tmp_path):
-    _need("recorder")
     from gmmkvs_ros.core.bag import find_partial_bags
 
     demo_dir = tmp_path / "demos"
@@ -268,8 +249,6 @@ def test_recorder_start_recovers_automatically(domain, probe, tmp_path):
 
 
 def test_learner_sigkill_during_training_keeps_previous_model(domain, probe, tmp_path):
-    _need("learner")
-    pytest.importorskip("gmmkvs_ros.core.skill")
     from std_srvs.srv import Trigger
 
     from gmmkvs_ros.core.skill import MotionSkill

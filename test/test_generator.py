@@ -347,6 +347,7 @@ def test_bad_parameter_rejected_at_start_up(domain, work, params, fragment):
     assert fragment in out and "Traceback" not in out, out
 
 
+@pytest.mark.ends_module_nodes
 def test_nodes_exit_0_on_sigterm(nodes):
     for name in ("gen", "sim"):
         t0 = time.monotonic()

@@ -190,6 +190,7 @@ GOOD = np.random.default_rng(0).normal(size=(40, 2))
     ],
 )
 def test_bad_input_raises_clear_value_error(kwargs, match):
+    kwargs = dict(kwargs)  # the parametrize dict is shared: a rerun must find X again
     X = kwargs.pop("X")
     with pytest.raises(SelectionInputError, match=match) as info:
         select_k(X, **kwargs)

@@ -284,6 +284,7 @@ def test_bad_parameter_rejected_at_start_up(domain, work):
     assert "theta" in out and "positive" in out, out
 
 
+@pytest.mark.ends_module_nodes
 def test_learner_exits_0_on_sigterm(learner):
     t0 = time.monotonic()
     assert learner.terminate(timeout=20.0) == 0, learner.output()[-3000:]

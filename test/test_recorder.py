@@ -204,9 +204,13 @@ def test_manual_start_stop_writes_the_raw_bytes(graph):
     r = probe.trigger("/recorder/start")
     assert r.success, r.message
     info = parse_trigger_message(r.message)
-    assert info["name"] == "demo_0006"  # numbered past the recovered demo_0005
+    # numbered past every demo there (demo_0005 recovered at startup, others by earlier tests)
+    taken = [int(p.name[5:]) for d in (graph["dir"], graph["dir"] / ".partial")
+             for p in d.glob("demo_[0-9][0-9][0-9][0-9]") if p.name != info["name"]]
+    name = f"demo_{max(taken) + 1:04d}"
+    assert info["name"] == name
     again = probe.trigger("/recorder/start")
-    assert not again.success and "already recording demo_0006" in again.message
+    assert not again.success and f"already recording {name}" in again.message
     first = len(stream.sent)
     stream.move(1.0)
     stream.send(np.zeros((50, 6)), order=[5, 4, 3, 2, 1, 0])  # another joint order is fine
@@ -215,12 +219,12 @@ def test_manual_start_stop_writes_the_raw_bytes(graph):
     r = probe.trigger("/recorder/stop")
     assert r.success, r.message
     res = parse_trigger_message(r.message)
-    assert res["name"] == "demo_0006" and res["count"] == n and res["drops"] == 0
+    assert res["name"] == name and res["count"] == n and res["drops"] == 0
     assert res["duration"] == pytest.approx((n - 1) * PERIOD, abs=1e-6)
     assert f"{n} messages, 0 drops" in r.message
-    bag = graph["dir"] / "demo_0006"
-    assert sorted(p.name for p in bag.iterdir()) == ["demo_0006_0.mcap", "metadata.yaml"]
-    with open(bag / "demo_0006_0.mcap", "rb") as fh:
+    bag = graph["dir"] / name
+    assert sorted(p.name for p in bag.iterdir()) == [f"{name}_0.mcap", "metadata.yaml"]
+    with open(bag / f"{name}_0.mcap", "rb") as fh:
         stored = [m.data for _s, _c, m in make_reader(fh).iter_messages()]
     # byte-identical to what another raw subscriber received: no decode/re-encode
     # (rclpy leaves CDR padding bytes uninitialised, so a re-serialisation would differ)
@@ -355,6 +359,7 @@ def test_diagnostics_report_the_recorder_state(graph):
     assert int(values["saved"]) >= 4 and int(values["mismatched"]) >= 7
 
 
+@pytest.mark.ends_module_nodes
 def test_sigterm_saves_the_open_recording_and_exits_0(graph):
     probe, stream = graph["probe"], graph["stream"]
     _ready(graph)

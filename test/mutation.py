@@ -1,0 +1,118 @@
+"""`make mutation`: mutation testing of the safety- and data-critical code (not in CI).
+
+mutmut 3.8.1 (configured in setup.cfg ``[mutmut]``: files, fast test files) mutates the
+functions below one mutant at a time and runs the tests that reach each function. This
+script runs it on those functions only and prints, per module, how many mutants the tests
+kill, the surviving ones, and whether each module reaches the target (>= 90 % killed).
+A timeout counts as killed (the mutant made the code hang, which the tests notice);
+"no tests" and "suspicious" count as survivors.
+
+    .venv/bin/python test/mutation.py                 # every module
+    .venv/bin/python test/mutation.py --only gate     # one module (gate, bag, model, kselect, braking)
+    .venv/bin/python test/mutation.py --report        # only summarise the last run
+
+``mutmut show <name>`` prints the diff of one mutant. Results stay in ``mutants/``.
+"""
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+TARGET = 0.90
+
+#: module -> (source file, mutant name patterns); class methods are named x<sep>Class<sep>method
+_S = "\u01c1"  # the separator mutmut puts between a class and its method names
+MODULES = {
+    "gate": ("gmmkvs_ros/core/timing.py", [
+        f"gmmkvs_ros.core.timing.x_{f}__mutmut_*" for f in (
+            "validate_joint_trajectory", "_motion_bounds", "_segment_bounds", "_cubic_coeffs",
+            "_quintic_coeffs", "_polyval", "_max_abs_quadratic", "_sampled_max")]),
+    "bag": ("gmmkvs_ros/core/bag.py", [
+        f"gmmkvs_ros.core.bag.x{_S}_McapFile{_S}*",
+        *(f"gmmkvs_ros.core.bag.x{_S}Rosbag2McapWriter{_S}{m}__mutmut_*" for m in (
+            "write_raw", "flush", "close", "abort", "__exit__", "_check_open")),
+        f"gmmkvs_ros.core.bag.x{_S}_CountingReader{_S}*",
+        *(f"gmmkvs_ros.core.bag.x_{f}__mutmut_*" for f in ("recover_bag", "_scan_mcap", "_rewrite", "_tally"))]),
+    "model": ("gmmkvs_ros/core/model.py", [
+        f"gmmkvs_ros.core.model.x{_S}TrajectoryModel{_S}load__mutmut_*",
+        f"gmmkvs_ros.core.model.x{_S}TrajectoryModel{_S}_from_arrays__mutmut_*",
+        "gmmkvs_ros.core.model.x__refuse_constant__mutmut_*",
+        "gmmkvs_ros.core.model.x__is_int__mutmut_*"]),
+    "kselect": ("gmmkvs_ros/core/kselect.py", [
+        f"gmmkvs_ros.core.kselect.x_{f}__mutmut_*" for f in (
+            "select_k", "_select", "_validate_X", "_validate_theta", "_choice", "standardize",
+            "kvs_choose", "smp_log", "_kmeans_path")]),
+    "braking": ("gmmkvs_ros/core/braking.py", ["gmmkvs_ros.core.braking.*"]),
+}
+DETECTED = {"killed", "timeout", "segfault", "caught by type check"}
+
+
+def _status() -> dict:
+    from mutmut.stats import status_by_exit_code
+
+    out = {}
+    for meta in (ROOT / "mutants").rglob("*.py.meta"):
+        data = json.loads(meta.read_text())
+        for key, code in data.get("exit_code_by_key", {}).items():
+            out[key] = status_by_exit_code[code]
+    return out
+
+
+def report(names: list[str]) -> bool:
+    status = _status()
+    ok = True
+    print(f"\n{'module':<10} {'mutants':>8} {'killed':>8} {'rate':>7}  target {TARGET:.0%}")
+    survivors = {}
+    for name in names:
+        _src, patterns = MODULES[name]
+        mine = {k: v for k, v in status.items() if any(fnmatch.fnmatch(k, p) for p in patterns)}
+        checked = {k: v for k, v in mine.items() if v != "not checked"}
+        if not checked:
+            print(f"{name:<10} {'-':>8} {'-':>8} {'-':>7}  not run")
+            ok = False
+            continue
+        killed = sum(v in DETECTED for v in checked.values())
+        rate = killed / len(checked)
+        ok &= rate >= TARGET
+        print(f"{name:<10} {len(checked):>8} {killed:>8} {rate:>7.1%}  {'ok' if rate >= TARGET else 'BELOW'}")
+        survivors[name] = sorted((k, v) for k, v in checked.items() if v not in DETECTED)
+    for name, rows in survivors.items():
+        if rows:
+            print(f"\nsurviving in {name} ({len(rows)}; `mutmut show NAME` for the diff):")
+            for k, v in rows:
+                print(f"  {k}: {v}")
+    return ok
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--only", choices=sorted(MODULES), action="append")
+    p.add_argument("--report", action="store_true", help="only summarise the last run")
+    p.add_argument("--max-children", type=int, default=os.cpu_count() or 2)
+    args = p.parse_args(argv)
+    names = [n for n in (args.only or list(MODULES)) if (ROOT / MODULES[n][0]).is_file()]
+    missing = sorted(set(args.only or MODULES) - set(names))
+    for n in missing:
+        print(f"{n}: {MODULES[n][0]} does not exist in this tree; not mutated")
+    if not args.report:
+        patterns = [pat for n in names for pat in MODULES[n][1]]
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+        cmd = [str(Path(sys.executable).parent / "mutmut"), "run", "--max-children",
+               str(args.max_children), *patterns]
+        (ROOT / "mutants").mkdir(exist_ok=True)
+        with open(ROOT / "mutants" / "mutmut-run.log", "w") as log:
+            rc = subprocess.call(cmd, cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+        if rc != 0:
+            print(f"mutmut run exited with {rc}")
+            return rc
+    return 0 if report(names) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
