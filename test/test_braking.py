@@ -18,6 +18,7 @@ from gmmkvs_ros.core.braking import (
     commanded_state,
 )
 from gmmkvs_ros.core.timing import JointTrajectory, load_joint_limits, validate_joint_trajectory
+from hypothesis_profiles import examples
 from safety_oracle import load_oracle_limits, sample_motion
 
 LIM = load_joint_limits()
@@ -200,10 +201,7 @@ def test_check_rejects_each_kind_of_non_braking_motion():
 
 
 # --------------------------------------------------------------------------- property
-finite = st.floats(allow_nan=False, allow_infinity=False)
-
-
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=examples(200), deadline=None)
 @given(
     q_frac=st.lists(st.floats(-0.02, 1.02), min_size=6, max_size=6),
     v_frac=st.lists(st.one_of(st.just(0.0), st.floats(-2.0, 2.0)), min_size=6, max_size=6),
