@@ -236,3 +236,60 @@ def test_commanded_state_follows_the_controller_interpolation():
         np.testing.assert_array_equal(q, P[-1]) and np.testing.assert_array_equal(v, 0.0)
         q, v = commanded_state(tr, q0, v0, -1.0)
         np.testing.assert_array_equal(q, q0) and np.testing.assert_array_equal(v, v0)
+
+
+# ----------------------------------------- the stop's gate against the oracle, segment by segment
+def _oracle_codes(tr, q, v, accel_scaling=1.0):
+    """Codes the independent oracle finds, or None when a case is too close to call."""
+    amax = np.asarray(ORACLE.acceleration) * accel_scaling
+    codes = set()
+    t, P, V = tr.times, tr.positions, tr.velocities
+    # what the controller may execute: quintic throughout when the points carry
+    # accelerations, the first segment possibly cubic (a driver without acceleration state)
+    runs = ([(t, P, V, None)] if tr.accelerations is None
+            else [(t, P, V, tr.accelerations), (t[:1], P[:1], V[:1], None)])
+    for run in runs:
+        _, p, vel, a = sample_motion(*run, q, v, n_sub=400)
+        ratio = float(np.max(np.abs(a) / amax))
+        rise = float(np.max(np.diff(np.abs(vel), axis=0)))
+        back = float(np.min(vel * np.sign(v)))
+        if 0.97 < ratio < 1.03 or 1e-12 < rise < 1e-3 or -1e-3 < back < -1e-12:
+            return None
+        codes |= {c for c, bad in (("acceleration_limit", ratio > 1.0),
+                                   ("speed_increase", rise > 1e-12),
+                                   ("reversal", back < -1e-12)) if bad}
+    return codes
+
+
+@pytest.mark.parametrize("with_acc", [True, False], ids=["quintic", "cubic"])
+def test_check_agrees_with_the_oracle_on_perturbed_plans(with_acc):
+    """One- to four-point near-braking trajectories, cubic (no accelerations) or quintic:
+    check_braking's verdict matches the oracle's on every case clear of a boundary."""
+    rng = np.random.default_rng(5)
+    seen = {"ok": 0, "acceleration_limit": 0, "speed_increase": 0, "reversal": 0}
+    compared = 0
+    for _ in range(150):
+        v = rng.uniform(-1.0, 1.0, 6) * LIM.velocity * (rng.random(6) < 0.7)
+        if not np.any(v):
+            continue
+        ideal = braking_plan(READY, v, LIM)
+        T = ideal.duration * rng.uniform(0.5, 1.6)
+        c = rng.uniform(0.2, 0.9)  # stop point q + c v T (the plan uses 1/2)
+        k = int(rng.integers(0, 4))  # intermediate points on the quartic of that (T, c)
+        s = np.sort(rng.uniform(0.1, 0.9, k))
+        times = np.r_[s * T, T]
+        shape = np.r_[s - s**3 + s**4 / 2, 0.5] * (2 * c)
+        P = READY + shape[:, None] * (v * T)[None, :]
+        V = np.r_[1 - 3 * s**2 + 2 * s**3, 0.0][:, None] * v[None, :]
+        A = np.r_[(-6 * s + 6 * s**2) / T, 0.0][:, None] * v[None, :]
+        tr = JointTrajectory(tuple(LIM.joint_names), times, P, V, A if with_acc else None)
+        expected = _oracle_codes(tr, READY, v)
+        if expected is None:
+            continue
+        got = {r.split(":")[0] for r in check_braking(tr, READY, v, LIM).reasons}
+        assert got == expected, (T / ideal.duration, c, k, got, expected)
+        compared += 1
+        for code in expected or {"ok"}:
+            seen[code] += 1
+    # the cases cover every verdict
+    assert compared > 60 and all(n > 0 for n in seen.values()), seen
