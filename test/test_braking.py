@@ -198,6 +198,13 @@ def test_check_rejects_each_kind_of_non_braking_motion():
     assert check_braking(nan, READY, v, LIM).reasons[0].startswith("non_finite:")
     zero_t = _one_point(good.stop_positions, 0.0)
     assert check_braking(zero_t, READY, v, LIM).reasons[0].startswith("times:")
+    z = np.zeros((2, 6))
+    repeated_t = JointTrajectory(tuple(LIM.joint_names), np.array([T, T]),
+                                 np.vstack([good.stop_positions] * 2), z, z.copy())
+    assert check_braking(repeated_t, READY, v, LIM).reasons[0].startswith("times:")
+    no_acc = JointTrajectory(tuple(LIM.joint_names), good.trajectory.times,
+                             good.trajectory.positions, good.trajectory.velocities, None)
+    assert check_braking(no_acc, READY, v, LIM).ok  # cubic only: constant deceleration
 
 
 # --------------------------------------------------------------------------- property
