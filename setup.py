@@ -28,6 +28,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/launch", _files("launch/*.launch.py")),
         *_tree("config"),
         *_tree("msg_samples"),
     ],
@@ -52,6 +53,7 @@ setup(
         ],
         "test": [
             "pytest>=7",
+            "pytest-randomly>=3.15",  # the suite must pass in any order
             "hypothesis>=6.80",
             "mcap-ros2-support>=0.5",
             "gmr>=1.6",
@@ -65,6 +67,8 @@ setup(
             "threadpoolctl>=3",
             "psutil>=5",
         ],
+        # `make mutation` (not CI): mutation testing of the safety- and data-critical code
+        "mutation": ["mutmut==3.8.1"],
         "colcon": [
             "colcon-core",
             "colcon-ros",

@@ -87,7 +87,10 @@ generator:
     path_tolerance: 0.1              # rad, every joint; 0 = controller default, -1 = no check
     goal_tolerance: 0.01             # rad, every joint; 0 = controller default, -1 = no check
     wait_for_result: false           # true: ~/generate answers when the motion has ended
-    frame_id: base_link              # frame of the previewed tool path
+    robot_description_source: file   # file (urdf_path) | topic (the driver's latched /robot_description)
+    urdf_path: ""                    # URDF file for source file; "" = the package's config/aubo_c5.urdf
+    base_frame: aubo_base            # link plans and the preview are expressed in (the driver's base)
+    tool_frame: wrist3_Link          # flange link the learned tool path is of
     joint_limits_path: ""            # "" = the package's config/joint_limits.yaml
     max_state_age: 0.5               # s; an older /joint_states is not planned from
     max_start_speed: 0.01            # rad/s; plans start only from an arm at rest

@@ -23,24 +23,13 @@ import numpy as np
 import pytest
 
 pytestmark = pytest.mark.ros
-pytest.importorskip("rclpy")
-rg = pytest.importorskip("rosgraph")
+pytest.importorskip("rclpy", reason="rclpy (ros extra) is not installed: node tests need a ROS graph")
 
+import rosgraph as rg  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
 from bad_bags import JOINTS, READY, file_digest, mcap_of, motion, tree_digest, write_joint_bag  # noqa: E402
 
-NODES = Path(__file__).resolve().parent.parent / "gmmkvs_ros" / "nodes"
-
-
-def _need(module: str) -> None:
-    if not (NODES / f"{module}.py").exists():
-        pytest.skip(f"gmmkvs_ros.nodes.{module} has not landed yet")
-
-
-def _need_core(*mods: str) -> None:
-    for m in mods:
-        pytest.importorskip(f"gmmkvs_ros.core.{m}")
 
 
 def _text(resp) -> str:
@@ -132,7 +121,6 @@ TRAJ_TOPIC = "/bad_input/joint_trajectory"
 @pytest.fixture(scope="module")
 def skill_files(work):
     """A good Cartesian model file, a truncated one and one with an unreachable target."""
-    _need_core("skill", "timing", "kinematics")
     from gmmkvs_ros.core.skill import MotionSkill
 
     times, pos = [], []
@@ -171,8 +159,6 @@ def skill_files(work):
 
 @pytest.fixture(scope="module")
 def generator(domain, work, probe):
-    _need("generator")
-    _need_core("skill", "timing")
     proc = rg.NodeProcess(
         "generator", domain,
         params={"model_path": str(work / "no_model_here.json"), "model_topic": MODEL_TOPIC,
@@ -284,7 +270,7 @@ def test_generator_refuses(case, setup, pattern, generator, probe, states, annou
         states.set(Q_OUT)
     elif setup == "announce_unreachable":
         if skill_files["unreachable"] is None:
-            pytest.skip("model file has no target field to make unreachable")
+            pytest.fail("the model file has no target field to make unreachable (format changed?)")
         states.set(READY)
         announcer(skill_files["unreachable"], 3)
     try:
@@ -421,8 +407,6 @@ def learner_dirs(work):
 
 @pytest.fixture(scope="module")
 def learner(domain, learner_dirs, probe):
-    _need("learner")
-    _need_core("skill", "demos")
     proc = rg.NodeProcess(
         "learner", domain,
         params={"demo_dir": str(learner_dirs / "missing_demos"),
@@ -499,18 +483,30 @@ LEARNER_BAD_DEMOS = [("corrupt_bag", _corrupt_bag), ("nan_demo", _nan_bag), ("st
 
 
 @pytest.mark.parametrize("case,make", LEARNER_BAD_DEMOS, ids=[c[0] for c in LEARNER_BAD_DEMOS])
-def test_learner_bad_demo_keeps_previous_model(case, make, learner, probe, learner_dirs):
+def test_learner_bad_demo_is_skipped_in_a_folder_and_refused_by_name(case, make, learner, probe,
+                                                                      learner_dirs):
+    """In demo_dir an unusable bag is skipped and named (issue 14 item 6); named in
+    bag_paths it is refused and the previous model is kept."""
     model = learner_dirs / "model.json"
     assert model.is_file(), "needs the good training first"
     bad = make(learner_dirs / "demos")
-    before_model = file_digest(model)
     before_bags = tree_digest(learner_dirs / "demos")
     try:
         resp = _train(probe)
-        assert not resp.success, f"trained despite {case}: {resp.message}"
+        assert resp.success, f"{case} in the folder blocked the training: {resp.message}"
+        assert bad.name in resp.message and "skipped 1" in resp.message, resp.message
+        assert tree_digest(learner_dirs / "demos") == before_bags, "a bag changed"
+        before_model = file_digest(model)
+        (res,) = probe.set_parameters("learner", {"bag_paths": [str(bad)]})
+        assert res.successful, res.reason
+        try:
+            resp = _train(probe)
+        finally:
+            (res,) = probe.set_parameters("learner", {"bag_paths": [""]})
+            assert res.successful, res.reason
+        assert not resp.success, f"trained on {case} named in bag_paths: {resp.message}"
         assert bad.name in resp.message, f"the message does not name {bad.name}: {resp.message}"
         assert file_digest(model) == before_model, "previous model changed"
-        assert tree_digest(learner_dirs / "demos") == before_bags, "a bag changed"
         _alive(learner, probe, "learner")
     finally:
         shutil.rmtree(bad)
@@ -568,7 +564,6 @@ def rec_dir(work):
 
 @pytest.fixture(scope="module")
 def recorder(domain, rec_dir, probe, work, states):
-    _need("recorder")
     proc = rg.NodeProcess("recorder", domain, params={"demo_dir": str(rec_dir)},
                           ros_args=["-r", f"__node:={REC}"], log_dir=work / "logs")
     try:
