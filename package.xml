@@ -27,6 +27,7 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>control_msgs</exec_depend>
+  <exec_depend>action_msgs</exec_depend>
   <!-- launch/gmmkvs.launch.py and the `ros2 launch` command -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
@@ -39,6 +40,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>pinocchio</exec_depend>
+  <exec_depend>coal</exec_depend>
   <!-- pip keys: rosdep installs them with `pip3 install -U` as root, which needs
        PIP_BREAK_SYSTEM_PACKAGES=1 on Ubuntu 24.04 (PEP 668; see README). -->
   <exec_depend>python3-rosbags-pip</exec_depend>

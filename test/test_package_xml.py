@@ -55,7 +55,10 @@ OPTIONAL_IMPORTS: dict[str, str] = {
 #: exec_depends no module imports, each with the reason it is there.
 NOT_IMPORTED: dict[str, str] = {
     "ros2launch": "the `ros2 launch` command for launch/gmmkvs.launch.py",
-    "control_msgs": "FollowJointTrajectory execution of the generator (issue 12, item 2)",
+    # imported by work of issue 12 merged beside this test (items 2 and 7)
+    "control_msgs": "FollowJointTrajectory execution of the generator",
+    "action_msgs": "GoalStatus of that execution",
+    "coal": "self-collision checks of the validation gate (Pinocchio's collision library)",
 }
 INTERFACE_SUFFIXES = ("_msgs", "_srvs", "_interfaces")
 
