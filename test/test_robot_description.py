@@ -288,3 +288,24 @@ def test_rounded_angles_are_the_same_arm_a_shorter_link_is_not(tmp_path) -> None
     shorter = ROBOT.replace('xyz="0.376 0 0"', 'xyz="0.375 0 0"')
     with pytest.raises(ModelFileError, match="different arm"):
         MotionSkill.load(f, urdf=shorter, **FRAMES)
+
+
+@pytest.mark.ros
+def test_a_file_source_with_the_robots_urdf_plans_in_its_base_frame(graph, tmp_path) -> None:
+    from nav_msgs.msg import Path as PathMsg
+    from std_srvs.srv import Trigger
+
+    g = graph
+    f = tmp_path / "robot.urdf"
+    f.write_text(ROBOT)
+    path_topic = g["probe"].subscribe(PathMsg, "/generator_urdf/planned_path", g["latched"])
+    proc = g["rg"].NodeProcess("generator", g["domain"], log_dir=g["work"] / "logs",
+                               params={"urdf_path": str(f), "model_path": str(g["model"]),
+                                       "dry_run": True, **FRAMES},
+                               ros_args=["-r", "__node:=generator_urdf"])
+    g["procs"]["urdf"] = proc
+    g["probe"].client(Trigger, "/generator_urdf/generate", timeout=30.0)
+    resp = _generate(g, "/generator_urdf/generate")
+    assert resp.success, resp.message + proc.output()
+    path_topic.wait_for(1, timeout=10.0, what="the preview of generator_urdf")
+    assert path_topic.last().header.frame_id == "base"
