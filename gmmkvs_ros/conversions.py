@@ -27,7 +27,7 @@ from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 from trajectory_msgs.msg import JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
-from gmmkvs_ros.core.kinematics import JOINT_NAMES
+from gmmkvs_ros.core.kinematics import DEFAULT_BASE_FRAME, JOINT_NAMES
 
 __all__ = [
     "JOINT_NAMES",
@@ -305,7 +305,7 @@ def _check_path(tool_path: np.ndarray) -> np.ndarray:
 
 def tool_path_to_path_msg(
     tool_path: np.ndarray,
-    frame_id: str = "base_link",
+    frame_id: str = DEFAULT_BASE_FRAME,
     stamp: Time | None = None,
     orientation_xyzw: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
 ) -> Path:
@@ -329,7 +329,7 @@ def tool_path_to_path_msg(
 
 def tool_path_markers(
     tool_path: np.ndarray,
-    frame_id: str = "base_link",
+    frame_id: str = DEFAULT_BASE_FRAME,
     stamp: Time | None = None,
     ns: str = "gmmkvs_plan",
     line_width: float = 0.005,
