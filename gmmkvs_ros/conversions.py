@@ -65,43 +65,65 @@ class JointStateSample:
         ``header.stamp`` in seconds.
     positions : ndarray, shape (d,)
     velocities : ndarray, shape (d,) or None
-        None when the message carries no (or not all) velocities.
+        None when the message carries no velocities, or not one per joint name.
+    velocity_problem : str
+        Why ``velocities`` is None (``"no velocities"``, or the length mismatch), empty
+        when they are given. A reader that needs speeds must estimate them or refuse;
+        it must never take a missing velocity as rest.
     """
 
     stamp: float
     positions: np.ndarray
     velocities: np.ndarray | None
+    velocity_problem: str = ""
 
 
 def joint_name_mismatch(names: Sequence[str], expected: Sequence[str] = JOINT_NAMES) -> str | None:
     """Describe how ``names`` differ from the ``expected`` set, or None if they match.
 
     Extra joints are tolerated (a driver may publish grippers too); missing or repeated
-    expected joints are not.
+    expected joints are not.  Linear time in ``len(names)`` (one pass with a counter and
+    set look-ups): a message with tens of thousands of names must not stall a node.
+    The message lists at most a few names of each kind, so it stays short too.
     """
+    from collections import Counter
+
     names = list(names)
-    missing = [n for n in expected if n not in names]
-    repeated = sorted({n for n in names if names.count(n) > 1})
+    counts = Counter(names)
+    wanted = set(expected)
+    missing = [n for n in expected if n not in counts]
+    repeated = sorted(n for n, c in counts.items() if c > 1)
     if not missing and not repeated:
         return None
     parts = []
     if missing:
-        parts.append("missing " + ", ".join(missing))
+        parts.append("missing " + _few(missing))
     if repeated:
-        parts.append("repeated " + ", ".join(repeated))
-    unknown = [n for n in names if n not in expected]
+        parts.append("repeated " + _few(repeated))
+    unknown = [n for n in counts if n not in wanted]
     if unknown:
-        parts.append("unknown " + ", ".join(unknown))
+        parts.append("unknown " + _few(unknown))
+    got = _few(names) if names else "none"
     return (
         "joint names do not match the arm: " + "; ".join(parts)
-        + f" (expected {', '.join(expected)}; got {', '.join(names) or 'none'})"
+        + f" (expected {', '.join(expected)}; got {got})"
     )
+
+
+def _few(items: Sequence[str], limit: int = 12) -> str:
+    """``a, b, c`` or ``a, b, ... (+N more)``: names in messages stay readable."""
+    if len(items) <= limit:
+        return ", ".join(items)
+    return ", ".join(items[:limit]) + f", ... (+{len(items) - limit} more)"
 
 
 def joint_state_to_arrays(
     msg: JointState, joint_names: Sequence[str] = JOINT_NAMES
 ) -> JointStateSample:
     """Positions (and velocities) of ``msg`` reordered to ``joint_names``.
+
+    Velocities are optional in a JointState: when the field is empty or its length differs
+    from ``name``'s, ``velocities`` is None and ``velocity_problem`` says which.
 
     Raises
     ------
@@ -120,10 +142,15 @@ def joint_state_to_arrays(
         )
     index = [names.index(n) for n in joint_names]
     pos = np.asarray(msg.position, dtype=float)[index]
-    vel = None
+    vel, problem = None, ""
     if len(msg.velocity) == len(names):
         vel = np.asarray(msg.velocity, dtype=float)[index]
-    return JointStateSample(seconds_from_time(msg.header.stamp), pos, vel)
+    elif len(msg.velocity) == 0:
+        problem = "no velocities"
+    else:
+        problem = (f"JointState has {len(names)} names but {len(msg.velocity)} velocities "
+                   "(malformed; ignored)")
+    return JointStateSample(seconds_from_time(msg.header.stamp), pos, vel, problem)
 
 
 def joint_state_msg(
@@ -184,6 +211,13 @@ def time_from_seconds(seconds: float) -> Time:
 def seconds_from_time(t: Time) -> float:
     """Seconds of a ``builtin_interfaces/Time``."""
     return t.sec + t.nanosec * 1e-9
+
+
+def uuid_text(uuid: Sequence[int] | bytes) -> str:
+    """An action goal id (unique_identifier_msgs/UUID ``uuid``, 16 bytes) as canonical text."""
+    import uuid as _uuid
+
+    return str(_uuid.UUID(bytes=bytes(bytearray(uuid))))
 
 
 def trajectory_to_msg(traj: Any, joint_names: Sequence[str] | None = JOINT_NAMES) -> JointTrajectoryMsg:
