@@ -64,14 +64,28 @@ def _console_scripts(kwargs: dict[str, Any]) -> dict[str, str]:
 
 
 def _parameter_names(executable: str, kwargs: dict[str, Any]) -> set[str]:
-    """Names in the parameter table (a tuple of ParamSpec) of a console script's module."""
+    """Names in the parameter tables (tuples of ParamSpec) a console script's node declares.
+
+    The node module's own table, plus those of the gmmkvs_ros.nodes modules whose classes
+    it uses (the generator's execution parameters live in nodes/_execution.py).
+    """
     from gmmkvs_ros.nodes._common import ParamSpec
 
     module = importlib.import_module(_console_scripts(kwargs)[executable].split(":")[0])
-    tables = [v for v in vars(module).values()
-              if isinstance(v, tuple) and v and all(isinstance(s, ParamSpec) for s in v)]
-    assert len(tables) == 1, f"{module.__name__}: expected one ParamSpec table, found {len(tables)}"
-    return {spec.name for spec in tables[0]}
+    related = {module}
+    for value in vars(module).values():
+        name = getattr(value, "__module__", None)
+        if isinstance(name, str) and name.startswith("gmmkvs_ros.nodes.") and name in sys.modules:
+            related.add(sys.modules[name])
+    names: set[str] = set()
+    own = 0
+    for mod in related:
+        for value in vars(mod).values():
+            if isinstance(value, tuple) and value and all(isinstance(s, ParamSpec) for s in value):
+                names |= {spec.name for spec in value}
+                own += mod is module
+    assert own >= 1, f"{module.__name__} has no ParamSpec table"
+    return names
 
 
 def test_launch_file_compiles() -> None:
