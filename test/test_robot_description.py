@@ -134,18 +134,35 @@ def test_a_skill_plans_on_the_robots_description_and_refuses_another_arm(tmp_pat
         MotionSkill.load(f, urdf=ROBOT, base_frame="base", tool_frame="tool0")
 
 
+def test_rounded_angles_are_the_same_arm_a_shorter_link_is_not(tmp_path) -> None:
+    """The flange-pose check tolerates rpy written to 4 decimals, not a 1 mm change."""
+    from gmmkvs_ros.core.model import ModelFileError
+    from gmmkvs_ros.core.skill import MotionSkill
+
+    f = tmp_path / "skill.json"
+    _fit().save(f)
+    rounded = ROBOT.replace("3.141592653589793", "3.1416").replace("1.5707963267948966", "1.5708")
+    assert rounded != ROBOT
+    MotionSkill.load(f, urdf=rounded, **FRAMES)
+    shorter = ROBOT.replace('xyz="0.376 0 0"', 'xyz="0.375 0 0"')
+    with pytest.raises(ModelFileError, match="different arm"):
+        MotionSkill.load(f, urdf=shorter, **FRAMES)
+
+
 # -- the generator over a real rclpy graph ---------------------------------------------------
+# Each test starts its own generator (its own node name), so they pass in any order; the
+# shared sim_arm publishes /joint_states, and the module's probe latches ROBOT on
+# /robot_description as the driver's robot_state_publisher does. Dry runs with
+# execution: topic: nothing is sent, and control_msgs is not needed.
 
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
     import rosgraph as rg
     from bad_bags import READY
     from diagnostic_msgs.msg import DiagnosticArray
-    from nav_msgs.msg import Path as PathMsg
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
-    from std_srvs.srv import Trigger
 
     work = tmp_path_factory.mktemp("robot_description")
     model = work / "skill.json"
@@ -154,97 +171,95 @@ def graph(tmp_path_factory):
     probe = rg.Probe(domain, name="robot_description_probe")
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    watch = {
-        "states": probe.subscribe(JointState, "/joint_states", 100),
-        "path": probe.subscribe(PathMsg, "/generator/planned_path", latched),
-        "diag": probe.subscribe(DiagnosticArray, "/diagnostics", 100),
-    }
-    gen_params = {"robot_description_source": "topic", "model_path": str(model), "dry_run": True,
-                  **FRAMES}
-    procs = {
-        "sim": rg.NodeProcess("sim_arm", domain, log_dir=work / "logs",
-                              params={"initial_positions": list(map(float, READY))}),
-        # started before anything is on /robot_description
-        "gen": rg.NodeProcess("generator", domain, log_dir=work / "logs", params=gen_params),
-    }
+    states = probe.subscribe(JointState, "/joint_states", 100)
+    diag = probe.subscribe(DiagnosticArray, "/diagnostics", 200)
+    pub = probe.publisher(String, "/robot_description", latched)
+    pub.publish(String(data=ROBOT))
+    sim = rg.NodeProcess("sim_arm", domain, log_dir=work / "logs",
+                         params={"initial_positions": list(map(float, READY))})
+    procs = [sim]
     try:
-        probe.client(Trigger, "/generator/generate", timeout=30.0)
-        watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
-        yield {"rg": rg, "probe": probe, "watch": watch, "procs": procs, "domain": domain,
-               "work": work, "model": model, "String": String, "latched": latched,
-               "gen_params": gen_params}
+        states.wait_for(1, timeout=30.0, what="/joint_states from sim_arm")
+        yield {"rg": rg, "probe": probe, "domain": domain, "work": work, "model": model,
+               "latched": latched, "diag": diag, "procs": procs, "String": String,
+               "base_params": {"model_path": str(model), "dry_run": True, "execution": "topic"}}
     finally:
-        for p in procs.values():
-            p.close()
+        for proc in procs:
+            proc.close()
         probe.close()
 
 
-def _generate(g, service="/generator/generate"):
-    """~/generate once the generator has fresh joint states (discovery is not instant)."""
+def _start(g, name: str, params: dict, ros_args=()):
+    """A generator named ``name``, with its ~/generate service up."""
+    from std_srvs.srv import Trigger
+
+    proc = g["rg"].NodeProcess("generator", g["domain"], log_dir=g["work"] / "logs",
+                               params={**g["base_params"], **params},
+                               ros_args=["-r", f"__node:={name}", *ros_args])
+    g["procs"].append(proc)
+    try:
+        g["probe"].client(Trigger, f"/{name}/generate", timeout=30.0)
+    except TimeoutError:
+        raise AssertionError(f"{name} did not come up:\n{proc.output()}") from None
+    return proc
+
+
+def _generate(g, name: str, until=lambda r: r.success or "received yet" not in r.message,
+              what="an answer with joint states"):
+    """~/generate until ``until(response)`` (discovery and latched samples are not instant)."""
     def attempt():
-        r = g["probe"].trigger(service, timeout=30.0)
-        return r if r.success or "received yet" not in r.message else None
+        r = g["probe"].trigger(f"/{name}/generate", timeout=30.0)
+        return r if until(r) else None
 
-    return g["rg"].wait_until(attempt, 20.0, f"{service} with joint states", interval=0.1)
+    return g["rg"].wait_until(attempt, 30.0, f"/{name}/generate: {what}", interval=0.2)
 
 
-def _publish_description(g) -> None:
-    """As the driver's robot_state_publisher: one latched String, kept alive."""
-    if "pub" not in g:
-        g["pub"] = g["probe"].publisher(g["String"], "/robot_description", g["latched"])
-        g["pub"].publish(g["String"](data=ROBOT))
+def _preview(g, name: str):
+    from nav_msgs.msg import Path as PathMsg
+
+    return g["probe"].subscribe(PathMsg, f"/{name}/planned_path", g["latched"])
 
 
 @pytest.mark.ros
 def test_generator_waits_for_then_uses_the_latched_robot_description(graph) -> None:
     g = graph
-    resp = _generate(g)
+    # its own description topic: nothing is on it until this test publishes
+    private = "/robot_description_late"
+    path = _preview(g, "generator_late")
+    proc = _start(g, "generator_late", {"robot_description_source": "topic", **FRAMES},
+                  ros_args=["-r", f"/robot_description:={private}"])
+    resp = _generate(g, "generator_late")
     assert not resp.success and "no robot description" in resp.message, resp.message
-    assert "/robot_description" in resp.message
-    _publish_description(g)
-
-    def planned():
-        r = g["probe"].trigger("/generator/generate", timeout=30.0)
-        return r if r.success else None
-
-    resp = g["rg"].wait_until(planned, 20.0, "a plan once the description arrived", interval=0.2)
-    assert resp.message.startswith("planned (dry run")
-    g["watch"]["path"].wait_for(1, timeout=10.0, what="the preview")
-    path = g["watch"]["path"].last()
-    assert path.header.frame_id == "base"  # base_frame, not a frame the driver lacks
-    # the preview is the package arm's tool path (same chain under other names)
+    assert private in resp.message
+    pub = g["probe"].publisher(g["String"], private, g["latched"])
+    pub.publish(g["String"](data=ROBOT))
+    resp = _generate(g, "generator_late", until=lambda r: r.success, what="a plan")
+    assert resp.message.startswith("planned (dry run"), resp.message + proc.output()
+    path.wait_for(1, timeout=10.0, what="the preview")
+    msg = path.last()
+    assert msg.header.frame_id == "base"  # base_frame, not a frame the driver lacks
+    # the preview is the package arm's tool path (the same chain under other names)
     from gmmkvs_ros.core.skill import MotionSkill
 
-    skill = MotionSkill.load(g["model"])
-    target = np.asarray(skill.model_.target_)
-    last = path.poses[-1].pose.position
+    target = np.asarray(MotionSkill.load(g["model"]).model_.target_)
+    last = msg.poses[-1].pose.position
     assert np.linalg.norm([last.x - target[0], last.y - target[1], last.z - target[2]]) < 0.01
 
 
 @pytest.mark.ros
 def test_a_late_generator_reads_the_latched_sample_and_refuses_a_model_for_another_flange(graph) -> None:
     g = graph
-    _publish_description(g)  # before this generator starts: it gets the latched sample
-    params = {**g["gen_params"], "tool_frame": "tool0"}
-    proc = g["rg"].NodeProcess("generator", g["domain"], log_dir=g["work"] / "logs",
-                               params=params, ros_args=["-r", "__node:=generator_tool0"])
-    g["procs"]["tool0"] = proc
-    from std_srvs.srv import Trigger
-
-    g["probe"].client(Trigger, "/generator_tool0/generate", timeout=30.0)
-
-    def answered():
-        r = g["probe"].trigger("/generator_tool0/generate", timeout=30.0)
-        return r if "no robot description" not in r.message and "received yet" not in r.message \
-            else None
-
-    resp = g["rg"].wait_until(answered, 20.0, "the late generator's description", interval=0.2)
-    # the description arrived (latched), the model does not fit its flange: nothing planned
+    proc = _start(g, "generator_tool0", {"robot_description_source": "topic",
+                                         "base_frame": "base", "tool_frame": "tool0"})
+    resp = _generate(g, "generator_tool0", until=lambda r: "no robot description" not in r.message
+                     and "received yet" not in r.message, what="the latched description used")
+    # the description arrived (latched, published before this node existed); the model does
+    # not fit its flange: nothing planned, and the node keeps running
     assert not resp.success
     assert "different arm" in resp.message and "tool0" in resp.message, resp.message
 
     def status():
-        for arr in g["watch"]["diag"].messages[::-1]:
+        for arr in g["diag"].messages[::-1]:
             for st in arr.status:
                 if st.name.endswith("/generator_tool0"):
                     values = {kv.key: kv.value for kv in st.values}
@@ -264,7 +279,7 @@ def test_a_file_source_with_the_wrong_frames_exits_with_the_reason(graph, tmp_pa
     f = tmp_path / "robot.urdf"
     f.write_text(ROBOT)
     proc = g["rg"].NodeProcess("generator", g["domain"], log_dir=g["work"] / "logs",
-                               params={"urdf_path": str(f)},  # default frames: aubo_base...
+                               params={**g["base_params"], "urdf_path": str(f)},  # aubo_base...
                                ros_args=["-r", "__node:=generator_file"])
     try:
         rc = proc.wait(timeout=60.0)
@@ -275,37 +290,14 @@ def test_a_file_source_with_the_wrong_frames_exits_with_the_reason(graph, tmp_pa
     assert "base_frame 'aubo_base' is not a link" in out and "urdf_path" in out, out
 
 
-def test_rounded_angles_are_the_same_arm_a_shorter_link_is_not(tmp_path) -> None:
-    """The flange-pose check tolerates rpy written to 4 decimals, not a 1 mm change."""
-    from gmmkvs_ros.core.model import ModelFileError
-    from gmmkvs_ros.core.skill import MotionSkill
-
-    f = tmp_path / "skill.json"
-    _fit().save(f)
-    rounded = ROBOT.replace("3.141592653589793", "3.1416").replace("1.5707963267948966", "1.5708")
-    assert rounded != ROBOT
-    MotionSkill.load(f, urdf=rounded, **FRAMES)
-    shorter = ROBOT.replace('xyz="0.376 0 0"', 'xyz="0.375 0 0"')
-    with pytest.raises(ModelFileError, match="different arm"):
-        MotionSkill.load(f, urdf=shorter, **FRAMES)
-
-
 @pytest.mark.ros
 def test_a_file_source_with_the_robots_urdf_plans_in_its_base_frame(graph, tmp_path) -> None:
-    from nav_msgs.msg import Path as PathMsg
-    from std_srvs.srv import Trigger
-
     g = graph
     f = tmp_path / "robot.urdf"
     f.write_text(ROBOT)
-    path_topic = g["probe"].subscribe(PathMsg, "/generator_urdf/planned_path", g["latched"])
-    proc = g["rg"].NodeProcess("generator", g["domain"], log_dir=g["work"] / "logs",
-                               params={"urdf_path": str(f), "model_path": str(g["model"]),
-                                       "dry_run": True, **FRAMES},
-                               ros_args=["-r", "__node:=generator_urdf"])
-    g["procs"]["urdf"] = proc
-    g["probe"].client(Trigger, "/generator_urdf/generate", timeout=30.0)
-    resp = _generate(g, "/generator_urdf/generate")
+    path = _preview(g, "generator_urdf")
+    proc = _start(g, "generator_urdf", {"urdf_path": str(f), **FRAMES})
+    resp = _generate(g, "generator_urdf")
     assert resp.success, resp.message + proc.output()
-    path_topic.wait_for(1, timeout=10.0, what="the preview of generator_urdf")
-    assert path_topic.last().header.frame_id == "base"
+    path.wait_for(1, timeout=10.0, what="the preview of generator_urdf")
+    assert path.last().header.frame_id == "base"

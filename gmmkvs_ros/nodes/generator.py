@@ -288,7 +288,8 @@ class GeneratorNode(Node):
         self._model_group = MutuallyExclusiveCallbackGroup()
         self._start_state_listener()
         if self.config.robot_description_source == "topic":
-            self._description_error = f"nothing received on {ROBOT_DESCRIPTION_TOPIC} yet"
+            self._description_error = (  # the name after remapping, as the user set it
+                f"nothing received on {self.resolve_topic_name(ROBOT_DESCRIPTION_TOPIC)} yet")
             self.create_subscription(String, ROBOT_DESCRIPTION_TOPIC, self._on_robot_description,
                                      latched, callback_group=self._model_group)
         self.create_subscription(String, self.config.model_topic, self._on_model_announcement,
