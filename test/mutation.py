@@ -10,6 +10,11 @@ A timeout counts as killed (the mutant made the code hang, which the tests notic
     .venv/bin/python test/mutation.py                 # every module
     .venv/bin/python test/mutation.py --only gate     # one module (gate, bag, model, kselect, braking)
     .venv/bin/python test/mutation.py --report        # only summarise the last run
+    .venv/bin/python test/mutation.py --sample 40     # a fixed random sample per module
+
+A full run is long (a few thousand mutants, each running the pytest subset that reaches
+its function); ``--sample N --seed S`` mutates a reproducible random sample of N mutants
+per module and reports the kill rate of that sample.
 
 ``mutmut show <name>`` prints the diff of one mutant. Results stay in ``mutants/``.
 """
@@ -64,8 +69,21 @@ def _status() -> dict:
     return out
 
 
-def report(names: list[str]) -> bool:
+def _all_mutants(name: str) -> list[str]:
+    """Every mutant mutmut generates for module ``name`` that its patterns select."""
+    from mutmut.mutation.file_mutation import mutate_file_contents
+
+    src, patterns = MODULES[name]
+    prefix = src[:-3].replace("/", ".") + "."
+    mutated = mutate_file_contents(src, (ROOT / src).read_text())
+    keys = [prefix + k for k in mutated.mutant_names]
+    return sorted(k for k in keys if any(fnmatch.fnmatch(k, p) for p in patterns))
+
+
+def report(names: list[str], only: set[str] | None = None) -> bool:
     status = _status()
+    if only is not None:
+        status = {k: v for k, v in status.items() if k in only}
     ok = True
     print(f"\n{'module':<10} {'mutants':>8} {'killed':>8} {'rate':>7}  target {TARGET:.0%}")
     survivors = {}
@@ -95,13 +113,27 @@ def main(argv=None) -> int:
     p.add_argument("--only", choices=sorted(MODULES), action="append")
     p.add_argument("--report", action="store_true", help="only summarise the last run")
     p.add_argument("--max-children", type=int, default=os.cpu_count() or 2)
+    p.add_argument("--sample", type=int, default=None, help="mutants per module (default: all)")
+    p.add_argument("--seed", type=int, default=15)
     args = p.parse_args(argv)
     names = [n for n in (args.only or list(MODULES)) if (ROOT / MODULES[n][0]).is_file()]
     missing = sorted(set(args.only or MODULES) - set(names))
     for n in missing:
         print(f"{n}: {MODULES[n][0]} does not exist in this tree; not mutated")
+    chosen = None
+    patterns = [pat for n in names for pat in MODULES[n][1]]
+    if args.sample:
+        import random
+
+        rng = random.Random(args.seed)
+        chosen = set()
+        for n in names:
+            keys = _all_mutants(n)
+            pick = keys if len(keys) <= args.sample else rng.sample(keys, args.sample)
+            print(f"{n}: {len(pick)} of {len(keys)} mutants (seed {args.seed})")
+            chosen.update(pick)
+        patterns = sorted(chosen)
     if not args.report:
-        patterns = [pat for n in names for pat in MODULES[n][1]]
         env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
         cmd = [str(Path(sys.executable).parent / "mutmut"), "run", "--max-children",
                str(args.max_children), *patterns]
@@ -111,7 +143,7 @@ def main(argv=None) -> int:
         if rc != 0:
             print(f"mutmut run exited with {rc}")
             return rc
-    return 0 if report(names) else 1
+    return 0 if report(names, chosen) else 1
 
 
 if __name__ == "__main__":
