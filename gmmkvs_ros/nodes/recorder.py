@@ -388,6 +388,7 @@ class Recorder(Node):
                            + "; ".join(io_errors))
 
     def _settings_changed(self, s: RecorderSettings) -> None:
+        self._stamps.tolerance = s.stamp_tolerance  # max_message_bytes is read per message
         self.get_logger().info(f"parameters changed: segmentation {s.segmentation}, "
                                f"speed_threshold {s.speed_threshold:g}, demo_name {s.demo_name!r}")
         self._publish_status()
