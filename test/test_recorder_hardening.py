@@ -300,6 +300,22 @@ def test_learner_skips_a_broken_bag_and_repairs_an_isolated_nan(g, tmp_path):
         learner.close()
 
 
+# ------------------------------------------------ the new parameters cannot be abused
+NEW_PARAM_ABUSE = [("stamp_tolerance", float("nan")), ("stamp_tolerance", 1e308),
+                   ("stamp_tolerance", 0.0), ("stamp_tolerance", -1.0),
+                   ("max_message_bytes", 0), ("max_message_bytes", -5), ("max_message_bytes", 2**40),
+                   ("max_message_bytes", "big")]
+
+
+@pytest.mark.parametrize("name,value", NEW_PARAM_ABUSE, ids=[f"{n}={v}" for n, v in NEW_PARAM_ABUSE])
+def test_new_parameters_refuse_abuse(g, name, value):
+    probe = g["probe"]
+    before = probe.get_parameters("recorder", [name])[name]
+    (res,) = probe.set_parameters("recorder", {name: value})
+    assert not res.successful and res.reason, f"{name}={value!r} accepted"
+    assert probe.get_parameters("recorder", [name])[name] == before
+
+
 # ------------------------------------------------------------------------- no graph
 def test_joint_name_check_is_linear_and_its_message_short():
     from gmmkvs_ros.conversions import joint_name_mismatch
