@@ -160,6 +160,22 @@ def _status(g):
     return json.loads(g["status"].last().data)
 
 
+@pytest.fixture(autouse=True)
+def _independent(request):
+    """Any order (pytest-randomly): no backlog, no open recording, manual mode after a test."""
+    yield
+    if "graph" not in request.fixturenames:
+        return
+    g = request.getfixturevalue("graph")
+    if not g["rec"].alive():
+        return  # the SIGTERM test ended it (it runs last)
+    sent = len(g["stream"].sent)
+    _wait_status(g, lambda s: s["received"] >= sent, f"the recorder to receive all {sent}", 30.0)
+    g["probe"].trigger("/recorder/discard")  # refused (harmless) when nothing is open
+    if g["probe"].get_parameters("recorder", ["segmentation"])["segmentation"] != "manual":
+        assert g["probe"].set_parameters("recorder", {"segmentation": "manual"})[0].successful
+
+
 def _wait_status(g, pred, what, timeout=15.0):
     def check(msgs):
         return msgs and pred(json.loads(msgs[-1].data))
@@ -312,7 +328,7 @@ def test_joint_name_mismatch_is_reported_and_not_recorded(graph):
 def test_auto_segmentation(graph):
     probe, stream, d = graph["probe"], graph["stream"], graph["dir"]
     _ready(graph)
-    before = {p.name for p in d.iterdir()}
+    before = {p.name for p in d.iterdir() if not p.name.startswith(".")}
     assert probe.set_parameters("recorder", {"segmentation": "auto"})[0].successful
     res = probe.set_parameters("recorder", {"speed_threshold": 0.0})
     assert not res[0].successful and "greater than 0" in res[0].reason
@@ -328,7 +344,7 @@ def test_auto_segmentation(graph):
     stream.still(0.6)
     st = _wait_status(graph, lambda s: s["saved"] >= st0["saved"] + 2 and s["blips"] >= st0["blips"] + 1
                       and s["state"] == "waiting_for_motion", "two auto demos and a blip")
-    new = sorted({p.name for p in d.iterdir()} - before)
+    new = sorted({p.name for p in d.iterdir() if not p.name.startswith(".")} - before)
     assert len(new) == 2, new
     durations = []
     for name in new:
@@ -355,10 +371,20 @@ def test_diagnostics_report_the_recorder_state(graph):
                     return st
         return None
 
+    _ready(graph)
+    assert graph["probe"].trigger("/recorder/start").success  # something to count, any order
+    graph["stream"].still(0.1)
+    graph["stream"].send(np.zeros((2, 6)), names=list(JOINT_NAMES[:5]) + ["elbow_joint"])
+    graph["stream"].still(0.05)
+    _wait_count(graph, 30)
+    assert graph["probe"].trigger("/recorder/stop").success
+    st_rec = _wait_status(graph, lambda s: s["state"] == "idle" and s["mismatched"] >= 2, "idle")
+    col.clear()
     st = col.wait_for(rec_status, 15, "recorder diagnostics")
     values = {kv.key: kv.value for kv in st.values}
     assert values["state"] == "idle" and values["demo_dir"] == str(graph["dir"].resolve())
-    assert int(values["saved"]) >= 4 and int(values["mismatched"]) >= 7
+    assert int(values["saved"]) == st_rec["saved"] >= 1
+    assert int(values["mismatched"]) == st_rec["mismatched"] >= 2
 
 
 @pytest.mark.ends_module_nodes
