@@ -434,25 +434,51 @@ def _train(probe):
     return probe.trigger("/learner/train", timeout=60.0)
 
 
+def _learner_uses(probe, demo_dir: Path) -> None:
+    """Point the learner at ``demo_dir`` (no bag_paths, k_max 5): any test order works."""
+    results = probe.set_parameters("learner", {"demo_dir": str(demo_dir), "bag_paths": [""],
+                                               "k_max": 5})
+    assert all(r.successful for r in results), [r.reason for r in results]
+
+
+def _ensure_model(probe, learner_dirs: Path) -> Path:
+    """The good demonstrations in demo_dir and a model trained from them."""
+    demos = learner_dirs / "demos"
+    if not list(demos.glob("good_*")):
+        _add_good_demos(demos)
+    _learner_uses(probe, demos)
+    model = learner_dirs / "model.json"
+    if not model.is_file():
+        resp = _train(probe)
+        assert resp.success, resp.message
+    return model
+
+
 def test_learner_missing_demo_dir(learner, probe, learner_dirs):
+    _learner_uses(probe, learner_dirs / "missing_demos")
+    before = file_digest(learner_dirs / "model.json")
     resp = _train(probe)
     assert not resp.success
     assert "missing_demos" in resp.message and re.search(r"not found", resp.message), resp.message
-    assert not (learner_dirs / "model.json").exists()
+    assert file_digest(learner_dirs / "model.json") == before
     _alive(learner, probe, "learner")
 
 
 def test_learner_empty_demo_dir(learner, probe, learner_dirs):
-    (res,) = probe.set_parameters("learner", {"demo_dir": str(learner_dirs / "demos")})
-    assert res.successful, res.reason
+    empty = learner_dirs / "empty_demos"
+    empty.mkdir(exist_ok=True)
+    _learner_uses(probe, empty)
+    before = file_digest(learner_dirs / "model.json")
     resp = _train(probe)
     assert not resp.success and re.search(r"0 demonstration|no demonstration|no .*bag|found 0", resp.message, re.I), resp.message
-    assert not (learner_dirs / "model.json").exists()
+    assert file_digest(learner_dirs / "model.json") == before
     _alive(learner, probe, "learner")
 
 
 def test_learner_good_training_works(learner, probe, learner_dirs):
-    _add_good_demos(learner_dirs / "demos")
+    if not list((learner_dirs / "demos").glob("good_*")):
+        _add_good_demos(learner_dirs / "demos")
+    _learner_uses(probe, learner_dirs / "demos")
     resp = _train(probe)
     assert resp.success, resp.message
     assert (learner_dirs / "model.json").is_file()
@@ -487,8 +513,7 @@ def test_learner_bad_demo_is_skipped_in_a_folder_and_refused_by_name(case, make,
                                                                       learner_dirs):
     """In demo_dir an unusable bag is skipped and named (issue 14 item 6); named in
     bag_paths it is refused and the previous model is kept."""
-    model = learner_dirs / "model.json"
-    assert model.is_file(), "needs the good training first"
+    model = _ensure_model(probe, learner_dirs)
     bad = make(learner_dirs / "demos")
     before_bags = tree_digest(learner_dirs / "demos")
     try:
@@ -534,7 +559,7 @@ def test_learner_k_max_above_the_data(learner, probe, learner_dirs, work):
     tiny = work / "tiny_demos"
     t, q = motion(seed=5, duration=0.35, rate=100.0)  # 36 points: fewer than k_max=50
     write_joint_bag(tiny / "tiny_0", t, q)
-    model = learner_dirs / "model.json"
+    model = _ensure_model(probe, learner_dirs)
     before = file_digest(model)
     results = probe.set_parameters("learner", {"bag_paths": [str(tiny)], "k_max": 50})
     assert all(r.successful for r in results), [r.reason for r in results]
@@ -810,7 +835,7 @@ def test_recorder_disk_full(domain, probe, states, work, first_bag, recorder):
 @pytest.mark.parametrize("kind", ["is_a_directory", "below_a_file"])
 def test_learner_unwritable_model_path(kind, learner, probe, learner_dirs, work):
     """A model_path that cannot be written: clear failure, nothing destroyed, old model kept."""
-    old = learner_dirs / "model.json"
+    old = _ensure_model(probe, learner_dirs)
     before = file_digest(old)
     if kind == "is_a_directory":
         target = work / "model_dir_not_file"
