@@ -447,6 +447,19 @@ def read_demonstration(
     return demo
 
 
+#: Header stamps that step back by more than this (ns) are a clock step, not reordering:
+#: the demonstration is then timed by receive time (when that is monotonic).
+STAMP_STEP_BACK_TOLERANCE_NS = 100_000_000
+
+
+def _largest_step_back(t_ns: Sequence[int]) -> int:
+    """Largest drop (ns, >= 0) of a time stamp below the largest one before it."""
+    if len(t_ns) < 2:
+        return 0
+    t = np.asarray(t_ns, dtype=np.int64)
+    return int(np.max(np.maximum.accumulate(t) - t))
+
+
 def _assemble(
     path: Path,
     items: list[tuple[int, Any]],
@@ -492,11 +505,18 @@ def _assemble(
     if malformed:
         notes.append(f"{malformed} messages had positions not matching their names; skipped")
     time_source = "header"
+    back = _largest_step_back(stamps)
     if not use_header_stamp:
         time_source = "receive"
     elif all(s == 0 for s in stamps):
         time_source = "receive"
         notes.append("header stamps are all zero: timed by receive time instead")
+    elif back > STAMP_STEP_BACK_TOLERANCE_NS and _largest_step_back(logs) == 0:
+        # The publisher's clock stepped back (NTP, a restarted driver): sorting by stamp
+        # would interleave the motion after the step with the motion before it.
+        time_source = "receive"
+        notes.append(f"header stamps step back by {back / 1e9:.3f} s: timed by receive "
+                     "time instead")
     t_ns = np.asarray(stamps if time_source == "header" else logs, dtype=np.int64)
     q = np.vstack(pos_rows)
     v = np.vstack(vel_rows) if all(r is not None for r in vel_rows) else None  # type: ignore[arg-type]

@@ -7,13 +7,15 @@ removed and the destination is untouched.
 """
 from __future__ import annotations
 
+import errno
 import os
+import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "fsync_dir"]
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "fsync_dir", "read_regular_file"]
 
 
 @contextmanager
@@ -33,6 +35,7 @@ def atomic_path(path: str | os.PathLike, *, suffix: str = ".tmp", fsync: bool = 
         Flush the file to disk before the rename, and the folder entry after it.
     """
     dest = Path(path)
+    _refuse_special(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.name}.", suffix=suffix)
     os.close(fd)
@@ -74,3 +77,58 @@ def fsync_dir(folder: str | os.PathLike) -> None:
         pass
     finally:
         os.close(fd)
+
+
+def _refuse_special(dest: Path) -> None:
+    """Raise when ``dest`` exists and is a device, FIFO or socket.
+
+    ``os.replace`` would swap such a node for a regular file: a model_path of /dev/null
+    (or any device, when run as root) must be refused, not destroyed. A symbolic link is
+    replaced itself (its target is left alone), like a regular file.
+    """
+    try:
+        mode = os.lstat(dest).st_mode
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    if not (stat.S_ISREG(mode) or stat.S_ISLNK(mode) or stat.S_ISDIR(mode)):
+        raise OSError(errno.EEXIST, "it exists and is not a regular file (a device, FIFO or "
+                      "socket); refusing to replace it", str(dest))
+
+
+def read_regular_file(path: str | os.PathLike, max_bytes: int) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes``, read without ever blocking.
+
+    The file is opened non-blocking and checked with ``fstat`` on the open descriptor, so a
+    FIFO (which would block the reader until a writer appears), a device such as /dev/zero
+    (endless) or an oversized file is refused before anything is read, whatever symbolic
+    links point at it.
+
+    Raises
+    ------
+    FileNotFoundError, IsADirectoryError, PermissionError
+        As ``open`` does.
+    OSError
+        Not a regular file, larger than ``max_bytes``, or growing while read (the message
+        says which).
+    """
+    fd = os.open(os.fspath(path), os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise IsADirectoryError(errno.EISDIR, "is a directory", os.fspath(path))
+        if not stat.S_ISREG(st.st_mode):
+            raise OSError(errno.EINVAL, "not a regular file (a device, FIFO or socket)",
+                          os.fspath(path))
+        if st.st_size > max_bytes:
+            raise OSError(errno.EFBIG, f"{st.st_size} bytes, more than the {max_bytes} "
+                          "accepted", os.fspath(path))
+        os.set_blocking(fd, True)
+        with os.fdopen(fd, "rb", closefd=True) as fh:
+            fd = -1
+            data = fh.read(st.st_size + 1)  # +1: notice a file that grew meanwhile
+    finally:
+        if fd >= 0:
+            os.close(fd)
+    if len(data) > st.st_size:  # grew while being read: not the file that was checked
+        raise OSError(errno.EAGAIN, "grew while being read (still being written?)", os.fspath(path))
+    return data

@@ -17,6 +17,7 @@ the data's own units.
 """
 from __future__ import annotations
 
+import io
 import json
 import math
 import numbers
@@ -31,7 +32,7 @@ from sklearn.cluster import KMeans
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import GaussianMixture
 
-from .fileio import atomic_path
+from .fileio import atomic_path, read_regular_file
 from .gmr import GMR, GMRError
 from .kselect import (
     KSelection,
@@ -60,6 +61,12 @@ FILE_VERSION = 1
 DEFAULT_MAX_STEPS = 100_000
 _MODES = ("state", "time")
 _K_METHODS = ("kvs", "elbow", "bic")
+#: Limits on a model file a reader accepts (a real model is a few kB to a few MB): the
+#: file itself, its number of npz entries and their decompressed total. A zip bomb or a
+#: planted file is refused before it can exhaust memory or stall a node.
+MAX_FILE_BYTES = 64 << 20
+MAX_ENTRIES = 64
+MAX_UNCOMPRESSED_BYTES = 256 << 20
 # Use the pure-Python single-point GMR below this many multiply-adds per query.
 _SCALAR_LIMIT = 600
 
@@ -117,6 +124,17 @@ def estimate_velocity(
 
 
 # --------------------------------------------------------------------------- model
+
+
+def _check_npz_size(infos: Sequence[zipfile.ZipInfo]) -> None:
+    """Refuse an npz whose entries are too many or decompress to too much (a zip bomb)."""
+    if len(infos) > MAX_ENTRIES:
+        raise ModelFileError(f"{len(infos)} entries (a model has at most {MAX_ENTRIES}); "
+                             "this is not a model file")
+    total = sum(i.file_size for i in infos)
+    if total > MAX_UNCOMPRESSED_BYTES:
+        raise ModelFileError(f"entries decompress to {total} bytes (more than the "
+                             f"{MAX_UNCOMPRESSED_BYTES} accepted); this is not a model file")
 
 
 def _is_int(v: Any) -> bool:
@@ -646,10 +664,16 @@ class TrajectoryModel:
         """
         path = os.fspath(path)
         try:
-            with np.load(path, allow_pickle=False) as npz:
+            # Regular files only, never blocking (a FIFO would hang the caller) and bounded.
+            raw = read_regular_file(path, MAX_FILE_BYTES)
+            with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
+                _check_npz_size(npz.zip.infolist())
                 data = {name: npz[name] for name in npz.files}
         except FileNotFoundError as err:
             raise ModelFileError(f"{path}: no such model file; train one first (gmmkvs train)") from err
+        except MemoryError as err:  # an npy header claiming a huge array
+            raise ModelFileError(f"{path}: not a readable model file (an entry claims more "
+                                 f"memory than is available: {err}); retrain the model") from err
         except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
             raise ModelFileError(
                 f"{path}: not a readable model file ({err}); re-save or retrain the model"
@@ -697,6 +721,10 @@ class TrajectoryModel:
                 raise ModelFileError(f"entry {key!r} has shape {arr.shape} / dtype {arr.dtype}, expected {shape} float")
             if not np.all(np.isfinite(arr)):
                 raise ModelFileError(f"entry {key!r} contains NaN or inf")
+        cov = data["covariances"]
+        scale = np.abs(cov).max(axis=(1, 2), keepdims=True)  # rounding is relative to it
+        if np.any(np.abs(cov - np.swapaxes(cov, 1, 2)) > 1e-9 * scale):
+            raise ModelFileError("entry 'covariances' holds non-symmetric matrices")
         w = data["weights"]
         if np.any(w <= 0) or abs(w.sum() - 1.0) > 1e-6:
             raise ModelFileError("weights must be positive and sum to 1")

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from .kinematics import JOINT_NAMES, ArmKinematics, KinematicsError
-from .model import ModelFileError, TrajectoryModel
+from .model import DEFAULT_MAX_STEPS, ModelFileError, TrajectoryModel
 from .timing import (
     JointLimits,
     JointTrajectory,
@@ -247,10 +247,19 @@ class MotionSkill:
         if len(self.tool_offset) != 3:
             raise SkillInputError(
                 f"tool_offset must be 3 numbers (m, flange frame), got {self.tool_offset}")
+        if not all(math.isfinite(v) for v in self.tool_offset):
+            raise SkillInputError(f"tool_offset must be finite (m), got {self.tool_offset}")
         _num("rollout_dt", self.rollout_dt, 0.0, 1.0)
         if self.rollout_tol is not None:
             _num("rollout_tol", self.rollout_tol, 0.0, 1.0)
         _num("max_duration", self.max_duration, 0.0)
+        # plan() rolls out at most max_duration / rollout_dt steps: bound it, so that a
+        # model that never reaches its target is refused in bounded time and memory.
+        if self.max_duration / self.rollout_dt > DEFAULT_MAX_STEPS:
+            raise SkillInputError(
+                f"max_duration / rollout_dt = {self.max_duration / self.rollout_dt:.3g} rollout "
+                f"steps; at most {DEFAULT_MAX_STEPS} are allowed: shorten max_duration or "
+                "raise rollout_dt")
         _num("max_joint_step", self.max_joint_step, 0.0, math.pi)
         if self.path_step is not None:
             _num("path_step", self.path_step, 0.0, 0.5)
@@ -569,8 +578,11 @@ class MotionSkill:
                                      f"{expected_d} in state mode")
             held = meta["held_orientation"]
             skill.held_orientation_ = None if held is None else np.asarray(held, dtype=float)
-            if skill.held_orientation_ is not None and skill.held_orientation_.shape != (3, 3):
-                raise ModelFileError(f"{path}: held_orientation is not a 3x3 matrix")
+            R = skill.held_orientation_
+            if R is not None and (R.shape != (3, 3) or not np.all(np.isfinite(R))
+                                  or not np.allclose(R.T @ R, np.eye(3), atol=1e-6)
+                                  or np.linalg.det(R) <= 0):
+                raise ModelFileError(f"{path}: held_orientation is not a rotation matrix")
             skill.target_joints_ = np.asarray(meta["target_joints"], dtype=float)
         except ModelFileError:
             raise

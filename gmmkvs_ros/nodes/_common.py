@@ -74,6 +74,12 @@ _KINDS: dict[str, tuple[int, Parameter.Type]] = {
 }
 
 
+#: Longest string value (and list) a parameter accepts: PATH_MAX on Linux. Longer text is no
+#: topic, name or path any node can use, only a way to make a node fail later.
+MAX_STRING_LENGTH = 4096
+MAX_LIST_LENGTH = 4096
+
+
 class ParameterError(ValueError):
     """A node parameter has a value the node cannot work with.
 
@@ -181,6 +187,16 @@ class ParamSpec:
     def validate(self, value: Any) -> str | None:
         """Return why ``value`` is not acceptable, or None if it is."""
         kind = self.resolved_kind()
+        texts = [value] if kind == "str" else (list(value) if kind == "str_list" else [])
+        for i, text in enumerate(texts):
+            where = self.name if kind == "str" else f"{self.name}[{i}]"
+            if "\x00" in text:
+                return f"{where} contains a NUL character; no topic, name or path can hold one"
+            if len(text) > MAX_STRING_LENGTH:
+                return (f"{where} is {len(text)} characters long; at most "
+                        f"{MAX_STRING_LENGTH} are accepted")
+        if kind.endswith("_list") and len(value) > MAX_LIST_LENGTH:
+            return f"{self.name} has {len(value)} elements; at most {MAX_LIST_LENGTH} are accepted"
         if kind in ("int", "float"):
             if kind == "float" and not math.isfinite(value):
                 return f"{self.name}={value!r} is not a finite number"
@@ -344,7 +360,12 @@ class ParameterBinding:
             self.settings = self._build(self._values)
             settings = self.settings
         if self._on_change is not None:
-            self._on_change(settings)
+            try:
+                self._on_change(settings)
+            except Exception as err:  # noqa: BLE001 - a set is acknowledged by now: the node
+                # must keep running (an exception here would end its executor's spin).
+                self._node.get_logger().error(
+                    f"applying the new parameters failed: {type(err).__name__}: {err}")
 
 
 def _strip_reason(err: Exception) -> str:

@@ -211,7 +211,7 @@ class GeneratorNode(Node):
         self._diagnostics = DiagnosticsPublisher(
             self, self._status, period=self.config.diagnostics_period,
             hardware_id="gmmkvs_generator", callback_group=self._model_group)
-        if self.config.model_file.is_file():
+        if os.path.isfile(self.config.model_file):
             self._load_model(self.config.model_file, reason="start-up")
         else:
             self.get_logger().info(
@@ -226,7 +226,7 @@ class GeneratorNode(Node):
     def _on_config(self, cfg: GeneratorConfig) -> None:
         old = self.config
         self.config = cfg
-        if cfg.model_path != old.model_path and cfg.model_file.is_file():
+        if cfg.model_path != old.model_path and os.path.isfile(cfg.model_file):
             self._load_model(cfg.model_file, reason="model_path changed")
 
     # -- inputs -----------------------------------------------------------------------

@@ -730,7 +730,7 @@ class LearnerNode(Node):
     def _announce_existing(self) -> None:
         """Announce a model already on disk so generators started later find it too."""
         path = self.config.model_file
-        if not path.is_file():
+        if not os.path.isfile(path):
             return
         try:
             from gmmkvs_ros.core.skill import MotionSkill
