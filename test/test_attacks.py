@@ -324,7 +324,8 @@ def graph(tmp_path_factory, good_model):
         raise AssertionError(f"generator did not come up:\n{gen.output()}")
     yield {"rg": rg, "probe": probe, "gen": gen, "diag": diag, "work": work,
            "announce": lambda path, seq: announce.publish(
-               String(data=json.dumps({"model_path": str(path), "sequence": seq})))}
+               String(data=json.dumps({"model_path": str(path), "sequence": seq}))),
+           "announce_raw": lambda text: announce.publish(String(data=text))}
     gen.close()
     probe.close()
     rg.release_domain_id(dom)
@@ -392,6 +393,67 @@ def test_generator_keeps_serving_after_a_fifo_model_announcement(graph, good_mod
     _generator_status(graph, since, lambda v: v.get("model_path") == str(copy)
                       and "model_error" not in v, what="the good model loaded after both")
     _alive(graph)
+
+
+@ros
+def test_generator_survives_malformed_model_announcements(graph, good_model, tmp_path):
+    """On main '[' * 100000 on the model topic raised RecursionError in json.loads, which
+    the announcement handler did not catch: the exception ended the generator's spin and
+    the process died. Anyone on the graph can publish there."""
+    for seq, text in enumerate(["[" * 100_000, "[1, 2]", json.dumps({"model_path": ["x"]}),
+                                json.dumps({"model_path": "x" * 100_000})], start=201):
+        graph["announce_raw"](text)
+        time.sleep(0.3)
+        _alive(graph)
+    copy = tmp_path / "after_malformed.npz"
+    copy.write_bytes(good_model.read_bytes())
+    since = len(graph["diag"])
+    graph["announce"](copy, 210)
+    _generator_status(graph, since, lambda v: v.get("model_path") == str(copy),
+                      what="a good model loaded after the malformed announcements")
+    _alive(graph)
+
+
+def test_a_raising_callback_does_not_end_the_node(tmp_path):
+    """run_node keeps spinning after a callback raised (logged with its traceback): a
+    node keeps running after a failed request, whatever the bug behind it."""
+    import rosgraph as rg
+
+    marker = tmp_path / "second_tick"
+    code = textwrap.dedent(f"""
+        import sys
+        from rclpy.node import Node
+        from gmmkvs_ros.nodes._common import run_node
+
+        class Flaky(Node):
+            def __init__(self):
+                super().__init__("flaky_attack_node")
+                self.n = 0
+                self.create_timer(0.05, self.tick)
+
+            def tick(self):
+                self.n += 1
+                if self.n == 1:
+                    raise RuntimeError("bug in a callback")
+                if self.n == 3:
+                    open({str(marker)!r}, "w").write("alive")
+
+        sys.exit(run_node(Flaky, []))
+    """)
+    dom = rg.allocate_domain_id()
+    proc = subprocess.Popen([sys.executable, "-c", code], env=rg.ros_env(dom),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        rg.wait_until(lambda: marker.exists() or proc.poll() is not None, 30.0, "two more ticks")
+        assert proc.poll() is None and marker.exists(), proc.communicate(timeout=10)[0]
+        proc.terminate()
+        out, _ = proc.communicate(timeout=20)
+        assert proc.returncode == 0, out
+        assert "bug in a callback" in out and "keeps running" in out, out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        rg.release_domain_id(dom)
 
 
 @ros

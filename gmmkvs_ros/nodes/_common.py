@@ -22,6 +22,7 @@ import math
 import sys
 import threading
 import time
+import traceback
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence, TypeVar
 
@@ -480,7 +481,7 @@ def run_node(
     try:
         node = node_factory()
         executor.add_node(node)
-        executor.spin()
+        _spin_forever(executor, node)
     except ParameterError as err:
         print(f"error: {err}", file=sys.stderr, flush=True)
         status = 2
@@ -497,6 +498,26 @@ def run_node(
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def _spin_forever(executor: Any, node: Node) -> None:
+    """Spin until shutdown; a callback that raises is logged and the node keeps running.
+
+    rclpy re-raises a callback's exception out of ``spin()``, which would end the process
+    on one bad message or request (a node keeps running after a failed request).
+    """
+    while True:
+        try:
+            executor.spin()
+            return
+        except (KeyboardInterrupt, ExternalShutdownException):
+            raise
+        except Exception as err:  # noqa: BLE001 - see the docstring
+            if not rclpy.ok():
+                raise  # the context went down under a callback: handled by run_node
+            node.get_logger().error(
+                f"a callback raised {type(err).__name__}: {err}; the node keeps running\n"
+                + traceback.format_exc())
 
 
 def monotonic() -> float:

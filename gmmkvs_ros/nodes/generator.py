@@ -293,10 +293,13 @@ class GeneratorNode(Node):
             self._loading += 1  # a ~/generate arriving now waits for this model
         try:
             try:
-                info = json.loads(msg.data)
-                path = Path(os.path.expanduser(str(info["model_path"])))
-            except (ValueError, KeyError, TypeError) as err:
-                self.get_logger().error(f"ignored model announcement without a model_path: {err}")
+                info = json.loads(msg.data)  # RecursionError: '[' * 100000 from anyone
+                if not isinstance(info, dict) or not isinstance(info.get("model_path"), str):
+                    raise TypeError("not a JSON object with a model_path string")
+                path = Path(os.path.expanduser(info["model_path"]))
+            except (ValueError, TypeError, RecursionError) as err:
+                self.get_logger().error(
+                    f"ignored model announcement without a model_path: {str(err)[:200]}")
                 return
             self._load_model(path, reason="announcement", announcement=info)
         finally:
