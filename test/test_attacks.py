@@ -499,3 +499,49 @@ def test_auto_recording_survives_a_clock_step_back(tmp_path):
             rec.close()
     assert last.get("saved"), last
     assert sorted(p.name for p in demo_dir.glob("demo_*")), "no bag saved"
+
+
+@ros
+@pytest.mark.xfail(strict=True, reason=(
+    "generator stop logic (h/gensafe, issue 14 item 1): ~/generate requests queued before "
+    "a successful ~/stop are served after it and move the arm; a stop must also void the "
+    "requests already waiting (e.g. refuse ~/generate while one is being served, or void "
+    "requests received before the stop)."))
+def test_generate_requests_queued_before_a_stop_do_not_move_the_arm(tmp_path, good_model):
+    """Observed on main: 6 ~/generate calls sent at once, ~/stop 0.3 s after the first
+    trajectory reached the controller: stop answered 'holding', then 3 more trajectories
+    were published and the arm moved 0.59 rad to the target."""
+    import rosgraph as rg
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+    from trajectory_msgs.msg import JointTrajectory
+
+    dom = rg.allocate_domain_id()
+    with rg.Probe(dom, "attack_queue_probe") as probe:
+        traj = probe.subscribe(JointTrajectory, "/joint_trajectory_controller/joint_trajectory", 50)
+        states = probe.subscribe(JointState, "/joint_states", 5000)
+        sim = rg.NodeProcess("sim_arm", dom, log_dir=tmp_path / "logs")
+        gen = rg.NodeProcess("generator", dom, log_dir=tmp_path / "logs",
+                             params={"model_path": str(good_model), "waypoint_period": 0.002})
+        try:
+            cli = probe.client(Trigger, "/generator/generate", timeout=30.0)
+            stop = probe.client(Trigger, "/generator/stop", timeout=30.0)
+            states.wait_for(20, timeout=20.0, what="sim_arm states")
+            futures = [cli.call_async(Trigger.Request()) for _ in range(10)]
+            traj.wait_for(1, timeout=30.0, what="the first trajectory")
+            time.sleep(0.3)
+            answer = probe.call(Trigger, "/generator/stop", timeout=10.0)
+            assert answer.success, answer.message
+            t_stop, n_stop = time.monotonic(), len(states)
+            rg.wait_until(lambda: all(f.done() for f in futures), 60.0, "every queued request")
+            time.sleep(1.0)
+            after = [m for m, t in zip(traj.messages, traj.stamps) if t > t_stop and len(m.points) > 1]
+            from gmmkvs_ros.conversions import joint_state_to_arrays
+
+            q = np.array([joint_state_to_arrays(m).positions for m in states.messages[n_stop:]])
+        finally:
+            gen.close()
+            sim.close()
+    rg.release_domain_id(dom)
+    assert not after, f"{len(after)} trajectories reached the controller after ~/stop answered"
+    assert np.max(np.abs(q - q[-1])) < 0.05, "the arm moved on after the stop"
