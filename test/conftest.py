@@ -1,6 +1,62 @@
-"""Test-wide settings. DDS must stay on loopback: set before anything can import rclpy."""
+"""Test-wide settings. DDS must stay on loopback: set before anything can import rclpy.
+
+* ROS_DOMAIN_ID: never the one ``make demo`` uses (37): when it is unset or 37, the tests
+  take a free id from :func:`rosgraph.allocate_domain_id` (which never returns 37 nor the
+  benchmarks' ids), so a demo running on the same machine and the suite never meet.
+* Hypothesis profiles (test/hypothesis_profiles.py): ``ci`` by default (derandomized),
+  ``bench`` with GMMKVS_HYPOTHESIS_PROFILE=bench (random, ten times the examples).
+"""
 import os
 
+import pytest
+
+import hypothesis_profiles  # noqa: F401  (registers and loads the profile)
+from rosgraph import allocate_domain_id
+
+#: ROS_DOMAIN_ID of ``make demo`` (Makefile DEMO_DOMAIN_ID).
+DEMO_DOMAIN_ID = "37"
+
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-os.environ.setdefault("ROS_DOMAIN_ID", "37")
+if os.environ.get("ROS_DOMAIN_ID", "") in ("", DEMO_DOMAIN_ID):
+    os.environ["ROS_DOMAIN_ID"] = str(allocate_domain_id())
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture(scope="session")
+def control_msgs_env() -> dict:
+    """The test-only control_msgs (FollowJointTrajectory), built once and hash-checked.
+
+    Built by test/build_interfaces.py into the gitignored .cache/interfaces/ (about 20-40 s
+    the first time, then reused across sessions). The returned PYTHONPATH, LD_LIBRARY_PATH
+    and AMENT_PREFIX_PATH are also set in os.environ, so node processes started afterwards
+    import it too.
+    """
+    from build_interfaces import activate, ensure_control_msgs
+
+    return activate(ensure_control_msgs())
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "ends_module_nodes: the test stops the nodes its module's fixtures share (a SIGTERM "
+        "check); it runs after the other tests of its module whatever the order")
+
+
+def _file(item) -> str:
+    return item.nodeid.split("::", 1)[0]
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(session, config, items):
+    """After pytest-randomly's shuffle: within each module's run of tests, the ones that
+    end the shared nodes go last (everything else keeps its random order)."""
+    out, group = [], []
+    for item in items + [None]:
+        if group and (item is None or _file(item) != _file(group[0])):
+            out += [i for i in group if not i.get_closest_marker("ends_module_nodes")]
+            out += [i for i in group if i.get_closest_marker("ends_module_nodes")]
+            group = []
+        if item is not None:
+            group.append(item)
+    items[:] = out

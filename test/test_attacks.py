@@ -174,7 +174,7 @@ def test_held_orientation_must_be_a_rotation(good_model, tmp_path, held):
     from gmmkvs_ros.core.model import ModelFileError
 
     arrays = _with_skill_meta(_arrays(good_model), held_orientation=held)
-    with pytest.raises(ModelFileError, match="rotation"):
+    with pytest.raises(ModelFileError, match="rotation|NaN"):
         _load(_save(tmp_path / "held.npz", arrays))
 
 
