@@ -201,7 +201,9 @@ def test_model_for_another_arm_is_refused(good_model, tmp_path):
         _load(_save(tmp_path / "other_joints.npz", other))
     meta = json.loads(str(_arrays(good_model)["metadata"]))
     urdf = dict(meta["skill"]["urdf"], sha256="0" * 64)
-    with pytest.raises(ModelFileError, match="URDF"):
+    if "reference_poses" in urdf:  # the arm is identified by where its flange lies
+        urdf["reference_poses"] = (np.asarray(urdf["reference_poses"]) + 0.05).tolist()
+    with pytest.raises(ModelFileError, match="URDF|different arm"):
         _load(_save(tmp_path / "other_urdf.npz", _with_skill_meta(_arrays(good_model), urdf=urdf)))
 
 
@@ -315,7 +317,8 @@ def graph(tmp_path_factory, good_model):
     announce = probe.publisher(String, "/attack/model", latched)
     gen = rg.NodeProcess("generator", dom, log_dir=work / "logs", params={
         "model_path": str(good_model), "model_topic": "/attack/model", "dry_run": True,
-        "trajectory_topic": "/attack/joint_trajectory", "diagnostics_period": 0.2})
+        "trajectory_topic": "/attack/joint_trajectory", "diagnostics_period": 0.2,
+        "execution": "topic"})
     try:
         probe.client(Trigger, "/generator/generate", timeout=30.0)
     except TimeoutError:
@@ -457,11 +460,10 @@ def test_a_raising_callback_does_not_end_the_node(tmp_path):
 
 
 @ros
-@pytest.mark.xfail(strict=True, reason=(
-    "recorder (h/rec, issue 14 item 8): auto segmentation times motion by header stamps; "
-    "a 5 s step back makes the motion's length negative and the demonstration is "
-    "discarded as a blip. Fix: segment on the receive clock, count the step."))
 def test_auto_recording_survives_a_clock_step_back(tmp_path):
+    """On main before h/rec's fix (issue 14 item 8) the motion was timed by header stamps:
+    the 5 s step back made its length negative and the 3 s demonstration was discarded
+    as a blip. Kept as a regression test of that fix."""
     import rosgraph as rg
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
@@ -522,7 +524,8 @@ def test_generate_requests_queued_before_a_stop_do_not_move_the_arm(tmp_path, go
         states = probe.subscribe(JointState, "/joint_states", 5000)
         sim = rg.NodeProcess("sim_arm", dom, log_dir=tmp_path / "logs")
         gen = rg.NodeProcess("generator", dom, log_dir=tmp_path / "logs",
-                             params={"model_path": str(good_model), "waypoint_period": 0.002})
+                             params={"model_path": str(good_model), "waypoint_period": 0.002,
+                                     "execution": "topic"})
         try:
             cli = probe.client(Trigger, "/generator/generate", timeout=30.0)
             stop = probe.client(Trigger, "/generator/stop", timeout=30.0)
