@@ -300,7 +300,7 @@ class GeneratorNode(Node):
         self._diagnostics = DiagnosticsPublisher(
             self, self._status, period=self.config.diagnostics_period,
             hardware_id="gmmkvs_generator", callback_group=self._model_group)
-        if self.config.model_file.is_file():
+        if os.path.isfile(self.config.model_file):
             self._load_model(self.config.model_file, reason="start-up")
         else:
             self.get_logger().info(
@@ -316,7 +316,7 @@ class GeneratorNode(Node):
         old = self.config
         self.config = cfg
         self._states.conflict_window = cfg.state_conflict_window
-        if cfg.model_path != old.model_path and cfg.model_file.is_file():
+        if cfg.model_path != old.model_path and os.path.isfile(cfg.model_file):
             self._load_model(cfg.model_file, reason="model_path changed")
 
     # -- inputs -----------------------------------------------------------------------
@@ -389,10 +389,13 @@ class GeneratorNode(Node):
             self._loading += 1  # a ~/generate arriving now waits for this model
         try:
             try:
-                info = json.loads(msg.data)
-                path = Path(os.path.expanduser(str(info["model_path"])))
-            except (ValueError, KeyError, TypeError) as err:
-                self.get_logger().error(f"ignored model announcement without a model_path: {err}")
+                info = json.loads(msg.data)  # RecursionError: '[' * 100000 from anyone
+                if not isinstance(info, dict) or not isinstance(info.get("model_path"), str):
+                    raise TypeError("not a JSON object with a model_path string")
+                path = Path(os.path.expanduser(info["model_path"]))
+            except (ValueError, TypeError, RecursionError) as err:
+                self.get_logger().error(
+                    f"ignored model announcement without a model_path: {str(err)[:200]}")
                 return
             self._load_model(path, reason="announcement", announcement=info)
         finally:
