@@ -8,6 +8,10 @@
   - position limits: the driver's +-3.05 rad (stricter than aubo_description's +-2 pi);
   - velocity limits: the stricter of the two sources (2.566 / 3.107 rad/s);
   - no acceleration limits are published: see config/joint_limits.yaml.
+  - collision: one <cylinder> per link along its kinematic segment (joint origin to the next
+    joint origin, radii 0.04-0.075 m): a simple envelope for the validation gate's
+    self-collision check, NOT the real shell; the gate checks each cylinder as a capsule
+    (cylinder plus hemispherical caps, so never smaller); see docs/kinematics.md.
   The tool frame is not in this file: ArmKinematics(tool_offset=...) adds it on top of
   the flange frame, so a different tool never needs an edited URDF.
 -->
@@ -20,6 +24,11 @@
   </joint>
 
   <link name="base_link">
+    <!-- base housing, table to the shoulder joint: checked as a capsule (core/collision.py) -->
+    <collision>
+      <origin xyz="0 0 0.061" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.075" length="0.122"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0.000129 0.001249 0.016678" rpy="0 0 0"/>
       <mass value="1.539"/>
@@ -35,6 +44,11 @@
     <limit lower="-3.05" upper="3.05" effort="133" velocity="2.566"/>
   </joint>
   <link name="shoulder_Link">
+    <!-- shoulder axis to the upper-arm joint (y, 0.1215 m): checked as a capsule (core/collision.py) -->
+    <collision>
+      <origin xyz="0 0.06075 0" rpy="-1.5707963267948966 0 0"/>
+      <geometry><cylinder radius="0.065" length="0.1215"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="-0.00001 0.001807 -0.013854" rpy="0 0 0"/>
       <mass value="4.849"/>
@@ -50,6 +64,11 @@
     <limit lower="-3.05" upper="3.05" effort="133" velocity="2.566"/>
   </joint>
   <link name="upperArm_Link">
+    <!-- upper arm, joint to joint along x (0.408 m): checked as a capsule (core/collision.py) -->
+    <collision>
+      <origin xyz="0.204 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.06" length="0.408"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0.2040 0 0.006603" rpy="0 0 0"/>
       <mass value="10.836"/>
@@ -65,6 +84,11 @@
     <limit lower="-3.05" upper="3.05" effort="133" velocity="2.566"/>
   </joint>
   <link name="foreArm_Link">
+    <!-- forearm, joint to joint along x (0.376 m): checked as a capsule (core/collision.py) -->
+    <collision>
+      <origin xyz="0.188 0 0" rpy="0 1.5707963267948966 0"/>
+      <geometry><cylinder radius="0.045" length="0.376"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0.264626 -0.00002 0.093611" rpy="0 0 0"/>
       <mass value="2.849"/>
@@ -80,6 +104,11 @@
     <limit lower="-3.05" upper="3.05" effort="13.5" velocity="3.107"/>
   </joint>
   <link name="wrist1_Link">
+    <!-- wrist 1 to wrist 2 along y (0.1025 m): checked as a capsule (core/collision.py) -->
+    <collision>
+      <origin xyz="0 0.05125 0" rpy="-1.5707963267948966 0 0"/>
+      <geometry><cylinder radius="0.04" length="0.1025"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0.000038 0.011278 -0.001539" rpy="0 0 0"/>
       <mass value="1.628"/>
@@ -95,6 +124,11 @@
     <limit lower="-3.05" upper="3.05" effort="13.5" velocity="3.107"/>
   </joint>
   <link name="wrist2_Link">
+    <!-- wrist 2 to wrist 3 along -y (0.094 m): checked as a capsule (core/collision.py) -->
+    <collision>
+      <origin xyz="0 -0.047 0" rpy="1.5707963267948966 0 0"/>
+      <geometry><cylinder radius="0.04" length="0.094"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="-0.000038 -0.011278 -0.001539" rpy="0 0 0"/>
       <mass value="1.628"/>
@@ -110,6 +144,11 @@
     <limit lower="-3.05" upper="3.05" effort="13.5" velocity="3.107"/>
   </joint>
   <link name="wrist3_Link">
+    <!-- flange disc, 20 mm behind the flange face: checked as a capsule (core/collision.py) -->
+    <collision>
+      <origin xyz="0 0 -0.01" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.04" length="0.02"/></geometry>
+    </collision>
     <inertial>
       <origin xyz="0.000022 0.0006 -0.017081" rpy="0 0 0"/>
       <mass value="0.198"/>

@@ -58,7 +58,7 @@ def test_cartesian_plan_is_validated_and_follows_the_learned_path(cart):
     R_end = KIN.fk(plan.joint_path[-1])[:3, :3]
     np.testing.assert_allclose(R_end, cart.held_orientation_, atol=1e-4)
     np.testing.assert_allclose(plan.joint_path[0], READY, atol=1e-9)
-    assert set(plan.timings) == {"rollout", "ik", "timing", "validation"}
+    assert set(plan.timings) == {"rollout", "ik", "timing", "validation", "workspace"}
     # the learned target is the demonstrations' mean final tool position
     finals = np.array([KIN.fk(q[-1])[:3, 3] for q in demos()[1]])
     np.testing.assert_allclose(cart.model_.target_, finals.mean(axis=0), atol=1e-3)

@@ -12,8 +12,9 @@ validated joint trajectory, in one of two learning spaces chosen by a parameter.
   rolled out from the measured joint state.
 
 Either way the joint path is time-parameterised by :func:`~gmmkvs_ros.core.timing.time_parameterize`
-and must pass :func:`~gmmkvs_ros.core.timing.validate_joint_trajectory`; otherwise
-:class:`PlanningError` says why. A partial trajectory is never returned. No ROS here.
+and must pass :func:`~gmmkvs_ros.core.timing.validate_joint_trajectory` and the workspace and
+self-collision check (:class:`~gmmkvs_ros.core.collision.WorkspaceGate`, on every sample of
+the interpolated motion); otherwise :class:`PlanningError` says why. A partial trajectory is never returned. No ROS here.
 """
 from __future__ import annotations
 
@@ -29,6 +30,14 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from .collision import (
+    CollisionModelError,
+    WorkspaceError,
+    WorkspaceGate,
+    WorkspaceReport,
+    WorkspaceSettings,
+    demonstrated_workspace,
+)
 from .kinematics import JOINT_NAMES, ArmKinematics, KinematicsError
 from .model import ModelFileError, TrajectoryModel
 from .timing import (
@@ -73,8 +82,11 @@ class Plan:
         Distance from where the trajectory ends to the learned target: metres (tool
         position, cartesian) or rad (Euclidean joint distance, joint).
     timings : dict of str to float
-        Seconds spent in ``rollout``, ``ik``, ``timing`` and ``validation``.
+        Seconds spent in ``rollout``, ``ik``, ``timing``, ``validation`` and ``workspace``.
     validation : ValidationReport
+    workspace : WorkspaceReport
+        The workspace / self-collision verdict (its ``notes`` say when a default box was
+        used or a check is switched off).
     """
 
     trajectory: JointTrajectory
@@ -83,6 +95,7 @@ class Plan:
     final_distance: float
     timings: dict[str, float]
     validation: ValidationReport = field(repr=False, default=None)  # type: ignore[assignment]
+    workspace: WorkspaceReport = field(repr=False, default=None)  # type: ignore[assignment]
 
 
 def _resample(path: np.ndarray, step: float) -> np.ndarray:
@@ -187,6 +200,10 @@ class MotionSkill:
         Mean final demonstrated tool orientation (cartesian space).
     target_joints_ : ndarray (6,)
         Mean final demonstrated joint state.
+    workspace_ : dict or None
+        Demonstrated workspace (:func:`~gmmkvs_ros.core.collision.demonstrated_workspace`:
+        bounding box of the link origins and the tool over every demonstration sample, m);
+        None for skill files written before it was recorded.
     """
 
     def __init__(
@@ -274,6 +291,7 @@ class MotionSkill:
             raise SkillInputError(
                 f"limit_margin {self.limit_margin} is below the validator's position_margin "
                 f"{self.limits_.position_margin}: every plan would be refused; raise it")
+        self._gates: dict[WorkspaceSettings, WorkspaceGate] = {}
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "model_"):
@@ -317,6 +335,7 @@ class MotionSkill:
         kin = self.kinematics_
         finals = np.array([q[-1] for q in Q])
         self.target_joints_ = finals.mean(axis=0)
+        self.workspace_ = demonstrated_workspace(kin, Q)
         if self.space == "cartesian":
             data = [kin.fk_positions(q) for q in Q]
             self.held_orientation_ = _mean_rotation(kin.fk_poses(finals)[:, :3, :3])
@@ -339,6 +358,7 @@ class MotionSkill:
         waypoint_period: float | None = None,
         *,
         current_velocities: np.ndarray | None = None,
+        workspace: WorkspaceSettings | None = None,
     ) -> Plan:
         """Plan a validated joint trajectory from the measured joint state to the target.
 
@@ -352,6 +372,9 @@ class MotionSkill:
             Spacing (s) of the trajectory points (default from the limits file).
         current_velocities : array_like (6,), optional
             Measured joint velocities for the check of the first segment (default zero).
+        workspace : WorkspaceSettings, optional
+            Keep-in box, table and self-collision settings (default
+            ``WorkspaceSettings()``: every check on, the demonstrated workspace + 0.1 m).
 
         Returns
         -------
@@ -464,13 +487,58 @@ class MotionSkill:
         timings["validation"] = time.perf_counter() - t0
         if not report.ok:
             raise PlanningError("trajectory rejected by validation: " + "; ".join(report.reasons))
+        t0 = time.perf_counter()
+        ws = self.check_workspace(traj, q0, current_velocities, workspace)
+        timings["workspace"] = time.perf_counter() - t0
+        if not ws.ok:
+            raise PlanningError(
+                "trajectory rejected by the workspace and collision check: " + "; ".join(ws.reasons))
 
         q_end = traj.positions[-1]
         if self.space == "cartesian":
             final = float(np.linalg.norm(kin.fk(q_end)[:3, 3] - target))
         else:
             final = float(np.linalg.norm(q_end - target))
-        return Plan(traj, tool_path, joint_path, final, timings, report)
+        return Plan(traj, tool_path, joint_path, final, timings, report, ws)
+
+    def workspace_gate(self, settings: WorkspaceSettings | None = None) -> WorkspaceGate:
+        """The (cached) workspace and self-collision gate of this skill.
+
+        Raises
+        ------
+        PlanningError
+            The settings or the URDF's collision geometry cannot be used.
+        """
+        self._check_fitted()
+        settings = settings or WorkspaceSettings()
+        gate = self._gates.get(settings)
+        if gate is None:
+            try:
+                gate = WorkspaceGate(self.kinematics_, self.urdf, settings,
+                                     getattr(self, "workspace_", None))
+            except (WorkspaceError, CollisionModelError) as err:
+                raise PlanningError(f"workspace check unavailable: {err}") from err
+            self._gates[settings] = gate
+        return gate
+
+    def check_workspace(self, traj: JointTrajectory, q_now: np.ndarray,
+                        v_now: np.ndarray | None = None,
+                        settings: WorkspaceSettings | None = None) -> WorkspaceReport:
+        """Workspace and self-collision verdict on the motion from the measured state.
+
+        Parameters
+        ----------
+        traj : JointTrajectory
+            Passed :func:`validate_joint_trajectory`.
+        q_now, v_now : array_like (6,)
+            Measured joint positions (rad) and velocities (rad/s, default zero).
+        settings : WorkspaceSettings, optional
+
+        Returns
+        -------
+        WorkspaceReport
+        """
+        return self.workspace_gate(settings).check(traj, q_now, v_now)
 
     def _check_margin(self, Q: np.ndarray, what: str) -> None:
         lim = self.limits_
@@ -504,6 +572,7 @@ class MotionSkill:
             "held_orientation": None if self.held_orientation_ is None
             else self.held_orientation_.tolist(),
             "target_joints": self.target_joints_.tolist(),
+            "workspace": getattr(self, "workspace_", None),
             "urdf": _urdf_identity(self.urdf),
             "params": {
                 "n_components": self.n_components, "k_max": self.k_max, "theta": self.theta,
@@ -572,6 +641,9 @@ class MotionSkill:
             if skill.held_orientation_ is not None and skill.held_orientation_.shape != (3, 3):
                 raise ModelFileError(f"{path}: held_orientation is not a 3x3 matrix")
             skill.target_joints_ = np.asarray(meta["target_joints"], dtype=float)
+            # absent from files written before it was recorded: the gate then uses the
+            # configured default box and says so
+            skill.workspace_ = meta.get("workspace")
         except ModelFileError:
             raise
         except (KeyError, TypeError, ValueError) as err:

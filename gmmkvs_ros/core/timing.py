@@ -37,6 +37,7 @@ __all__ = [
     "TimingError",
     "ValidationReport",
     "load_joint_limits",
+    "sample_trajectory",
     "time_parameterize",
     "validate_joint_trajectory",
 ]
@@ -882,3 +883,76 @@ def validate_joint_trajectory(
             f"{pos_worst:.4g} rad; keep the path away from the joint limits"
         )
     return ValidationReport(not reasons, reasons, vr, ar, min_dist)
+
+
+# ---------------------------------------------------------------------------- sampling
+def sample_trajectory(
+    traj: JointTrajectory,
+    current_positions: np.ndarray,
+    current_velocities: np.ndarray | None = None,
+    rate: float = 200.0,
+    joint_names: tuple[str, ...] = JOINT_NAMES,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Positions of the controller's interpolated motion, sampled at ``rate`` Hz.
+
+    The same interpolation :func:`validate_joint_trajectory` bounds: from the measured
+    state (at t = 0) to the first point, then between points, quintic when the points
+    carry accelerations and cubic Hermite otherwise. The first segment is sampled both
+    ways (a driver may report no acceleration state), so its times appear twice.
+    Samples fall on the grid ``k / rate`` plus every waypoint time, so both the
+    controller's update instants and the points themselves are included.
+
+    Parameters
+    ----------
+    traj : JointTrajectory
+        A well-formed trajectory (it passed :func:`validate_joint_trajectory`).
+    current_positions, current_velocities : array_like (6,)
+        Measured state in ``joint_names`` order (velocities default zero).
+    rate : float
+        Samples per second (the controller's update rate, 200 Hz on the AUBO driver).
+    joint_names : tuple of str
+        Column order of the result.
+
+    Returns
+    -------
+    t : ndarray (k,)
+        Sample times (s from the start of execution).
+    Q : ndarray (k, 6)
+        Joint positions (rad) in ``joint_names`` order.
+    """
+    if not (math.isfinite(rate) and rate > 0):
+        raise TimingError(f"sample rate must be > 0 Hz, got {rate!r}")
+    order = [tuple(traj.joint_names).index(n) for n in joint_names]
+    t = np.asarray(traj.times, dtype=float)
+    P = np.asarray(traj.positions, dtype=float)[:, order]
+    V = np.asarray(traj.velocities, dtype=float)[:, order]
+    A = None if traj.accelerations is None else np.asarray(traj.accelerations, float)[:, order]
+    nj = len(joint_names)
+    q_now = np.asarray(current_positions, dtype=float).reshape(nj)
+    v_now = np.zeros(nj) if current_velocities is None else np.asarray(
+        current_velocities, dtype=float).reshape(nj)
+    T = np.concatenate([[0.0], t])
+    grid = np.arange(int(math.floor(T[-1] * rate + 1e-9)) + 1) / rate
+    tau_all = np.union1d(grid, T)
+    seg = np.clip(np.searchsorted(T, tau_all, side="right") - 1, 0, len(t) - 1)
+    tau = tau_all - T[seg]
+    h = np.diff(T)
+    first = seg == 0
+    out_t, out_q = [], []
+    # first segment: current state -> point 0, cubic and (with accelerations) quintic
+    families = [_cubic_coeffs(q_now[None], v_now[None], P[:1], V[:1], h[:1])]
+    if A is not None:
+        families.append(_quintic_coeffs(q_now[None], v_now[None], np.zeros((1, nj)),
+                                        P[:1], V[:1], A[:1], h[:1]))
+    for c in families:
+        C = [ck[np.zeros(int(first.sum()), dtype=int)] for ck in c]
+        out_t.append(tau_all[first])
+        out_q.append(_polyval(C, tau[first][:, None], 0))
+    rest = ~first
+    if np.any(rest) and len(t) > 1:
+        k = seg[rest] - 1  # segment k runs from point k to point k + 1
+        c = (_cubic_coeffs(P[:-1], V[:-1], P[1:], V[1:], h[1:]) if A is None
+             else _quintic_coeffs(P[:-1], V[:-1], A[:-1], P[1:], V[1:], A[1:], h[1:]))
+        out_t.append(tau_all[rest])
+        out_q.append(_polyval([ck[k] for ck in c], tau[rest][:, None], 0))
+    return np.concatenate(out_t), np.vstack(out_q)
