@@ -80,3 +80,14 @@ generator:
     waypoint_period: 0.01            # s between trajectory points
     stop_duration: 0.2               # s; time_from_start of the ~/stop hold point
     diagnostics_period: 1.0          # s
+    # Workspace and self-collision gate (docs/safety.md), on every 200 Hz sample of the motion.
+    # Switching a check off is logged as a warning and shown on /diagnostics.
+    check_workspace: true            # keep-in box + table plane for every link origin and the tool
+    check_self_collision: true       # URDF link capsules (config/aubo_c5.urdf) against each other
+    workspace_box: []                # [x_min, y_min, z_min, x_max, y_max, z_max] m; [] = demonstrated + margin
+    workspace_margin: 0.10           # m around the workspace demonstrated at training
+    default_workspace_box: [-1.0, -1.0, -1.0, 1.0, 1.0, 1.25]   # m; skills trained before it was stored
+    table_height: 0.0                # m, z of the table surface in the base frame (the mounting face)
+    table_margin: 0.03               # m every link origin and the tool keep above the table
+    self_collision_margin: 0.005     # m between link capsules
+    collision_sample_rate: 200.0     # Hz; the controller's update rate

@@ -232,7 +232,9 @@ def test_diagnostics_report_the_generator_state(nodes, probe, watch):
 def test_stop_holds_the_arm_mid_motion(nodes, probe, watch):
     from gmmkvs_ros.conversions import parse_trigger_message
 
-    _, q = motion(seed=3, duration=2.5)
+    # seed 4: the longest of the training starts (seed 3's start has the wrist 4 cm below
+    # the table plane z = 0, which the workspace gate refuses)
+    _, q = motion(seed=4, duration=2.5)
     _jog(probe, watch, q[0])
     n_ev, n_traj = len(watch["events"]), len(watch["traj"])
     resp = _generate(probe)

@@ -21,7 +21,9 @@ Interfaces
 /diagnostics : diagnostic_msgs/DiagnosticArray
 
 Nothing reaches the controller topic without passing
-:func:`gmmkvs_ros.core.timing.validate_joint_trajectory` against the latest measured state.
+:func:`gmmkvs_ros.core.timing.validate_joint_trajectory` and the workspace and
+self-collision check (:class:`gmmkvs_ros.core.collision.WorkspaceGate`: keep-in box, table
+plane, link capsules, on every 200 Hz sample) against the latest measured state.
 """
 from __future__ import annotations
 
@@ -101,14 +103,49 @@ class GeneratorConfig:
     waypoint_period: float = 0.01
     stop_duration: float = 0.2
     diagnostics_period: float = 1.0
+    check_workspace: bool = True
+    check_self_collision: bool = True
+    workspace_box: tuple = ()
+    workspace_margin: float = 0.10
+    default_workspace_box: tuple = (-1.0, -1.0, -1.0, 1.0, 1.0, 1.25)
+    table_height: float = 0.0
+    table_margin: float = 0.03
+    self_collision_margin: float = 0.005
+    collision_sample_rate: float = 200.0
 
     @property
     def model_file(self) -> Path:
         return Path(os.path.expanduser(self.model_path))
 
+    def workspace_settings(self) -> Any:
+        """The :class:`~gmmkvs_ros.core.collision.WorkspaceSettings` of these parameters."""
+        from gmmkvs_ros.core.collision import WorkspaceSettings
+
+        return WorkspaceSettings(
+            check_workspace=self.check_workspace, check_self_collision=self.check_self_collision,
+            workspace_box=tuple(self.workspace_box) or None,
+            workspace_margin=self.workspace_margin,
+            default_workspace_box=tuple(self.default_workspace_box),
+            table_height=self.table_height, table_margin=self.table_margin,
+            self_collision_margin=self.self_collision_margin,
+            sample_rate=self.collision_sample_rate)
+
 
 def _positive(name: str):
     return lambda v: None if v > 0 else f"{name}={v!r} must be greater than 0"
+
+
+def _box(name: str, allow_empty: bool):
+    def check(v):
+        if allow_empty and len(v) == 0:
+            return None
+        if len(v) != 6:
+            return (f"{name} has {len(v)} elements; give 6 [x_min, y_min, z_min, x_max, y_max, "
+                    f"z_max] (m, base frame){' or [] for the demonstrated workspace' if allow_empty else ''}")
+        if any(lo >= hi for lo, hi in zip(v[:3], v[3:])):
+            return f"{name}={list(v)!r}: every minimum must be below its maximum"
+        return None
+    return check
 
 
 def _topic(name: str):
@@ -146,6 +183,28 @@ PARAMS: tuple[ParamSpec, ...] = (
               "time_from_start of the one-point hold trajectory sent by ~/stop", min=0.01, max=5.0),
     ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
               min=0.05, max=60.0, read_only=True),
+    ParamSpec("check_workspace", True,
+              "Refuse motions taking a link origin or the tool out of the keep-in box or "
+              "below table_height + table_margin (false: OFF, warned on every request)"),
+    ParamSpec("check_self_collision", True,
+              "Refuse motions where the URDF's link capsules come within self_collision_margin "
+              "(false: OFF, warned on every request)"),
+    ParamSpec("workspace_box", [], "Keep-in box [x_min, y_min, z_min, x_max, y_max, z_max] (m, "
+              "base frame); [] = the skill's demonstrated workspace + workspace_margin",
+              kind="float_list", min=-5.0, max=5.0, check=_box("workspace_box", True)),
+    ParamSpec("workspace_margin", 0.10, "m added around the demonstrated workspace",
+              min=0.0, max=2.0),
+    ParamSpec("default_workspace_box", [-1.0, -1.0, -1.0, 1.0, 1.0, 1.25],
+              "Keep-in box (m) for skills that store no demonstrated workspace (older files)",
+              min=-5.0, max=5.0, check=_box("default_workspace_box", False)),
+    ParamSpec("table_height", 0.0, "z (m, base frame) of the table surface", min=-2.0, max=2.0),
+    ParamSpec("table_margin", 0.03, "m every link origin and the tool keep above the table",
+              min=0.0, max=1.0),
+    ParamSpec("self_collision_margin", 0.005, "m the link capsules keep from each other",
+              min=0.0, max=0.2),
+    ParamSpec("collision_sample_rate", 200.0,
+              "Hz at which the interpolated motion is checked (the controller's rate)",
+              min=10.0, max=10000.0),
 )
 
 
@@ -187,6 +246,8 @@ class GeneratorNode(Node):
         self._last: dict[str, Any] = {"result": "nothing generated yet"}
         self._n_published = 0
         self._planned_with: dict[str, Any] = {}  # model info of the latest plan
+        self._planned_skill: Any = None  # the skill of the latest plan (its workspace gate)
+        self._warn_checks_off(self.config)
 
         latched = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE,
@@ -226,6 +287,7 @@ class GeneratorNode(Node):
     def _on_config(self, cfg: GeneratorConfig) -> None:
         old = self.config
         self.config = cfg
+        self._warn_checks_off(cfg)
         if cfg.model_path != old.model_path and cfg.model_file.is_file():
             self._load_model(cfg.model_file, reason="model_path changed")
 
@@ -357,6 +419,27 @@ class GeneratorNode(Node):
             raise GenerationError(f"latest {topic} holds non-finite velocities {v.tolist()}")
         return q.copy(), v.copy()
 
+    def _warn_checks_off(self, cfg: GeneratorConfig) -> None:
+        for name in ("check_workspace", "check_self_collision"):
+            if not getattr(cfg, name):
+                self.get_logger().warning(
+                    f"{name} is false: trajectories are sent WITHOUT that check; set it true "
+                    "unless the motion is watched with the e-stop in hand")
+
+    def _check_workspace(self, traj: Any, q_now: np.ndarray, v_now: np.ndarray) -> Any:
+        """The workspace / self-collision verdict of the planning skill; raises when refused."""
+        from gmmkvs_ros.core.skill import PlanningError
+
+        try:
+            report = self._planned_skill.check_workspace(
+                traj, q_now, v_now, self.config.workspace_settings())
+        except PlanningError as err:
+            raise GenerationError(str(err)) from err
+        if not report.ok:
+            raise GenerationError("trajectory rejected by the workspace and collision check: "
+                                  + "; ".join(report.reasons))
+        return report
+
     # -- planning ---------------------------------------------------------------------
     def _validate(self, traj: Any, q_now: np.ndarray, v_now: np.ndarray) -> None:
         from gmmkvs_ros.core.timing import validate_joint_trajectory
@@ -392,7 +475,8 @@ class GeneratorNode(Node):
         try:
             plan = skill.plan(q0, velocity_scaling=cfg.velocity_scaling,
                               acceleration_scaling=cfg.acceleration_scaling,
-                              waypoint_period=cfg.waypoint_period, current_velocities=v0)
+                              waypoint_period=cfg.waypoint_period, current_velocities=v0,
+                              workspace=cfg.workspace_settings())
         except PlanningError as err:
             raise GenerationError(f"planning failed: {err}") from err
         t_plan = time.perf_counter() - t0
@@ -405,6 +489,7 @@ class GeneratorNode(Node):
             tool_path = kin.fk_positions(np.asarray(plan.trajectory.positions))
         timings = {"plan": t_plan, **{k: float(v) for k, v in dict(plan.timings).items()}}
         self._planned_with = info
+        self._planned_skill = skill
         return plan, np.asarray(tool_path, dtype=float), timings
 
     def _publish_preview(self, tool_path: np.ndarray) -> None:
@@ -425,7 +510,9 @@ class GeneratorNode(Node):
             if not cfg.dry_run:
                 # The only gate: validate against the newest state, right before sending.
                 t0 = time.perf_counter()
-                self._validate(traj, *self.latest_state())
+                q_now, v_now = self.latest_state()
+                self._validate(traj, q_now, v_now)
+                self._check_workspace(traj, q_now, v_now)
                 msg = trajectory_to_msg(traj)
                 timings["final_validation"] = time.perf_counter() - t0
                 t0 = time.perf_counter()
@@ -453,6 +540,8 @@ class GeneratorNode(Node):
             "space": self._planned_with.get("space"),
             "dry_run": bool(cfg.dry_run),
             "published": not cfg.dry_run,
+            "workspace": {"box": plan.workspace.box, "box_source": plan.workspace.box_source,
+                          "samples": plan.workspace.samples, "notes": plan.workspace.notes},
             "timings": timings,
             "total_time": time.perf_counter() - t_start,
         }
@@ -466,6 +555,8 @@ class GeneratorNode(Node):
             f"{'planned (dry run, not sent)' if cfg.dry_run else 'sent'} trajectory: "
             f"{fields['duration']:.2f} s, {fields['points']} points, predicted final distance "
             f"to target {fields['final_distance']:.4g} {unit}")
+        for note in plan.workspace.notes:
+            self.get_logger().warning(f"workspace check: {note}")
         self.get_logger().info(headline)
         response.success = True
         response.message = trigger_message(headline, fields)
@@ -541,6 +632,9 @@ class GeneratorNode(Node):
             return WARN, "no model loaded", values
         if age is None or age > self.config.max_state_age:
             return WARN, "no fresh joint states", values
+        off = [n for n in ("check_workspace", "check_self_collision") if not getattr(self.config, n)]
+        if off:
+            return WARN, f"ready, but {' and '.join(off)} OFF", values
         return OK, "ready" + (" (dry run)" if self.config.dry_run else ""), values
 
 
