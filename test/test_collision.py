@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 
 import numpy as np
 import pytest
@@ -37,13 +38,13 @@ from gmmkvs_ros.core.timing import (
     sample_trajectory,
     time_parameterize,
 )
-from gmmkvs_ros.paths import config_path, package_root
+from gmmkvs_ros.paths import config_path, samples_dir
 
 READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
 KIN = ArmKinematics()
 LIM = load_joint_limits()
 ARM = wo.load_arm()
-DEMOS_DIR = package_root() / "msg_samples" / "demos"
+DEMOS_DIR = samples_dir() / "demos"
 
 
 @pytest.fixture(scope="module")
@@ -137,14 +138,9 @@ def test_sampling_covers_the_waypoints_the_start_and_the_controller_rate():
 
 
 # --------------------------------------------------------------------------- refusals
-def _table_motion():
-    """Tool pushed from the ready pose down through the table plane z = 0."""
-    q1 = READY + np.array([0.0, 0.9, 0.0, 0.0, 0.0, 0.0])
-    return _timed(np.linspace(READY, q1, 40))
-
-
 def test_motion_through_the_table_is_refused_with_time_and_points(gate):
-    traj, q_now = _timed(np.linspace(READY, READY + [0, 0.9, 0, 0, 0, 0], 40))
+    # the upper arm tilts forward: the tool goes from z = 0.27 m down to -0.07 m
+    traj, q_now = _timed(np.linspace(READY, READY + [0, -0.6, 0, 0, 0, 0], 40))
     box = gate.box
     rep = gate.check(traj, q_now)
     assert not rep.ok and rep.codes == {"workspace_table"}
@@ -173,9 +169,11 @@ def test_forearm_folding_into_the_base_is_refused_with_the_links(gate):
     traj, q_now = _fold_motion()
     rep = gate.check(traj, q_now)
     assert "self_collision" in rep.codes
-    first = next(r for r in rep.reasons if r.startswith("self_collision"))
-    assert "shoulder_Link and foreArm_Link" in first and "capsule distance" in first
-    assert "at t=" in first
+    assert all(r.startswith("self_collision: at t=") and "capsule distance" in r
+               for r in rep.reasons)
+    # the wrist reaches the shoulder first, then the forearm itself
+    assert any("shoulder_Link and foreArm_Link" in r for r in rep.reasons)
+    assert "shoulder_Link and wrist" in rep.reasons[0]
     verdict = _oracle(traj, q_now, gate.box)
     assert not verdict.ok and any("foreArm_Link" in v for v in verdict.violations)
     # the workspace part alone does not see it: the refusal is the capsules'
@@ -379,16 +377,19 @@ def test_generator_refuses_through_the_table_and_names_it(tmp_path, demo_skill, 
     sim = rg.NodeProcess("sim_arm", domain, log_dir=tmp_path / "logs",
                          params={"initial_positions": [float(v) for v in q0]})
     gen = rg.NodeProcess("generator", domain, log_dir=tmp_path / "logs",
-                         params={"model_path": str(model), "dry_run": True,
-                                 "table_height": 0.2})
+                         params={"model_path": str(model), "table_height": 0.2})
     try:
+        from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
 
+        states = probe.subscribe(JointState, "/joint_states", 10)
+        states.wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
         probe.client(Trigger, "/generator/generate", timeout=30.0)
         resp = probe.trigger("/generator/generate", timeout=30.0)
-        deadline = 0
-        while "no /joint_states" in resp.message and deadline < 20:  # sim_arm not heard yet
-            deadline += 1
+        for _ in range(100):  # the generator's listener may not have a state yet
+            if "no /joint_states" not in resp.message:
+                break
+            time.sleep(0.1)
             resp = probe.trigger("/generator/generate", timeout=30.0)
         assert not resp.success
         reason = parse_trigger_message(resp.message)["reason"]
@@ -399,8 +400,9 @@ def test_generator_refuses_through_the_table_and_names_it(tmp_path, demo_skill, 
         ok = probe.set_parameters("/generator", {"table_height": 0.0})
         assert ok[0].successful
         resp = probe.trigger("/generator/generate", timeout=30.0)
-        assert resp.success, resp.message
+        assert resp.success, resp.message  # planned, re-checked against the newest state, sent
         fields = parse_trigger_message(resp.message)
+        assert fields["published"]
         assert fields["workspace"]["box_source"].startswith("the demonstrated workspace")
         assert fields["workspace"]["notes"] == []
     finally:

@@ -170,12 +170,20 @@ def segment_distance(p1, q1, p2, q2) -> np.ndarray:
     c = np.einsum("ij,ij->i", d1, r)
     b = np.einsum("ij,ij->i", d1, d2)
     tiny = 1e-15
+    A, E = np.maximum(a, tiny), np.maximum(e, tiny)
     denom = a * e - b * b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(denom > tiny * np.maximum(a * e, tiny), np.clip((b * f - c * e) / denom, 0, 1), 0.0)
-        t = np.where(e > tiny, (b * s + f) / np.maximum(e, tiny), 0.0)
-        s = np.where(t < 0, np.where(a > tiny, np.clip(-c / np.maximum(a, tiny), 0, 1), 0.0), s)
-        s = np.where(t > 1, np.where(a > tiny, np.clip((b - c) / np.maximum(a, tiny), 0, 1), 0.0), s)
+    # general case: unconstrained s (0 for parallel segments), then t for that s
+    s = np.where(denom > tiny * A * E, np.clip((b * f - c * e) / np.where(denom > 0, denom, 1.0), 0, 1), 0.0)
+    t = (b * s + f) / E
+    # t outside [0, 1]: clamp it and take the s closest to that end point
+    s = np.where(t < 0, np.clip(-c / A, 0, 1), np.where(t > 1, np.clip((b - c) / A, 0, 1), s))
+    # degenerate segments (points)
+    point2 = e <= tiny
+    s = np.where(point2, np.clip(-c / A, 0, 1), s)
+    t = np.where(point2, 0.0, t)
+    point1 = a <= tiny
+    s = np.where(point1, 0.0, s)
+    t = np.where(point1, np.clip(f / E, 0, 1), t)
     t = np.clip(t, 0.0, 1.0)
     gap = (p1 + d1 * s[:, None]) - (p2 + d2 * t[:, None])
     return np.sqrt(np.einsum("ij,ij->i", gap, gap))

@@ -291,7 +291,7 @@ class MotionSkill:
             raise SkillInputError(
                 f"limit_margin {self.limit_margin} is below the validator's position_margin "
                 f"{self.limits_.position_margin}: every plan would be refused; raise it")
-        self._gates: dict[WorkspaceSettings, WorkspaceGate] = {}
+        self._gates: dict[tuple, WorkspaceGate] = {}
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "model_"):
@@ -511,14 +511,15 @@ class MotionSkill:
         """
         self._check_fitted()
         settings = settings or WorkspaceSettings()
-        gate = self._gates.get(settings)
+        ws = getattr(self, "workspace_", None)
+        key = (settings, repr(ws))  # a replaced workspace_ gets a new gate
+        gate = self._gates.get(key)
         if gate is None:
             try:
-                gate = WorkspaceGate(self.kinematics_, self.urdf, settings,
-                                     getattr(self, "workspace_", None))
+                gate = WorkspaceGate(self.kinematics_, self.urdf, settings, ws)
             except (WorkspaceError, CollisionModelError) as err:
                 raise PlanningError(f"workspace check unavailable: {err}") from err
-            self._gates[settings] = gate
+            self._gates[key] = gate
         return gate
 
     def check_workspace(self, traj: JointTrajectory, q_now: np.ndarray,
