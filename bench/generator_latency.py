@@ -16,6 +16,9 @@ Figures (issue 8 item 2):
   (Plan.timings, reported by the node), final validation + conversion, publish,
   and the rest (service transport, DDS delivery, executor).
 * ``generator_peak_rss``: peak RSS of the generator process while it works (MiB).
+* ``workspace_gate_cost``: in this process, on the same start: the workspace and
+  self-collision gate on the planned trajectory (200 Hz samples), and ``skill.plan`` with
+  the gate on and off, interleaved (medians of ``--repeats`` x 10 calls).
 
 Run: ``.venv/bin/python bench/generator_latency.py [--calls 50]``
 """
@@ -67,6 +70,37 @@ def pick_start(skill, demo_q: np.ndarray, want_s: float) -> tuple[np.ndarray, di
                 "planned_points": pts, "rollout_path_points": path_pts, "q_start": q0.tolist()}
 
 
+def gate_cost(skill, q0: np.ndarray, n: int) -> dict:
+    """Cost of the workspace gate on the bench's plan, and of plan() with it on / off."""
+    from gmmkvs_ros.core.collision import WorkspaceSettings
+
+    off = WorkspaceSettings(check_workspace=False, check_self_collision=False)
+    kw = dict(velocity_scaling=0.5, acceleration_scaling=0.5, waypoint_period=0.01)
+    plan = skill.plan(q0, **kw)
+    gate = skill.workspace_gate()
+    t_gate, t_on, t_off = [], [], []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        rep = gate.check(plan.trajectory, q0)
+        t_gate.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        skill.plan(q0, **kw)
+        t_on.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        skill.plan(q0, workspace=off, **kw)
+        t_off.append(time.perf_counter() - t0)
+    return make_result(
+        "workspace_gate_cost", "ms", t_gate, scale=1e3,
+        description="workspace + self-collision gate on the bench plan (in process)",
+        extra={"samples_checked": rep.samples, "trajectory_points": len(plan.trajectory.times),
+               "checked_pairs": len(gate.checked_pairs), "ok": rep.ok,
+               "plan_with_gate_ms_median": float(np.median(t_on) * 1e3),
+               "plan_without_gate_ms_median": float(np.median(t_off) * 1e3),
+               "plan_with_gate_ms_min": float(np.min(t_on) * 1e3),
+               "plan_without_gate_ms_min": float(np.min(t_off) * 1e3),
+               "gate_ms_min": float(np.min(t_gate) * 1e3), "repeats": n})
+
+
 def run(args) -> list[dict]:
     from trajectory_msgs.msg import JointTrajectory
 
@@ -80,6 +114,7 @@ def run(args) -> list[dict]:
         f"{time.perf_counter() - t0:.2f} s")
     q_start, start_info = pick_start(skill, qs[0], args.motion)
     log(f"generator_latency: start {start_info}")
+    results: list[dict] = [gate_cost(skill, q_start, 10 * args.repeats)]
 
     node = NodeProcess("generator", {
         "model_path": model_path, "model_topic": "/bench_gen/model", "dry_run": False,
@@ -87,7 +122,6 @@ def run(args) -> list[dict]:
         "max_state_age": 0.5,
     }, DOMAIN, work).start()
     client = GraphClient("bench_generator_client", DOMAIN)
-    results: list[dict] = []
     try:
         js = JointStatePublisher(client, 200.0, q_start)
         traj = Collector(client, JointTrajectory, TRAJ_TOPIC, depth=100)
@@ -124,8 +158,8 @@ def run(args) -> list[dict]:
         last = traj.items[-1][1] if traj.items else None
         dur = (last.points[-1].time_from_start.sec + last.points[-1].time_from_start.nanosec * 1e-9
                if last is not None and last.points else None)
-        split_keys = ["rollout", "ik", "timing", "validation", "plan", "final_validation",
-                      "preview", "publish"]
+        split_keys = ["rollout", "ik", "timing", "validation", "workspace", "plan",
+                      "final_validation", "final_workspace", "preview", "publish"]
         split = {}
         for k in split_keys:
             v = [f.get("timings", {}).get(k) for f in fields_all]

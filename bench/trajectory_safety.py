@@ -5,10 +5,19 @@ random trained models (normal and adversarial: few points, huge velocities, targ
 near the joint limits; joint and Cartesian space; KVS-chosen or fixed k) and random
 start states (in the demonstrated region, near limits, near singularities, anywhere,
 outside the limits). Every trajectory ``MotionSkill.plan`` returns is checked by the
-independent oracle in test/safety_oracle.py; every refusal must carry a reason.
+independent oracles in test/safety_oracle.py (limits, timing) and test/workspace_oracle.py
+(keep-in box from the demonstrations, table plane, link capsules, densely re-sampled);
+every refusal must carry a reason.
+
+A second property runs the workspace gate alone on as many random timed joint motions
+(2-4 random poses: folding arms, dips below the table, exits through every box face) and
+compares it with the workspace oracle both ways: a motion the gate accepts has no
+violation, a violation is refused, and a refusal is a violation or within the oracle's
+sampling tolerance of one (no false refusals).
 
 Prints one JSON document (bench/_common.py format) with the counts: tried, passed,
-rejected_with_reason, train_rejected, violations, crashes, and the reasons seen.
+rejected_with_reason, train_rejected, violations, crashes, the reasons seen, and the
+workspace property's counts (``workspace_*``).
 
     .venv/bin/python bench/trajectory_safety.py            # 1000 cases
     .venv/bin/python bench/trajectory_safety.py --cases 3000
@@ -53,7 +62,16 @@ def main(argv=None) -> int:
     from hypothesis import HealthCheck, given, settings
     from hypothesis import strategies as st
 
-    from safety_cases import MODEL_KINDS, START_KINDS, ModelSpec, fitted_skill, run_case
+    from safety_cases import (
+        MODEL_KINDS,
+        START_KINDS,
+        ModelSpec,
+        fitted_skill,
+        make_demos,
+        oracle_limits,
+        run_case,
+    )
+    from workspace_cases import judge_motion, judge_plan
 
     outcomes: list = []
     times: list[float] = []
@@ -80,6 +98,11 @@ def main(argv=None) -> int:
         spec = ModelSpec(seed=seed, kind=kind, space=space, n_components="kvs" if kvs else 3)
         t0 = time.perf_counter()
         res = run_case(spec, start_kind, start_seed, vs, as_)
+        if res.outcome == "passed":  # the workspace oracle judges it too
+            demos = make_demos(spec, oracle_limits())[1]
+            wv = judge_plan(demos, res.plan, res.start)
+            if not wv.ok:
+                res.outcome, res.detail = "violation", "workspace: " + "; ".join(wv.violations)
         times.append(time.perf_counter() - t0)
         outcomes.append(res.outcome)
         by_start[start_kind][res.outcome] += 1
@@ -105,6 +128,30 @@ def main(argv=None) -> int:
                 f"{fitted_skill.cache_info().currsize} models)")
 
     case()
+
+    ws_outcomes: collections.Counter = collections.Counter()
+    ws_codes: collections.Counter = collections.Counter()
+    ws_bad: list[dict] = []
+
+    @settings(max_examples=n_cases, deadline=None, database=None, derandomize=True,
+              suppress_health_check=list(HealthCheck), phases=[hypothesis.Phase.generate])
+    @given(seed=st.integers(0, 2**31 - 1), n_via=st.integers(1, 3), vs=st.floats(0.1, 1.0),
+           table=st.sampled_from([0.0, -0.05, 0.1]), margin=st.sampled_from([0.0, 0.005, 0.02]))
+    def motion_case(seed, n_via, vs, table, margin):
+        outcome, rep, v = judge_motion(seed, n_via, vs, table, margin)
+        ws_outcomes[outcome] += 1
+        ws_codes.update(rep.codes)
+        if outcome not in ("accepted", "refused"):
+            ws_bad.append({"seed": seed, "n_via": n_via, "vs": vs, "table": table,
+                           "margin": margin, "outcome": outcome, "gate": rep.reasons[:3],
+                           "oracle": v.violations})
+        n = sum(ws_outcomes.values())
+        if n % 100 == 0:
+            log(f"workspace property: {n} motions: {dict(ws_outcomes)}")
+
+    t_ws = time.perf_counter()
+    motion_case()
+    ws_seconds = time.perf_counter() - t_ws
     counts = collections.Counter(outcomes)
     tried = len(outcomes)
     summary = {
@@ -115,6 +162,12 @@ def main(argv=None) -> int:
         "violations": len(violations),
         "crashes": len(crashes),
         "models_fitted": fitted_skill.cache_info().currsize,
+        "workspace_motions": sum(ws_outcomes.values()),
+        "workspace_accepted": ws_outcomes["accepted"],
+        "workspace_refused": ws_outcomes["refused"],
+        "workspace_missed": ws_outcomes["missed"],
+        "workspace_false_refusals": ws_outcomes["false_refusal"],
+        "workspace_bad_reasons": ws_outcomes["bad_reason"],
     }
     log(f"done: {summary}")
     result = make_result(
@@ -126,10 +179,13 @@ def main(argv=None) -> int:
                "by_start_kind": {k: dict(v) for k, v in by_start.items()},
                "by_model_kind": {k: dict(v) for k, v in by_model.items()},
                "violation_examples": violations[:20],
-               "crash_examples": crashes[:20]},
+               "crash_examples": crashes[:20],
+               "workspace_refusal_codes": dict(ws_codes),
+               "workspace_seconds": ws_seconds,
+               "workspace_disagreements": ws_bad[:20]},
     )
     emit("trajectory_safety", [result], t_start, args.out, counts=summary)
-    return 0 if not violations and not crashes else 1
+    return 0 if not violations and not crashes and not ws_bad else 1
 
 
 if __name__ == "__main__":

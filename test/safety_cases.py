@@ -152,6 +152,8 @@ class CaseResult:
     outcome: str  # "passed" | "rejected" | "train_rejected" | "violation" | "crash"
     detail: str
     seconds: float
+    plan: object = None  # the Plan, when one was returned (the workspace oracle checks it)
+    start: object = None  # the start state (6,)
 
 
 def run_case(spec: ModelSpec, start_kind: str, start_seed: int, velocity_scaling: float,
@@ -187,5 +189,5 @@ def run_case(spec: ModelSpec, start_kind: str, start_seed: int, velocity_scaling
         verdict.violations.append("final_distance is not finite")
     dt = time.perf_counter() - t0
     if verdict.ok:
-        return CaseResult("passed", f"n={len(tr.times)} T={tr.times[-1]:.2f}s vmax={verdict.max_velocity_ratio:.3f} amax={verdict.max_acceleration_ratio:.3f}", dt)
-    return CaseResult("violation", "; ".join(verdict.violations), dt)
+        return CaseResult("passed", f"n={len(tr.times)} T={tr.times[-1]:.2f}s vmax={verdict.max_velocity_ratio:.3f} amax={verdict.max_acceleration_ratio:.3f}", dt, plan, q0)
+    return CaseResult("violation", "; ".join(verdict.violations), dt, plan, q0)

@@ -20,6 +20,7 @@ import time
 import numpy as np
 import pytest
 
+import workspace_cases as wc
 import workspace_oracle as wo
 from gmmkvs_ros.core.collision import (
     CollisionModelError,
@@ -313,39 +314,11 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 
-def random_motion(seed: int, n_via: int, vs: float):
-    """A timed random joint motion: 2-4 random poses inside the limits, through the gate's
-    timing; starts often fold the arm, dip below the table or leave any box."""
-    rng = np.random.default_rng(seed)
-    lo, hi = LIM.lower + 0.1, LIM.upper - 0.1
-    pts = [np.clip(READY + rng.normal(0, 0.8, 6), lo, hi)]
-    for _ in range(n_via):
-        pts.append(np.clip(pts[-1] + rng.normal(0, 0.9, 6), lo, hi))
-    path = np.vstack([np.linspace(a, b, 25) for a, b in zip(pts[:-1], pts[1:])])
-    return _timed(path, vs=vs)
-
-
 def agree(seed: int, n_via: int, vs: float, table: float, margin: float):
-    """Gate and oracle verdicts on one random motion; returns the gate's verdict."""
-    traj, q_now = random_motion(seed, n_via, vs)
-    box = (-0.7, -0.7, -0.5, 0.75, 0.7, 0.95)
-    s = WorkspaceSettings(workspace_box=box, table_height=table, self_collision_margin=margin)
-    gate = _GATES.get(s) or _GATES.setdefault(s, WorkspaceGate(KIN, settings=s))
-    rep = gate.check(traj, q_now)
-    v = _oracle(traj, q_now, box, s, pairs=_PAIRS)
-    if rep.ok:
-        assert v.ok, f"gate accepted a motion the oracle refuses: {v.violations}"
-    else:
-        assert all(r.split(":")[0] in {"self_collision", "workspace_table", "workspace_box"}
-                   and " at t=" in r for r in rep.reasons), rep.reasons
-        assert v.near or not v.ok, f"gate refused a motion the oracle finds clear: {rep.reasons}"
-    if not v.ok:
-        assert not rep.ok, f"oracle violation the gate missed: {v.violations}"
+    """Gate and oracle verdicts on one random motion must agree; returns the gate's."""
+    outcome, rep, v = wc.judge_motion(seed, n_via, vs, table, margin)
+    assert outcome in ("accepted", "refused"), (outcome, rep.reasons, v.violations)
     return rep
-
-
-_GATES: dict = {}
-_PAIRS = wo.capsule_pairs(ARM)
 
 
 @settings(max_examples=int(os.environ.get("GMMKVS_WORKSPACE_EXAMPLES", "25")), deadline=None,

@@ -512,7 +512,9 @@ class GeneratorNode(Node):
                 t0 = time.perf_counter()
                 q_now, v_now = self.latest_state()
                 self._validate(traj, q_now, v_now)
+                t1 = time.perf_counter()
                 self._check_workspace(traj, q_now, v_now)
+                timings["final_workspace"] = time.perf_counter() - t1
                 msg = trajectory_to_msg(traj)
                 timings["final_validation"] = time.perf_counter() - t0
                 t0 = time.perf_counter()
