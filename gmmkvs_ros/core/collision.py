@@ -532,8 +532,9 @@ class WorkspaceGate:
         """Earliest refused sample and a text with its time, count and last time."""
         tb = t[bad]
         i = int(bad[np.argmin(tb)])
-        return i, (f"at t={t[i]:.3f} s ({len(bad)} of {len(t)} samples refused, the last at "
-                   f"t={tb.max():.3f} s)")
+        start = " (the measured start state: jog the arm back first)" if t[i] <= 0.0 else ""
+        return i, (f"at t={t[i]:.3f} s{start} ({len(bad)} of {len(t)} samples refused, the "
+                   f"last at t={tb.max():.3f} s)")
 
     def _workspace_reasons(self, found: list, t: np.ndarray, P: np.ndarray) -> None:
         s = self.settings
