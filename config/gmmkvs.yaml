@@ -91,3 +91,4 @@ generator:
     table_margin: 0.03               # m every link origin and the tool keep above the table
     self_collision_margin: 0.005     # m between link capsules
     collision_sample_rate: 200.0     # Hz; the controller's update rate
+    collision_urdf: ""               # "" = the package's capsules (config/aubo_c5.urdf), by joint name

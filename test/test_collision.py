@@ -292,20 +292,45 @@ def test_bad_settings_are_named(kw, fragment):
     assert fragment in str(err.value)
 
 
-def test_urdf_without_usable_collision_geometry_is_refused_not_ignored():
+def _strip_collisions(text: str) -> str:
+    while "<collision>" in text:
+        a = text.index("<collision>")
+        text = text[:a] + text[text.index("</collision>") + len("</collision>"):]
+    return text
+
+
+def test_capsules_fit_a_robot_description_with_other_link_names_and_no_collisions():
     text = config_path("aubo_c5.urdf").read_text()
-    bare = text
-    while "<collision>" in bare:
-        a = bare.index("<collision>")
-        bare = bare[:a] + bare[bare.index("</collision>") + len("</collision>"):]
+    robot = _strip_collisions(text.replace("base_link", "aubo_base").replace("foreArm_Link", "forearm"))
+    theirs = WorkspaceGate(ArmKinematics(robot))  # the package's capsules, by joint name
+    ours = WorkspaceGate(KIN)
+    rename = {"base_link": "aubo_base", "foreArm_Link": "forearm"}
+    assert theirs.checked_pairs == [tuple(rename.get(n, n) for n in p) for p in ours.checked_pairs]
+    traj, q_now = _fold_motion()
+    a, b = ours.check(traj, q_now), theirs.check(traj, q_now)
+    assert a.first_violation_time == b.first_violation_time
+    assert [r.replace("foreArm_Link", "forearm") for r in a.reasons] == b.reasons
+
+
+def test_collision_urdf_without_usable_geometry_or_for_another_arm_is_refused(tmp_path):
+    text = config_path("aubo_c5.urdf").read_text()
+    bare = _strip_collisions(text)
     with pytest.raises(CollisionModelError, match="no <collision> elements"):
-        WorkspaceGate(ArmKinematics(bare), bare)
-    assert WorkspaceGate(ArmKinematics(bare), bare,
-                         WorkspaceSettings(check_self_collision=False)).checked_pairs == []
+        WorkspaceGate(KIN, bare)
+    assert WorkspaceGate(KIN, bare, WorkspaceSettings(check_self_collision=False)).checked_pairs == []
     capsule = text.replace('<cylinder radius="0.045" length="0.376"/>',
                            '<capsule radius="0.045" length="0.376"/>')
     with pytest.raises(CollisionModelError, match=r"\['foreArm_Link'\] could not be loaded"):
-        WorkspaceGate(ArmKinematics(capsule), capsule)
+        WorkspaceGate(KIN, capsule)
+    longer = text.replace('<origin xyz="0.376 0 0"', '<origin xyz="0.386 0 0"')
+    with pytest.raises(CollisionModelError, match="wrist1_joint sits 10.00 mm .* another arm"):
+        WorkspaceGate(ArmKinematics(longer))
+    # through a skill: a refusal with the reason, never a plan without the check
+    skill = MotionSkill(space="joint", n_components=2).fit(
+        [np.linspace(0, 2, 50)], [np.linspace(READY, READY + 0.3, 50)])
+    with pytest.raises(PlanningError, match="workspace check unavailable: .*no <collision>"):
+        (tmp_path / "bare.urdf").write_text(bare)
+        skill.plan(READY, workspace=WorkspaceSettings(collision_urdf=str(tmp_path / "bare.urdf")))
 
 
 # --------------------------------------------------------------------------- property

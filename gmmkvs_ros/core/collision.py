@@ -4,7 +4,10 @@ Every trajectory that reaches the controller is sampled as the controller interp
 (:func:`gmmkvs_ros.core.timing.sample_trajectory`, 200 Hz by default, the approach segment
 from the measured state included) and each sample is checked for
 
-* **self-collision**: the URDF's ``<collision>`` cylinders, checked as capsules (the
+* **self-collision**: the ``<collision>`` cylinders of the collision URDF (default the
+  package's ``config/aubo_c5.urdf``; its geometry is attached to the arm's model by joint
+  name, so a robot description with other link names or mesh shells still gets the
+  capsules, after a check that both describe the same kinematics), checked as capsules (the
   cylinder plus hemispherical caps: never smaller, and capsule distance is closed-form
   in coal), must keep ``self_collision_margin`` from each other. Pairs of adjacent links
   are not checked (they touch at their common joint), nor pairs whose envelopes overlap
@@ -117,6 +120,9 @@ class WorkspaceSettings:
         m every pair of checked link capsules keeps from each other.
     sample_rate : float
         Hz at which the interpolated motion is checked (the controller's update rate).
+    collision_urdf : str or None
+        URDF path whose ``<collision>`` elements are the link envelopes; None: the
+        package's ``config/aubo_c5.urdf``.
     """
 
     check_workspace: bool = True
@@ -128,6 +134,7 @@ class WorkspaceSettings:
     table_margin: float = 0.03
     self_collision_margin: float = 0.005
     sample_rate: float = 200.0
+    collision_urdf: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("check_workspace", "check_self_collision"):
@@ -144,6 +151,10 @@ class WorkspaceSettings:
         _finite("table_margin", self.table_margin, 0.0, 1.0)
         _finite("self_collision_margin", self.self_collision_margin, 0.0, 0.2)
         _finite("sample_rate", self.sample_rate, 10.0, 10000.0)
+        if self.collision_urdf is not None and not isinstance(self.collision_urdf, str):
+            raise WorkspaceError(f"collision_urdf must be a path or None, got {self.collision_urdf!r}")
+        if self.collision_urdf == "":
+            object.__setattr__(self, "collision_urdf", None)
 
     @property
     def disabled(self) -> list[str]:
@@ -205,6 +216,33 @@ def _urdf_text(urdf: str | Path | None) -> str:
     return text
 
 
+def _link_frame(model: pin.Model, j: int) -> int:
+    """Frame id of the link carried by joint j (for j = 0: the parent link of the first
+    joint, the arm's base), or -1."""
+    if j == 0:
+        first = next(k for k in range(1, model.njoints) if model.parents[k] == 0)
+        for f in model.frames:
+            if f.type == pin.FrameType.JOINT and f.parentJoint == first:
+                return f.parentFrame
+        return -1
+    for fid, f in enumerate(model.frames):
+        if (f.type == pin.FrameType.BODY and f.parentJoint == j
+                and f.placement.isIdentity(1e-12)):
+            return fid
+    return -1
+
+
+def _link_name(model: pin.Model, j: int) -> str:
+    fid = _link_frame(model, j)
+    return model.frames[fid].name if fid >= 0 else model.names[j]
+
+
+def _root_placement(model: pin.Model) -> pin.SE3:
+    """Placement of the arm's base link in the universe frame."""
+    fid = _link_frame(model, 0)
+    return model.frames[fid].placement if fid >= 0 else pin.SE3.Identity()
+
+
 def check_points(kin: ArmKinematics) -> list[tuple[str, int, int, pin.SE3]]:
     """The points the table and box checks apply to: (name, parent joint, frame, placement).
 
@@ -214,13 +252,8 @@ def check_points(kin: ArmKinematics) -> list[tuple[str, int, int, pin.SE3]]:
     model = kin.model
     out = []
     for j in range(1, model.njoints):
-        name, frame = model.names[j], 0
-        for fid, f in enumerate(model.frames):  # the link whose frame is the joint frame
-            if (f.type == pin.FrameType.BODY and f.parentJoint == j
-                    and f.placement.isIdentity(1e-12)):
-                name, frame = f.name, fid
-                break
-        out.append((f"{name} origin", j, frame, pin.SE3.Identity()))
+        frame = max(_link_frame(model, j), 0)
+        out.append((f"{_link_name(model, j)} origin", j, frame, pin.SE3.Identity()))
     tool = model.frames[kin.tool_frame_id]
     out.append((TOOL_FRAME, tool.parentJoint, kin.tool_frame_id, tool.placement))
     return out
@@ -313,8 +346,10 @@ class WorkspaceGate:
     ----------
     kinematics : ArmKinematics
         The skill's (its tool frame is the checked tool point).
-    urdf : str or Path, optional
-        URDF path or XML with the ``<collision>`` elements (default the package's).
+    collision_urdf : str or Path, optional
+        URDF path or XML whose ``<collision>`` elements are the link envelopes (default the
+        package's ``config/aubo_c5.urdf``). Its joints must match ``kinematics`` (same
+        names, placements within 0.1 mm / 1e-4 rad); the links may be named differently.
     settings : WorkspaceSettings, optional
     demonstrated : dict, optional
         :func:`demonstrated_workspace` of the skill, or None (old skill files).
@@ -337,7 +372,7 @@ class WorkspaceGate:
         Self-collision checking is on and the URDF has no usable collision geometry.
     """
 
-    def __init__(self, kinematics: ArmKinematics, urdf: str | Path | None = None,
+    def __init__(self, kinematics: ArmKinematics, collision_urdf: str | Path | None = None,
                  settings: WorkspaceSettings | None = None,
                  demonstrated: dict | None = None) -> None:
         self.settings = settings = settings or WorkspaceSettings()
@@ -354,7 +389,7 @@ class WorkspaceGate:
         self._pair_kind: list[tuple[str, Any, Any]] = []  # per collision pair: its links
         self._links: list[str] = []
         if settings.check_self_collision:
-            self._add_links(geom, _urdf_text(urdf))
+            self._add_links(geom, _urdf_text(collision_urdf))
         self._points: list = []
         if settings.check_workspace:
             self._add_workspace()
@@ -384,17 +419,17 @@ class WorkspaceGate:
         return s.default_workspace_box, "default_workspace_box"
 
     def _add_links(self, geom: pin.GeometryModel, xml: str) -> None:
-        model = self._model
         try:
-            links = pin.buildGeomFromUrdfString(model, xml, pin.GeometryType.COLLISION)
+            cmodel = pin.buildModelFromXML(xml)
+            links = pin.buildGeomFromUrdfString(cmodel, xml, pin.GeometryType.COLLISION)
         except (RuntimeError, ValueError) as err:
             raise CollisionModelError(
-                f"the URDF's collision geometry cannot be loaded ({err}); the gate needs "
-                "<cylinder>, <sphere> or <box> collision elements (no meshes)") from err
+                f"the collision URDF cannot be loaded ({err}); the gate needs <cylinder>, "
+                "<sphere> or <box> collision elements (no meshes)") from err
         expected = Counter()
         for link in ET.fromstring(xml).iter("link"):
             expected[link.get("name")] += len(link.findall("collision"))
-        got = Counter(model.frames[o.parentFrame].name for o in links.geometryObjects)
+        got = Counter(cmodel.frames[o.parentFrame].name for o in links.geometryObjects)
         missing = sorted(n for n, c in expected.items() if got[n] < c)
         if missing:
             raise CollisionModelError(
@@ -402,9 +437,17 @@ class WorkspaceGate:
                 "element; use <cylinder>, <sphere> or <box>, no meshes)")
         if not links.geometryObjects:
             raise CollisionModelError(
-                "the URDF has no <collision> elements, so self-collision cannot be checked; "
-                "use the package's config/aubo_c5.urdf (link capsules) or add <cylinder> "
-                "collision elements, or set check_self_collision false (not recommended)")
+                "the collision URDF has no <collision> elements, so self-collision cannot be "
+                "checked; use the package's config/aubo_c5.urdf (link capsules) or add "
+                "<cylinder> collision elements, or set check_self_collision false (not "
+                "recommended)")
+        model = self._model
+        joint_of, root = self._joint_map(cmodel)
+        for o in links.geometryObjects:  # onto the arm's model, by joint name
+            if o.parentJoint == 0:  # the base: keep its place relative to the first joint
+                o.placement = root * o.placement
+            o.parentJoint = joint_of[o.parentJoint]
+            o.parentFrame = 0
         half = 0.5 * self.settings.self_collision_margin
         objs = []
         for o in links.geometryObjects:
@@ -420,7 +463,7 @@ class WorkspaceGate:
                 raise CollisionModelError(
                     f"collision geometry {type(g).__name__} of {o.name} is not supported "
                     "(use <cylinder>, <sphere> or <box>)")
-            link = model.frames[o.parentFrame].name
+            link = _link_name(model, o.parentJoint)  # the arm's own link names
             objs.append((geom.addGeometryObject(pin.GeometryObject(
                 f"{link}/{len(objs)}", o.parentJoint, o.parentFrame, o.placement, shape)),
                 link, o.parentJoint))
@@ -448,6 +491,42 @@ class WorkspaceGate:
             if key not in self.checked_pairs:
                 self.checked_pairs.append(key)
         self._links = [o[1] for o in objs]
+
+    def _joint_map(self, cmodel: pin.Model) -> tuple[dict[int, int], pin.SE3]:
+        """Joint ids of the collision URDF -> the arm's, and the base placement change.
+
+        Raises CollisionModelError unless both models have the same joints (by name) with
+        the same placements (0.1 mm / 1e-4 rad), i.e. the capsules fit this arm.
+        """
+        model = self._model
+        out = {}
+        for jc in range(1, cmodel.njoints):
+            name = cmodel.names[jc]
+            if not model.existJointName(name):
+                raise CollisionModelError(
+                    f"the collision URDF has joint {name!r}, the arm has not "
+                    f"({list(model.names)[1:]}); point collision_urdf at this arm's capsules")
+            out[jc] = model.getJointId(name)
+        if len(out) != model.njoints - 1:
+            raise CollisionModelError("the collision URDF and the arm have different joints")
+        root_c = _root_placement(cmodel)
+        root_k = _root_placement(model)
+        for jc, jk in out.items():
+            Mc, Mk = cmodel.jointPlacements[jc], model.jointPlacements[jk]
+            if cmodel.parents[jc] == 0:
+                Mc, Mk = root_c.inverse() * Mc, root_k.inverse() * Mk
+            elif out[cmodel.parents[jc]] != model.parents[jk]:
+                raise CollisionModelError(f"joint {cmodel.names[jc]} has another parent in "
+                                          "the collision URDF than in the arm's")
+            dp = float(np.linalg.norm(Mc.translation - Mk.translation))
+            dr = float(np.linalg.norm(pin.log3(Mc.rotation.T @ Mk.rotation)))
+            if dp > 1e-4 or dr > 1e-4:
+                raise CollisionModelError(
+                    f"joint {cmodel.names[jc]} sits {dp * 1e3:.2f} mm / {dr:.2g} rad elsewhere "
+                    "in the collision URDF than in the arm's: its capsules were made for "
+                    "another arm; point collision_urdf at this arm's")
+        out[0] = 0
+        return out, root_k * root_c.inverse()
 
     def _always_in_contact(self, links, objs, cands) -> list[bool]:
         """Per candidate pair: do the raw envelopes (no margin) overlap at every one of

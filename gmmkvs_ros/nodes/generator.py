@@ -112,6 +112,7 @@ class GeneratorConfig:
     table_margin: float = 0.03
     self_collision_margin: float = 0.005
     collision_sample_rate: float = 200.0
+    collision_urdf: str = ""
 
     @property
     def model_file(self) -> Path:
@@ -128,7 +129,8 @@ class GeneratorConfig:
             default_workspace_box=tuple(self.default_workspace_box),
             table_height=self.table_height, table_margin=self.table_margin,
             self_collision_margin=self.self_collision_margin,
-            sample_rate=self.collision_sample_rate)
+            sample_rate=self.collision_sample_rate,
+            collision_urdf=os.path.expanduser(self.collision_urdf) or None)
 
 
 def _positive(name: str):
@@ -205,6 +207,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("collision_sample_rate", 200.0,
               "Hz at which the interpolated motion is checked (the controller's rate)",
               min=10.0, max=10000.0),
+    ParamSpec("collision_urdf", "", "URDF whose <collision> cylinders are the link capsules, "
+              "attached to the arm by joint name (empty: the package's config/aubo_c5.urdf)"),
 )
 
 
