@@ -55,7 +55,7 @@ __all__ = [
 ]
 
 #: Box of the arm's reach (m, base frame) used when a skill stores no demonstrated
-#: workspace: the C5 reaches about 0.89 m from the shoulder, the flange 1.01 m high.
+#: workspace: the links add up to about 0.9 m from the shoulder; the flange is 1.01 m high at zero.
 DEFAULT_BOX = (-1.0, -1.0, -1.0, 1.0, 1.0, 1.25)
 #: Random configurations used to find the link pairs in contact at every configuration.
 _CONTACT_SAMPLES = 256
@@ -347,8 +347,8 @@ class WorkspaceGate:
     kinematics : ArmKinematics
         The skill's (its tool frame is the checked tool point).
     collision_urdf : str or Path, optional
-        URDF path or XML whose ``<collision>`` elements are the link envelopes (default the
-        package's ``config/aubo_c5.urdf``). Its joints must match ``kinematics`` (same
+        URDF path or XML whose ``<collision>`` elements are the link envelopes (default
+        ``settings.collision_urdf``, else the package's ``config/aubo_c5.urdf``). Its joints must match ``kinematics`` (same
         names, placements within 0.1 mm / 1e-4 rad); the links may be named differently.
     settings : WorkspaceSettings, optional
     demonstrated : dict, optional
@@ -389,7 +389,8 @@ class WorkspaceGate:
         self._pair_kind: list[tuple[str, Any, Any]] = []  # per collision pair: its links
         self._links: list[str] = []
         if settings.check_self_collision:
-            self._add_links(geom, _urdf_text(collision_urdf))
+            source = collision_urdf if collision_urdf is not None else settings.collision_urdf
+            self._add_links(geom, _urdf_text(source))
         self._points: list = []
         if settings.check_workspace:
             self._add_workspace()

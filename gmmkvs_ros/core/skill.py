@@ -516,7 +516,7 @@ class MotionSkill:
         gate = self._gates.get(key)
         if gate is None:
             try:
-                gate = WorkspaceGate(self.kinematics_, settings.collision_urdf, settings, ws)
+                gate = WorkspaceGate(self.kinematics_, None, settings, ws)
             except (WorkspaceError, CollisionModelError) as err:
                 raise PlanningError(f"workspace check unavailable: {err}") from err
             self._gates[key] = gate
