@@ -49,6 +49,9 @@ def main(argv=None) -> int:
     p = base_parser(__doc__.splitlines()[0])
     p.add_argument("--cases", type=int, default=1000, help="hypothesis examples to run (>= 1000)")
     p.add_argument("--model-seeds", type=int, default=10, help="distinct model seeds per kind")
+    p.add_argument("--seed", type=int, default=None,
+                   help="hypothesis seed (default: a fresh random one, printed; CI replays a "
+                        "fixed derandomized sequence, the bench explores new cases each run)")
     args = p.parse_args(argv)
     n_cases = 100 if args.quick else args.cases
     t_start = time.perf_counter()
@@ -60,6 +63,7 @@ def main(argv=None) -> int:
              args.out)
         return 0
     from hypothesis import HealthCheck, given, settings
+    from hypothesis import seed as hypothesis_seed
     from hypothesis import strategies as st
 
     from safety_cases import (
@@ -82,7 +86,11 @@ def main(argv=None) -> int:
     by_start = collections.defaultdict(collections.Counter)
     by_model = collections.defaultdict(collections.Counter)
 
-    @settings(max_examples=n_cases, deadline=None, database=None, derandomize=True,
+    run_seed = args.seed if args.seed is not None else int.from_bytes(os.urandom(4), "little")
+    log(f"hypothesis seed {run_seed} (rerun these cases with --seed {run_seed})")
+
+    @hypothesis_seed(run_seed)
+    @settings(max_examples=n_cases, deadline=None, database=None, derandomize=False,
               suppress_health_check=list(HealthCheck), phases=[hypothesis.Phase.generate])
     @given(
         seed=st.integers(0, args.model_seeds - 1),
@@ -133,7 +141,8 @@ def main(argv=None) -> int:
     ws_codes: collections.Counter = collections.Counter()
     ws_bad: list[dict] = []
 
-    @settings(max_examples=n_cases, deadline=None, database=None, derandomize=True,
+    @hypothesis_seed(run_seed)  # the same seed: one --seed reruns both properties
+    @settings(max_examples=n_cases, deadline=None, database=None, derandomize=False,
               suppress_health_check=list(HealthCheck), phases=[hypothesis.Phase.generate])
     @given(seed=st.integers(0, 2**31 - 1), n_via=st.integers(1, 3), vs=st.floats(0.1, 1.0),
            table=st.sampled_from([0.0, -0.05, 0.1]), margin=st.sampled_from([0.0, 0.005, 0.02]))
@@ -162,6 +171,7 @@ def main(argv=None) -> int:
         "violations": len(violations),
         "crashes": len(crashes),
         "models_fitted": fitted_skill.cache_info().currsize,
+        "hypothesis_seed": run_seed,
         "workspace_motions": sum(ws_outcomes.values()),
         "workspace_accepted": ws_outcomes["accepted"],
         "workspace_refused": ws_outcomes["refused"],

@@ -19,11 +19,11 @@
   <link name="world"/>
   <joint name="world_joint" type="fixed">
     <parent link="world"/>
-    <child link="base_link"/>
+    <child link="aubo_base"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
 
-  <link name="base_link">
+  <link name="aubo_base">
     <!-- base housing, table to the shoulder joint: checked as a capsule (core/collision.py) -->
     <collision>
       <origin xyz="0 0 0.061" rpy="0 0 0"/>
@@ -37,7 +37,7 @@
   </link>
 
   <joint name="shoulder_joint" type="revolute">
-    <parent link="base_link"/>
+    <parent link="aubo_base"/>
     <child link="shoulder_Link"/>
     <origin xyz="0 0 0.122" rpy="0 0 3.141592653589793"/>
     <axis xyz="0 0 1"/>

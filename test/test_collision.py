@@ -79,20 +79,20 @@ def _oracle(traj, q_now, box, s: WorkspaceSettings = WorkspaceSettings(), arm=AR
 
 # --------------------------------------------------------------------------- the model
 def test_every_link_has_a_capsule_and_the_pairs_match_the_oracle(gate):
-    assert set(ARM.capsules) == {"base_link", "shoulder_Link", "upperArm_Link", "foreArm_Link",
+    assert set(ARM.capsules) == {"aubo_base", "shoulder_Link", "upperArm_Link", "foreArm_Link",
                                  "wrist1_Link", "wrist2_Link", "wrist3_Link"}
     pairs = {frozenset(p) for p in wo.capsule_pairs(ARM)}
     assert {frozenset(p) for p in gate.checked_pairs} == pairs
     assert len(pairs) == 13
     # adjacent links are never checked; two pairs overlap by construction
-    for a, b in [("base_link", "shoulder_Link"), ("upperArm_Link", "foreArm_Link"),
+    for a, b in [("aubo_base", "shoulder_Link"), ("upperArm_Link", "foreArm_Link"),
                  ("wrist2_Link", "wrist3_Link")]:
         assert gate.excluded_pairs[(a, b)] == "adjacent links"
-    assert "by construction" in gate.excluded_pairs[("base_link", "upperArm_Link")]
+    assert "by construction" in gate.excluded_pairs[("aubo_base", "upperArm_Link")]
     assert "by construction" in gate.excluded_pairs[("wrist1_Link", "wrist3_Link")]
     # the forearm/wrist and base/shoulder pairs the operator cares about are checked
     assert frozenset(("shoulder_Link", "foreArm_Link")) in pairs
-    assert frozenset(("base_link", "wrist3_Link")) in pairs
+    assert frozenset(("aubo_base", "wrist3_Link")) in pairs
 
 
 def test_raising_the_margin_never_drops_a_pair(gate):
@@ -104,7 +104,7 @@ def test_raising_the_margin_never_drops_a_pair(gate):
 def test_batched_point_kinematics_match_pinocchio_and_the_oracle(tool):
     kin = ArmKinematics(tool_offset=tool)
     Q = np.random.default_rng(3).uniform(LIM.lower, LIM.upper, (40, 6))
-    P = _ChainFK(kin.model, check_points(kin)).positions(Q)
+    P = _ChainFK(kin.model, check_points(kin), kin._bMo).positions(Q)
     names = [p[0] for p in check_points(kin)]
     assert names[-1] == "tool" and names[0] == "shoulder_Link origin"
     for i, q in enumerate(Q):
@@ -114,6 +114,23 @@ def test_batched_point_kinematics_match_pinocchio_and_the_oracle(tool):
                                      wo.link_poses(wo.load_arm(tool_offset=tool), Q))
     assert names_o == names
     np.testing.assert_allclose(P, P_o, atol=1e-12)
+
+
+def test_point_kinematics_are_in_the_base_frame_of_a_mounted_arm():
+    text = config_path("aubo_c5.urdf").read_text()
+    mount = '<child link="aubo_base"/>\n    <origin xyz="0 0 0" rpy="0 0 0"/>'
+    assert mount in text
+    mounted = text.replace(mount, '<child link="aubo_base"/>\n    '
+                                  '<origin xyz="0.3 -0.2 0.75" rpy="0 0.2 1.0"/>')
+    kin = ArmKinematics(mounted)
+    Q = np.random.default_rng(4).uniform(LIM.lower, LIM.upper, (10, 6))
+    P = _ChainFK(kin.model, check_points(kin), kin._bMo).positions(Q)
+    for i, q in enumerate(Q):
+        np.testing.assert_allclose(P[i, -1], kin.fk(q)[:3, 3], atol=1e-12)
+    # the same verdicts as the arm on the floor: table and box are in the base frame
+    traj, q_now = _fold_motion()
+    a, b = WorkspaceGate(KIN).check(traj, q_now), WorkspaceGate(kin).check(traj, q_now)
+    assert a.reasons == b.reasons and not a.ok
 
 
 def test_segment_distance_oracle_on_known_cases():
@@ -301,10 +318,10 @@ def _strip_collisions(text: str) -> str:
 
 def test_capsules_fit_a_robot_description_with_other_link_names_and_no_collisions():
     text = config_path("aubo_c5.urdf").read_text()
-    robot = _strip_collisions(text.replace("base_link", "aubo_base").replace("foreArm_Link", "forearm"))
-    theirs = WorkspaceGate(ArmKinematics(robot))  # the package's capsules, by joint name
+    robot = _strip_collisions(text.replace("aubo_base", "base").replace("foreArm_Link", "forearm"))
+    theirs = WorkspaceGate(ArmKinematics(robot, base_frame="base"))  # the package's capsules
     ours = WorkspaceGate(KIN)
-    rename = {"base_link": "aubo_base", "foreArm_Link": "forearm"}
+    rename = {"aubo_base": "base", "foreArm_Link": "forearm"}
     assert theirs.checked_pairs == [tuple(rename.get(n, n) for n in p) for p in ours.checked_pairs]
     traj, q_now = _fold_motion()
     a, b = ours.check(traj, q_now), theirs.check(traj, q_now)

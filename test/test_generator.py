@@ -90,7 +90,10 @@ def nodes(domain, probe, models, work, watch):
                          params={"initial_positions": list(map(float, READY))})
     gen = rg.NodeProcess("generator", domain, log_dir=work / "logs",
                          params={"model_path": str(models["a"]), "velocity_scaling": 0.8,
-                                 "acceleration_scaling": 0.8})
+                                 "acceleration_scaling": 0.8,
+                                 # this module checks what reaches the topic; the action
+                                 # is test_action_execution.py's
+                                 "execution": "topic"})
     try:
         probe.client(Trigger, "/generator/generate", timeout=30.0)
         probe.client(Trigger, "/sim_arm/hand_guide", timeout=30.0)
@@ -349,6 +352,7 @@ def test_bad_parameter_rejected_at_start_up(domain, work, params, fragment):
     assert fragment in out and "Traceback" not in out, out
 
 
+@pytest.mark.ends_module_nodes
 def test_nodes_exit_0_on_sigterm(nodes):
     for name in ("gen", "sim"):
         t0 = time.monotonic()

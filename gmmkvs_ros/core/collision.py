@@ -273,7 +273,10 @@ class _ChainFK:
     _AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0),
              "JointModelRZ": (0.0, 0.0, 1.0)}
 
-    def __init__(self, model: pin.Model, points: list[tuple[str, int, int, pin.SE3]]) -> None:
+    def __init__(self, model: pin.Model, points: list[tuple[str, int, int, pin.SE3]],
+                 base: pin.SE3 | None = None) -> None:
+        # base <- universe: results are in the arm's base frame, as ArmKinematics' are
+        self.base = pin.SE3.Identity() if base is None else base
         self.joints = []
         for j in range(1, model.njoints):
             jm = model.joints[j]
@@ -308,7 +311,10 @@ class _ChainFK:
             # Rodrigues: A Rot(axis, th) = A + sin(th) A K + (1 - cos(th)) A K^2
             R[j] = A + np.sin(th) * times(A, K) + (1.0 - np.cos(th)) * times(A, K @ K)
             T[j] = T[parent] + times(np.ascontiguousarray(R[parent]), Mt)
-        return np.stack([T[j] + times(R[j], off) for j, off in self.points], axis=1)
+        P = np.stack([T[j] + times(R[j], off) for j, off in self.points], axis=1)
+        if self.base.isIdentity(1e-15):
+            return P
+        return P @ self.base.rotation.T + self.base.translation
 
 
 def demonstrated_workspace(kin: ArmKinematics, joint_positions: Sequence[np.ndarray]) -> dict:
@@ -333,7 +339,7 @@ def demonstrated_workspace(kin: ArmKinematics, joint_positions: Sequence[np.ndar
     if len(Q) == 0:
         raise WorkspaceError("no demonstration samples to take the workspace from")
     Qm = Q if kin._identity_order else np.stack([kin._to_model(q) for q in Q])
-    P = _ChainFK(kin.model, pts).positions(Qm).reshape(-1, 3)
+    P = _ChainFK(kin.model, pts, kin._bMo).positions(Qm).reshape(-1, 3)
     return {"min": P.min(axis=0).tolist(), "max": P.max(axis=0).tolist(),
             "points": [p[0] for p in pts], "samples": int(len(Q))}
 
@@ -556,7 +562,7 @@ class WorkspaceGate:
 
     def _add_workspace(self) -> None:
         self._points = check_points(self.kinematics)
-        self._fk = _ChainFK(self._model, self._points)
+        self._fk = _ChainFK(self._model, self._points, self.kinematics._bMo)
 
     # ---------------------------------------------------------------- checking
     def check(self, traj: JointTrajectory, current_positions: np.ndarray,
