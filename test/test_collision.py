@@ -392,7 +392,8 @@ def test_generator_refuses_through_the_table_and_names_it(tmp_path, demo_skill, 
     sim = rg.NodeProcess("sim_arm", domain, log_dir=tmp_path / "logs",
                          params={"initial_positions": [float(v) for v in q0]})
     gen = rg.NodeProcess("generator", domain, log_dir=tmp_path / "logs",
-                         params={"model_path": str(model), "table_height": 0.2})
+                         params={"model_path": str(model), "table_height": 0.2,
+                                 "execution": "topic"})
     try:
         from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger

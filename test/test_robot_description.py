@@ -60,6 +60,10 @@ ROBOT = """<?xml version="1.0"?>
 </robot>
 """
 FRAMES = {"base_frame": "base", "tool_frame": "link6"}
+#: The k = 2 skill of _fit() rises 0.18 m above its demonstrations from READY, which the
+#: default keep-in box (demonstrated workspace + 0.10 m) refuses; these tests are about the
+#: description, so they plan with a wider box (the workspace gate has its own tests).
+WIDE_MARGIN = 0.25
 Q = np.array([[0.0, -0.26, 1.74, 0.43, 1.57, 0.0], [0.4, 0.2, 1.1, -0.3, 1.2, 0.8]])
 
 
@@ -126,7 +130,10 @@ def test_a_skill_plans_on_the_robots_description_and_refuses_another_arm(tmp_pat
     skill.save(f)
     # the same arm under other link names: plans exactly as with the package URDF
     mine = MotionSkill.load(f, urdf=ROBOT, **FRAMES)
-    a, b = skill.plan(Q[0]), mine.plan(Q[0])
+    from gmmkvs_ros.core.collision import WorkspaceSettings
+
+    wide = WorkspaceSettings(workspace_margin=WIDE_MARGIN)
+    a, b = skill.plan(Q[0], workspace=wide), mine.plan(Q[0], workspace=wide)
     np.testing.assert_allclose(b.trajectory.positions, a.trajectory.positions, atol=1e-9)
     np.testing.assert_allclose(b.tool_path, a.tool_path, atol=1e-9)
     # the tool link as flange puts the learned path 0.1 m elsewhere: refused
@@ -160,6 +167,7 @@ def graph(tmp_path_factory):
         "diag": probe.subscribe(DiagnosticArray, "/diagnostics", 100),
     }
     gen_params = {"robot_description_source": "topic", "model_path": str(model), "dry_run": True,
+                  "workspace_margin": WIDE_MARGIN, "execution": "topic",
                   **FRAMES}
     procs = {
         "sim": rg.NodeProcess("sim_arm", domain, log_dir=work / "logs",

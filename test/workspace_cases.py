@@ -95,10 +95,10 @@ def judge_motion(seed: int, n_via: int, vs: float, table: float, margin: float):
     return "refused", rep, v
 
 
-def judge_plan(demos_positions, plan, q_now, settings=None, margin: float = 0.10):
+def judge_plan(demos_positions, plan, q_now, settings=None):
     """Oracle verdict on a planned trajectory, with the box from the demonstrations."""
     from gmmkvs_ros.core.collision import WorkspaceSettings
 
     s = settings or WorkspaceSettings()
-    box = wo.demonstrated_box(arm(), demos_positions, margin)
+    box = wo.demonstrated_box(arm(), demos_positions, s.workspace_margin)
     return oracle_verdict(plan.trajectory, q_now, box, s)
