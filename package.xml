@@ -27,6 +27,7 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>control_msgs</exec_depend>
+  <exec_depend>action_msgs</exec_depend>
   <!-- launch/gmmkvs.launch.py and the `ros2 launch` command -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>

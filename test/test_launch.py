@@ -64,14 +64,15 @@ def _console_scripts(kwargs: dict[str, Any]) -> dict[str, str]:
 
 
 def _parameter_names(executable: str, kwargs: dict[str, Any]) -> set[str]:
-    """Names in the parameter table (a tuple of ParamSpec) of a console script's module."""
+    """Names in the parameter tables (tuples of ParamSpec) of a console script's module
+    (the generator has two: its own and the execution client's, EXECUTION_PARAMS)."""
     from gmmkvs_ros.nodes._common import ParamSpec
 
     module = importlib.import_module(_console_scripts(kwargs)[executable].split(":")[0])
     tables = [v for v in vars(module).values()
               if isinstance(v, tuple) and v and all(isinstance(s, ParamSpec) for s in v)]
-    assert len(tables) == 1, f"{module.__name__}: expected one ParamSpec table, found {len(tables)}"
-    return {spec.name for spec in tables[0]}
+    assert tables, f"{module.__name__}: no ParamSpec table"
+    return {spec.name for table in tables for spec in table}
 
 
 def test_launch_file_compiles() -> None:

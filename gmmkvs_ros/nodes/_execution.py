@@ -199,6 +199,8 @@ class ControllerExecution:
         The controller's JointTrajectory topic (``execution: topic``).
     on_outcome : callable, optional
         Called with each :class:`Outcome` when it changes (e.g. to publish diagnostics).
+    specs : tuple of ParamSpec
+        The parameter table declared on ``node`` (default :data:`EXECUTION_PARAMS`).
 
     Raises
     ------
@@ -207,10 +209,11 @@ class ControllerExecution:
     """
 
     def __init__(self, node: Node, trajectory_topic: str,
-                 on_outcome: Callable[[Outcome], None] | None = None) -> None:
+                 on_outcome: Callable[[Outcome], None] | None = None,
+                 specs: tuple[ParamSpec, ...] = EXECUTION_PARAMS) -> None:
         self._node = node
         self._topic = trajectory_topic
-        self._binding = ParameterBinding(node, EXECUTION_PARAMS, ExecutionSettings)
+        self._binding = ParameterBinding(node, specs, ExecutionSettings)
         self._on_outcome = on_outcome
         self._lock = threading.Lock()
         self._active: Outcome | None = None     # newest accepted goal not yet finished

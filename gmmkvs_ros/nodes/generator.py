@@ -102,7 +102,13 @@ from gmmkvs_ros.nodes._common import (
     ParamSpec,
     run_node,
 )
-from gmmkvs_ros.nodes._execution import ControllerExecution, ExecutionError, Outcome, headline
+from gmmkvs_ros.nodes._execution import (
+    EXECUTION_PARAMS,
+    ControllerExecution,
+    ExecutionError,
+    Outcome,
+    headline,
+)
 
 NODE_NAME = "generator"
 #: Largest number of poses in the ~/planned_path / ~/planned_markers preview.
@@ -278,7 +284,8 @@ class GeneratorNode(Node):
         # Exits (ParameterError) when execution: action and control_msgs is missing.
         self._execution = ControllerExecution(
             self, self.config.trajectory_topic,
-            on_outcome=lambda _o: getattr(self, "_diagnostics", None) and self._diagnostics.publish())
+            on_outcome=lambda _o: getattr(self, "_diagnostics", None) and self._diagnostics.publish(),
+            specs=EXECUTION_PARAMS)  # the generator's second parameter table
         self._path_pub = self.create_publisher(PathMsg, "~/planned_path", latched)
         self._marker_pub = self.create_publisher(MarkerArray, "~/planned_markers", latched)
         # Three groups: joint states keep arriving while a plan is computed, and a model
