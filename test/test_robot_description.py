@@ -159,8 +159,9 @@ def graph(tmp_path_factory):
         "path": probe.subscribe(PathMsg, "/generator/planned_path", latched),
         "diag": probe.subscribe(DiagnosticArray, "/diagnostics", 100),
     }
+    # dry run, previews only: execution: topic needs no control_msgs (test_action_execution's)
     gen_params = {"robot_description_source": "topic", "model_path": str(model), "dry_run": True,
-                  **FRAMES}
+                  "execution": "topic", **FRAMES}
     procs = {
         "sim": rg.NodeProcess("sim_arm", domain, log_dir=work / "logs",
                               params={"initial_positions": list(map(float, READY))}),
@@ -264,7 +265,7 @@ def test_a_file_source_with_the_wrong_frames_exits_with_the_reason(graph, tmp_pa
     f = tmp_path / "robot.urdf"
     f.write_text(ROBOT)
     proc = g["rg"].NodeProcess("generator", g["domain"], log_dir=g["work"] / "logs",
-                               params={"urdf_path": str(f)},  # default frames: aubo_base...
+                               params={"urdf_path": str(f), "execution": "topic"},  # default frames: aubo_base...
                                ros_args=["-r", "__node:=generator_file"])
     try:
         rc = proc.wait(timeout=60.0)
