@@ -12,8 +12,9 @@ validated joint trajectory, in one of two learning spaces chosen by a parameter.
   rolled out from the measured joint state.
 
 Either way the joint path is time-parameterised by :func:`~gmmkvs_ros.core.timing.time_parameterize`
-and must pass :func:`~gmmkvs_ros.core.timing.validate_joint_trajectory`; otherwise
-:class:`PlanningError` says why. A partial trajectory is never returned. No ROS here.
+and must pass :func:`~gmmkvs_ros.core.timing.validate_joint_trajectory` and the workspace and
+self-collision check (:class:`~gmmkvs_ros.core.collision.WorkspaceGate`, on every sample of
+the interpolated motion); otherwise :class:`PlanningError` says why. A partial trajectory is never returned. No ROS here.
 """
 from __future__ import annotations
 
@@ -29,6 +30,14 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from .collision import (
+    CollisionModelError,
+    WorkspaceError,
+    WorkspaceGate,
+    WorkspaceReport,
+    WorkspaceSettings,
+    demonstrated_workspace,
+)
 from .kinematics import (
     DEFAULT_BASE_FRAME,
     DEFAULT_TOOL_FRAME,
@@ -36,7 +45,7 @@ from .kinematics import (
     ArmKinematics,
     KinematicsError,
 )
-from .model import ModelFileError, TrajectoryModel
+from .model import DEFAULT_MAX_STEPS, ModelFileError, TrajectoryModel
 from .timing import (
     JointLimits,
     JointTrajectory,
@@ -83,8 +92,11 @@ class Plan:
         Distance from where the trajectory ends to the learned target: metres (tool
         position, cartesian) or rad (Euclidean joint distance, joint).
     timings : dict of str to float
-        Seconds spent in ``rollout``, ``ik``, ``timing`` and ``validation``.
+        Seconds spent in ``rollout``, ``ik``, ``timing``, ``validation`` and ``workspace``.
     validation : ValidationReport
+    workspace : WorkspaceReport
+        The workspace / self-collision verdict (its ``notes`` say when a default box was
+        used or a check is switched off).
     """
 
     trajectory: JointTrajectory
@@ -93,6 +105,7 @@ class Plan:
     final_distance: float
     timings: dict[str, float]
     validation: ValidationReport = field(repr=False, default=None)  # type: ignore[assignment]
+    workspace: WorkspaceReport = field(repr=False, default=None)  # type: ignore[assignment]
 
 
 def _resample(path: np.ndarray, step: float) -> np.ndarray:
@@ -200,6 +213,10 @@ class MotionSkill:
         Mean final demonstrated tool orientation (cartesian space).
     target_joints_ : ndarray (6,)
         Mean final demonstrated joint state.
+    workspace_ : dict or None
+        Demonstrated workspace (:func:`~gmmkvs_ros.core.collision.demonstrated_workspace`:
+        bounding box of the link origins and the tool over every demonstration sample, m);
+        None for skill files written before it was recorded.
     """
 
     def __init__(
@@ -264,10 +281,19 @@ class MotionSkill:
         if len(self.tool_offset) != 3:
             raise SkillInputError(
                 f"tool_offset must be 3 numbers (m, flange frame), got {self.tool_offset}")
+        if not all(math.isfinite(v) for v in self.tool_offset):
+            raise SkillInputError(f"tool_offset must be finite (m), got {self.tool_offset}")
         _num("rollout_dt", self.rollout_dt, 0.0, 1.0)
         if self.rollout_tol is not None:
             _num("rollout_tol", self.rollout_tol, 0.0, 1.0)
         _num("max_duration", self.max_duration, 0.0)
+        # plan() rolls out at most max_duration / rollout_dt steps: bound it, so that a
+        # model that never reaches its target is refused in bounded time and memory.
+        if self.max_duration / self.rollout_dt > DEFAULT_MAX_STEPS:
+            raise SkillInputError(
+                f"max_duration / rollout_dt = {self.max_duration / self.rollout_dt:.3g} rollout "
+                f"steps; at most {DEFAULT_MAX_STEPS} are allowed: shorten max_duration or "
+                "raise rollout_dt")
         _num("max_joint_step", self.max_joint_step, 0.0, math.pi)
         if self.path_step is not None:
             _num("path_step", self.path_step, 0.0, 0.5)
@@ -293,6 +319,7 @@ class MotionSkill:
             raise SkillInputError(
                 f"limit_margin {self.limit_margin} is below the validator's position_margin "
                 f"{self.limits_.position_margin}: every plan would be refused; raise it")
+        self._gates: dict[tuple, WorkspaceGate] = {}
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "model_"):
@@ -336,6 +363,7 @@ class MotionSkill:
         kin = self.kinematics_
         finals = np.array([q[-1] for q in Q])
         self.target_joints_ = finals.mean(axis=0)
+        self.workspace_ = demonstrated_workspace(kin, Q)
         if self.space == "cartesian":
             data = [kin.fk_positions(q) for q in Q]
             self.held_orientation_ = _mean_rotation(kin.fk_poses(finals)[:, :3, :3])
@@ -358,6 +386,7 @@ class MotionSkill:
         waypoint_period: float | None = None,
         *,
         current_velocities: np.ndarray | None = None,
+        workspace: WorkspaceSettings | None = None,
     ) -> Plan:
         """Plan a validated joint trajectory from the measured joint state to the target.
 
@@ -371,6 +400,9 @@ class MotionSkill:
             Spacing (s) of the trajectory points (default from the limits file).
         current_velocities : array_like (6,), optional
             Measured joint velocities for the check of the first segment (default zero).
+        workspace : WorkspaceSettings, optional
+            Keep-in box, table and self-collision settings (default
+            ``WorkspaceSettings()``: every check on, the demonstrated workspace + 0.1 m).
 
         Returns
         -------
@@ -483,13 +515,59 @@ class MotionSkill:
         timings["validation"] = time.perf_counter() - t0
         if not report.ok:
             raise PlanningError("trajectory rejected by validation: " + "; ".join(report.reasons))
+        t0 = time.perf_counter()
+        ws = self.check_workspace(traj, q0, current_velocities, workspace)
+        timings["workspace"] = time.perf_counter() - t0
+        if not ws.ok:
+            raise PlanningError(
+                "trajectory rejected by the workspace and collision check: " + "; ".join(ws.reasons))
 
         q_end = traj.positions[-1]
         if self.space == "cartesian":
             final = float(np.linalg.norm(kin.fk(q_end)[:3, 3] - target))
         else:
             final = float(np.linalg.norm(q_end - target))
-        return Plan(traj, tool_path, joint_path, final, timings, report)
+        return Plan(traj, tool_path, joint_path, final, timings, report, ws)
+
+    def workspace_gate(self, settings: WorkspaceSettings | None = None) -> WorkspaceGate:
+        """The (cached) workspace and self-collision gate of this skill.
+
+        Raises
+        ------
+        PlanningError
+            The settings or the URDF's collision geometry cannot be used.
+        """
+        self._check_fitted()
+        settings = settings or WorkspaceSettings()
+        ws = getattr(self, "workspace_", None)
+        key = (settings, repr(ws))  # a replaced workspace_ gets a new gate
+        gate = self._gates.get(key)
+        if gate is None:
+            try:
+                gate = WorkspaceGate(self.kinematics_, None, settings, ws)
+            except (WorkspaceError, CollisionModelError) as err:
+                raise PlanningError(f"workspace check unavailable: {err}") from err
+            self._gates[key] = gate
+        return gate
+
+    def check_workspace(self, traj: JointTrajectory, q_now: np.ndarray,
+                        v_now: np.ndarray | None = None,
+                        settings: WorkspaceSettings | None = None) -> WorkspaceReport:
+        """Workspace and self-collision verdict on the motion from the measured state.
+
+        Parameters
+        ----------
+        traj : JointTrajectory
+            Passed :func:`validate_joint_trajectory`.
+        q_now, v_now : array_like (6,)
+            Measured joint positions (rad) and velocities (rad/s, default zero).
+        settings : WorkspaceSettings, optional
+
+        Returns
+        -------
+        WorkspaceReport
+        """
+        return self.workspace_gate(settings).check(traj, q_now, v_now)
 
     def _check_margin(self, Q: np.ndarray, what: str) -> None:
         lim = self.limits_
@@ -523,6 +601,7 @@ class MotionSkill:
             "held_orientation": None if self.held_orientation_ is None
             else self.held_orientation_.tolist(),
             "target_joints": self.target_joints_.tolist(),
+            "workspace": getattr(self, "workspace_", None),
             "urdf": {**_urdf_identity(self.urdf), "base_frame": self.base_frame,
                      "tool_frame": self.tool_frame,
                      # where this arm puts the flange: what load() compares
@@ -607,9 +686,15 @@ class MotionSkill:
                                      f"{expected_d} in state mode")
             held = meta["held_orientation"]
             skill.held_orientation_ = None if held is None else np.asarray(held, dtype=float)
-            if skill.held_orientation_ is not None and skill.held_orientation_.shape != (3, 3):
-                raise ModelFileError(f"{path}: held_orientation is not a 3x3 matrix")
+            R = skill.held_orientation_
+            if R is not None and (R.shape != (3, 3) or not np.all(np.isfinite(R))
+                                  or not np.allclose(R.T @ R, np.eye(3), atol=1e-6)
+                                  or np.linalg.det(R) <= 0):
+                raise ModelFileError(f"{path}: held_orientation is not a rotation matrix")
             skill.target_joints_ = np.asarray(meta["target_joints"], dtype=float)
+            # absent from files written before it was recorded: the gate then uses the
+            # configured default box and says so
+            skill.workspace_ = meta.get("workspace")
         except ModelFileError:
             raise
         except (KeyError, TypeError, ValueError) as err:
