@@ -164,7 +164,14 @@ def test_rosdep_resolves_every_key_for_jazzy_on_noble() -> None:
     tool = _rosdep_check()
     if tool is None:
         pytest.skip("rosdep-check not found (set GMMKVS_ROSDEP_CHECK to its path)")
-    proc = subprocess.run([str(tool), str(REPO)], capture_output=True, text=True, timeout=600)
+    # A clean environment, as on a fresh robot: `rosdep keys --ignore-src` drops every key
+    # found as a package on AMENT_PREFIX_PATH and friends (the test session puts its own
+    # control_msgs build there).
+    env = {k: v for k, v in os.environ.items() if k not in (
+        "AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH", "COLCON_PREFIX_PATH", "ROS_PACKAGE_PATH",
+        "PYTHONPATH", "LD_LIBRARY_PATH")}
+    proc = subprocess.run([str(tool), str(REPO)], capture_output=True, text=True, timeout=600,
+                          env=env)
     out = proc.stdout + proc.stderr
     if proc.returncode == 2:  # the tool's own set-up (rosdep from PyPI, rosdep update) failed
         pytest.skip(f"rosdep-check could not run here: {out.strip()[-300:]}")
