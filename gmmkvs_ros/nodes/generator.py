@@ -43,7 +43,9 @@ Interfaces
 
 Nothing reaches the controller except through ``_send_to_controller``: a plan must carry
 the stop token it was started with (a ``~/stop`` since then cancels it) and pass
-:func:`gmmkvs_ros.core.timing.validate_joint_trajectory` against the newest measured state;
+:func:`gmmkvs_ros.core.timing.validate_joint_trajectory` and the workspace and
+self-collision check (:class:`gmmkvs_ros.core.collision.WorkspaceGate`: keep-in box, table
+plane, link capsules, on every 200 Hz sample) against the newest measured state;
 a stop must pass :func:`gmmkvs_ros.core.braking.check_braking`.
 """
 from __future__ import annotations
@@ -144,14 +146,51 @@ class GeneratorConfig:
     stop_acceleration_scaling: float = 1.0
     state_conflict_window: float = 10.0
     diagnostics_period: float = 1.0
+    check_workspace: bool = True
+    check_self_collision: bool = True
+    workspace_box: tuple = ()
+    workspace_margin: float = 0.10
+    default_workspace_box: tuple = (-1.0, -1.0, -1.0, 1.0, 1.0, 1.25)
+    table_height: float = 0.0
+    table_margin: float = 0.03
+    self_collision_margin: float = 0.005
+    collision_sample_rate: float = 200.0
+    collision_urdf: str = ""
 
     @property
     def model_file(self) -> Path:
         return Path(os.path.expanduser(self.model_path))
 
+    def workspace_settings(self) -> Any:
+        """The :class:`~gmmkvs_ros.core.collision.WorkspaceSettings` of these parameters."""
+        from gmmkvs_ros.core.collision import WorkspaceSettings
+
+        return WorkspaceSettings(
+            check_workspace=self.check_workspace, check_self_collision=self.check_self_collision,
+            workspace_box=tuple(self.workspace_box) or None,
+            workspace_margin=self.workspace_margin,
+            default_workspace_box=tuple(self.default_workspace_box),
+            table_height=self.table_height, table_margin=self.table_margin,
+            self_collision_margin=self.self_collision_margin,
+            sample_rate=self.collision_sample_rate,
+            collision_urdf=os.path.expanduser(self.collision_urdf) or None)
+
 
 def _positive(name: str):
     return lambda v: None if v > 0 else f"{name}={v!r} must be greater than 0"
+
+
+def _box(name: str, allow_empty: bool):
+    def check(v):
+        if allow_empty and len(v) == 0:
+            return None
+        if len(v) != 6:
+            return (f"{name} has {len(v)} elements; give 6 [x_min, y_min, z_min, x_max, y_max, "
+                    f"z_max] (m, base frame){' or [] for the demonstrated workspace' if allow_empty else ''}")
+        if any(lo >= hi for lo, hi in zip(v[:3], v[3:])):
+            return f"{name}={list(v)!r}: every minimum must be below its maximum"
+        return None
+    return check
 
 
 def _topic(name: str):
@@ -207,6 +246,30 @@ PARAMS: tuple[ParamSpec, ...] = (
               "(stamps or sequence numbers going back)", min=0.0, max=3600.0),
     ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
               min=0.05, max=60.0, read_only=True),
+    ParamSpec("check_workspace", True,
+              "Refuse motions taking a link origin or the tool out of the keep-in box or "
+              "below table_height + table_margin (false: OFF, warned on every request)"),
+    ParamSpec("check_self_collision", True,
+              "Refuse motions where the URDF's link capsules come within self_collision_margin "
+              "(false: OFF, warned on every request)"),
+    ParamSpec("workspace_box", [], "Keep-in box [x_min, y_min, z_min, x_max, y_max, z_max] (m, "
+              "base frame); [] = the skill's demonstrated workspace + workspace_margin",
+              kind="float_list", min=-5.0, max=5.0, check=_box("workspace_box", True)),
+    ParamSpec("workspace_margin", 0.10, "m added around the demonstrated workspace",
+              min=0.0, max=2.0),
+    ParamSpec("default_workspace_box", [-1.0, -1.0, -1.0, 1.0, 1.0, 1.25],
+              "Keep-in box (m) for skills that store no demonstrated workspace (older files)",
+              min=-5.0, max=5.0, check=_box("default_workspace_box", False)),
+    ParamSpec("table_height", 0.0, "z (m, base frame) of the table surface", min=-2.0, max=2.0),
+    ParamSpec("table_margin", 0.03, "m every link origin and the tool keep above the table",
+              min=0.0, max=1.0),
+    ParamSpec("self_collision_margin", 0.005, "m the link capsules keep from each other",
+              min=0.0, max=0.2),
+    ParamSpec("collision_sample_rate", 200.0,
+              "Hz at which the interpolated motion is checked (the controller's rate)",
+              min=10.0, max=10000.0),
+    ParamSpec("collision_urdf", "", "URDF whose <collision> cylinders are the link capsules, "
+              "attached to the arm by joint name (empty: the package's config/aubo_c5.urdf)"),
 )
 
 
@@ -257,6 +320,8 @@ class GeneratorNode(Node):
         self._last: dict[str, Any] = {"result": "nothing generated yet"}
         self._n_published = 0
         self._planned_with: dict[str, Any] = {}  # model info of the latest plan
+        self._planned_skill: Any = None  # the skill of the latest plan (its workspace gate)
+        self._warn_checks_off(self.config)
         self._description: RobotDescription | None = None
         self._description_error = ""
         self._pending_model: tuple[Path, str, Mapping | None] | None = None
@@ -300,7 +365,7 @@ class GeneratorNode(Node):
         self._diagnostics = DiagnosticsPublisher(
             self, self._status, period=self.config.diagnostics_period,
             hardware_id="gmmkvs_generator", callback_group=self._model_group)
-        if self.config.model_file.is_file():
+        if os.path.isfile(self.config.model_file):
             self._load_model(self.config.model_file, reason="start-up")
         else:
             self.get_logger().info(
@@ -315,8 +380,9 @@ class GeneratorNode(Node):
     def _on_config(self, cfg: GeneratorConfig) -> None:
         old = self.config
         self.config = cfg
+        self._warn_checks_off(cfg)
         self._states.conflict_window = cfg.state_conflict_window
-        if cfg.model_path != old.model_path and cfg.model_file.is_file():
+        if cfg.model_path != old.model_path and os.path.isfile(cfg.model_file):
             self._load_model(cfg.model_file, reason="model_path changed")
 
     # -- inputs -----------------------------------------------------------------------
@@ -389,10 +455,13 @@ class GeneratorNode(Node):
             self._loading += 1  # a ~/generate arriving now waits for this model
         try:
             try:
-                info = json.loads(msg.data)
-                path = Path(os.path.expanduser(str(info["model_path"])))
-            except (ValueError, KeyError, TypeError) as err:
-                self.get_logger().error(f"ignored model announcement without a model_path: {err}")
+                info = json.loads(msg.data)  # RecursionError: '[' * 100000 from anyone
+                if not isinstance(info, dict) or not isinstance(info.get("model_path"), str):
+                    raise TypeError("not a JSON object with a model_path string")
+                path = Path(os.path.expanduser(info["model_path"]))
+            except (ValueError, TypeError, RecursionError) as err:
+                self.get_logger().error(
+                    f"ignored model announcement without a model_path: {str(err)[:200]}")
                 return
             self._load_model(path, reason="announcement", announcement=info)
         finally:
@@ -513,6 +582,27 @@ class GeneratorNode(Node):
         state = self.motion_state()
         return state.sample.positions.copy(), state.velocities.copy()
 
+    def _warn_checks_off(self, cfg: GeneratorConfig) -> None:
+        for name in ("check_workspace", "check_self_collision"):
+            if not getattr(cfg, name):
+                self.get_logger().warning(
+                    f"{name} is false: trajectories are sent WITHOUT that check; set it true "
+                    "unless the motion is watched with the e-stop in hand")
+
+    def _check_workspace(self, traj: Any, q_now: np.ndarray, v_now: np.ndarray) -> Any:
+        """The workspace / self-collision verdict of the planning skill; raises when refused."""
+        from gmmkvs_ros.core.skill import PlanningError
+
+        try:
+            report = self._planned_skill.check_workspace(
+                traj, q_now, v_now, self.config.workspace_settings())
+        except PlanningError as err:
+            raise GenerationError(str(err)) from err
+        if not report.ok:
+            raise GenerationError("trajectory rejected by the workspace and collision check: "
+                                  + "; ".join(report.reasons))
+        return report
+
     # -- planning ---------------------------------------------------------------------
     def _validate(self, traj: Any, q_now: np.ndarray, v_now: np.ndarray) -> None:
         from gmmkvs_ros.core.timing import validate_joint_trajectory
@@ -549,7 +639,8 @@ class GeneratorNode(Node):
         try:
             plan = skill.plan(q0, velocity_scaling=cfg.velocity_scaling,
                               acceleration_scaling=cfg.acceleration_scaling,
-                              waypoint_period=cfg.waypoint_period, current_velocities=v0)
+                              waypoint_period=cfg.waypoint_period, current_velocities=v0,
+                              workspace=cfg.workspace_settings())
         except PlanningError as err:
             raise GenerationError(f"planning failed: {err}") from err
         t_plan = time.perf_counter() - t0
@@ -562,6 +653,7 @@ class GeneratorNode(Node):
             tool_path = kin.fk_positions(np.asarray(plan.trajectory.positions))
         timings = {"plan": t_plan, **{k: float(v) for k, v in dict(plan.timings).items()}}
         self._planned_with = info
+        self._planned_skill = skill
         return plan, np.asarray(tool_path, dtype=float), timings
 
     def _publish_preview(self, tool_path: np.ndarray) -> None:
@@ -580,14 +672,16 @@ class GeneratorNode(Node):
             return self._token
 
     def _send_to_controller(self, traj: Any, token: int, *,
-                            brake_from: tuple[np.ndarray, np.ndarray] | None = None) -> Outcome:
+                            brake_from: tuple[np.ndarray, np.ndarray] | None = None,
+                            timings: dict[str, float] | None = None) -> Outcome:
         """Check ``traj`` once more and hand it to the controller: the ONLY way there.
 
         1. its message is built, then its gate runs on it: a motion (``brake_from`` None)
            must pass every state check on the NEWEST state (fresh, one stream, at rest) and
-           :func:`validate_joint_trajectory` from it, so the approach segment from where
-           the arm is now stays within the limits; a stop :func:`check_braking` from the
-           state it was planned from;
+           :func:`validate_joint_trajectory` and the planning skill's workspace and
+           self-collision gate from it, so the approach segment from where the arm is now
+           stays within the limits and the workspace; a stop :func:`check_braking` from the
+           state it was planned from (holding still adds no motion: no workspace check);
         2. under ``_send_lock`` (a stop's "bump the token, send the brake" holds it too, so
            nothing slips between), ``token`` must still be current: a ``~/stop`` since the
            plan started cancels it (:class:`CancelledByStop`);
@@ -605,6 +699,8 @@ class GeneratorNode(Node):
             From :meth:`_take_token` when the plan started (a stop passes its own).
         brake_from : (q (6,), v (6,)) or None
             The state a braking plan starts from; None for a motion.
+        timings : dict, optional
+            Gets ``final_workspace`` (s spent in the workspace gate).
 
         Raises
         ------
@@ -617,6 +713,10 @@ class GeneratorNode(Node):
         if brake_from is None:
             q, v = self.latest_state()
             self._validate(traj, q, v)
+            t0 = time.perf_counter()
+            self._check_workspace(traj, q, v)
+            if timings is not None:
+                timings["final_workspace"] = time.perf_counter() - t0
         else:
             q, v = brake_from
             report = check_braking(traj, q, v, self._limits,
@@ -681,7 +781,7 @@ class GeneratorNode(Node):
             traj = plan.trajectory
             if not cfg.dry_run:
                 t0 = time.perf_counter()
-                outcome = self._send_to_controller(traj, token)
+                outcome = self._send_to_controller(traj, token, timings=timings)
                 timings["final_validation"] = time.perf_counter() - t0
             # The preview follows the trajectory: the arm waits for nothing it does not need.
             t0 = time.perf_counter()
@@ -708,6 +808,8 @@ class GeneratorNode(Node):
             "space": self._planned_with.get("space"),
             "dry_run": bool(cfg.dry_run),
             "published": not cfg.dry_run,
+            "workspace": {"box": plan.workspace.box, "box_source": plan.workspace.box_source,
+                          "samples": plan.workspace.samples, "notes": plan.workspace.notes},
             "timings": timings,
             "total_time": time.perf_counter() - t_start,
             "execution": None if outcome is None else outcome.as_dict(),
@@ -732,6 +834,8 @@ class GeneratorNode(Node):
             self.get_logger().info(text)
         else:
             self.get_logger().error(text)
+        for note in plan.workspace.notes:
+            self.get_logger().warning(f"workspace check: {note}")
         response.message = trigger_message(text, fields)
         return response
 
@@ -890,6 +994,9 @@ class GeneratorNode(Node):
             return WARN, "no model loaded", values
         if age is None or age > self.config.max_state_age:
             return WARN, "no fresh joint states", values
+        off = [n for n in ("check_workspace", "check_self_collision") if not getattr(self.config, n)]
+        if off:
+            return WARN, f"ready, but {' and '.join(off)} OFF", values
         return OK, "ready" + (" (dry run)" if self.config.dry_run else ""), values
 
 
