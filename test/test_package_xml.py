@@ -55,8 +55,6 @@ OPTIONAL_IMPORTS: dict[str, str] = {
 #: exec_depends no module imports, each with the reason it is there.
 NOT_IMPORTED: dict[str, str] = {
     "ros2launch": "the `ros2 launch` command for launch/gmmkvs.launch.py",
-    # imported by the collision work of issue 12 (item 7), merged beside this test
-    "coal": "self-collision checks of the validation gate (Pinocchio's collision library)",
 }
 INTERFACE_SUFFIXES = ("_msgs", "_srvs", "_interfaces")
 
