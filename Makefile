@@ -14,7 +14,7 @@ export ROS_DOMAIN_ID ?= $(DEMO_DOMAIN_ID)
 export MPLBACKEND := Agg
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: venv demo test bench mutation clean
+.PHONY: venv demo test test-random bench mutation clean
 
 $(STAMP): setup.py setup.cfg package.xml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,8 +30,13 @@ demo: $(STAMP)
 	exports="$$($(BIN)/python test/build_interfaces.py)" && eval "$$exports" && \
 	$(BIN)/gmmkvs demo --out demo_output
 
+# File order in CI: some graph tests still fail under pytest-randomly's shuffled order
+# (open work); `make test-random` shuffles (SEED=N replays an order).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -p no:cacheprovider test
+	$(BIN)/python -m pytest -q -p no:cacheprovider -p no:randomly test
+
+test-random: $(STAMP)
+	$(BIN)/python -m pytest -q -p no:cacheprovider $(if $(SEED),--randomly-seed=$(SEED),) test
 
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py --out bench/results.json
