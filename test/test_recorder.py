@@ -313,7 +313,9 @@ def test_joint_name_mismatch_is_reported_and_not_recorded(graph):
     r = probe.trigger("/recorder/start")
     assert not r.success and "missing wrist3_joint" in r.message
     stream.still(0.05)  # the right arm again
-    _wait_status(graph, lambda s: s["joint_name_mismatch"] is None, "mismatch cleared")
+    sent = len(stream.sent)  # all of them handled before ~/start (none may leak into the bag)
+    _wait_status(graph, lambda s: s["joint_name_mismatch"] is None and s["received"] >= sent,
+                 "mismatch cleared")
     assert probe.trigger("/recorder/start").success
     stream.still(0.1)
     stream.send(np.zeros((4, 6)), names=wrong)
