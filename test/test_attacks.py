@@ -1,8 +1,7 @@
 """Regression tests of the attacks on the running nodes (issue 14, "attack what was not tried").
 
 Each test is one attack that broke something on main, written so that it fails there and
-passes with the fix; where the fix belongs to another helper's area the test is marked
-``xfail(strict=True)`` with the reason. The observations behind them (exact steps, what
+passes with the fix. The observations behind them (exact steps, what
 reached the controller, what the arm did) are in the issue's closing note.
 
 * model files: FIFO, zip bomb, npy header claiming a huge array, too many entries,
@@ -504,15 +503,11 @@ def test_auto_recording_survives_a_clock_step_back(tmp_path):
 
 
 @ros
-@pytest.mark.xfail(strict=True, reason=(
-    "generator stop logic (h/gensafe, issue 14 item 1): ~/generate requests queued before "
-    "a successful ~/stop are served after it and move the arm; a stop must also void the "
-    "requests already waiting (e.g. refuse ~/generate while one is being served, or void "
-    "requests received before the stop)."))
 def test_generate_requests_queued_before_a_stop_do_not_move_the_arm(tmp_path, good_model):
     """Observed on main: 6 ~/generate calls sent at once, ~/stop 0.3 s after the first
     trajectory reached the controller: stop answered 'holding', then 3 more trajectories
-    were published and the arm moved 0.59 rad to the target."""
+    were published and the arm moved 0.59 rad to the target. Fixed: a ~/generate that
+    arrives while one is served is refused as busy instead of queued."""
     import rosgraph as rg
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger

@@ -61,7 +61,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 from nav_msgs.msg import Path as PathMsg
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
@@ -356,7 +356,11 @@ class GeneratorNode(Node):
         # Three groups: joint states keep arriving while a plan is computed, and a model
         # announcement never waits behind a plan (it swaps the skill under a lock).
         self._state_group = MutuallyExclusiveCallbackGroup()
-        self._plan_group = MutuallyExclusiveCallbackGroup()
+        # Reentrant, with a non-blocking lock in _on_generate: a request that arrives while
+        # one is served is refused as busy at once instead of waiting in the queue, where it
+        # would take a fresh stop token after a ~/stop and move the arm (attack finding).
+        self._plan_group = ReentrantCallbackGroup()
+        self._generate_busy = threading.Lock()
         self._model_group = MutuallyExclusiveCallbackGroup()
         self._start_state_listener()
         if self.config.robot_description_source == "topic":
@@ -779,6 +783,16 @@ class GeneratorNode(Node):
         return commanded_state(traj, q0, v0, time.monotonic() - t_sent)
 
     def _on_generate(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if not self._generate_busy.acquire(blocking=False):
+            self._fail(response, "busy: another ~/generate is being served; call again when it "
+                                 "has answered")
+            return response
+        try:
+            return self._serve_generate(response)
+        finally:
+            self._generate_busy.release()
+
+    def _serve_generate(self, response: Trigger.Response) -> Trigger.Response:
         t_start = time.perf_counter()
         cfg = self.config
         token = self._take_token()
