@@ -4,7 +4,9 @@ Pipeline of :meth:`TrajectoryModel.fit` (the paper's Algorithm 1):
 
 1. velocities of every demonstration by a Savitzky-Golay derivative
    (:func:`estimate_velocity`), robust to 200 Hz encoder noise;
-2. the data the mixture is fitted to: [x, xdot] (mode="state") or [t, x] (mode="time");
+2. the data the mixture is fitted to: [x, xdot] (mode="state"), [t, x] (mode="time") or
+   [s, x] with the phase s = (t - t_0) / (t_end - t_0) in [0, 1] of each demonstration
+   (mode="phase");
 3. k chosen by :func:`~gmmkvs_ros.core.kselect.select_k` on exactly these data (or given);
 4. a full-covariance ``sklearn.mixture.GaussianMixture`` initialised from the k-means
    clustering with that k (centroids -> means, per-cluster covariances -> precisions,
@@ -14,9 +16,24 @@ Pipeline of :meth:`TrajectoryModel.fit` (the paper's Algorithm 1):
 
 Columns are z-scored internally (``scale="standard"``); every learned attribute is in
 the data's own units.
+
+Generation (:meth:`TrajectoryModel.generate`, every mode): positions every dt seconds from
+exactly x0 to exactly the goal.
+
+* "phase" / "time": the GMR mean m(u) of x given the phase (or time) u, over the mean
+  demonstrated duration, with the start and goal offsets blended in:
+
+      x(u) = m(u) + (x0 - m(0)) (1 - b(u)) + (goal - m(U)) b(u),   b = offset_blend profile
+
+  so x(0) = x0 and x(U) = goal exactly, and a goal moved by D moves the motion by
+  D b(u) (docs/accuracy.md measures how that keeps the shape).
+* "state": the rollout of the (stabilised) field translated so that its target is at the
+  goal, closed exactly at the goal once it is within ``tol`` (an error if it is not within
+  ``max_duration``).
 """
 from __future__ import annotations
 
+import copy
 import json
 import math
 import numbers
@@ -34,6 +51,7 @@ from sklearn.mixture import GaussianMixture
 from .fileio import atomic_path
 from .gmr import GMR, GMRError
 from .kselect import (
+    DEFAULT_THETA_DIVISOR,
     KSelection,
     SelectionInputError,
     kmeans_init_params,
@@ -52,13 +70,25 @@ __all__ = [
     "FILE_FORMAT",
     "FILE_VERSION",
     "DEFAULT_MAX_STEPS",
+    "PHASE_THETA_DIVISOR",
+    "blend_profile",
 ]
 
 FILE_FORMAT = "gmmkvs_ros.TrajectoryModel"
-FILE_VERSION = 1
+#: 2 adds mode="phase" and the theta_divisor / offset_blend hyperparameters; version-1
+#: files (state / time modes) still load, with those at their defaults.
+FILE_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
 #: rollout(n_steps=None) stops after this many steps at the latest.
 DEFAULT_MAX_STEPS = 100_000
-_MODES = ("state", "time")
+_MODES = ("state", "time", "phase")
+_BLENDS = ("minjerk", "linear")
+#: theta = SSE(k=1) / divisor for theta="auto" in mode="phase" (None chooses it): a
+#: component must buy 1 % of the phase-position data's spread instead of the 10 % of
+#: kselect.DEFAULT_THETA_DIVISOR; docs/accuracy.md gives the measurement behind it.
+PHASE_THETA_DIVISOR = 100.0
+#: generate() in state mode gives up after max_duration = this x duration_ by default.
+STATE_HORIZON_FACTOR = 10.0
 _K_METHODS = ("kvs", "elbow", "bic")
 # Use the pure-Python single-point GMR below this many multiply-adds per query.
 _SCALAR_LIMIT = 600
@@ -116,6 +146,29 @@ def estimate_velocity(
     return np.gradient(x, t, axis=0, edge_order=2 if n >= 3 else 1)
 
 
+# --------------------------------------------------------------------------- blend
+
+
+def blend_profile(u: np.ndarray, kind: str = "minjerk") -> np.ndarray:
+    """Weight b(u) of the goal offset (1 - b of the start offset) at phase fractions u.
+
+    "minjerk": 10u^3 - 15u^4 + 6u^5 (zero velocity and acceleration at both ends, so the
+    offsets add no velocity step to the start or the end); "linear": u.
+
+    Parameters
+    ----------
+    u : ndarray
+        Fractions in [0, 1] (clipped).
+    kind : {"minjerk", "linear"}
+    """
+    u = np.clip(np.asarray(u, float), 0.0, 1.0)
+    if kind == "minjerk":
+        return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
+    if kind == "linear":
+        return u
+    raise ModelInputError(f"offset_blend={kind!r} is not valid; use one of {_BLENDS}")
+
+
 # --------------------------------------------------------------------------- model
 
 
@@ -134,9 +187,11 @@ class TrajectoryModel:
         Largest k tried by the selection.
     theta : "auto" or float
         KVS scaling weight (see :func:`~gmmkvs_ros.core.kselect.select_k`).
-    mode : {"state", "time"}
-        "state": GMR of xdot given x (an autonomous system, generalises to new
-        starts); "time": GMR of x given t.
+    mode : {"state", "time", "phase"}
+        "state": GMR of xdot given x (the paper's autonomous system); "time": GMR of x
+        given t (s from the start); "phase": GMR of x given the phase s in [0, 1] of
+        each demonstration (the motion's shape independent of each demonstration's
+        pace). All three generate with :meth:`generate`.
     stabilize : bool
         State mode: guarantee rollouts converge to ``target_`` (docs/stability.md).
     reg_covar : float
@@ -153,6 +208,14 @@ class TrajectoryModel:
     velocity_polyorder : int
     max_iter : int
         EM iteration cap.
+    theta_divisor : float or None
+        theta = SSE(k=1) / theta_divisor when ``theta="auto"``. None: the mode's default,
+        :data:`PHASE_THETA_DIVISOR` (100) in phase mode and
+        :data:`~gmmkvs_ros.core.kselect.DEFAULT_THETA_DIVISOR` (10, the paper
+        reproduction's) otherwise.
+    offset_blend : {"minjerk", "linear"}
+        Profile b(u) with which phase / time generation fades the start offset out and
+        the goal offset in (:func:`blend_profile`).
 
     Attributes
     ----------
@@ -160,7 +223,7 @@ class TrajectoryModel:
     selection_ : KSelection or None
         None when ``n_components`` is an int.
     weights_ : ndarray, shape (k,)
-    means_ : ndarray, shape (k, 2d) in state mode, (k, 1 + d) in time mode
+    means_ : ndarray, shape (k, 2d) in state mode, (k, 1 + d) in time / phase mode
     covariances_ : ndarray, shape (k, D, D)
     target_ : ndarray, shape (d,)
         Mean of the demonstrations' last positions.
@@ -191,6 +254,8 @@ class TrajectoryModel:
         velocity_window: float = 0.1,
         velocity_polyorder: int = 3,
         max_iter: int = 200,
+        theta_divisor: float | None = None,
+        offset_blend: str = "minjerk",
     ) -> None:
         self.n_components = n_components
         self.k_max = k_max
@@ -205,10 +270,12 @@ class TrajectoryModel:
         self.velocity_window = velocity_window
         self.velocity_polyorder = velocity_polyorder
         self.max_iter = max_iter
+        self.theta_divisor = theta_divisor
+        self.offset_blend = offset_blend
 
     _PARAMS = ("n_components", "k_max", "theta", "mode", "stabilize", "reg_covar",
                "random_state", "rule", "scale", "n_init", "velocity_window",
-               "velocity_polyorder", "max_iter")
+               "velocity_polyorder", "max_iter", "theta_divisor", "offset_blend")
 
     def get_params(self) -> dict[str, Any]:
         """Constructor arguments as a dict (JSON-serialisable)."""
@@ -234,7 +301,15 @@ class TrajectoryModel:
         if not _is_int(self.k_max) or self.k_max < 1:
             raise ModelInputError(f"k_max must be an integer >= 1, got {self.k_max!r}")
         if self.mode not in _MODES:
-            raise ModelInputError(f"mode={self.mode!r} is not valid; use 'state' or 'time'")
+            raise ModelInputError(
+                f"mode={self.mode!r} is not valid; use 'phase', 'state' or 'time'")
+        td = self.theta_divisor
+        if td is not None and (isinstance(td, bool) or not isinstance(td, numbers.Real)
+                               or not (math.isfinite(td) and td > 0)):
+            raise ModelInputError(f"theta_divisor must be None or a finite number > 0, got {td!r}")
+        if self.offset_blend not in _BLENDS:
+            raise ModelInputError(
+                f"offset_blend={self.offset_blend!r} is not valid; use one of {_BLENDS}")
         if not isinstance(self.stabilize, (bool, np.bool_)):
             raise ModelInputError(f"stabilize must be True or False, got {self.stabilize!r}")
         r = self.reg_covar
@@ -317,6 +392,13 @@ class TrajectoryModel:
             T.append(t)
         return P, T
 
+    @property
+    def theta_divisor_(self) -> float:
+        """The theta divisor in force (``theta_divisor`` or the mode's default)."""
+        if self.theta_divisor is not None:
+            return float(self.theta_divisor)
+        return PHASE_THETA_DIVISOR if self.mode == "phase" else DEFAULT_THETA_DIVISOR
+
     def _check_fitted(self) -> None:
         if not hasattr(self, "gmr_"):
             raise NotFittedError(
@@ -351,12 +433,15 @@ class TrajectoryModel:
 
     def _fit(self, P: list[np.ndarray], T: list[np.ndarray]) -> "TrajectoryModel":
         d = P[0].shape[1]
-        vel = [estimate_velocity(t, p, self.velocity_window, self.velocity_polyorder)
-               for t, p in zip(T, P)]
         if self.mode == "state":
+            vel = [estimate_velocity(t, p, self.velocity_window, self.velocity_polyorder)
+                   for t, p in zip(T, P)]
             Z = np.concatenate([np.hstack([p, v]) for p, v in zip(P, vel)])
-        else:
+        elif self.mode == "time":
             Z = np.concatenate([np.hstack([(t - t[0])[:, None], p]) for t, p in zip(T, P)])
+        else:
+            Z = np.concatenate([np.hstack([((t - t[0]) / (t[-1] - t[0]))[:, None], p])
+                                for t, p in zip(T, P)])
 
         if self.scale == "standard":
             Zs, zmean, zstd = standardize(Z)
@@ -372,6 +457,7 @@ class TrajectoryModel:
                     Z, k_max=self.k_max, method=self.n_components, theta=self.theta,
                     random_state=self.random_state, rule=self.rule, scale=self.scale,
                     n_init=self.n_init, reg_covar=self.reg_covar,
+                    theta_divisor=self.theta_divisor_,
                 )
                 k = selection.k
                 labels = selection.labels
@@ -490,20 +576,22 @@ class TrajectoryModel:
         return self.stabilizer_.apply(X, F, lp)
 
     def predict(self, t: Any) -> np.ndarray:
-        """Positions at times t (time mode): GMR of x given t.
+        """Plain GMR mean positions (time / phase mode), without start or goal adaptation.
 
         Parameters
         ----------
         t : array_like, shape (m,)
-            Seconds from the start of the motion.
+            Seconds from the start of the motion (time mode) or phases in [0, 1]
+            (phase mode).
 
         Returns
         -------
         ndarray, shape (m, d)
         """
         self._check_fitted()
-        if self.mode != "time":
-            raise ModelInputError("predict(t) needs mode='time'; this model is mode='state', use rollout(x0, dt)")
+        if self.mode == "state":
+            raise ModelInputError("predict(t) needs mode='time' or 'phase'; this model is "
+                                  "mode='state', use generate(x0, dt) or rollout(x0, dt)")
         t = np.asarray(t, dtype=float).reshape(-1)
         return self.gmr_.predict(self._as_points(t, "t", 1))
 
@@ -572,6 +660,117 @@ class TrajectoryModel:
             if tol2 > 0 and sum((cur[i] - tgt[i]) ** 2 for i in rng) <= tol2:
                 break
         return self._check_finite(np.asarray(out, float))
+
+    def generate(
+        self,
+        x0: Any,
+        dt: float = 0.01,
+        goal: Any | None = None,
+        *,
+        tol: float = 1e-3,
+        max_duration: float | None = None,
+    ) -> np.ndarray:
+        """The motion from x0 to the goal, sampled every dt seconds (every mode).
+
+        Phase / time mode: the GMR mean over the mean demonstrated duration
+        ``duration_`` with the start and goal offsets blended in (module docstring),
+        at the demonstrated pace. State mode: the rollout of the learned field,
+        translated so that its target is at ``goal``, until it is within ``tol`` of the
+        goal, then closed at the goal.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (d,)
+            Start (data units).
+        dt : float > 0
+            Sample period (s).
+        goal : array_like, shape (d,), optional
+            End point; default the learned target ``target_``.
+        tol : float > 0
+            State mode: distance to the goal at which the rollout is closed.
+        max_duration : float > 0, optional
+            State mode: longest rollout (s); default ``STATE_HORIZON_FACTOR`` (10) x
+            ``duration_``.
+
+        Returns
+        -------
+        ndarray, shape (n, d)
+            Row i is the position at time i * dt; row 0 is exactly x0, row n - 1 exactly
+            the goal. Phase / time mode: n - 1 = ceil(duration_ / dt) (the last row is
+            the goal, reached at the demonstrated duration, rounded up to a whole dt).
+
+        Raises
+        ------
+        ModelInputError
+            Bad arguments, or (state mode) the rollout does not come within ``tol`` of
+            the goal within ``max_duration``.
+        """
+        self._check_fitted()
+        d = self.n_features_in_
+        x = self._as_points(x0, "x0", d)
+        if x.shape[0] != 1:
+            raise ModelInputError(f"x0 must be one position of shape ({d},), got {np.shape(x0)}")
+        x = x[0]
+        if goal is None:
+            g = self.target_.copy()
+        else:
+            g = self._as_points(goal, "goal", d)
+            if g.shape[0] != 1:
+                raise ModelInputError(f"goal must be one position of shape ({d},), got {np.shape(goal)}")
+            g = g[0]
+        if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not (math.isfinite(dt) and dt > 0):
+            raise ModelInputError(f"dt must be a finite number of seconds > 0, got {dt!r}")
+        dt = float(dt)
+        if self.mode == "state":
+            return self._generate_state(x, g, dt, tol, max_duration)
+        T = self.duration_
+        n = max(1, int(math.ceil(T / dt - 1e-9)))
+        frac = np.minimum(np.arange(n + 1) * dt / T, 1.0)
+        frac[-1] = 1.0
+        U = 1.0 if self.mode == "phase" else T
+        m = self.gmr_.predict((frac * U)[:, None])
+        b = blend_profile(frac, self.offset_blend)[:, None]
+        out = m + (x - m[0]) * (1.0 - b) + (g - m[-1]) * b
+        out[0], out[-1] = x, g
+        return self._check_finite(out)
+
+    def _generate_state(self, x: np.ndarray, g: np.ndarray, dt: float, tol: float,
+                        max_duration: float | None) -> np.ndarray:
+        if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not (math.isfinite(tol) and tol > 0):
+            raise ModelInputError(f"tol must be a finite number > 0, got {tol!r}")
+        if max_duration is None:
+            max_duration = STATE_HORIZON_FACTOR * self.duration_
+        if isinstance(max_duration, bool) or not isinstance(max_duration, numbers.Real) \
+                or not (math.isfinite(max_duration) and max_duration > 0):
+            raise ModelInputError(f"max_duration must be a finite number of seconds > 0, got {max_duration!r}")
+        shift = g - self.target_
+        n_max = int(math.ceil(max_duration / dt))
+        path = self.rollout(x - shift, dt, n_steps=n_max, tol=float(tol)) + shift
+        gap = float(np.linalg.norm(path[-1] - g))
+        if gap > tol:
+            raise ModelInputError(
+                f"the state-mode rollout does not come within tol={tol:g} of the goal in "
+                f"{max_duration:g} s (still {gap:.4g} away); raise max_duration, start closer "
+                "to the demonstrations or use mode='phase'")
+        if gap > 0:
+            path = np.vstack([path, g])
+        path[0] = x
+        return path
+
+    def without_stabilizer(self) -> "TrajectoryModel":
+        """A copy with the same mixture whose field is plain GMR (state mode).
+
+        For comparisons on the same mixture (bench/accuracy.py's "plain GMR" row); its
+        rollouts may stop short of the target or diverge.
+        """
+        self._check_fitted()
+        if self.mode != "state":
+            raise ModelInputError("without_stabilizer needs mode='state'")
+        other = copy.copy(self)
+        other.stabilize = False
+        other.stabilizer_ = None
+        other._build()
+        return other
 
     @staticmethod
     def _check_finite(traj: np.ndarray) -> np.ndarray:
@@ -672,10 +871,11 @@ class TrajectoryModel:
         if not isinstance(header, dict) or header.get("format") != FILE_FORMAT:
             raise ModelFileError(f"not a {FILE_FORMAT} file")
         version = header.get("version")
-        if version != FILE_VERSION:
+        if version not in _READABLE_VERSIONS:
             raise ModelFileError(
-                f"file version {version!r} is not supported (this code reads version "
-                f"{FILE_VERSION}); retrain the model with this version"
+                f"file version {version!r} is not supported (this code reads versions "
+                f"{', '.join(map(str, _READABLE_VERSIONS))}); retrain the model with this "
+                "version of gmmkvs_ros"
             )
         metadata = json.loads(str(data["metadata"]))
         if not isinstance(metadata, dict):
@@ -683,13 +883,15 @@ class TrajectoryModel:
         params = header["params"]
         if not isinstance(params, dict) or set(params) - set(cls._PARAMS):
             raise ModelFileError("unknown hyperparameters in header")
+        if version == 1 and params.get("mode") not in ("state", "time"):
+            raise ModelFileError(f"version-1 file with mode {params.get('mode')!r}")
         model = cls(**params)
         model._validate_params()
         d = header["n_features_in_"]
         k = header["n_components_"]
         if not (_is_int(d) and d >= 1 and _is_int(k) and k >= 1):
             raise ModelFileError("n_features_in_ / n_components_ must be positive integers")
-        D = 2 * d if model.mode == "state" else d + 1
+        D = 2 * d if model.mode == "state" else d + 1  # time / phase: [t or s, x]
         expect = {"weights": (k,), "means": (k, D), "covariances": (k, D, D), "target": (d,)}
         for key, shape in expect.items():
             arr = data[key]
