@@ -35,12 +35,13 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 # Order: core figures first (cheap, most important), graph benches after.
 PREFERRED_ORDER = ["gmr_speed", "kselect_speed", "training_speed", "kinematics_speed",
                    "bag_io", "generator_latency", "learner_latency", "recorder_throughput",
-                   "sim_arm_load", "reliability", "trajectory_safety"]
+                   "sim_arm_load", "reliability", "trajectory_safety", "accuracy"]
 
 # Seconds each script may take before it is stopped (the whole run must stay < 10 min).
 DEFAULT_TIMEOUTS = {"gmr_speed": 90, "kselect_speed": 180, "training_speed": 180,
                     "kinematics_speed": 90, "bag_io": 90, "generator_latency": 120, "learner_latency": 90,
-                    "recorder_throughput": 150, "sim_arm_load": 60, "trajectory_safety": 180, "reliability": 150}
+                    "recorder_throughput": 150, "sim_arm_load": 60, "trajectory_safety": 180, "reliability": 150,
+                    "accuracy": 420}
 
 
 def discover() -> list[str]:

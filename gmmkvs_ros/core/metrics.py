@@ -265,9 +265,9 @@ def peak_error(y: Any, y_hat: Any, axis: int = -1) -> float:
     return float(abs(np.max(y[:, axis]) - np.max(y_hat[:, axis])))
 
 
-def nearest_demo_floor(test: Any, others: Sequence[Any], n: int = DEFAULT_SHAPE_POINTS
-                       ) -> tuple[float, int]:
-    """Shape error of the nearest other demonstration, shifted to start where ``test`` starts.
+def nearest_demo_floor(test: Any, others: Sequence[Any], n: int = DEFAULT_SHAPE_POINTS,
+                       adapt: str = "shift") -> tuple[float, int]:
+    """Shape error of the nearest other demonstration, moved to start where ``test`` starts.
 
     The data's own floor for a generated motion from ``test[0]``: no generalisation can be
     expected to beat the closest demonstrated alternative by much.
@@ -277,20 +277,32 @@ def nearest_demo_floor(test: Any, others: Sequence[Any], n: int = DEFAULT_SHAPE_
     test : array_like, shape (m, d)
     others : sequence of array_like, shapes (m_i, d)
         The other demonstrations (not ``test``).
+    adapt : {"shift", "fade"}
+        "shift": the other demonstration translated by D = test[0] - other[0] (it then
+        ends D away from its own end); "fade": each point moved by D (1 - lambda), lambda
+        its arc-length fraction, so it starts at test[0] and still ends where it ended
+        (the stricter floor when every demonstration ends at the same goal).
 
     Returns
     -------
     floor : float
-        min_i shape_error(test, others[i] - others[i][0] + test[0]).
+        min_i shape_error(test, adapted others[i]).
     index : int
         Which of ``others`` attains it.
     """
+    if adapt not in ("shift", "fade"):
+        raise MetricsError(f"adapt={adapt!r} is not valid; use 'shift' or 'fade'")
     test = _path(test, "test")
     if len(others) == 0:
         raise MetricsError("need at least one other demonstration for the floor")
     errs = []
     for o in others:
         o = _path(o, "other demonstration")
-        errs.append(shape_error(test, o - o[0] + test[0], n))
+        w = np.ones(len(o))
+        if adapt == "fade":
+            seg = np.linalg.norm(np.diff(o, axis=0), axis=1)
+            s = np.concatenate([[0.0], np.cumsum(seg)])
+            w = 1.0 - (s / s[-1] if s[-1] > 0 else np.linspace(0.0, 1.0, len(o)))
+        errs.append(shape_error(test, o + w[:, None] * (test[0] - o[0]), n))
     i = int(np.argmin(errs))
     return float(errs[i]), i

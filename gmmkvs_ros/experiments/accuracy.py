@@ -202,6 +202,14 @@ def _generate(gen: Generator, x0: np.ndarray, dt: float, dur: float) -> tuple[np
         return None, str(err)
 
 
+def _diverged(out: np.ndarray, demos: Sequence[np.ndarray]) -> bool:
+    """Left the demonstrations' bounding box enlarged by its own size on every side."""
+    allp = np.concatenate(demos)
+    lo, hi = allp.min(0), allp.max(0)
+    ext = np.maximum(hi - lo, 1e-12)
+    return bool(np.any(out < lo - ext) or np.any(out > hi + ext))
+
+
 def _failed() -> dict[str, Any]:
     return {"shape_error": math.nan, "sea": math.nan, "final_distance": math.inf,
             "at_goal": False, "duration_ratio": math.inf}
@@ -237,6 +245,8 @@ def run_lasa(methods: Sequence[str] = METHODS, shapes: Sequence[str] = LASA_SHAP
                 for i in test:
                     dt = float(T[i][-1] / (len(T[i]) - 1))
                     out, err = _generate(gen, P[i][0], dt, float(T[i][-1]))
+                    if out is not None and _diverged(out, P):
+                        out, err = None, "diverged (left the demonstrations' box x3)"
                     sc = _failed() if out is None else score_motion(
                         P[i], dt, out, dt, info["goal"], cfg.goal_tol)
                     rows.append({"shape": name, "demo": i, "method": method, "k": info["k"],
@@ -273,6 +283,8 @@ def summarise(rows: Sequence[dict[str, Any]], methods: Sequence[str]) -> dict[st
             fl = np.array([x["floor"] for x in r], float)
             out[m]["mean_floor"] = float(np.mean(fl))
             out[m]["floor_ratio"] = out[m]["mean_shape_error"] / out[m]["mean_floor"]
+            out[m]["mean_floor_fade"] = float(np.mean([x["floor_fade"] for x in r]))
+            out[m]["floor_fade_ratio"] = out[m]["mean_shape_error"] / out[m]["mean_floor_fade"]
             out[m]["mean_lift_error"] = float(np.nanmean([x["lift_error"] for x in r]))
     return out
 
@@ -323,6 +335,7 @@ def run_arm_loo(times: Sequence[np.ndarray], tool: Sequence[np.ndarray],
     for i in range(n):
         train = [j for j in range(n) if j != i]
         floor, _ = M.nearest_demo_floor(tool[i], [tool[j] for j in train])
+        floor_fade, _ = M.nearest_demo_floor(tool[i], [tool[j] for j in train], adapt="fade")
         cache: dict = {}
         dur = float(times[i][-1] - times[i][0])
         demo_dt = float(np.median(np.diff(times[i])))
@@ -330,6 +343,8 @@ def run_arm_loo(times: Sequence[np.ndarray], tool: Sequence[np.ndarray],
             gen, info = fit_method(method, [times[j] for j in train], [tool[j] for j in train],
                                    cfg, cache)
             out, err = _generate(gen, tool[i][0], dt, dur)
+            if out is not None and _diverged(out, tool):
+                out, err = None, "diverged (left the demonstrations' box x3)"
             if out is None:
                 sc, lift = _failed(), math.nan
             else:
@@ -341,6 +356,7 @@ def run_arm_loo(times: Sequence[np.ndarray], tool: Sequence[np.ndarray],
                          "shape_error": sc["shape_error"] * 1e3, "sea": sc["sea"] * 1e6,
                          "final_distance": sc["final_distance"] * 1e3, "at_goal": sc["at_goal"],
                          "duration_ratio": sc["duration_ratio"], "floor": floor * 1e3,
+                         "floor_fade": floor_fade * 1e3,
                          "lift_error": lift * 1e3})
     return rows
 
