@@ -53,3 +53,61 @@ def test_bad_inputs(y, yh, match):
 def test_final_distance_shape_mismatch():
     with pytest.raises(MetricsError, match="do not match"):
         final_distance(np.zeros((3, 2)), np.zeros(3))
+
+
+# ----------------------------------------------------------------- accuracy metrics
+from gmmkvs_ros.core.metrics import (  # noqa: E402
+    arrival_time,
+    nearest_demo_floor,
+    peak_error,
+    resample_arc_length,
+    shape_error,
+    swept_error_area,
+)
+
+
+def _line(n=11):
+    return np.c_[np.linspace(0.0, 1.0, n), np.zeros(n)]
+
+
+def test_shape_error_ignores_pace_but_not_geometry():
+    y = _line(11)
+    u = np.linspace(0.0, 1.0, 57) ** 2  # same path, different (uneven) sampling
+    assert shape_error(y, np.c_[u, np.zeros_like(u)]) == pytest.approx(0.0, abs=1e-12)
+    assert shape_error(y, y + [0.0, 0.3]) == pytest.approx(0.3)
+    pts = resample_arc_length(np.repeat(y, 3, axis=0), 5)  # duplicate points are harmless
+    np.testing.assert_allclose(pts[:, 0], [0, 0.25, 0.5, 0.75, 1.0])
+
+
+def test_swept_error_area_is_the_area_between_time_aligned_motions():
+    y = _line(11)  # 1 x 0.5 rectangle between y and y + 0.5
+    assert swept_error_area(y, y + [0.0, 0.5], dt=0.1) == pytest.approx(0.5)
+    assert swept_error_area(y, y, 0.1) == 0.0
+    # time-aligned: the same arc at half speed sweeps area against the demonstration
+    arc = np.c_[np.cos(np.linspace(0, np.pi, 11)), np.sin(np.linspace(0, np.pi, 11))]
+    slow = np.c_[np.cos(np.linspace(0, np.pi, 21)), np.sin(np.linspace(0, np.pi, 21))]
+    assert shape_error(arc, slow) < 0.01  # same arc (chords of 11 vs 21 vertices)
+    assert swept_error_area(arc, slow, 0.1) > 0.5
+    # in 3-D the same rectangle has the same area
+    y3 = np.c_[y, np.zeros(11)]
+    assert swept_error_area(y3, y3 + [0.0, 0.0, 0.5], 0.1) == pytest.approx(0.5)
+
+
+def test_arrival_peak_and_floor():
+    y = _line(11)
+    assert arrival_time(y, 0.1, [1.0, 0.0], 0.05) == pytest.approx(1.0)
+    assert arrival_time(y, 0.1, [5.0, 0.0], 0.05) == float("inf")
+    up = np.c_[y, 0.1 * np.sin(np.linspace(0, np.pi, 11))]
+    assert peak_error(up, np.c_[y, np.zeros(11)]) == pytest.approx(0.1)
+    # the floor is the nearest other demo after moving it to the test start
+    test = up
+    near = up + [0.0, 0.0, 0.02]  # same shape, 2 cm higher: shift floor 0
+    far = np.c_[y, 0.3 * np.sin(np.linspace(0, np.pi, 11))]
+    f, i = nearest_demo_floor(test, [far, near])
+    assert i == 1 and f == pytest.approx(0.0, abs=1e-12)
+    f_fade, _ = nearest_demo_floor(test, [far, near], adapt="fade")
+    assert 0.0 < f_fade < 0.02  # faded: starts at the test start, ends where it ended
+    with pytest.raises(MetricsError):
+        nearest_demo_floor(test, [])
+    with pytest.raises(MetricsError):
+        shape_error(y, np.full((3, 2), np.nan))

@@ -299,3 +299,163 @@ def test_spd_inverse_matches_inv_when_well_conditioned():
     prec = _spd_inverse(near_singular, 1e-6)
     assert np.array_equal(prec, prec.T)
     assert np.all(np.linalg.eigvalsh(prec) > 0)
+
+
+# ----------------------------------------------------------------- generate / phase mode
+from gmmkvs_ros.core.model import FILE_VERSION, blend_profile  # noqa: E402
+
+
+def _curved_demos(n=5, seed=0):
+    """Demonstrations of one curved 2-D motion at different paces and small offsets."""
+    rng = np.random.default_rng(seed)
+    P, Ts = [], []
+    for i in range(n):
+        dur = 2.0 + 0.3 * i
+        t = np.linspace(0.0, dur, 200)
+        s = t / dur
+        x = np.c_[np.cos(np.pi * s), 0.5 * np.sin(np.pi * s)] + rng.normal(0, 0.02, 2) * (1 - s)[:, None]
+        P.append(x)
+        Ts.append(t)
+    return P, Ts
+
+
+@pytest.fixture(scope="module")
+def phase_model():
+    P, Ts = _curved_demos()
+    return TrajectoryModel(mode="phase").fit(P, Ts), P, Ts
+
+
+def test_phase_generate_is_exact_at_both_ends_and_follows_the_demonstrations(phase_model):
+    from gmmkvs_ros.core.metrics import shape_error
+
+    m, P, Ts = phase_model
+    assert m.theta_divisor_ == 100.0 and m.n_components_ >= 2
+    x0 = np.array([1.05, 0.03])
+    out = m.generate(x0, dt=0.01)
+    np.testing.assert_array_equal(out[0], x0)
+    np.testing.assert_array_equal(out[-1], m.target_)
+    # every dt, for the mean demonstrated duration (rounded up to a whole dt)
+    assert len(out) - 1 == int(np.ceil(m.duration_ / 0.01 - 1e-9))
+    assert m.duration_ == pytest.approx(np.mean([t[-1] for t in Ts]))
+    # the shape of the demonstrations (they differ by ~2 cm offsets near the start)
+    assert np.mean([shape_error(p, out) for p in P]) < 0.03
+
+
+def test_phase_goal_moves_the_end_and_keeps_the_shape(phase_model):
+    from gmmkvs_ros.core.metrics import shape_error
+
+    m, P, _ = phase_model
+    base = m.generate(P[0][0], 0.01)
+    D = np.array([0.1, -0.2])
+    moved = m.generate(P[0][0], 0.01, goal=m.target_ + D)
+    np.testing.assert_array_equal(moved[-1], m.target_ + D)
+    np.testing.assert_array_equal(moved[0], P[0][0])
+    # x(u) moves by D b(u): exactly the blend profile
+    b = blend_profile(np.minimum(np.arange(len(base)) * 0.01 / m.duration_, 1.0))
+    np.testing.assert_allclose(moved - base, b[:, None] * D[None], atol=1e-12)
+    assert shape_error(base, moved) < np.linalg.norm(D)
+
+
+def test_blend_profile():
+    u = np.linspace(0, 1, 101)
+    b = blend_profile(u)
+    assert b[0] == 0.0 and b[-1] == 1.0 and np.all(np.diff(b) >= 0)
+    np.testing.assert_allclose(np.gradient(b, u)[[0, -1]], 0.0, atol=2e-3)  # no velocity step
+    np.testing.assert_array_equal(blend_profile(u, "linear"), u)
+    with pytest.raises(ModelInputError, match="offset_blend"):
+        blend_profile(u, "cubic")
+
+
+def test_state_and_time_generate_end_exactly_at_the_goal(fitted):
+    m, P, Ts = fitted
+    out = m.generate(P[0][0], dt=0.02)
+    np.testing.assert_array_equal(out[0], P[0][0])
+    np.testing.assert_array_equal(out[-1], m.target_)
+    assert np.linalg.norm(out[-2] - m.target_) <= 1e-3
+    g = m.target_ + np.array([0.3, -0.2])
+    shifted = m.generate(P[0][0] + [0.3, -0.2], dt=0.02, goal=g)  # the field translates
+    np.testing.assert_allclose(shifted[:-1] - [0.3, -0.2], out[:-1], atol=1e-9)
+    np.testing.assert_array_equal(shifted[-1], g)
+    with pytest.raises(ModelInputError, match="does not come within"):
+        m.generate(P[0][0], dt=0.02, max_duration=0.1)
+    tm = TrajectoryModel(mode="time", n_components=4).fit(P, Ts)
+    o = tm.generate(P[1][0], dt=0.05, goal=[0.1, 0.1])
+    np.testing.assert_array_equal(o[0], P[1][0])
+    np.testing.assert_array_equal(o[-1], [0.1, 0.1])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"x0": [1.0]}, "x0"), ({"x0": [np.nan, 0.0]}, "NaN"), ({"dt": 0.0}, "dt"),
+    ({"goal": [1.0, 2.0, 3.0]}, "goal"), ({"goal": [np.inf, 0.0]}, "NaN"),
+])
+def test_bad_generate_input(phase_model, kwargs, match):
+    m = phase_model[0]
+    args = {"x0": [1.0, 0.0], **kwargs}
+    with pytest.raises(ModelInputError, match=match):
+        m.generate(**args)
+
+
+def test_phase_round_trip_and_file_versions(tmp_path, phase_model):
+    m = phase_model[0]
+    path = tmp_path / "phase.npz"
+    m.save(path)
+    m2 = TrajectoryModel.load(path)
+    assert m2.mode == "phase" and m2.get_params() == m.get_params()
+    np.testing.assert_array_equal(m2.generate([1.0, 0.0]), m.generate([1.0, 0.0]))
+    assert FILE_VERSION == 2
+
+    # a version-1 file (written before phase mode: no theta_divisor / offset_blend) loads
+    P, Ts = demos()
+    old = TrajectoryModel(mode="state", n_components=3).fit(P, Ts)
+    old.save(tmp_path / "new.npz")
+
+    def to_v1(data):
+        h = json.loads(str(data["header"]))
+        h["version"] = 1
+        del h["params"]["theta_divisor"], h["params"]["offset_blend"]
+        data["header"] = np.array(json.dumps(h))
+
+    _rewrite(tmp_path / "new.npz", tmp_path / "v1.npz", to_v1)
+    v1 = TrajectoryModel.load(tmp_path / "v1.npz")
+    np.testing.assert_array_equal(v1.rollout(P[0][0], 0.02, 50), old.rollout(P[0][0], 0.02, 50))
+    np.testing.assert_array_equal(v1.generate(P[0][0]), old.generate(P[0][0]))
+
+    def to_v3(data):
+        h = json.loads(str(data["header"]))
+        h["version"] = 3
+        data["header"] = np.array(json.dumps(h))
+
+    _rewrite(tmp_path / "new.npz", tmp_path / "v3.npz", to_v3)
+    with pytest.raises(ModelFileError, match="version 3 is not supported.*retrain"):
+        TrajectoryModel.load(tmp_path / "v3.npz")
+
+
+def test_without_stabilizer_is_the_same_mixture_with_the_plain_field(fitted):
+    m, P, _ = fitted
+    plain = m.without_stabilizer()
+    assert plain.stabilizer_ is None and m.stabilizer_ is not None
+    np.testing.assert_array_equal(plain.means_, m.means_)
+    X = np.concatenate(P)[::40]
+    np.testing.assert_allclose(plain.predict_velocity(X), m.predict_velocity(X, raw=True))
+    with pytest.raises(ModelInputError):
+        TrajectoryModel(mode="phase").fit(*_curved_demos()).without_stabilizer()
+
+
+def test_package_face_exports_the_public_api():
+    from gmmkvs_ros.core import TrajectoryModel as TM, select_k
+
+    assert TM is TrajectoryModel and callable(select_k)
+
+
+def test_start_phase_nearest_continues_from_half_way(phase_model):
+    m, P, _ = phase_model
+    near = TrajectoryModel(mode="phase", start_phase="nearest").fit(P, phase_model[2])
+    mid = near.predict([0.5])[0]
+    cont = near.generate(mid, dt=0.01)
+    full = m.generate(P[0][0], dt=0.01)
+    np.testing.assert_array_equal(cont[0], mid)
+    np.testing.assert_array_equal(cont[-1], near.target_)
+    assert 0.4 * len(full) < len(cont) < 0.6 * len(full)  # only the remaining half
+    assert len(m.generate(mid, dt=0.01)) == len(full)  # "zero": the whole motion again
+    with pytest.raises(ModelInputError, match="start_phase"):
+        TrajectoryModel(mode="phase", start_phase="middle").fit(P, phase_model[2])

@@ -201,6 +201,7 @@ def test_load_refuses_other_arm_and_plain_model(cart, tmp_path):
         (dict(max_joint_step=0.0), "max_joint_step"),
         (dict(limit_margin=0.001), "limit_margin"),
         (dict(tool_offset=(0.0, 0.1)), "tool_offset"),
+        (dict(mode="time"), "mode"),
     ],
 )
 def test_bad_parameters(kwargs, match):
@@ -237,3 +238,61 @@ def test_sample_demonstrations_plan_from_every_start_in_reasonable_time():
         assert plan.trajectory.duration < 8.0 * length + 2.0, (plan.trajectory.duration, length)
         steps = np.linalg.norm(np.diff(plan.tool_path, axis=0), axis=1)
         assert steps.max() <= 0.005 + 1e-12 and steps.min() > 0.001
+
+
+def test_default_is_phase_mode_and_state_mode_stays_selectable(cart):
+    assert MotionSkill().mode == "phase" and cart.model_.mode == "phase"
+    st = MotionSkill(space="cartesian", n_components=3, mode="state").fit(*demos())
+    assert st.model_.mode == "state" and st.model_.stabilizer_ is not None
+    plan = st.plan(READY)
+    assert plan.validation.ok and plan.final_distance < 1e-4
+
+
+def test_plan_to_a_goal_set_at_run_time(cart):
+    base = cart.plan(READY)
+    goal = cart.model_.target_ + np.array([0.0, -0.05, 0.03])
+    plan = cart.plan(READY, goal=goal)
+    assert plan.validation.ok
+    np.testing.assert_allclose(KIN.fk(plan.trajectory.positions[-1])[:3, 3], goal, atol=1e-4)
+    assert plan.final_distance < 1e-4
+    np.testing.assert_allclose(plan.tool_path[-1], goal, atol=1e-12)
+    # the motion keeps its shape: the paths differ by at most the shift
+    from gmmkvs_ros.core.metrics import shape_error
+    assert shape_error(base.tool_path, plan.tool_path) < 0.06
+    for bad, match in [([0.1, 0.2], "3 finite"), ([np.nan, 0.0, 0.3], "3 finite"),
+                       ([1.5, 0.0, 0.3], "outside the arm's reachable workspace")]:
+        with pytest.raises(PlanningError, match=match):
+            cart.plan(READY, goal=bad)
+
+
+def test_joint_goal(joint):
+    goal = PLACE + 0.05
+    plan = joint.plan(READY, goal=goal)
+    np.testing.assert_allclose(plan.trajectory.positions[-1], goal, atol=1e-9)
+    with pytest.raises(PlanningError, match="6 finite"):
+        joint.plan(READY, goal=[0.3, 0.0, 0.3])
+
+
+def test_version1_skill_file_loads_as_state_mode(tmp_path):
+    import json as _json
+
+    st = MotionSkill(space="cartesian", n_components=3, mode="state").fit(*demos())
+    f = tmp_path / "skill.npz"
+    st.save(f)
+    with np.load(f, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    meta = _json.loads(str(data["metadata"]))
+    meta["skill"]["version"] = 1
+    del meta["skill"]["mode"]
+    h = _json.loads(str(data["header"]))
+    h["version"] = 1
+    del h["params"]["theta_divisor"], h["params"]["offset_blend"]
+    data["metadata"] = np.array(_json.dumps(meta))
+    data["header"] = np.array(_json.dumps(h))
+    old = tmp_path / "v1.npz"
+    with open(old, "wb") as fh:
+        np.savez(fh, **data)
+    back = MotionSkill.load(old)
+    assert back.mode == "state"
+    np.testing.assert_allclose(back.plan(READY).trajectory.positions,
+                               st.plan(READY).trajectory.positions)

@@ -83,6 +83,11 @@ _READABLE_VERSIONS = (1, 2)
 DEFAULT_MAX_STEPS = 100_000
 _MODES = ("state", "time", "phase")
 _BLENDS = ("minjerk", "linear")
+_START_PHASES = ("nearest", "zero")
+# start_phase="nearest": phases searched (grid points over [0, max fraction]); a start
+# nearest the last 10 % still gets that last 10 % of the motion.
+_NEAREST_GRID = 181
+_NEAREST_MAX_FRACTION = 0.9
 #: theta = SSE(k=1) / divisor for theta="auto" in mode="phase" (None chooses it): a
 #: component must buy 1 % of the phase-position data's spread instead of the 10 % of
 #: kselect.DEFAULT_THETA_DIVISOR; docs/accuracy.md gives the measurement behind it.
@@ -216,6 +221,14 @@ class TrajectoryModel:
     offset_blend : {"minjerk", "linear"}
         Profile b(u) with which phase / time generation fades the start offset out and
         the goal offset in (:func:`blend_profile`).
+    start_phase : {"nearest", "zero"}
+        Phase / time mode: where along the learned motion a generation from x0 starts.
+        "zero" (default): always at u0 = 0, the whole motion with the start offset faded
+        out. "nearest": at the phase u0 in [0, 0.9] whose GMR mean is nearest to x0, for
+        the remaining (1 - u0) of the duration, so an arm stopped half-way continues
+        instead of repeating the whole motion from where it stands; from the
+        demonstrations' own starts it is worse (arm samples, leave-one-out: 63.3 mm
+        shape error against 39.8 mm, docs/accuracy.md), hence not the default.
 
     Attributes
     ----------
@@ -256,6 +269,7 @@ class TrajectoryModel:
         max_iter: int = 200,
         theta_divisor: float | None = None,
         offset_blend: str = "minjerk",
+        start_phase: str = "zero",
     ) -> None:
         self.n_components = n_components
         self.k_max = k_max
@@ -272,10 +286,12 @@ class TrajectoryModel:
         self.max_iter = max_iter
         self.theta_divisor = theta_divisor
         self.offset_blend = offset_blend
+        self.start_phase = start_phase
 
     _PARAMS = ("n_components", "k_max", "theta", "mode", "stabilize", "reg_covar",
                "random_state", "rule", "scale", "n_init", "velocity_window",
-               "velocity_polyorder", "max_iter", "theta_divisor", "offset_blend")
+               "velocity_polyorder", "max_iter", "theta_divisor", "offset_blend",
+               "start_phase")
 
     def get_params(self) -> dict[str, Any]:
         """Constructor arguments as a dict (JSON-serialisable)."""
@@ -307,6 +323,9 @@ class TrajectoryModel:
         if td is not None and (isinstance(td, bool) or not isinstance(td, numbers.Real)
                                or not (math.isfinite(td) and td > 0)):
             raise ModelInputError(f"theta_divisor must be None or a finite number > 0, got {td!r}")
+        if self.start_phase not in _START_PHASES:
+            raise ModelInputError(
+                f"start_phase={self.start_phase!r} is not valid; use one of {_START_PHASES}")
         if self.offset_blend not in _BLENDS:
             raise ModelInputError(
                 f"offset_blend={self.offset_blend!r} is not valid; use one of {_BLENDS}")
@@ -529,6 +548,7 @@ class TrajectoryModel:
                 y, m = _p(_a(x, float))
                 return y.tolist(), m
             self._field = field
+        self._phase_grid = None  # start_phase="nearest" search grid, filled on first use
         self._stab_step = (self.stabilizer_.scalar_step(self._field)
                            if self.stabilizer_ is not None else None)
         # Straight-line rollout loop for small models (docs: stability.compile_rollout).
@@ -723,16 +743,27 @@ class TrajectoryModel:
         dt = float(dt)
         if self.mode == "state":
             return self._generate_state(x, g, dt, tol, max_duration)
-        T = self.duration_
+        U = 1.0 if self.mode == "phase" else self.duration_
+        u0 = self._start_fraction(x)
+        T = self.duration_ * (1.0 - u0)
         n = max(1, int(math.ceil(T / dt - 1e-9)))
         frac = np.minimum(np.arange(n + 1) * dt / T, 1.0)
         frac[-1] = 1.0
-        U = 1.0 if self.mode == "phase" else T
-        m = self.gmr_.predict((frac * U)[:, None])
+        m = self.gmr_.predict(((u0 + (1.0 - u0) * frac) * U)[:, None])
         b = blend_profile(frac, self.offset_blend)[:, None]
         out = m + (x - m[0]) * (1.0 - b) + (g - m[-1]) * b
         out[0], out[-1] = x, g
         return self._check_finite(out)
+
+    def _start_fraction(self, x: np.ndarray) -> float:
+        """Fraction of the motion already done at x (start_phase="nearest"), else 0."""
+        if self.start_phase == "zero":
+            return 0.0
+        grid = np.linspace(0.0, _NEAREST_MAX_FRACTION, _NEAREST_GRID)
+        if self._phase_grid is None:
+            U = 1.0 if self.mode == "phase" else self.duration_
+            self._phase_grid = self.gmr_.predict((grid * U)[:, None])
+        return float(grid[int(np.argmin(np.linalg.norm(self._phase_grid - x, axis=1)))])
 
     def _generate_state(self, x: np.ndarray, g: np.ndarray, dt: float, tol: float,
                         max_duration: float | None) -> np.ndarray:

@@ -2,14 +2,16 @@
 validated joint trajectory, in one of two learning spaces chosen by a parameter.
 
 * ``space="cartesian"``: demonstrations (joint space) -> FK -> tool positions (m) ->
-  :class:`~gmmkvs_ros.core.model.TrajectoryModel` in state mode. Planning rolls the model
-  out from the tool position of the measured joint state to the learned target, then
+  :class:`~gmmkvs_ros.core.model.TrajectoryModel` (``mode``: "phase" by default, the
+  paper's "state" DS selectable). Planning generates the motion
+  (:meth:`~gmmkvs_ros.core.model.TrajectoryModel.generate`) from the tool position of the
+  measured joint state to the goal (the learned target, or ``plan(goal=...)``), then
   solves IK along that path (each point warm-started from the previous solutions) with the
   orientation held, and rejects the WHOLE path if any IK step fails, jumps more than
   ``max_joint_step``, comes within ``limit_margin`` of a joint limit or has manipulability
   below ``min_manipulability`` (a singularity).
 * ``space="joint"``: the TrajectoryModel is fitted directly on the six joint positions and
-  rolled out from the measured joint state.
+  generated from the measured joint state.
 
 Either way the joint path is time-parameterised by :func:`~gmmkvs_ros.core.timing.time_parameterize`
 and must pass :func:`~gmmkvs_ros.core.timing.validate_joint_trajectory`; otherwise
@@ -44,8 +46,11 @@ from .timing import (
 __all__ = ["MotionSkill", "Plan", "PlanningError", "SkillInputError", "SKILL_FORMAT"]
 
 SKILL_FORMAT = "gmmkvs_ros.MotionSkill"
-SKILL_VERSION = 1
+#: 2 adds the model mode (version-1 skills are state mode and still load).
+SKILL_VERSION = 2
+_READABLE_SKILL_VERSIONS = (1, 2)
 _SPACES = ("cartesian", "joint")
+_MODES = ("phase", "state")
 _ORIENTATIONS = ("demonstrated", "start")
 
 
@@ -70,8 +75,8 @@ class Plan:
     joint_path : ndarray (m, 6)
         Geometric joint path before timing.
     final_distance : float
-        Distance from where the trajectory ends to the learned target: metres (tool
-        position, cartesian) or rad (Euclidean joint distance, joint).
+        Distance from where the trajectory ends to the goal (the learned target unless
+        ``plan(goal=...)``): metres (tool position, cartesian) or rad (joint).
     timings : dict of str to float
         Seconds spent in ``rollout``, ``ik``, ``timing`` and ``validation``.
     validation : ValidationReport
@@ -177,6 +182,10 @@ class MotionSkill:
         Smallest Yoshikawa manipulability allowed along a Cartesian path.
     model_params : dict, optional
         Extra keyword arguments for TrajectoryModel (e.g. ``{"n_init": 5}``).
+    mode : {"phase", "state"}
+        TrajectoryModel mode: "phase" (default; GMR of position given the motion's phase,
+        exactly from the start to the goal at the demonstrated pace, docs/accuracy.md) or
+        "state" (the paper's dynamical system, docs/stability.md).
 
     Attributes
     ----------
@@ -210,6 +219,7 @@ class MotionSkill:
         limit_margin: float = 0.05,
         min_manipulability: float = 2e-3,
         model_params: dict | None = None,
+        mode: str = "phase",
     ) -> None:
         self.space = space
         self.n_components = n_components
@@ -229,18 +239,22 @@ class MotionSkill:
         self.limit_margin = limit_margin
         self.min_manipulability = min_manipulability
         self.model_params = dict(model_params or {})
+        self.mode = mode
 
     _PLAN_PARAMS = ("orientation", "rollout_dt", "rollout_tol", "max_duration",
                     "max_joint_step", "path_step", "limit_margin", "min_manipulability")
 
     def __repr__(self) -> str:
-        return (f"MotionSkill(space={self.space!r}, n_components={self.n_components!r}, "
+        return (f"MotionSkill(space={self.space!r}, mode={self.mode!r}, "
+                f"n_components={self.n_components!r}, "
                 f"tool_offset={self.tool_offset})")
 
     # ------------------------------------------------------------------ checks
     def _validate_params(self) -> None:
         if self.space not in _SPACES:
             raise SkillInputError(f"space must be one of {_SPACES}, got {self.space!r}")
+        if self.mode not in _MODES:
+            raise SkillInputError(f"mode must be one of {_MODES}, got {self.mode!r}")
         if self.orientation not in _ORIENTATIONS:
             raise SkillInputError(
                 f"orientation must be one of {_ORIENTATIONS}, got {self.orientation!r}")
@@ -324,7 +338,7 @@ class MotionSkill:
             data = Q
             self.held_orientation_ = None
         model = TrajectoryModel(
-            n_components=self.n_components, k_max=self.k_max, theta=self.theta, mode="state",
+            n_components=self.n_components, k_max=self.k_max, theta=self.theta, mode=self.mode,
             stabilize=self.stabilize, random_state=self.random_state, **self.model_params)
         model.fit(data, T)  # ModelInputError (a ValueError) names the problem
         self.model_ = model
@@ -339,6 +353,7 @@ class MotionSkill:
         waypoint_period: float | None = None,
         *,
         current_velocities: np.ndarray | None = None,
+        goal: np.ndarray | Sequence[float] | None = None,
     ) -> Plan:
         """Plan a validated joint trajectory from the measured joint state to the target.
 
@@ -352,6 +367,10 @@ class MotionSkill:
             Spacing (s) of the trajectory points (default from the limits file).
         current_velocities : array_like (6,), optional
             Measured joint velocities for the check of the first segment (default zero).
+        goal : array_like, optional
+            Where the motion ends instead of the learned target: the tool position (3,)
+            in the base frame (m, cartesian space) or the joint vector (6,) (rad, joint
+            space). Must be finite and (cartesian) reachable with the held orientation.
 
         Returns
         -------
@@ -384,6 +403,7 @@ class MotionSkill:
         model = self.model_
         n_max = int(math.ceil(self.max_duration / self.rollout_dt))
 
+        target = self._check_goal(goal, q0)
         t0 = time.perf_counter()
         if self.space == "cartesian":
             T_start = kin.fk(q0)
@@ -392,18 +412,13 @@ class MotionSkill:
             T_start = None
             x0 = q0
         try:
-            path = model.rollout(x0, self.rollout_dt, n_steps=n_max, tol=tol)
+            # exactly from x0 to exactly the goal (state mode: closed within tol, or an
+            # error naming the distance left after max_duration)
+            path = model.generate(x0, self.rollout_dt, target, tol=tol,
+                                  max_duration=n_max * self.rollout_dt)
         except ValueError as err:
-            raise PlanningError(f"rollout of the learned model failed: {err}") from err
-        target = np.asarray(model.target_, dtype=float)
-        gap = float(np.linalg.norm(path[-1] - target))
-        if gap > tol:
             raise PlanningError(
-                f"the learned motion does not reach its target within {self.max_duration:g} s "
-                f"from this start (still {gap:.4g} {'m' if self.space == 'cartesian' else 'rad'} "
-                "away); start closer to the demonstrations or retrain")
-        if gap > 0:
-            path = np.vstack([path, target])  # close the last <= tol exactly at the target
+                f"the learned motion does not reach the goal from this start: {err}") from err
         # Only the path's geometry is used (timing re-times it): resample the rollout
         # polyline at equal spacing <= path_step (small steps for warm-started IK, no
         # micrometre creep near the target).
@@ -472,6 +487,34 @@ class MotionSkill:
             final = float(np.linalg.norm(q_end - target))
         return Plan(traj, tool_path, joint_path, final, timings, report)
 
+    def _check_goal(self, goal: Any, q0: np.ndarray) -> np.ndarray:
+        """The goal in the model's space: the learned target, or a validated ``goal``."""
+        if goal is None:
+            return np.asarray(self.model_.target_, dtype=float)
+        d = 3 if self.space == "cartesian" else 6
+        try:
+            g = np.asarray(goal, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as err:
+            raise PlanningError(f"goal must be {d} numbers, got {goal!r}") from err
+        if g.shape != (d,) or not np.all(np.isfinite(g)):
+            what = "[x, y, z] in m (base frame)" if d == 3 else f"6 joint positions in rad ({JOINT_NAMES})"
+            raise PlanningError(f"goal must be {d} finite numbers, {what}; got {goal!r}")
+        if self.space == "joint":
+            self._check_margin(g[None], "the goal")
+            return g
+        if self.orientation == "start" or self.held_orientation_ is None:
+            rot = self.kinematics_.fk(q0)[:3, :3]
+        else:
+            rot = self.held_orientation_
+        res = self.kinematics_.ik(g, self.target_joints_, orientation=rot, restarts=2, rng=0)
+        if not res.success:
+            raise PlanningError(
+                f"goal {np.round(g, 4).tolist()} m is outside the arm's reachable workspace "
+                f"with the demonstrated final orientation (IK error {res.position_error:.3g} m); "
+                "choose a goal the tool can reach")
+        self._check_margin(np.asarray(res.q)[None], "the goal's joint solution")
+        return g
+
     def _check_margin(self, Q: np.ndarray, what: str) -> None:
         lim = self.limits_
         m = self.limit_margin
@@ -499,6 +542,7 @@ class MotionSkill:
             "format": SKILL_FORMAT,
             "version": SKILL_VERSION,
             "space": self.space,
+            "mode": self.mode,
             "joint_names": list(self.kinematics_.joint_names),
             "tool_offset": list(self.tool_offset),
             "held_orientation": None if self.held_orientation_ is None
@@ -542,9 +586,9 @@ class MotionSkill:
             raise ModelFileError(
                 f"{path}: a TrajectoryModel file without MotionSkill metadata; "
                 "train it with MotionSkill (gmmkvs train) to plan arm trajectories")
-        if meta.get("version") != SKILL_VERSION:
+        if meta.get("version") not in _READABLE_SKILL_VERSIONS:
             raise ModelFileError(f"{path}: skill version {meta.get('version')!r} not supported "
-                                 f"(this code reads {SKILL_VERSION}); retrain")
+                                 f"(this code reads {_READABLE_SKILL_VERSIONS}); retrain")
         try:
             p = meta["params"]
             skill = cls(
@@ -552,6 +596,7 @@ class MotionSkill:
                 theta=p["theta"], stabilize=p["stabilize"], random_state=p["random_state"],
                 tool_offset=meta["tool_offset"], urdf=urdf, limits=limits,
                 model_params=p.get("model_params") or {},
+                mode=meta.get("mode", "state"),  # version 1: state mode only
                 **{k: p[k] for k in cls._PLAN_PARAMS},
             )
             skill._setup()
@@ -563,10 +608,10 @@ class MotionSkill:
                     f"{path}: trained with a different URDF ({meta['urdf']['source']}); "
                     "retrain for this arm or pass check_urdf=False if only comments changed")
             expected_d = 3 if skill.space == "cartesian" else 6
-            if model.n_features_in_ != expected_d or model.mode != "state":
+            if model.n_features_in_ != expected_d or model.mode != skill.mode:
                 raise ModelFileError(f"{path}: model has {model.n_features_in_} features "
-                                     f"in {model.mode} mode; a {skill.space} skill needs "
-                                     f"{expected_d} in state mode")
+                                     f"in {model.mode} mode; a {skill.space} {skill.mode}-mode "
+                                     f"skill needs {expected_d} in {skill.mode} mode")
             held = meta["held_orientation"]
             skill.held_orientation_ = None if held is None else np.asarray(held, dtype=float)
             if skill.held_orientation_ is not None and skill.held_orientation_.shape != (3, 3):

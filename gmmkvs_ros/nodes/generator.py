@@ -26,6 +26,7 @@ Nothing reaches the controller topic without passing
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import threading
@@ -101,6 +102,7 @@ class GeneratorConfig:
     waypoint_period: float = 0.01
     stop_duration: float = 0.2
     diagnostics_period: float = 1.0
+    goal_position: tuple = ()
 
     @property
     def model_file(self) -> Path:
@@ -109,6 +111,22 @@ class GeneratorConfig:
 
 def _positive(name: str):
     return lambda v: None if v > 0 else f"{name}={v!r} must be greater than 0"
+
+
+#: Coarse reach check of goal_position (m from the base origin); the plan checks the goal
+#: exactly by IK with the demonstrated final orientation.
+GOAL_MAX_RADIUS = 1.0
+
+
+def _goal(v) -> str | None:
+    if len(v) == 0:
+        return None
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        return f"goal_position={list(v)!r} must be empty or 3 finite numbers [x, y, z] (m)"
+    if math.hypot(*v) > GOAL_MAX_RADIUS:
+        return (f"goal_position={list(v)!r} is {math.hypot(*v):.3f} m from the base, beyond "
+                f"the arm's reach ({GOAL_MAX_RADIUS} m)")
+    return None
 
 
 def _topic(name: str):
@@ -146,6 +164,9 @@ PARAMS: tuple[ParamSpec, ...] = (
               "time_from_start of the one-point hold trajectory sent by ~/stop", min=0.01, max=5.0),
     ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
               min=0.05, max=60.0, read_only=True),
+    ParamSpec("goal_position", [], "Tool goal [x, y, z] (m, base frame) of the next plan; "
+              "empty: the learned target (cartesian skills only)", kind="float_list",
+              check=_goal),
 )
 
 
@@ -392,7 +413,8 @@ class GeneratorNode(Node):
         try:
             plan = skill.plan(q0, velocity_scaling=cfg.velocity_scaling,
                               acceleration_scaling=cfg.acceleration_scaling,
-                              waypoint_period=cfg.waypoint_period, current_velocities=v0)
+                              waypoint_period=cfg.waypoint_period, current_velocities=v0,
+                              goal=list(cfg.goal_position) or None)
         except PlanningError as err:
             raise GenerationError(f"planning failed: {err}") from err
         t_plan = time.perf_counter() - t0
