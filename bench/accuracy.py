@@ -10,6 +10,8 @@ Protocols: :mod:`gmmkvs_ros.experiments.accuracy`. Figures:
 * ``arm_loo_<method>``: the 9 arm samples leave-one-out; shape error (mm) next to the
   nearest-other-demo floor (both definitions), lift (peak height) error; targets for the
   default: mean shape error <= 1.3x the floor, lift error <= 15 mm.
+* ``arm_far_starts_<mode>``: MotionSkill plans from 12 starts 5-10 cm away from every
+  demonstration's start; target for the default: 100 % validated and at the goal.
 * ``arm_goal_shift``: the default with the goal moved 2.5 / 5 / 10 cm along +-x, +-y,
   +-z, against the demonstration moved the same way; target ratio <= 1.5 at 10 cm.
 
@@ -157,7 +159,7 @@ def main() -> int:
     report["lasa_loo_per_shape"] = _per_shape(rows_loo, loo_methods)
     text.append(_table("LASA leave-one-demo-out", summ_loo, A.LABELS, cols))
 
-    names, T, X, _ = A.arm_tool_demos()
+    names, T, X, Q = A.arm_tool_demos()
     arm_methods = ("default", "state", "dmp")
     rows_arm = A.run_arm_loo(T, X, arm_methods)
     summ_arm = A.summarise(rows_arm, arm_methods)
@@ -190,6 +192,18 @@ def main() -> int:
         "unshifted_mean_shape_error_mm"] + ", ".join(
         f"{k}: {v['mean_shape_error_mm']:.1f} mm ({v['ratio']:.3f}x)"
         for k, v in shift["by_magnitude"].items()))
+
+    far = A.run_far_starts(T, Q)
+    for mode in ("phase", "state"):
+        results.append(make_result(
+            f"arm_far_starts_{mode}", "fraction", [far[mode]["fraction"]],
+            description=f"MotionSkill(mode={mode!r}) plans from {far['n_starts']} starts 5-10 cm "
+                        "from every demo start: fraction validated and within 1 mm of the goal",
+            targets=[Target("value", ">=", 1.0, f"{mode}: 100 % of far starts planned")] if mode == "phase" else [],
+            extra=far[mode]))
+    text.append(f"Far starts ({far['n_starts']}, 5-10 cm from every demo start), validated plans "
+                f"ending within 1 mm: phase {far['phase']['planned']}/{far['n_starts']}, "
+                f"state {far['state']['planned']}/{far['n_starts']}")
 
     missed = [f"{r['name']}: {c['note']} (observed {_fmt(c['observed'], 3)}, target {c['op']} "
               f"{_fmt(c['threshold'], 3)})" for r in results for c in r["targets"] if c["met"] is False]

@@ -57,6 +57,7 @@ __all__ = [
     "run_arm_loo",
     "shifted_reference",
     "run_goal_shift",
+    "run_far_starts",
 ]
 
 #: The 26 single-pattern shapes (the four Multi_Models_* sets are excluded).
@@ -403,3 +404,47 @@ def run_goal_shift(times: Sequence[np.ndarray], tool: Sequence[np.ndarray],
             "by_magnitude": {f"{a * 100:g} cm": {"mean_shape_error_mm": float(np.mean(v)),
                                                  "ratio": float(np.mean(v)) / b}
                              for a, v in shifted.items()}}
+
+
+def run_far_starts(times: Sequence[np.ndarray], joints: Sequence[np.ndarray],
+                   modes: Sequence[str] = ("phase", "state"), n: int = 12,
+                   radius: tuple[float, float] = (0.05, 0.10), seed: int = 0) -> dict[str, Any]:
+    """Plans of a MotionSkill (all demonstrations) from starts away from every demo start.
+
+    Each start: a demonstration's start tool position moved by a random direction times
+    a distance in ``radius`` (m), kept only if it is at least ``radius[0]`` from every
+    demonstration's start; its joint state by IK from that demonstration's start
+    configuration, holding its orientation. The same starts for every mode. A plan
+    counts when :meth:`MotionSkill.plan` returns (it passed the limit, start-state,
+    timing and workspace checks of the validation gate) and ends within 1 mm of the goal.
+    """
+    from gmmkvs_ros.core.kinematics import ArmKinematics
+    from gmmkvs_ros.core.skill import MotionSkill, PlanningError
+
+    kin = ArmKinematics()
+    rng = np.random.default_rng(seed)
+    starts_xyz = np.array([kin.fk(q[0])[:3, 3] for q in joints])
+    starts: list[np.ndarray] = []
+    tries = 0
+    while len(starts) < n and tries < 50 * n:
+        tries += 1
+        i = int(rng.integers(len(joints)))
+        u = rng.normal(size=3)
+        x = starts_xyz[i] + u / np.linalg.norm(u) * rng.uniform(*radius)
+        if np.min(np.linalg.norm(starts_xyz - x, axis=1)) < radius[0]:
+            continue
+        res = kin.ik(x, joints[i][0], orientation=kin.fk(joints[i][0])[:3, :3])
+        if res.success and kin.within_limits(res.q, 0.06):
+            starts.append(np.asarray(res.q, float))
+    out: dict[str, Any] = {"n_starts": len(starts), "radius_m": list(radius)}
+    for mode in modes:
+        skill = MotionSkill(mode=mode).fit(list(times), list(joints))
+        ok, reasons = 0, []
+        for q0 in starts:
+            try:
+                plan = skill.plan(q0)
+                ok += int(plan.validation.ok and plan.final_distance <= 1e-3)
+            except PlanningError as err:
+                reasons.append(str(err)[:160])
+        out[mode] = {"planned": ok, "fraction": ok / max(len(starts), 1), "failures": reasons}
+    return out
