@@ -114,12 +114,22 @@ def test_evaluate_small(subset, tmp_path, capsys):
     assert "8.4633" in out and "5.8294" in out  # the paper's Table 2 beside ours
     res = json.loads((tmp_path / "ev" / "results.json").read_text())
     assert res["tests"] == ["demo_02", "demo_05", "demo_08"]
-    assert len(res["rows"]) == 9
+    assert len(res["rows"]) == 12
     for row in res["rows"]:
         assert row["mae_mm"] > 0 and row["rmse_mm"] >= row["mae_mm"]
-    assert set(res["summary"]) == {"DMP", "GMM", "GMM-KVS"}
+        assert row["floor_fade_mm"] > 0 and row["floor_shift_mm"] > 0
+    assert set(res["summary"]) == {"DMP", "GMM", "GMM-KVS", "GMM-KVS-phase"}
+    # the default ends at the goal and its path is within 3x the data's floor (the faded
+    # floor; the state-mode rows are not held to this)
+    ph = res["posthoc_path_summary"]["GMM-KVS-phase"]
+    assert ph["avg_mae_mm"] < 3.0 * ph["avg_floor_fade_mm"]
+    assert ph["avg_mae_mm"] < res["posthoc_path_summary"]["GMM-KVS"]["avg_mae_mm"]
+    for row in res["rows"]:
+        if row["method"] == "GMM-KVS-phase":
+            assert row["posthoc_path"]["final_distance_mm"] < 10.0  # the learned goal ~ demo end
+    assert "floor" in out
     table = (tmp_path / "ev" / "table.md").read_text()
-    assert "| GMM-KVS |" in table and "Post-hoc" in table
+    assert "| GMM-KVS |" in table and "Post-hoc" in table and "not in the paper" in table
     with np.load(tmp_path / "ev" / "trajectories.npz", allow_pickle=False) as z:
         assert z["test1__reference"].shape == z["test1__GMM-KVS"].shape
 

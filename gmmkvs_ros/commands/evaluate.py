@@ -7,9 +7,10 @@ from pathlib import Path
 from gmmkvs_ros.commands._common import Progress, fail, positive_int, theta_value
 
 NAME = "evaluate"
-HELP = ("The paper's arm experiment (Table 2): DMP, GMM (elbow k) and GMM-KVS, leave-one-out "
-        "from three demonstrations' starts; MAE/RMSE/overall in mm next to the paper's values; "
-        "results.json, table.md, Figs 12-14.")
+HELP = ("The paper's arm experiment (Table 2): DMP, GMM (elbow k) and GMM-KVS (state mode) "
+        "and the default GMM-KVS-phase, leave-one-out from three demonstrations' starts; "
+        "MAE/RMSE/overall in mm next to the paper's values, path errors next to the data's "
+        "floor; results.json, table.md, Figs 12-14.")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,8 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test", default=None, metavar="I,J,K",
                         help="1-based numbers of the test demonstrations in sorted order "
                              "(default: first, middle, last)")
-    parser.add_argument("--methods", nargs="+", choices=("DMP", "GMM", "GMM-KVS"),
-                        default=["DMP", "GMM", "GMM-KVS"], help="methods (default all three)")
+    parser.add_argument("--methods", nargs="+", choices=("DMP", "GMM", "GMM-KVS", "GMM-KVS-phase"),
+                        default=["DMP", "GMM", "GMM-KVS", "GMM-KVS-phase"],
+                        help="methods (default all four; GMM-KVS-phase is the product's default)")
     parser.add_argument("--k-max", type=positive_int("--k-max"), default=15, help="protocol: 15")
     parser.add_argument("--theta", type=theta_value, default="auto", help="protocol: auto")
     parser.add_argument("--topic", default="/joint_states", help="JointState topic")
@@ -66,19 +68,28 @@ def run(args: argparse.Namespace) -> int:
         return fail(NAME, f"cannot write {args.out}: {err}")
     print(f"Table 2, arm experiment: {len(demos)} demonstrations, test starts "
           f"{', '.join(results['tests'])} (leave-one-out), errors in mm")
-    print(f"{'method':<9} {'avg MAE':>9} {'avg RMSE':>9} {'overall':>9}   |  paper: "
+    print(f"{'method':<13} {'avg MAE':>9} {'avg RMSE':>9} {'overall':>9}   |  paper: "
           f"{'avg MAE':>8} {'avg RMSE':>9} {'overall':>8}")
     for m, v in results["summary"].items():
-        p = PAPER_TABLE2[m]
-        print(f"{m:<9} {v['avg_mae_mm']:9.4f} {v['avg_rmse_mm']:9.4f} {v['overall_mm']:9.4f}   |  "
-              f"       {p['mae']:8.4f} {p['rmse']:9.4f} {p['overall']:8.4f}")
+        p = PAPER_TABLE2.get(m)
+        paper = (f"       {p['mae']:8.4f} {p['rmse']:9.4f} {p['overall']:8.4f}" if p
+                 else "       (not in the paper)")
+        print(f"{m:<13} {v['avg_mae_mm']:9.4f} {v['avg_rmse_mm']:9.4f} {v['overall_mm']:9.4f}   |  "
+              + paper)
     for k, v in results["improvement"].items():
-        print(f"overall improvement {k}: ours {100 * v['ours']:.1f} %, paper {100 * v['paper']:.1f} %")
+        paper = "not in the paper" if v["paper"] is None else f"paper {100 * v['paper']:.1f} %"
+        print(f"overall improvement {k}: ours {100 * v['ours']:.1f} %, {paper}")
     ph = results.get("posthoc_path_summary") or {}
     if ph:
-        print("post-hoc, NOT the protocol: path shape only (arc-length resampled, whole rollouts):")
+        print("post-hoc, NOT the protocol: path shape only (arc-length resampled, whole "
+              "motions), next to the data's floor (nearest other demonstration moved to the "
+              "test start: shifted / offset faded out) and the lift (peak height) error:")
+        print(f"{'method':<13} {'MAE':>9} {'RMSE':>9} {'overall':>9} {'floor shift':>12} "
+              f"{'floor fade':>11} {'lift err':>9}")
         for m, v in ph.items():
-            print(f"{m:<9} {v['avg_mae_mm']:9.4f} {v['avg_rmse_mm']:9.4f} {v['overall_mm']:9.4f}")
+            print(f"{m:<13} {v['avg_mae_mm']:9.4f} {v['avg_rmse_mm']:9.4f} {v['overall_mm']:9.4f} "
+                  f"{v['avg_floor_shift_mm']:12.2f} {v['avg_floor_fade_mm']:11.2f} "
+                  f"{v['avg_lift_error_mm']:9.2f}")
     for p in written:
         print(f"wrote {p}")
     return 0

@@ -5,7 +5,11 @@ In short: tool positions by FK of the AUBO-C5 URDF; three test demonstrations
 (1st, middle, last); for each, DMP, GMM (elbow k) and GMM-KVS are fitted on the OTHER
 demonstrations (leave-one-out), generate from the test demonstration's start at the
 same 100 Hz time stamps, and are scored point by point against it (MAE, RMSE, overall,
-in mm).
+in mm). GMM and GMM-KVS are the paper's state-mode dynamical system; GMM-KVS-phase (not
+in the paper) is the product's default, TrajectoryModel(mode="phase") with KVS k, run
+beside them on the same protocol. Every row also carries the data's floor: the nearest
+other demonstration moved to the test start (metrics.nearest_demo_floor, "shift" and
+"fade"), scored like the post-hoc path comparison.
 """
 from __future__ import annotations
 
@@ -33,7 +37,9 @@ __all__ = [
     "write_outputs",
 ]
 
-METHODS = ("DMP", "GMM", "GMM-KVS")
+METHODS = ("DMP", "GMM", "GMM-KVS", "GMM-KVS-phase")
+#: The product's default (TrajectoryModel mode="phase", KVS k): not in the paper.
+PHASE_METHOD = "GMM-KVS-phase"
 #: The paper's Table 2 (mm): average MAE, average RMSE, overall evaluation value.
 PAPER_TABLE2 = {
     "DMP": {"mae": 8.4633, "rmse": 10.0753, "overall": 9.2693},
@@ -132,13 +138,9 @@ def _hold(Y: np.ndarray, n: int) -> np.ndarray:
 
 def arc_length_resample(P: np.ndarray, n: int) -> np.ndarray:
     """``n`` points evenly spaced by arc length along the polyline P (m, d)."""
-    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
-    s = np.r_[0.0, np.cumsum(seg)]
-    if s[-1] == 0:
-        return np.repeat(P[:1], n, axis=0)
-    keep = np.r_[True, seg > 0]  # np.interp needs increasing abscissae
-    u = np.linspace(0.0, s[-1], n)
-    return np.column_stack([np.interp(u, s[keep], P[keep, j]) for j in range(P.shape[1])])
+    from gmmkvs_ros.core.metrics import resample_arc_length
+
+    return resample_arc_length(P, n)
 
 
 def _selection(sel: Any) -> dict[str, Any] | None:
@@ -180,7 +182,7 @@ def run_arm_experiment(
     from gmmkvs_ros.core.baselines import DMPBaseline
     from gmmkvs_ros.core.demos import preprocess
     from gmmkvs_ros.core.kinematics import ArmKinematics
-    from gmmkvs_ros.core.metrics import evaluate
+    from gmmkvs_ros.core.metrics import evaluate, nearest_demo_floor, peak_error
     from gmmkvs_ros.core.model import TrajectoryModel
 
     cfg = (cfg or ArmConfig()).validate()
@@ -213,11 +215,12 @@ def run_arm_experiment(
     def fit_gmm(method: str, X, T):
         return TrajectoryModel(n_components="elbow" if method == "GMM" else "kvs",
                                k_max=cfg.k_max, theta=cfg.theta, stabilize=True,
+                               mode="phase" if method == PHASE_METHOD else "state",
                                random_state=cfg.random_state).fit(X, T)
 
     # Fig 13: both k rules on all demonstrations
     curves = {}
-    for m in [m for m in ("GMM", "GMM-KVS") if m in cfg.methods]:
+    for m in [m for m in ("GMM", "GMM-KVS", PHASE_METHOD) if m in cfg.methods]:
         mod = fit_gmm(m, LX, LT)
         curves[m] = _selection(mod.selection_)
         say(f"all demonstrations: {m} chooses k = {mod.n_components_}")
@@ -229,6 +232,9 @@ def run_arm_experiment(
         X, T = [LX[i] for i in train], [LT[i] for i in train]
         y = tool[ti]
         N = y.shape[0]
+        others = [tool[i] for i in train]
+        floors = {"floor_shift_mm": nearest_demo_floor(y, others, N)[0] * 1000.0,
+                  "floor_fade_mm": nearest_demo_floor(y, others, N, adapt="fade")[0] * 1000.0}
         trajs[f"test{j}/reference"] = y * 1000.0
         for m in cfg.methods:
             t0 = time.perf_counter()
@@ -237,6 +243,11 @@ def run_arm_experiment(
                 Y = dmp.rollout(y[0], dt, N - 1)
                 full = Y  # the DMP reaches its goal at the teacher's duration
                 extra = {"teacher": names[train[dmp.teacher_index(y[0])]]}
+            elif m == PHASE_METHOD:
+                mod = fit_gmm(m, X, T)
+                full = mod.generate(y[0], dt)  # exactly to the goal at the demonstrated pace
+                Y = _hold(full, N)
+                extra = {"k": int(mod.n_components_), "selection": _selection(mod.selection_)}
             else:
                 mod = fit_gmm(m, X, T)
                 Y = _hold(mod.rollout(y[0], dt, n_steps=N - 1), N)
@@ -255,8 +266,9 @@ def run_arm_experiment(
                    "posthoc_path": {"mae_mm": ep["mae"] * 1000.0, "rmse_mm": ep["rmse"] * 1000.0,
                                     "overall_mm": ep["overall"] * 1000.0,
                                     "duration_s": (len(full) - 1) * dt,
-                                    "final_distance_mm": float(np.linalg.norm(full[-1] - y[-1])) * 1000.0},
-                   "wall_time_s": round(wall, 4), **extra}
+                                    "final_distance_mm": float(np.linalg.norm(full[-1] - y[-1])) * 1000.0,
+                                    "lift_error_mm": peak_error(y, full) * 1000.0},
+                   **floors, "wall_time_s": round(wall, 4), **extra}
             rows.append(row)
             trajs[f"test{j}/{m}"] = Y * 1000.0
             trajs[f"test{j}/{m}/full"] = full * 1000.0
@@ -271,7 +283,10 @@ def run_arm_experiment(
         summary[m] = {"avg_mae_mm": mae, "avg_rmse_mm": rmse, "overall_mm": 0.5 * (mae + rmse)}
         pm = float(np.mean([x["posthoc_path"]["mae_mm"] for x in r]))
         pr = float(np.mean([x["posthoc_path"]["rmse_mm"] for x in r]))
-        posthoc[m] = {"avg_mae_mm": pm, "avg_rmse_mm": pr, "overall_mm": 0.5 * (pm + pr)}
+        posthoc[m] = {"avg_mae_mm": pm, "avg_rmse_mm": pr, "overall_mm": 0.5 * (pm + pr),
+                      "avg_floor_shift_mm": float(np.mean([x["floor_shift_mm"] for x in r])),
+                      "avg_floor_fade_mm": float(np.mean([x["floor_fade_mm"] for x in r])),
+                      "avg_lift_error_mm": float(np.mean([x["posthoc_path"]["lift_error_mm"] for x in r]))}
     improvement = {}
     if "GMM-KVS" in summary:
         kv = summary["GMM-KVS"]["overall_mm"]
@@ -281,6 +296,9 @@ def run_arm_experiment(
                 paper = (PAPER_TABLE2[base]["overall"] - PAPER_TABLE2["GMM-KVS"]["overall"]) / \
                     PAPER_TABLE2[base]["overall"]
                 improvement[f"GMM-KVS vs {base}"] = {"ours": ours, "paper": paper}
+    if PHASE_METHOD in summary and "GMM-KVS" in summary:
+        ph, st = summary[PHASE_METHOD]["overall_mm"], summary["GMM-KVS"]["overall_mm"]
+        improvement[f"{PHASE_METHOD} vs GMM-KVS"] = {"ours": (st - ph) / st, "paper": None}
     results = {
         "experiment": "arm (paper section 4.2, Table 2)",
         "protocol": "docs/demos.md",
@@ -315,13 +333,16 @@ def table_markdown(results: dict[str, Any]) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for m, v in s.items():
-        p = PAPER_TABLE2[m]
+        p = PAPER_TABLE2.get(m)
+        paper = (f"| {p['mae']:.4f} | {p['rmse']:.4f} | {p['overall']:.4f} |" if p
+                 else "| - | - | - (not in the paper) |")
         lines.append(f"| {m} | {v['avg_mae_mm']:.4f} | {v['avg_rmse_mm']:.4f} | {v['overall_mm']:.4f} "
-                     f"| {p['mae']:.4f} | {p['rmse']:.4f} | {p['overall']:.4f} |")
+                     + paper)
     if results["improvement"]:
         lines += ["", "| overall improvement | ours | paper |", "|---|---|---|"]
         for k, v in results["improvement"].items():
-            lines.append(f"| {k} | {100 * v['ours']:.1f} % | {100 * v['paper']:.1f} % |")
+            paper = "-" if v["paper"] is None else f"{100 * v['paper']:.1f} %"
+            lines.append(f"| {k} | {100 * v['ours']:.1f} % | {paper} |")
     lines += ["", "Per start:", "",
               "| start | demonstration | method | k | MAE | RMSE | overall | final distance |",
               "|---|---|---|---|---|---|---|---|"]
@@ -337,9 +358,15 @@ def table_markdown(results: dict[str, Any]) -> str:
     if ph:
         lines += ["", "## Post-hoc: path shape (arc-length resampled), not the protocol", "",
                   results["posthoc_note"], "",
-                  "| method | avg MAE | avg RMSE | overall |", "|---|---|---|---|"]
+                  "Floor: the nearest other demonstration moved to the test start, 'shift' "
+                  "(translated) and 'fade' (offset faded out along its length, so it ends "
+                  "where it ended); lift: |peak height of the path - the demonstration's|.", "",
+                  "| method | avg MAE | avg RMSE | overall | floor shift | floor fade | lift error |",
+                  "|---|---|---|---|---|---|---|"]
         for m, v in ph.items():
-            lines.append(f"| {m} | {v['avg_mae_mm']:.4f} | {v['avg_rmse_mm']:.4f} | {v['overall_mm']:.4f} |")
+            lines.append(f"| {m} | {v['avg_mae_mm']:.4f} | {v['avg_rmse_mm']:.4f} | {v['overall_mm']:.4f} "
+                         f"| {v['avg_floor_shift_mm']:.2f} | {v['avg_floor_fade_mm']:.2f} "
+                         f"| {v['avg_lift_error_mm']:.2f} |")
         lines += ["", "| start | method | path MAE | path RMSE | generated duration s | end to demo end mm |",
                   "|---|---|---|---|---|---|"]
         for r in results["rows"]:
