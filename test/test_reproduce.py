@@ -8,7 +8,7 @@ import pytest
 from gmmkvs_ros import cli
 from gmmkvs_ros.experiments import simulation as sim
 
-QUICK_METHODS = ("DMP", "GMM", "GMM-KVS", "GMM-KVS-unstab")
+QUICK_METHODS = ("DMP", "GMM", "GMM-KVS", "GMM-KVS-unstab", "GMM-KVS-phase")
 
 
 @pytest.fixture(scope="module")
@@ -122,3 +122,20 @@ def test_seed_study_reruns_the_same_experiment(quick_run, tmp_path):
     sim.write_seed_study(study, tmp_path)
     assert json.loads((tmp_path / "seeds.json").read_text())["seeds"] == [0]
     assert "## Seed study" in (tmp_path / "table.md").read_text()
+
+
+def test_phase_default_rows_run_from_the_start_to_the_target(quick_run):
+    """The default's extra rows: exact start, learned target, KVS k with theta = SSE1/100.
+
+    Not held to beat the state-mode rows here: on the paper's systems from new starts a
+    phase-driven replay is worse (docs/reproduction.md gives the full-run numbers)."""
+    r = json.loads((quick_run / "results.json").read_text())
+    so = r["systems"]["system1"]
+    assert so["methods"]["GMM-KVS-phase"]["selection"]["method"] == "kvs"
+    with np.load(quick_run / "trajectories.npz", allow_pickle=False) as z:
+        for st in so["starts"]:
+            y = z[f"system1__start{st['number']}__GMM-KVS-phase"]
+            np.testing.assert_array_equal(y[0], st["start"])  # exactly from the start
+            assert np.linalg.norm(y[-1]) < 0.05  # to the learned target (~ the origin)
+    sel = so["methods"]["GMM-KVS-phase"]["selection"]
+    assert math.isclose(sel["theta"], sel["sse_total"][0] / 100.0, rel_tol=1e-9)

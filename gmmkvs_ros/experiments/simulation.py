@@ -59,6 +59,9 @@ METHODS: dict[str, dict[str, Any] | None] = {
     # literal Algorithm-1 slope rule on S_MP, and the paper's own k values.
     "GMM-KVS-slope": {"n_components": "kvs", "stabilize": True, "rule": "slope"},
     "GMM-paper-k": {"n_components": "paper", "stabilize": True},
+    # Added with issue 11: the product's default generation (TrajectoryModel
+    # mode="phase", KVS k), beside the paper's state-mode rows; not in the paper.
+    "GMM-KVS-phase": {"n_components": "kvs", "stabilize": False, "mode": "phase"},
 }
 #: Methods fixed by the protocol before any test error was seen.
 PROTOCOL_METHODS = ("DMP", "GMM", "GMM-KVS", "GMM-BIC", "GMM-KVS-unstab")
@@ -226,7 +229,7 @@ def _fit_gmm(args: dict[str, Any], cfg: SimulationConfig, system_name: str, time
         n_components=nc,
         k_max=cfg.k_max,
         theta=cfg.theta,
-        mode="state",
+        mode=args.get("mode", "state"),
         stabilize=args["stabilize"],
         random_state=cfg.random_state,
         **extra,
@@ -348,6 +351,10 @@ def _run(
                 if METHODS[name] is None:
                     y = models[name].rollout(x0, sysm.dt, n_pts - 1, goal=np.zeros(2))
                     extra = {"teacher_demo": models[name].teacher_index(x0)}
+                elif METHODS[name].get("mode") == "phase":
+                    raw = models[name].generate(x0, sysm.dt)  # exactly to the learned target
+                    extra = {"rollout_rows": int(raw.shape[0])}
+                    y = _hold_to_length(raw, n_pts)
                 else:
                     try:
                         # tol=0: run every step, so the rollout has the true time stamps
