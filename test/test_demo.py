@@ -92,8 +92,12 @@ def test_shortened_demo_runs_end_to_end(domain, tmp_path):
     (trial,) = res["trials"]
     assert trial["held_out"] == "demo_04"
     assert trial["final_distance_to_target_mm"] < 5.0
-    for key in ("mae_mm", "rmse_mm", "overall_mm"):
-        assert 0.0 <= trial[key] < 1000.0
+    # the executed path of the default (phase) skill against the data's floor: the
+    # nearest of the 3 training demonstrations moved to the held-out start
+    assert trial["floor_shift_mm"] > 0.0 and trial["floor_fade_mm"] > 0.0
+    assert trial["rmse_mm"] >= trial["mae_mm"] > 0.0
+    assert trial["mae_mm"] < 2.0 * trial["floor_shift_mm"], trial
+    assert "floor" in proc.stdout and "lift mm" in proc.stdout
     assert all(Path(p).is_file() for p in res["plots"])
     # the session bag holds the whole graph's traffic and reads back
     bag = Path(res["session_bag"]["path"])

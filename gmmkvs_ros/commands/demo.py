@@ -87,15 +87,9 @@ def resample_by_arc_length(points: np.ndarray, n: int = 200) -> np.ndarray:
     Generated and demonstrated motions have different speed profiles, so they are
     compared as paths: point i of each is at the same fraction of its own length.
     """
-    p = np.asarray(points, dtype=float)
-    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    if s[-1] <= 0.0:
-        return np.repeat(p[:1], n, axis=0)
-    keep = np.concatenate([[True], seg > 0.0])  # duplicate points break interpolation
-    s, p = s[keep] / s[-1], p[keep]
-    u = np.linspace(0.0, 1.0, n)
-    return np.column_stack([np.interp(u, s, p[:, j]) for j in range(p.shape[1])])
+    from gmmkvs_ros.core.metrics import resample_arc_length
+
+    return resample_arc_length(points, n)
 
 
 def compare_paths(reference: np.ndarray, executed: np.ndarray, target: np.ndarray,
@@ -711,6 +705,11 @@ def _run_steps(session: _Session, procs: _Processes, clock: _Clock, bags: list[P
 
     # 3. generate from each held-out start, execute, compare
     limits = load_joint_limits()
+    from gmmkvs_ros.core.metrics import nearest_demo_floor, peak_error
+
+    # the data's floor: the nearest TRAINING demonstration moved to the held-out start
+    train_xyz = [_tool_positions(skill, preprocess(read_demonstration(recorded[i]["path"]))[0].positions)
+                 for i in range(len(recorded)) if i not in held]
     pub = session.publisher(JointTrajectoryMsg, "/joint_trajectory_controller/joint_trajectory")
     trials = []
     t_gen = time.monotonic()
@@ -750,6 +749,9 @@ def _run_steps(session: _Session, procs: _Processes, clock: _Clock, bags: list[P
         executed_q = np.array([q for _, q in captured])
         executed_xyz = _tool_positions(skill, executed_q)
         errors = compare_paths(demo_xyz, executed_xyz, target)
+        floor_shift = nearest_demo_floor(demo_xyz, train_xyz)[0] * 1000.0 if train_xyz else None
+        floor_fade = (nearest_demo_floor(demo_xyz, train_xyz, adapt="fade")[0] * 1000.0
+                      if train_xyz else None)
         trial = {
             "held_out": rec["name"], "source": rec["source"], "start": q_start.tolist(),
             "move_to_start_s": move_time, "generate_round_trip_s": gen_time,
@@ -758,14 +760,16 @@ def _run_steps(session: _Session, procs: _Processes, clock: _Clock, bags: list[P
             if args.space == "cartesian" else None,
             "mae_mm": errors["mae"], "rmse_mm": errors["rmse"], "overall_mm": errors["overall"],
             "final_distance_to_target_mm": errors["final_distance"],
+            "floor_shift_mm": floor_shift, "floor_fade_mm": floor_fade,
+            "lift_error_mm": peak_error(demo_xyz, executed_xyz) * 1000.0,
             "executed_xyz": executed_xyz[:: max(1, len(executed_xyz) // 200)].tolist(),
             "demo_xyz": demo_xyz[:: max(1, len(demo_xyz) // 200)].tolist(),
         }
         trials.append(trial)
         clock.log(f"{rec['name']} held out: generated {gen.get('duration', float('nan')):.2f} s, "
                   f"{gen.get('points')} points; executed vs demonstration MAE {errors['mae']:.1f} mm, "
-                  f"RMSE {errors['rmse']:.1f} mm; final distance to target "
-                  f"{errors['final_distance']:.2f} mm")
+                  f"RMSE {errors['rmse']:.1f} mm (floor {_fmt(floor_shift)} / {_fmt(floor_fade)} "
+                  f"mm); final distance to target {errors['final_distance']:.2f} mm")
         procs.check_alive()
     clock.steps["generate_and_execute"] = time.monotonic() - t_gen
     res["trials"] = trials
@@ -788,21 +792,31 @@ def _print_table(k: Any, summary: dict, trials: list[dict]) -> None:
     print()
     print(f"k = {k} (method {summary.get('method')}, theta {_fmt(summary.get('theta'))}), "
           f"trained on {summary.get('n_demos')} demonstrations / {summary.get('n_points')} points")
-    print(f"{'held-out':<10} {'MAE mm':>8} {'RMSE mm':>8} {'overall':>8} {'final mm':>9} "
-          f"{'pred. mm':>9} {'dur. s':>7} {'points':>7}")
+    print(f"{'held-out':<10} {'MAE mm':>8} {'RMSE mm':>8} {'overall':>8} {'floor':>7} "
+          f"{'fade fl.':>8} {'lift mm':>8} {'final mm':>9} {'pred. mm':>9} {'dur. s':>7} {'points':>7}")
+
+    def num(v: Any, w: int, nd: int) -> str:
+        return f"{v:{w}.{nd}f}" if isinstance(v, (int, float)) else "n/a".rjust(w)
+
     for t in trials:
         pred = t["predicted_final_distance_mm"]
         print(f"{t['held_out']:<10} {t['mae_mm']:8.2f} {t['rmse_mm']:8.2f} {t['overall_mm']:8.2f} "
-              f"{t['final_distance_to_target_mm']:9.3f} "
-              f"{(f'{pred:9.3f}' if pred is not None else '      n/a')} "
-              f"{float(t['duration_s'] or float('nan')):7.2f} {t['points']!s:>7}")
+              f"{num(t.get('floor_shift_mm'), 7, 2)} {num(t.get('floor_fade_mm'), 8, 2)} "
+              f"{num(t.get('lift_error_mm'), 8, 2)} {t['final_distance_to_target_mm']:9.3f} "
+              f"{num(pred, 9, 3)} {float(t['duration_s'] or float('nan')):7.2f} {t['points']!s:>7}")
     if trials:
-        mean = {key: float(np.mean([t[key] for t in trials]))
-                for key in ("mae_mm", "rmse_mm", "overall_mm", "final_distance_to_target_mm")}
+        keys = ("mae_mm", "rmse_mm", "overall_mm", "floor_shift_mm", "floor_fade_mm",
+                "lift_error_mm", "final_distance_to_target_mm")
+        mean = {key: (float(np.mean([t[key] for t in trials]))
+                      if all(isinstance(t.get(key), (int, float)) for t in trials) else None)
+                for key in keys}
         print(f"{'mean':<10} {mean['mae_mm']:8.2f} {mean['rmse_mm']:8.2f} {mean['overall_mm']:8.2f} "
-              f"{mean['final_distance_to_target_mm']:9.3f}")
+              f"{num(mean['floor_shift_mm'], 7, 2)} {num(mean['floor_fade_mm'], 8, 2)} "
+              f"{num(mean['lift_error_mm'], 8, 2)} {mean['final_distance_to_target_mm']:9.3f}")
     print("(errors: executed tool path vs the held-out demonstration, both resampled by arc "
-          "length; final: executed end point to the model's target)")
+          "length; floor: the nearest training demonstration moved to the held-out start, "
+          "translated / its offset faded out along its length; lift: peak-height error; "
+          "final: executed end point to the model's target)")
     print(flush=True)
 
 
