@@ -127,14 +127,40 @@ def _plot(path: str, keep: dict, shapes) -> None:
     plt.close(fig)
 
 
+def _divisor_study(args, A, t_start) -> int:
+    names, T, X, _ = A.arm_tool_demos()
+    results, lines = [], ["theta divisor study (default method): D, mean k LASA, LASA shape mm, "
+                          "LASA SEA median, arm shape mm, arm lift mm"]
+    for D in args.theta_divisors:
+        cfg = A.AccuracyConfig(theta_divisor=D)
+        s = A.summarise(A.run_lasa(("default",), cfg=cfg), ("default",))["default"]
+        a = A.summarise(A.run_arm_loo(T, X, ("default",), cfg=A.AccuracyConfig(
+            goal_tol=1e-3, theta_divisor=D)), ("default",))["default"]
+        lines.append(f"  {D:g}: k {s['k_mean']:.1f}, LASA {s['mean_shape_error']:.3f} mm, SEA "
+                     f"{s['median_sea']:.1f}, arm {a['mean_shape_error']:.1f} mm (k {a['k_mean']:.1f}), "
+                     f"lift {a['mean_lift_error']:.1f} mm")
+        log(lines[-1])
+        results.append(make_result(f"theta_divisor_{D:g}", "mm", [s["mean_shape_error"]],
+                                   extra={"lasa": s, "arm": a}))
+    sys.stderr.write("\n".join(lines) + "\n")
+    emit("accuracy_theta_divisors", results, t_start, args.out, table="\n".join(lines))
+    return 0
+
+
 def main() -> int:
     p = base_parser(__doc__.splitlines()[0])
     p.add_argument("--loo-all", action="store_true",
                    help="leave-one-out LASA also for the state-mode rows (several minutes more)")
     p.add_argument("--png", default=DEFAULT_PNG, help="grid figure path ('' = none)")
+    p.add_argument("--theta-divisors", type=float, nargs="+", default=None, metavar="D",
+                   help="only the sensitivity study: the default with theta = SSE(k=1)/D for "
+                        "each D, on LASA (all demonstrations) and the arm leave-one-out")
     args = p.parse_args()
     t_start = time.perf_counter()
     from gmmkvs_ros.experiments import accuracy as A
+
+    if args.theta_divisors:
+        return _divisor_study(args, A, t_start)
 
     shapes = A.LASA_SHAPES[::4] if args.quick else A.LASA_SHAPES
     results: list[dict] = []

@@ -41,7 +41,7 @@ PREFERRED_ORDER = ["gmr_speed", "kselect_speed", "training_speed", "kinematics_s
 DEFAULT_TIMEOUTS = {"gmr_speed": 90, "kselect_speed": 180, "training_speed": 180,
                     "kinematics_speed": 90, "bag_io": 90, "generator_latency": 120, "learner_latency": 90,
                     "recorder_throughput": 150, "sim_arm_load": 60, "trajectory_safety": 180, "reliability": 150,
-                    "accuracy": 420}
+                    "accuracy": 600}
 
 
 def discover() -> list[str]:

@@ -92,6 +92,8 @@ class AccuracyConfig:
     horizon_factor : float
         State-mode rollouts run for at most this x the demonstration's duration.
     dmp_weights : int
+    theta_divisor : float or None
+        The default's KVS theta divisor (None: TrajectoryModel's phase default, 100).
     """
 
     learn_every: int = 5
@@ -100,6 +102,7 @@ class AccuracyConfig:
     goal_tol: float = 1.0
     horizon_factor: float = 4.0
     dmp_weights: int = 20
+    theta_divisor: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -151,7 +154,8 @@ def fit_method(method: str, times: Sequence[np.ndarray], positions: Sequence[np.
     T = [s[0] for s in sub]
     P = [s[1] for s in sub]
     if method == "default":
-        m = TrajectoryModel(mode="phase", k_max=cfg.k_max, random_state=cfg.random_state).fit(P, T)
+        m = TrajectoryModel(mode="phase", k_max=cfg.k_max, random_state=cfg.random_state,
+                            theta_divisor=cfg.theta_divisor).fit(P, T)
         return (lambda x0, dt, dur, goal=None: m.generate(x0, dt, goal)), \
             {"k": m.n_components_, "goal": m.target_}
     if method in ("state", "plain"):
