@@ -102,7 +102,7 @@ def test_inspect_bag_and_model(model, capsys):
     assert rc == 0, err
     assert "/joint_states  sensor_msgs/msg/JointState" in out
     assert "demonstration: 974 joint states" in out
-    assert "model, state mode, d = 3" in out and "cartesian space" in out
+    assert "model, phase mode, d = 3" in out and "cartesian space" in out  # the default
     rc, out, _ = run(["inspect", "--json", SAMPLES / "demo_03"], capsys)
     info = json.loads(out)[0]
     assert info["demonstration"]["samples"] == 974 and info["messages"] == 974
@@ -208,3 +208,23 @@ def test_inspect_partial_bag_says_recover(tmp_path, capsys):
     rep = json.loads(out.splitlines()[-1])
     assert rep["ok"] and rep["action"] == "rebuilt" and rep["final"] == str(bag)
     assert sorted(p.name for p in bag.iterdir()) == ["cut_0.mcap", "metadata.yaml"]
+
+
+def test_generate_to_a_goal(model, tmp_path, capsys):
+    path = model[0]
+    goal = "0.12,0.45,0.25"
+    rc, _, err = run(["generate", path, "--start=0,-0.26,1.74,0.43,1.57,0", f"--goal={goal}",
+                      "-o", tmp_path / "g.yaml"], capsys)
+    assert rc == 0, err
+    assert "from the goal, validated" in err
+    import yaml
+
+    from gmmkvs_ros.core.kinematics import ArmKinematics
+
+    doc = yaml.safe_load((tmp_path / "g.yaml").read_text())
+    pts = doc["points"] if isinstance(doc, dict) and "points" in doc else doc["trajectory"]["points"]
+    q_end = np.asarray(pts[-1]["positions"], float)
+    np.testing.assert_allclose(ArmKinematics().fk(q_end)[:3, 3], [0.12, 0.45, 0.25], atol=1e-4)
+    rc, _, err = run(["generate", path, "--start=0,-0.26,1.74,0.43,1.57,0", "--goal=1.5,0,0.3"],
+                     capsys)
+    assert rc != 0 and "outside the arm's reachable workspace" in err

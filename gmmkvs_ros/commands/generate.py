@@ -37,6 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default=None, help="fraction of the acceleration limits, (0, 1] (default config)")
     parser.add_argument("--waypoint-period", type=positive_float("--waypoint-period"), default=None,
                         help="seconds between trajectory points (default config)")
+    parser.add_argument("--goal", default=None, metavar="x,y,z",
+                        help="end the motion here instead of the learned target: the tool "
+                             "position in m (base frame) for a cartesian skill, six joint "
+                             "positions in rad for a joint skill; use --goal=... when it "
+                             "starts with '-'")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stderr")
 
 
@@ -109,6 +114,12 @@ def run(args: argparse.Namespace) -> int:
         q0 = float_list(",".join(args.start), 6, "--start")
     except ValueError as err:
         return fail(NAME, f"{err} (six joint positions in rad, e.g. --start 0,-0.26,1.74,0.43,1.57,0)", 2)
+    goal = None
+    if args.goal is not None:
+        try:
+            goal = [float(v) for v in args.goal.split(",")]
+        except ValueError:
+            return fail(NAME, f"--goal must be numbers separated by commas, got {args.goal!r}", 2)
     fmt = _format(args)
     if args.output is not None:
         problem = check_output_path(args.output)
@@ -128,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         plan = skill.plan(q0, velocity_scaling=args.velocity_scaling,
                           acceleration_scaling=args.acceleration_scaling,
-                          waypoint_period=args.waypoint_period)
+                          waypoint_period=args.waypoint_period, goal=goal)
     except PlanningError as err:
         return fail(NAME, f"no trajectory: {err}")
     except ValueError as err:
@@ -167,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary), file=sys.stderr)
     else:
         print(f"trajectory: {summary['points']} points, {summary['duration_s']:.3f} s, ends "
-              f"{plan.final_distance:.3g} {unit} from the learned target, validated; "
+              f"{plan.final_distance:.3g} {unit} from the {'learned target' if goal is None else 'goal'}, validated; "
               + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in plan.timings.items())
               + (f"; written to {args.output}" if args.output else ""), file=sys.stderr)
     return 0

@@ -48,8 +48,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="added to covariance diagonals in the standardised space "
                              "(default: TrajectoryModel's); raise it if EM reports a "
                              "non positive-definite covariance")
+    parser.add_argument("--mode", choices=("phase", "state"), default="phase",
+                        help="phase: GMR of position given the motion's phase, exactly to the "
+                             "goal (default, docs/accuracy.md); state: the paper's dynamical "
+                             "system (docs/stability.md)")
     parser.add_argument("--no-stabilize", action="store_true",
-                        help="do not enforce convergence to the target (not for the robot)")
+                        help="state mode: do not enforce convergence to the target (not for the robot)")
     parser.add_argument("--plots", type=Path, default=None, metavar="DIR",
                         help="folder for the PNG plots (default MODEL's name + '_plots')")
     parser.add_argument("--no-plots", action="store_true", help="write no plots")
@@ -78,11 +82,11 @@ def run(args: argparse.Namespace) -> int:
     except DemoError as err:
         return fail(NAME, str(err))
     n_points = sum(d.n_samples for d in demos)
-    progress(f"fitting a {args.space}-space model on {len(demos)} demonstrations, "
+    progress(f"fitting a {args.space}-space {args.mode}-mode model on {len(demos)} demonstrations, "
              f"{n_points} points, k = {args.k} (k_max {args.k_max})")
     skill = MotionSkill(space=args.space, n_components=args.k, k_max=args.k_max,
                         theta=args.theta, stabilize=not args.no_stabilize,
-                        random_state=args.random_state, tool_offset=tool_offset,
+                        random_state=args.random_state, tool_offset=tool_offset, mode=args.mode,
                         model_params={} if args.reg_covar is None else {"reg_covar": args.reg_covar})
     t0 = time.perf_counter()
     try:
@@ -107,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
     summary = {
         "model": str(args.output),
         "space": args.space,
+        "mode": args.mode,
         "demonstrations": [str(b) for b in bags],
         "skipped": skipped,
         "points": n_points,
@@ -142,7 +147,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _print_summary(s: dict) -> None:
-    print(f"model: {s['model']} ({s['space']} space, {len(s['demonstrations'])} demonstrations, "
+    print(f"model: {s['model']} ({s['space']} space, {s['mode']} mode, "
+          f"{len(s['demonstrations'])} demonstrations, "
           f"{s['points']} points)")
     if s["curve"]:
         c = s["curve"]
@@ -174,7 +180,7 @@ def _plots(skill, demos, folder: Path) -> list[Path]:
     repro = []
     for d, p in zip(demos, paths):
         x0 = kin.fk_positions(d.positions[:1])[0] if skill.space == "cartesian" else d.positions[0]
-        roll = model.rollout(x0, dt=0.01, n_steps=int(6000))
+        roll = model.generate(x0, dt=0.01, max_duration=60.0)  # every mode, to the goal
         repro.append(roll[:, :3] * scale)
     out.append(plot_paths_3d(
         folder / "reproductions_3d.png", [p * scale for p in paths], {"model": repro},

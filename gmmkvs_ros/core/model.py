@@ -594,7 +594,8 @@ class TrajectoryModel:
         """
         self._check_fitted()
         if self.mode != "state":
-            raise ModelInputError("predict_velocity needs mode='state'; this model is mode='time', use predict(t)")
+            raise ModelInputError(f"predict_velocity needs mode='state'; this model is "
+                                  f"mode={self.mode!r}, use predict(t) or generate(x0, dt)")
         X = self._as_points(X, "X", self.n_features_in_)
         F, lp = self.gmr_.predict(X, return_log_density=True)
         if raw or self.stabilizer_ is None:
@@ -653,7 +654,8 @@ class TrajectoryModel:
         """
         self._check_fitted()
         if self.mode != "state":
-            raise ModelInputError("rollout needs mode='state'; this model is mode='time', use predict(t)")
+            raise ModelInputError(f"rollout needs mode='state'; this model is mode={self.mode!r}, "
+                                  "use generate(x0, dt)")
         d = self.n_features_in_
         x = self._as_points(x0, "x0", d)
         if x.shape[0] != 1:

@@ -538,9 +538,9 @@ def write_plots(skill: Any, demos: Sequence[Any], folder: Path) -> list[str]:
         try:
             x0 = pts[0]
             dt = float(np.median(np.diff(demo.times))) if len(demo.times) > 1 else 0.01
-            roll = np.asarray(model.rollout(x0, dt=max(dt, 0.005)))
+            roll = np.asarray(model.generate(x0, dt=max(dt, 0.005)))  # every mode
             ax.plot(roll[:, 0], roll[:, 1], roll[:, 2], color="tab:red", lw=1.5,
-                    label="GMR rollout" if first_rollout else None)
+                    label="generated" if first_rollout else None)
             first_rollout = False
         except Exception:  # a rollout failing is shown by its absence, not fatal to a plot
             pass
