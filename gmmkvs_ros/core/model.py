@@ -12,7 +12,8 @@ Pipeline of :meth:`TrajectoryModel.fit` (the paper's Algorithm 1):
    clustering with that k (centroids -> means, per-cluster covariances -> precisions,
    cluster fractions -> weights) and refined by EM;
 5. GMR precomputed (:class:`~gmmkvs_ros.core.gmr.GMR`) and, in state mode with
-   ``stabilize=True``, the convergence guarantee of :mod:`gmmkvs_ros.core.stability`.
+   ``stabilize=True``, the stabiliser of :mod:`gmmkvs_ros.core.stability` (a proven per-step decay
+   bound; the measured horizon is in docs/stability.md).
 
 Columns are z-scored internally (``scale="standard"``); every learned attribute is in
 the data's own units.
@@ -204,7 +205,8 @@ class TrajectoryModel:
         each demonstration (the motion's shape independent of each demonstration's
         pace). All three generate with :meth:`generate`.
     stabilize : bool
-        State mode: guarantee rollouts converge to ``target_`` (docs/stability.md).
+        State mode: stabilise the field so that V decays by a proven factor per step
+        (asymptotic convergence to ``target_``; the measured horizon: docs/stability.md).
     reg_covar : float
         Added to covariance diagonals in the standardised space.
     random_state : int or None

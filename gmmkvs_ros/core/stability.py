@@ -1,4 +1,7 @@
-"""Convergence guarantee for state-mode rollouts (see docs/stability.md).
+"""Convergence of state-mode rollouts: a proven per-step decay of V (docs/stability.md).
+
+The bound is asymptotic: with the learned gamma it can take many demonstration durations
+to come within a tolerance (docs/stability.md gives the measured horizon).
 
 The learned field f(x) (GMR of xdot given x) is wrapped in three steps:
 
@@ -55,7 +58,7 @@ class Stabilizer:
     P : ndarray, shape (d, d)
         Symmetric positive definite matrix of V(x) = e^T P e, e = x - x*.
     gamma : float
-        Guaranteed exponential decay rate of V (1/s).
+        Proven exponential decay rate of V (1/s); asymptotic, see docs/stability.md.
     kappa : float
         Gain of the linear fallback system -kappa e (1/s); kappa >= gamma / 2.
     logp_in, logp_out : float
