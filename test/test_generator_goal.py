@@ -43,7 +43,7 @@ def setup(tmp_path_factory):
     sim = rg.NodeProcess("sim_arm", domain, log_dir=work / "logs",
                          params={"initial_positions": list(map(float, READY))})
     gen = rg.NodeProcess("generator", domain, log_dir=work / "logs",
-                         params={"model_path": str(model), "dry_run": True})
+                         params={"model_path": str(model), "dry_run": True, "execution": "topic"})
     try:
         probe.client(Trigger, "/generator/generate", timeout=30.0)
         yield {"probe": probe, "path": path, "skill": skill, "gen": gen}
@@ -112,8 +112,11 @@ def test_bad_goal_position_is_refused_and_the_node_keeps_running(setup, value, r
     (res,) = probe.set_parameters("generator", {"goal_position": value})
     assert not res.successful and reason in res.reason
     assert setup["gen"].alive
-    got = probe.get_parameters("generator", ["goal_position"])["goal_position"]
-    assert list(got) == []  # the refused value did not replace the previous one
+    # the refused value did not replace the previous one (empty: the learned target)
+    n = len(setup["path"])
+    assert _generate(probe).success
+    np.testing.assert_allclose(_preview_end(setup["path"], n), setup["skill"].model_.target_,
+                               atol=1e-3)
 
 
 def test_reachable_radius_but_unreachable_pose_fails_the_plan_with_the_reason(setup):

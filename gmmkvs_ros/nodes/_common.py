@@ -22,6 +22,7 @@ import math
 import sys
 import threading
 import time
+import traceback
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Mapping, Sequence, TypeVar
 
@@ -72,6 +73,12 @@ _KINDS: dict[str, tuple[int, Parameter.Type]] = {
     "str_list": (ParameterType.PARAMETER_STRING_ARRAY, Parameter.Type.STRING_ARRAY),
     "bool_list": (ParameterType.PARAMETER_BOOL_ARRAY, Parameter.Type.BOOL_ARRAY),
 }
+
+
+#: Longest string value (and list) a parameter accepts: PATH_MAX on Linux. Longer text is no
+#: topic, name or path any node can use, only a way to make a node fail later.
+MAX_STRING_LENGTH = 4096
+MAX_LIST_LENGTH = 4096
 
 
 class ParameterError(ValueError):
@@ -181,6 +188,16 @@ class ParamSpec:
     def validate(self, value: Any) -> str | None:
         """Return why ``value`` is not acceptable, or None if it is."""
         kind = self.resolved_kind()
+        texts = [value] if kind == "str" else (list(value) if kind == "str_list" else [])
+        for i, text in enumerate(texts):
+            where = self.name if kind == "str" else f"{self.name}[{i}]"
+            if "\x00" in text:
+                return f"{where} contains a NUL character; no topic, name or path can hold one"
+            if len(text) > MAX_STRING_LENGTH:
+                return (f"{where} is {len(text)} characters long; at most "
+                        f"{MAX_STRING_LENGTH} are accepted")
+        if kind.endswith("_list") and len(value) > MAX_LIST_LENGTH:
+            return f"{self.name} has {len(value)} elements; at most {MAX_LIST_LENGTH} are accepted"
         if kind in ("int", "float"):
             if kind == "float" and not math.isfinite(value):
                 return f"{self.name}={value!r} is not a finite number"
@@ -344,7 +361,12 @@ class ParameterBinding:
             self.settings = self._build(self._values)
             settings = self.settings
         if self._on_change is not None:
-            self._on_change(settings)
+            try:
+                self._on_change(settings)
+            except Exception as err:  # noqa: BLE001 - a set is acknowledged by now: the node
+                # must keep running (an exception here would end its executor's spin).
+                self._node.get_logger().error(
+                    f"applying the new parameters failed: {type(err).__name__}: {err}")
 
 
 def _strip_reason(err: Exception) -> str:
@@ -459,7 +481,7 @@ def run_node(
     try:
         node = node_factory()
         executor.add_node(node)
-        executor.spin()
+        _spin_forever(executor, node)
     except ParameterError as err:
         print(f"error: {err}", file=sys.stderr, flush=True)
         status = 2
@@ -476,6 +498,26 @@ def run_node(
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def _spin_forever(executor: Any, node: Node) -> None:
+    """Spin until shutdown; a callback that raises is logged and the node keeps running.
+
+    rclpy re-raises a callback's exception out of ``spin()``, which would end the process
+    on one bad message or request (a node keeps running after a failed request).
+    """
+    while True:
+        try:
+            executor.spin()
+            return
+        except (KeyboardInterrupt, ExternalShutdownException):
+            raise
+        except Exception as err:  # noqa: BLE001 - see the docstring
+            if not rclpy.ok():
+                raise  # the context went down under a callback: handled by run_node
+            node.get_logger().error(
+                f"a callback raised {type(err).__name__}: {err}; the node keeps running\n"
+                + traceback.format_exc())
 
 
 def monotonic() -> float:
