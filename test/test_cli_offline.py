@@ -102,7 +102,7 @@ def test_inspect_bag_and_model(model, capsys):
     assert rc == 0, err
     assert "/joint_states  sensor_msgs/msg/JointState" in out
     assert "demonstration: 974 joint states" in out
-    assert "model, state mode, d = 3" in out and "cartesian space" in out
+    assert "model, phase mode, d = 3" in out and "cartesian space" in out  # the default
     rc, out, _ = run(["inspect", "--json", SAMPLES / "demo_03"], capsys)
     info = json.loads(out)[0]
     assert info["demonstration"]["samples"] == 974 and info["messages"] == 974
@@ -115,12 +115,22 @@ def test_evaluate_small(subset, tmp_path, capsys):
     assert "8.4633" in out and "5.8294" in out  # the paper's Table 2 beside ours
     res = json.loads((tmp_path / "ev" / "results.json").read_text())
     assert res["tests"] == ["demo_02", "demo_05", "demo_08"]
-    assert len(res["rows"]) == 9
+    assert len(res["rows"]) == 12
     for row in res["rows"]:
         assert row["mae_mm"] > 0 and row["rmse_mm"] >= row["mae_mm"]
-    assert set(res["summary"]) == {"DMP", "GMM", "GMM-KVS"}
+        assert row["floor_fade_mm"] > 0 and row["floor_shift_mm"] > 0
+    assert set(res["summary"]) == {"DMP", "GMM", "GMM-KVS", "GMM-KVS-phase"}
+    # the default ends at the goal and its path is within 3x the data's floor (the faded
+    # floor; the state-mode rows are not held to this)
+    ph = res["posthoc_path_summary"]["GMM-KVS-phase"]
+    assert ph["avg_mae_mm"] < 3.0 * ph["avg_floor_fade_mm"]
+    assert ph["avg_mae_mm"] < res["posthoc_path_summary"]["GMM-KVS"]["avg_mae_mm"]
+    for row in res["rows"]:
+        if row["method"] == "GMM-KVS-phase":
+            assert row["posthoc_path"]["final_distance_mm"] < 10.0  # the learned goal ~ demo end
+    assert "floor" in out
     table = (tmp_path / "ev" / "table.md").read_text()
-    assert "| GMM-KVS |" in table and "Post-hoc" in table
+    assert "| GMM-KVS |" in table and "Post-hoc" in table and "not in the paper" in table
     with np.load(tmp_path / "ev" / "trajectories.npz", allow_pickle=False) as z:
         assert z["test1__reference"].shape == z["test1__GMM-KVS"].shape
 
@@ -198,3 +208,23 @@ def test_inspect_partial_bag_says_recover(tmp_path, capsys):
     rep = json.loads(out.splitlines()[-1])
     assert rep["ok"] and rep["action"] == "rebuilt" and rep["final"] == str(bag)
     assert sorted(p.name for p in bag.iterdir()) == ["cut_0.mcap", "metadata.yaml"]
+
+
+def test_generate_to_a_goal(model, tmp_path, capsys):
+    path = model[0]
+    goal = "0.12,0.45,0.25"
+    rc, _, err = run(["generate", path, "--start=0,-0.26,1.74,0.43,1.57,0", f"--goal={goal}",
+                      "-o", tmp_path / "g.yaml"], capsys)
+    assert rc == 0, err
+    assert "from the goal, validated" in err
+    import yaml
+
+    from gmmkvs_ros.core.kinematics import ArmKinematics
+
+    doc = yaml.safe_load((tmp_path / "g.yaml").read_text())
+    pts = doc["points"] if isinstance(doc, dict) and "points" in doc else doc["trajectory"]["points"]
+    q_end = np.asarray(pts[-1]["positions"], float)
+    np.testing.assert_allclose(ArmKinematics().fk(q_end)[:3, 3], [0.12, 0.45, 0.25], atol=1e-4)
+    rc, _, err = run(["generate", path, "--start=0,-0.26,1.74,0.43,1.57,0", "--goal=1.5,0,0.3"],
+                     capsys)
+    assert rc != 0 and "outside the arm's reachable workspace" in err

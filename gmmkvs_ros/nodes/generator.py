@@ -51,6 +51,7 @@ a stop must pass :func:`gmmkvs_ros.core.braking.check_braking`.
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import threading
@@ -152,6 +153,7 @@ class GeneratorConfig:
     stop_acceleration_scaling: float = 1.0
     state_conflict_window: float = 10.0
     diagnostics_period: float = 1.0
+    goal_position: tuple = ()
     check_workspace: bool = True
     check_self_collision: bool = True
     workspace_box: tuple = ()
@@ -184,6 +186,22 @@ class GeneratorConfig:
 
 def _positive(name: str):
     return lambda v: None if v > 0 else f"{name}={v!r} must be greater than 0"
+
+
+#: Coarse reach check of goal_position (m from the base origin); the plan checks the goal
+#: exactly by IK with the demonstrated final orientation.
+GOAL_MAX_RADIUS = 1.0
+
+
+def _goal(v) -> str | None:
+    if len(v) == 0:
+        return None
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        return f"goal_position={list(v)!r} must be empty or 3 finite numbers [x, y, z] (m)"
+    if math.hypot(*v) > GOAL_MAX_RADIUS:
+        return (f"goal_position={list(v)!r} is {math.hypot(*v):.3f} m from the base, beyond "
+                f"the arm's reach ({GOAL_MAX_RADIUS} m)")
+    return None
 
 
 def _box(name: str, allow_empty: bool):
@@ -252,6 +270,9 @@ PARAMS: tuple[ParamSpec, ...] = (
               "(stamps or sequence numbers going back)", min=0.0, max=3600.0),
     ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
               min=0.05, max=60.0, read_only=True),
+    ParamSpec("goal_position", [], "Tool goal [x, y, z] (m, base frame) of the next plan; "
+              "empty: the learned target (cartesian skills only)", kind="float_list",
+              check=_goal),
     ParamSpec("check_workspace", True,
               "Refuse motions taking a link origin or the tool out of the keep-in box or "
               "below table_height + table_margin (false: OFF, warned on every request)"),
@@ -651,7 +672,8 @@ class GeneratorNode(Node):
             plan = skill.plan(q0, velocity_scaling=cfg.velocity_scaling,
                               acceleration_scaling=cfg.acceleration_scaling,
                               waypoint_period=cfg.waypoint_period, current_velocities=v0,
-                              workspace=cfg.workspace_settings())
+                              workspace=cfg.workspace_settings(),
+                              goal=list(cfg.goal_position) or None)
         except PlanningError as err:
             raise GenerationError(f"planning failed: {err}") from err
         t_plan = time.perf_counter() - t0
