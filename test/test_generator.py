@@ -21,7 +21,7 @@ pytestmark = pytest.mark.ros
 CONTROLLER = "/joint_trajectory_controller/joint_trajectory"
 
 
-def _fit_skill(n_components, seeds, space="cartesian"):
+def _fit_skill(n_components, seeds, space="cartesian", **skill_params):
     from gmmkvs_ros.core.skill import MotionSkill
 
     times, pos = [], []
@@ -30,7 +30,7 @@ def _fit_skill(n_components, seeds, space="cartesian"):
         times.append(t)
         pos.append(q)
     return MotionSkill(space=space, n_components=n_components, k_max=10,
-                       random_state=0).fit(times, pos)
+                       random_state=0, **skill_params).fit(times, pos)
 
 
 @pytest.fixture(scope="module")

@@ -37,6 +37,15 @@ def model(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.fixture(scope="module")
+def slow_model(tmp_path_factory) -> Path:
+    """A state-mode skill: its rollout plus slow timing makes a planning window of a
+    second or more, whatever the machine's load (the phase default plans in ~0.2 s)."""
+    path = tmp_path_factory.mktemp("hardening_slow") / "model.json"
+    _fit_skill("kvs", range(5), mode="state").save(path)
+    return path
+
+
 class Graph:
     """A probe, sim_arm (optional) and a generator on a domain of their own."""
 
@@ -170,13 +179,13 @@ class Streamer:
 
 
 # ------------------------------------------------------------------ 1. stop during planning
-def test_stop_during_planning_cancels_the_plan(graph_factory):
+def test_stop_during_planning_cancels_the_plan(graph_factory, slow_model):
     from gmmkvs_ros.conversions import parse_trigger_message
     from std_srvs.srv import Trigger
 
-    g = graph_factory()
+    g = graph_factory(model_path=str(slow_model))
     g.ready_dry_run()
-    slow = {"velocity_scaling": 0.02, "acceleration_scaling": 0.02, "waypoint_period": 0.001}
+    slow = {"velocity_scaling": 0.01, "acceleration_scaling": 0.01, "waypoint_period": 0.001}
     for res in g.probe.set_parameters("generator", {**slow, "dry_run": True}):
         assert res.successful, res.reason
     # How long the slow plan takes here (dry run), to call ~/stop well inside it.
