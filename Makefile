@@ -33,6 +33,7 @@ demo: $(STAMP)
 # File order in CI: some graph tests still fail under pytest-randomly's shuffled order
 # (open work); `make test-random` shuffles (SEED=N replays an order).
 test: $(STAMP)
+	$(BIN)/ruff check gmmkvs_ros test bench docs launch setup.py
 	$(BIN)/python -m pytest -q -p no:cacheprovider -p no:randomly test
 
 test-random: $(STAMP)

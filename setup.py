@@ -54,6 +54,7 @@ setup(
         "test": [
             "pytest>=7",
             "pytest-randomly>=3.15",  # the suite must pass in any order
+            "ruff>=0.6",  # `make test` lints first (rule set in ruff.toml)
             "hypothesis>=6.80",
             "mcap-ros2-support>=0.5",
             "gmr>=1.6",
@@ -154,10 +155,10 @@ setup(
     entry_points={
         "console_scripts": [
             "gmmkvs = gmmkvs_ros.cli:main",
-            "recorder = gmmkvs_ros.nodes.recorder:main",
-            "learner = gmmkvs_ros.nodes.learner:main",
-            "generator = gmmkvs_ros.nodes.generator:main",
-            "sim_arm = gmmkvs_ros.nodes.sim_arm:main",
+            "recorder = gmmkvs_ros.ros.nodes.recorder:main",
+            "learner = gmmkvs_ros.ros.nodes.learner:main",
+            "generator = gmmkvs_ros.ros.nodes.generator:main",
+            "sim_arm = gmmkvs_ros.ros.nodes.sim_arm:main",
         ],
     },
 )

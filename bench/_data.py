@@ -1,6 +1,6 @@
 """Benchmark data sets, seeded, built with scipy / scikit-learn (no files needed).
 
-The paper's systems come from ``gmmkvs_ros.core.systems`` when that module is
+The paper's systems come from ``gmmkvs_ros.experiments.systems`` when that module is
 present; the helpers here only add what the benchmarks need on top (a d-dimensional
 family of converging demonstrations and a random Gaussian mixture sample).
 """
@@ -55,7 +55,7 @@ def spiral_demos(d: int, n_demos: int = 8, n_points: int = 400, duration: float 
 def paper_system_demos(system: int = 1, n_demos: int = 8,
                        learned_only: bool = True
                        ) -> tuple[list[np.ndarray], list[np.ndarray], dict[str, Any]] | None:
-    """The protocol's demonstrations of the paper's system (``gmmkvs_ros.core.systems``).
+    """The protocol's demonstrations of the paper's system (``gmmkvs_ros.experiments.systems``).
 
     Returns
     -------
@@ -65,12 +65,12 @@ def paper_system_demos(system: int = 1, n_demos: int = 8,
         missing, so the caller can fall back and say so.
     """
     try:
-        from gmmkvs_ros.core import systems  # noqa: PLC0415
+        from gmmkvs_ros.experiments import systems  # noqa: PLC0415
     except ImportError:
         return None
     times, positions = systems.demonstrations(system, learned_only=learned_only)
     return (positions[:n_demos], times[:n_demos],
-            {"source": f"gmmkvs_ros.core.systems.demonstrations({system}, learned_only={learned_only})"})
+            {"source": f"gmmkvs_ros.experiments.systems.demonstrations({system}, learned_only={learned_only})"})
 
 
 def random_mixture(n: int = 5000, d: int = 4, k: int = 6, seed: int = 0,
@@ -110,9 +110,9 @@ def state_features(positions: list[np.ndarray], times: list[np.ndarray]) -> np.n
 def sample_demo_dir() -> str:
     """Directory of the 9 sample demonstrations (msg_samples/demos, demos helper)."""
     try:
-        from gmmkvs_ros.paths import samples_dir  # noqa: PLC0415
+        from gmmkvs_ros.data.paths import samples_dir  # noqa: PLC0415
         base = str(samples_dir())
-    except Exception:  # paths.py is the lead's; fall back to the source tree layout.
+    except Exception:  # data/paths.py is the lead's; fall back to the source tree layout.
         base = os.path.join(REPO_ROOT, "msg_samples")
     demos = os.path.join(base, "demos")
     return demos if os.path.isdir(demos) else base
@@ -127,8 +127,8 @@ def train_sample_model(path: str, space: str = "cartesian"):
     joint_positions : list of numpy.ndarray, each shape (n_i, 6)
         The preprocessed demonstrations' joint positions.
     """
-    from gmmkvs_ros.core.demos import preprocess, read_demonstrations  # noqa: PLC0415
-    from gmmkvs_ros.core.skill import MotionSkill  # noqa: PLC0415
+    from gmmkvs_ros.data.demos import preprocess, read_demonstrations  # noqa: PLC0415
+    from gmmkvs_ros.robot.skill import MotionSkill  # noqa: PLC0415
 
     demos = [preprocess(d)[0] for d in read_demonstrations([sample_demo_dir()])]
     times = [np.asarray(d.times, float) for d in demos]

@@ -1,6 +1,6 @@
 """Real-graph plumbing for the node benchmarks: node processes, a client node, load.
 
-Every node under test runs as its own process (``python -m gmmkvs_ros.nodes.NAME
+Every node under test runs as its own process (``python -m gmmkvs_ros.ros.nodes.NAME
 --ros-args --params-file ...``), so its CPU and peak RSS are its own; the benchmark
 process holds one client node (service calls, a /joint_states publisher, a
 subscription to the controller topic). All processes use loopback-only DDS
@@ -51,7 +51,7 @@ class NodeProcess:
     Parameters
     ----------
     module : str
-        Node module under ``gmmkvs_ros.nodes`` (e.g. ``"generator"``).
+        Node module under ``gmmkvs_ros.ros.nodes`` (e.g. ``"generator"``).
     params : dict
         ROS parameters, written to a params file under the ``/**`` wildcard.
     domain_id : int
@@ -83,7 +83,7 @@ class NodeProcess:
         pfile = os.path.join(self.workdir, f"{self.module}_params.yaml")
         with open(pfile, "w", encoding="utf-8") as f:
             yaml.safe_dump({"/**": {"ros__parameters": self.params}}, f)
-        cmd = [sys.executable, "-m", f"gmmkvs_ros.nodes.{self.module}",
+        cmd = [sys.executable, "-m", f"gmmkvs_ros.ros.nodes.{self.module}",
                "--ros-args", "--params-file", pfile]
         self._log = open(self.log_path, "w", encoding="utf-8")
         self.proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env=ros_env(self.domain_id),
@@ -224,7 +224,7 @@ class GraphClient:
 def parse_fields(message: str) -> dict[str, Any]:
     """JSON fields of a Trigger message ("headline | {json}"), {} when there are none."""
     try:
-        from gmmkvs_ros.conversions import parse_trigger_message
+        from gmmkvs_ros.ros.conversions import parse_trigger_message
         return parse_trigger_message(message)
     except ImportError:
         if " | " not in message:
@@ -260,7 +260,7 @@ class JointStatePublisher:
         from sensor_msgs.msg import JointState
 
         if joint_names is None:
-            from gmmkvs_ros.core.kinematics import JOINT_NAMES
+            from gmmkvs_ros.robot.kinematics import JOINT_NAMES
             joint_names = tuple(JOINT_NAMES)
         self.client = client
         self.rate = float(rate)

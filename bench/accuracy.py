@@ -98,7 +98,7 @@ def _plot(path: str, keep: dict, shapes) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from gmmkvs_ros.core.fileio import atomic_path
+    from gmmkvs_ros.data.fileio import atomic_path
     from gmmkvs_ros.experiments.accuracy import load_lasa
 
     cols = 7

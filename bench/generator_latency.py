@@ -72,7 +72,7 @@ def pick_start(skill, demo_q: np.ndarray, want_s: float) -> tuple[np.ndarray, di
 
 def gate_cost(skill, q0: np.ndarray, n: int) -> dict:
     """Cost of the workspace gate on the bench's plan, and of plan() with it on / off."""
-    from gmmkvs_ros.core.collision import WorkspaceSettings
+    from gmmkvs_ros.robot.collision import WorkspaceSettings
 
     off = WorkspaceSettings(check_workspace=False, check_self_collision=False)
     kw = dict(velocity_scaling=0.5, acceleration_scaling=0.5, waypoint_period=0.01)
@@ -217,8 +217,8 @@ def main(argv: list[str] | None = None) -> int:
         args.calls = min(args.calls, 10)
     t0 = time.perf_counter()
     try:
-        import gmmkvs_ros.core.skill  # noqa: F401
-        import gmmkvs_ros.nodes.generator  # noqa: F401
+        import gmmkvs_ros.robot.skill  # noqa: F401
+        import gmmkvs_ros.ros.nodes.generator  # noqa: F401
         results = run(args)
     except ImportError as err:
         results = [make_skipped("generator_generate_roundtrip", f"module missing: {err}")]

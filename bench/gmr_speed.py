@@ -46,7 +46,7 @@ def _demos(d: int):
 
 def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
     from gmr import GMM
-    from gmmkvs_ros.core.model import TrajectoryModel
+    from gmmkvs_ros.learning.model import TrajectoryModel
 
     positions, times, source = _demos(d)
     model = TrajectoryModel(n_components=K, mode="state", stabilize=True, random_state=0)
@@ -157,11 +157,11 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     results: list[dict] = []
     try:
-        import gmmkvs_ros.core.model  # noqa: F401
+        import gmmkvs_ros.learning.model  # noqa: F401
     except ImportError as err:
         for d in (int(s) for s in args.dims.split(",")):
             for n in ("gmr_rollout_step", "gmr_one_point", "gmr_batch_10k"):
-                results.append(make_skipped(f"{n}_d{d}", f"gmmkvs_ros.core.model not importable: {err}"))
+                results.append(make_skipped(f"{n}_d{d}", f"gmmkvs_ros.learning.model not importable: {err}"))
         emit("gmr_speed", results, t0, args.out)
         return 0
     interrupted = False

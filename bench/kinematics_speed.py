@@ -52,8 +52,8 @@ def tool_path(kin, n: int = 501, duration: float = 5.0) -> tuple[np.ndarray, np.
 
 
 def bench_plan_tail(repeats: int) -> list[dict]:
-    from gmmkvs_ros.core import timing as tm
-    from gmmkvs_ros.core.kinematics import ArmKinematics
+    from gmmkvs_ros.robot import timing as tm
+    from gmmkvs_ros.robot.kinematics import ArmKinematics
 
     kin = ArmKinematics()
     lim = tm.load_joint_limits()
@@ -103,7 +103,7 @@ def bench_plan_tail(repeats: int) -> list[dict]:
 def _raw_accuracy(method: str, path: np.ndarray, lim, vs: float, as_: float,
                   smoothing: float | None = None) -> dict:
     """Peaks of one method's samples before the uniform slow-down (stretch = 1)."""
-    from gmmkvs_ros.core import timing as tm
+    from gmmkvs_ros.robot import timing as tm
 
     vmax, amax = lim.scaled(vs, as_)
     period = lim.waypoint_period
@@ -125,8 +125,8 @@ def _raw_accuracy(method: str, path: np.ndarray, lim, vs: float, as_: float,
 
 
 def bench_timing_methods(repeats: int) -> list[dict]:
-    from gmmkvs_ros.core import timing as tm
-    from gmmkvs_ros.core.kinematics import ArmKinematics
+    from gmmkvs_ros.robot import timing as tm
+    from gmmkvs_ros.robot.kinematics import ArmKinematics
 
     kin = ArmKinematics()
     lim = tm.load_joint_limits()
@@ -159,7 +159,7 @@ def bench_timing_methods(repeats: int) -> list[dict]:
 
 
 def bench_fk_ik(repeats: int, quick: bool) -> list[dict]:
-    from gmmkvs_ros.core.kinematics import ArmKinematics
+    from gmmkvs_ros.robot.kinematics import ArmKinematics
 
     kin = ArmKinematics()
     rng = np.random.default_rng(0)

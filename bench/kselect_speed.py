@@ -2,7 +2,7 @@
 
 Figures (issue 8 item 2), on two data sets of 5,000 rows x 4 columns:
 
-* ``system1``: the paper's System 1 demonstrations (``gmmkvs_ros.core.systems``),
+* ``system1``: the paper's System 1 demonstrations (``gmmkvs_ros.experiments.systems``),
   [x1, x2, x1dot, x2dot] rows, 5,000 evenly spaced of all samples;
 * ``mixture``: a seeded random 6-component full-covariance Gaussian mixture in 4-D.
 
@@ -50,7 +50,7 @@ INTERRUPTED = False
 
 
 def datasets(quick: bool) -> dict[str, tuple[np.ndarray, str]]:
-    from gmmkvs_ros.core import systems
+    from gmmkvs_ros.experiments import systems
 
     n = 1000 if quick else N_ROWS
     times, positions = systems.demonstrations(1, learned_only=False)
@@ -66,7 +66,7 @@ def datasets(quick: bool) -> dict[str, tuple[np.ndarray, str]]:
 def naive_kvs(X: np.ndarray, seed: int, sel_ref) -> int:
     """Plain sklearn loop + the core's own rule (scaling, θ, S_MP in log domain, rule)."""
     from sklearn.cluster import KMeans
-    from gmmkvs_ros.core import kselect
+    from gmmkvs_ros.learning import kselect
 
     scale = getattr(sel_ref, "scale", "standard")
     Xs = kselect.standardize(X)[0] if scale == "standard" else X
@@ -92,7 +92,7 @@ def naive_kvs(X: np.ndarray, seed: int, sel_ref) -> int:
 def naive_bic(X: np.ndarray, seed: int, sel_ref) -> int:
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.mixture import GaussianMixture
-    from gmmkvs_ros.core import kselect
+    from gmmkvs_ros.learning import kselect
 
     scale = getattr(sel_ref, "scale", "standard")
     Xs = kselect.standardize(X)[0] if scale == "standard" else X
@@ -109,7 +109,7 @@ def naive_bic(X: np.ndarray, seed: int, sel_ref) -> int:
 def compare(method: str, X: np.ndarray, desc: str, set_name: str, seeds: int) -> dict:
     from threadpoolctl import threadpool_limits
 
-    from gmmkvs_ros.core.kselect import select_k
+    from gmmkvs_ros.learning.kselect import select_k
 
     global INTERRUPTED
     naive = naive_kvs if method == "kvs" else naive_bic
@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     results: list[dict] = []
     try:
-        import gmmkvs_ros.core.kselect  # noqa: F401
+        import gmmkvs_ros.learning.kselect  # noqa: F401
         sets = datasets(args.quick)
     except ImportError as err:
         emit("kselect_speed", [make_skipped("kselect", f"module missing: {err}")], t0, args.out)

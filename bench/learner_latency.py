@@ -107,8 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     try:
-        import gmmkvs_ros.core.skill  # noqa: F401
-        import gmmkvs_ros.nodes.learner  # noqa: F401
+        import gmmkvs_ros.robot.skill  # noqa: F401
+        import gmmkvs_ros.ros.nodes.learner  # noqa: F401
         results = run(args)
     except ImportError as err:
         results = [make_skipped("learner_train_roundtrip", f"module missing: {err}")]

@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         args.duration, args.rates, args.cpu_window = 3.0, "200,1000", 1.0
     t0 = time.perf_counter()
     try:
-        import gmmkvs_ros.nodes.recorder  # noqa: F401
+        import gmmkvs_ros.ros.nodes.recorder  # noqa: F401
         results = run(args)
     except ImportError as err:
         results = [make_skipped("recorder_max_rate_lossless", f"module missing: {err}")]

@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     try:
-        import gmmkvs_ros.nodes.sim_arm  # noqa: F401
+        import gmmkvs_ros.ros.nodes.sim_arm  # noqa: F401
         results = run(args)
     except ImportError as err:
         results = [make_skipped("sim_arm_rate", f"module missing: {err}")]

@@ -58,8 +58,8 @@ def _naive_train(X: np.ndarray, seed: int = 0) -> int:
 
 
 def bench_samples(repeats: int) -> list[dict]:
-    from gmmkvs_ros.core.demos import preprocess, read_demonstrations
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.data.demos import preprocess, read_demonstrations
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     demo_dir = sample_demo_dir()
 
@@ -86,14 +86,14 @@ def bench_samples(repeats: int) -> list[dict]:
     fit_cart()
     m = fitted["cart"].model_
     try:
-        from gmmkvs_ros.core.kinematics import ArmKinematics
+        from gmmkvs_ros.robot.kinematics import ArmKinematics
         kin = ArmKinematics(tool_offset=getattr(fitted["cart"], "tool_offset", (0.0, 0.0, 0.0)))
         tool = [kin.fk_positions(q) for q in qs]
     except Exception:  # fall back to joint rows if kinematics is not there
         tool = qs
     # Same column scaling as the core's select_k (z-score), so the naive loop does not pay
     # for badly scaled metres vs m/s columns.
-    from gmmkvs_ros.core.kselect import standardize
+    from gmmkvs_ros.learning.kselect import standardize
     X = standardize(state_features(tool, times))[0]
     t_ours, t_naive = paired(fit_cart, lambda: _naive_train(X), repeats=repeats, warmup=0)
     sel = getattr(m, "selection_", None)
@@ -131,7 +131,7 @@ def bench_samples(repeats: int) -> list[dict]:
 
 
 def bench_scaling(repeats: int, quick: bool) -> list[dict]:
-    from gmmkvs_ros.core.model import TrajectoryModel
+    from gmmkvs_ros.learning.model import TrajectoryModel
 
     sizes = [1_000, 10_000] if quick else [1_000, 10_000, 100_000]
     medians, per_size, ks = [], {}, {}

@@ -57,7 +57,7 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
     try:
         import hypothesis  # noqa: F401
-        from gmmkvs_ros.core import skill as _skill  # noqa: F401
+        from gmmkvs_ros.robot import skill as _skill  # noqa: F401
     except ImportError as err:
         emit("trajectory_safety", [make_skipped("trajectory_safety", f"not importable: {err}")], t_start,
              args.out)

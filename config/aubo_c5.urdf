@@ -24,7 +24,7 @@
   </joint>
 
   <link name="aubo_base">
-    <!-- base housing, table to the shoulder joint: checked as a capsule (core/collision.py) -->
+    <!-- base housing, table to the shoulder joint: checked as a capsule (robot/collision.py) -->
     <collision>
       <origin xyz="0 0 0.061" rpy="0 0 0"/>
       <geometry><cylinder radius="0.075" length="0.122"/></geometry>
@@ -44,7 +44,7 @@
     <limit lower="-3.05" upper="3.05" effort="133" velocity="2.566"/>
   </joint>
   <link name="shoulder_Link">
-    <!-- shoulder axis to the upper-arm joint (y, 0.1215 m): checked as a capsule (core/collision.py) -->
+    <!-- shoulder axis to the upper-arm joint (y, 0.1215 m): checked as a capsule (robot/collision.py) -->
     <collision>
       <origin xyz="0 0.06075 0" rpy="-1.5707963267948966 0 0"/>
       <geometry><cylinder radius="0.065" length="0.1215"/></geometry>
@@ -64,7 +64,7 @@
     <limit lower="-3.05" upper="3.05" effort="133" velocity="2.566"/>
   </joint>
   <link name="upperArm_Link">
-    <!-- upper arm, joint to joint along x (0.408 m): checked as a capsule (core/collision.py) -->
+    <!-- upper arm, joint to joint along x (0.408 m): checked as a capsule (robot/collision.py) -->
     <collision>
       <origin xyz="0.204 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.06" length="0.408"/></geometry>
@@ -84,7 +84,7 @@
     <limit lower="-3.05" upper="3.05" effort="133" velocity="2.566"/>
   </joint>
   <link name="foreArm_Link">
-    <!-- forearm, joint to joint along x (0.376 m): checked as a capsule (core/collision.py) -->
+    <!-- forearm, joint to joint along x (0.376 m): checked as a capsule (robot/collision.py) -->
     <collision>
       <origin xyz="0.188 0 0" rpy="0 1.5707963267948966 0"/>
       <geometry><cylinder radius="0.045" length="0.376"/></geometry>
@@ -104,7 +104,7 @@
     <limit lower="-3.05" upper="3.05" effort="13.5" velocity="3.107"/>
   </joint>
   <link name="wrist1_Link">
-    <!-- wrist 1 to wrist 2 along y (0.1025 m): checked as a capsule (core/collision.py) -->
+    <!-- wrist 1 to wrist 2 along y (0.1025 m): checked as a capsule (robot/collision.py) -->
     <collision>
       <origin xyz="0 0.05125 0" rpy="-1.5707963267948966 0 0"/>
       <geometry><cylinder radius="0.04" length="0.1025"/></geometry>
@@ -124,7 +124,7 @@
     <limit lower="-3.05" upper="3.05" effort="13.5" velocity="3.107"/>
   </joint>
   <link name="wrist2_Link">
-    <!-- wrist 2 to wrist 3 along -y (0.094 m): checked as a capsule (core/collision.py) -->
+    <!-- wrist 2 to wrist 3 along -y (0.094 m): checked as a capsule (robot/collision.py) -->
     <collision>
       <origin xyz="0 -0.047 0" rpy="1.5707963267948966 0 0"/>
       <geometry><cylinder radius="0.04" length="0.094"/></geometry>
@@ -144,7 +144,7 @@
     <limit lower="-3.05" upper="3.05" effort="13.5" velocity="3.107"/>
   </joint>
   <link name="wrist3_Link">
-    <!-- flange disc, 20 mm behind the flange face: checked as a capsule (core/collision.py) -->
+    <!-- flange disc, 20 mm behind the flange face: checked as a capsule (robot/collision.py) -->
     <collision>
       <origin xyz="0 0 -0.01" rpy="0 0 0"/>
       <geometry><cylinder radius="0.04" length="0.02"/></geometry>

@@ -1,4 +1,4 @@
-# AUBO-C5 joint limits used by gmmkvs_ros.core.timing (MoveIt joint_limits.yaml layout).
+# AUBO-C5 joint limits used by gmmkvs_ros.robot.timing (MoveIt joint_limits.yaml layout).
 #
 # Position limits come from config/aubo_c5.urdf (the driver's +-3.05 rad). Velocity limits
 # come from the URDF too (the stricter of the driver's and aubo_description's figures); a

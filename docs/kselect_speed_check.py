@@ -23,9 +23,9 @@ from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "bench"))
 
-from gmmkvs_ros.core import kselect  # noqa: E402
-from gmmkvs_ros.core import systems  # noqa: E402
-from gmmkvs_ros.core.model import estimate_velocity  # noqa: E402
+from gmmkvs_ros.learning import kselect  # noqa: E402
+from gmmkvs_ros.experiments import systems  # noqa: E402
+from gmmkvs_ros.learning.model import estimate_velocity  # noqa: E402
 
 K_MAX = 15
 

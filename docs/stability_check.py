@@ -15,8 +15,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from _data import spiral_demos  # noqa: E402
 
-from gmmkvs_ros.core import systems  # noqa: E402
-from gmmkvs_ros.core.model import TrajectoryModel  # noqa: E402
+from gmmkvs_ros.experiments import systems  # noqa: E402
+from gmmkvs_ros.learning.model import TrajectoryModel  # noqa: E402
 
 sets = []
 for s in (1,2,3):

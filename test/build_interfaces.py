@@ -105,7 +105,7 @@ def patch_cmake_paths(prefix: Path = Path(sys.prefix)) -> int:
 
     Idempotent: files without a builder path are left alone.
     """
-    from gmmkvs_ros.core.fileio import atomic_write_text
+    from gmmkvs_ros.data.fileio import atomic_write_text
 
     paths = sysconfig.get_paths()
     include, site = paths["include"], paths["purelib"]
@@ -221,7 +221,7 @@ def ensure_control_msgs(verbose: bool = False) -> Path:
         workspace.mkdir(parents=True)
         _colcon(workspace)
         check_hashes(install)
-        from gmmkvs_ros.core.fileio import atomic_write_text
+        from gmmkvs_ros.data.fileio import atomic_write_text
 
         info = {"key": key, "seconds": round(time.monotonic() - t0, 1),
                 "toolchain_installed": installed, "cmake_files_patched": patched,

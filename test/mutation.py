@@ -34,26 +34,26 @@ TARGET = 0.90
 #: module -> (source file, mutant name patterns); class methods are named x<sep>Class<sep>method
 _S = "\u01c1"  # the separator mutmut puts between a class and its method names
 MODULES = {
-    "gate": ("gmmkvs_ros/core/timing.py", [
-        f"gmmkvs_ros.core.timing.x_{f}__mutmut_*" for f in (
+    "gate": ("gmmkvs_ros/robot/timing.py", [
+        f"gmmkvs_ros.robot.timing.x_{f}__mutmut_*" for f in (
             "validate_joint_trajectory", "_motion_bounds", "_segment_bounds", "_cubic_coeffs",
             "_quintic_coeffs", "_polyval", "_max_abs_quadratic", "_sampled_max")]),
-    "bag": ("gmmkvs_ros/core/bag.py", [
-        f"gmmkvs_ros.core.bag.x{_S}_McapFile{_S}*",
-        *(f"gmmkvs_ros.core.bag.x{_S}Rosbag2McapWriter{_S}{m}__mutmut_*" for m in (
+    "bag": ("gmmkvs_ros/data/bag.py", [
+        f"gmmkvs_ros.data.bag.x{_S}_McapFile{_S}*",
+        *(f"gmmkvs_ros.data.bag.x{_S}Rosbag2McapWriter{_S}{m}__mutmut_*" for m in (
             "write_raw", "flush", "close", "abort", "__exit__", "_check_open")),
-        f"gmmkvs_ros.core.bag.x{_S}_CountingReader{_S}*",
-        *(f"gmmkvs_ros.core.bag.x_{f}__mutmut_*" for f in ("recover_bag", "_scan_mcap", "_rewrite", "_tally"))]),
-    "model": ("gmmkvs_ros/core/model.py", [
-        f"gmmkvs_ros.core.model.x{_S}TrajectoryModel{_S}load__mutmut_*",
-        f"gmmkvs_ros.core.model.x{_S}TrajectoryModel{_S}_from_arrays__mutmut_*",
-        "gmmkvs_ros.core.model.x__refuse_constant__mutmut_*",
-        "gmmkvs_ros.core.model.x__is_int__mutmut_*"]),
-    "kselect": ("gmmkvs_ros/core/kselect.py", [
-        f"gmmkvs_ros.core.kselect.x_{f}__mutmut_*" for f in (
+        f"gmmkvs_ros.data.bag.x{_S}_CountingReader{_S}*",
+        *(f"gmmkvs_ros.data.bag.x_{f}__mutmut_*" for f in ("recover_bag", "_scan_mcap", "_rewrite", "_tally"))]),
+    "model": ("gmmkvs_ros/learning/model.py", [
+        f"gmmkvs_ros.learning.model.x{_S}TrajectoryModel{_S}load__mutmut_*",
+        f"gmmkvs_ros.learning.model.x{_S}TrajectoryModel{_S}_from_arrays__mutmut_*",
+        "gmmkvs_ros.learning.model.x__refuse_constant__mutmut_*",
+        "gmmkvs_ros.learning.model.x__is_int__mutmut_*"]),
+    "kselect": ("gmmkvs_ros/learning/kselect.py", [
+        f"gmmkvs_ros.learning.kselect.x_{f}__mutmut_*" for f in (
             "select_k", "_select", "_validate_X", "_validate_theta", "_choice", "standardize",
             "kvs_choose", "smp_log", "_kmeans_path")]),
-    "braking": ("gmmkvs_ros/core/braking.py", ["gmmkvs_ros.core.braking.*"]),
+    "braking": ("gmmkvs_ros/robot/braking.py", ["gmmkvs_ros.robot.braking.*"]),
 }
 DETECTED = {"killed", "timeout", "segfault", "caught by type check"}
 

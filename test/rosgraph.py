@@ -5,7 +5,7 @@
   that no other process using this module holds (a lock file per id in the temp dir),
 * :func:`ros_env`: the environment for child processes, always with
   ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the domain,
-* :class:`NodeProcess`: a node run as ``python -m gmmkvs_ros.nodes.X --ros-args ...``
+* :class:`NodeProcess`: a node run as ``python -m gmmkvs_ros.ros.nodes.X --ros-args ...``
   with its output captured in a file; SIGTERM and the exit status,
 * :class:`Probe`: a test node in a private rclpy Context whose executor spins in a
   thread (shut down and joined on close), with bounded waits, subscriptions that
@@ -127,7 +127,7 @@ class NodeProcess:
     Parameters
     ----------
     module : str
-        Node module under ``gmmkvs_ros.nodes`` (e.g. ``"sim_arm"``) or a full dotted
+        Node module under ``gmmkvs_ros.ros.nodes`` (e.g. ``"sim_arm"``) or a full dotted
         module name.
     domain_id : int
         ROS_DOMAIN_ID of the child.
@@ -153,7 +153,7 @@ class NodeProcess:
         env: Mapping[str, str] | None = None,
         cwd: str | os.PathLike | None = None,
     ) -> None:
-        self.module = module if "." in module else f"gmmkvs_ros.nodes.{module}"
+        self.module = module if "." in module else f"gmmkvs_ros.ros.nodes.{module}"
         cmd = [sys.executable, "-m", self.module, "--ros-args"]
         if params_file is None:
             params_file = CONFIG

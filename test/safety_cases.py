@@ -101,7 +101,7 @@ MODEL_KINDS = ("normal", "few_points", "fast", "target_near_limit")
 @functools.lru_cache(maxsize=64)
 def fitted_skill(spec: ModelSpec):
     """Fit (once per spec) a MotionSkill; returns (skill, None) or (None, error text)."""
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     limits = oracle_limits()
     times, pos = make_demos(spec, limits)
@@ -159,7 +159,7 @@ class CaseResult:
 def run_case(spec: ModelSpec, start_kind: str, start_seed: int, velocity_scaling: float,
              acceleration_scaling: float) -> CaseResult:
     """Plan from a random start with a (cached) model and judge the result independently."""
-    from gmmkvs_ros.core.skill import PlanningError
+    from gmmkvs_ros.robot.skill import PlanningError
 
     limits = oracle_limits()
     gate = gate_settings()

@@ -2,7 +2,7 @@
 
 This module re-derives, from first principles, what the AUBO controller would do with a
 trajectory and whether that motion stays within the arm's limits. It deliberately shares
-NO code with :mod:`gmmkvs_ros.core.timing` (not even the limit loader): the limits are
+NO code with :mod:`gmmkvs_ros.robot.timing` (not even the limit loader): the limits are
 read straight from the URDF and ``config/joint_limits.yaml`` with the standard library and
 PyYAML, and the interpolation is the one joint_trajectory_controller applies:
 

@@ -70,7 +70,7 @@ def test_interface_env_prepends_and_keeps_the_venv_paths(tmp_path):
 
 
 def test_classify_result_tells_preemption_from_failures():
-    from gmmkvs_ros.nodes._execution import classify_result
+    from gmmkvs_ros.ros.nodes._execution import classify_result
 
     assert classify_result(4, 0, "Goal successfully reached!", False) == ("succeeded", "")
     assert classify_result(5, 0, "", False)[0] == "canceled"
@@ -85,10 +85,10 @@ def test_classify_result_tells_preemption_from_failures():
 def test_goal_carries_the_tolerances_of_the_parameters(control_msgs_env):
     from control_msgs.action import FollowJointTrajectory
 
-    from gmmkvs_ros.conversions import trajectory_to_msg
-    from gmmkvs_ros.core.kinematics import JOINT_NAMES
-    from gmmkvs_ros.core.timing import JointTrajectory
-    from gmmkvs_ros.nodes._execution import ExecutionSettings, make_goal
+    from gmmkvs_ros.ros.conversions import trajectory_to_msg
+    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+    from gmmkvs_ros.robot.timing import JointTrajectory
+    from gmmkvs_ros.ros.nodes._execution import ExecutionSettings, make_goal
 
     traj = JointTrajectory(joint_names=JOINT_NAMES, times=np.array([0.5, 1.0]),
                            positions=np.zeros((2, 6)), velocities=np.zeros((2, 6)),
@@ -200,8 +200,8 @@ def _home(probe, watch):
     """Faults off, then jog the arm to READY over the topic (sim_arm keeps it)."""
     from trajectory_msgs.msg import JointTrajectory
 
-    from gmmkvs_ros.conversions import trajectory_to_msg
-    from gmmkvs_ros.core.timing import load_joint_limits, time_parameterize
+    from gmmkvs_ros.ros.conversions import trajectory_to_msg
+    from gmmkvs_ros.robot.timing import load_joint_limits, time_parameterize
 
     _set(probe, "sim_arm", {"fault_stalled_joint": "", "fault_lagging_joint": "",
                             "fault_lag": 0.0, "fault_stall_after": 0.0})
@@ -231,15 +231,15 @@ def _generate(probe, timeout=30.0):
 
 
 def _fields(resp):
-    from gmmkvs_ros.conversions import parse_trigger_message
+    from gmmkvs_ros.ros.conversions import parse_trigger_message
 
     return parse_trigger_message(resp.message)
 
 
 def _moving_joint(model) -> tuple[str, float]:
     """The joint the plan from READY moves most, and by how much (rad)."""
-    from gmmkvs_ros.core.kinematics import JOINT_NAMES
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     plan = MotionSkill.load(str(model)).plan(READY, velocity_scaling=0.8, acceleration_scaling=0.8)
     q = np.asarray(plan.trajectory.positions)
@@ -320,8 +320,8 @@ def test_wait_for_result_answers_after_the_motion(nodes, probe, watch):
 
 def test_rejected_goal_fails_generate_with_the_reason(nodes, probe, watch, work):
     """sim_arm in drag-teach mode (like an inactive controller) rejects every goal."""
-    from gmmkvs_ros.core.demos import Demonstration, write_demonstration
-    from gmmkvs_ros.core.kinematics import JOINT_NAMES
+    from gmmkvs_ros.data.demos import Demonstration, write_demonstration
+    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
 
     _home(probe, watch)
     bag = work / "still_drag"

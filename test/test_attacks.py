@@ -31,14 +31,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bad_bags import JOINTS, READY, motion
+from bad_bags import JOINTS, motion
 
 
 # ------------------------------------------------------------------------------ helpers
 @pytest.fixture(scope="module")
 def good_model(tmp_path_factory) -> Path:
     """A small Cartesian skill file (k=3) trained on four synthetic demonstrations."""
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     times, pos = [], []
     for seed in range(4):
@@ -74,7 +74,7 @@ def _save(path: Path, arrays: dict) -> Path:
 
 
 def _load(path: Path):
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     return MotionSkill.load(str(path))
 
@@ -86,8 +86,8 @@ def test_model_file_that_is_a_fifo_is_refused_without_blocking(tmp_path):
     fifo = tmp_path / "skill.npz"
     os.mkfifo(fifo)
     code = textwrap.dedent(f"""
-        from gmmkvs_ros.core.skill import MotionSkill
-        from gmmkvs_ros.core.model import ModelFileError
+        from gmmkvs_ros.robot.skill import MotionSkill
+        from gmmkvs_ros.learning.model import ModelFileError
         try:
             MotionSkill.load({str(fifo)!r})
         except ModelFileError as err:
@@ -104,7 +104,7 @@ def test_model_file_that_is_a_fifo_is_refused_without_blocking(tmp_path):
 def test_zip_bomb_model_is_refused_before_decompression(good_model, tmp_path):
     """A 300 MB entry of zeros compresses to ~0.3 MB; main decompressed all of it (a 2 GB
     variant took 2 GB of memory and 8 s of the generator's model callback group)."""
-    from gmmkvs_ros.core.model import ModelFileError
+    from gmmkvs_ros.learning.model import ModelFileError
 
     bomb = tmp_path / "bomb.npz"
     bomb.write_bytes(good_model.read_bytes())
@@ -132,7 +132,7 @@ def test_zip_bomb_model_is_refused_before_decompression(good_model, tmp_path):
 
 def test_npy_header_claiming_a_huge_array_is_a_model_file_error(good_model, tmp_path):
     """Main raised MemoryError (not ModelFileError) from a 100-byte entry claiming 745 GiB."""
-    from gmmkvs_ros.core.model import ModelFileError
+    from gmmkvs_ros.learning.model import ModelFileError
 
     path = tmp_path / "huge_header.npz"
     path.write_bytes(good_model.read_bytes())
@@ -146,7 +146,7 @@ def test_npy_header_claiming_a_huge_array_is_a_model_file_error(good_model, tmp_
 
 
 def test_model_with_thousands_of_entries_is_refused(good_model, tmp_path):
-    from gmmkvs_ros.core.model import ModelFileError
+    from gmmkvs_ros.learning.model import ModelFileError
 
     arrays = _arrays(good_model)
     arrays.update({f"x{i}": np.zeros(1) for i in range(200)})
@@ -155,7 +155,7 @@ def test_model_with_thousands_of_entries_is_refused(good_model, tmp_path):
 
 
 def test_non_symmetric_covariance_is_refused(good_model, tmp_path):
-    from gmmkvs_ros.core.model import ModelFileError
+    from gmmkvs_ros.learning.model import ModelFileError
 
     arrays = _arrays(good_model)
     cov = arrays["covariances"].copy()
@@ -170,7 +170,7 @@ def test_non_symmetric_covariance_is_refused(good_model, tmp_path):
                          ids=["nan", "scaled", "reflection"])
 def test_held_orientation_must_be_a_rotation(good_model, tmp_path, held):
     """Main loaded these; planning then failed with 'SVD did not converge' (NaN) or IK."""
-    from gmmkvs_ros.core.model import ModelFileError
+    from gmmkvs_ros.learning.model import ModelFileError
 
     arrays = _with_skill_meta(_arrays(good_model), held_orientation=held)
     with pytest.raises(ModelFileError, match="rotation|NaN"):
@@ -180,8 +180,8 @@ def test_held_orientation_must_be_a_rotation(good_model, tmp_path, held):
 def test_rollout_bound_is_limited(good_model, tmp_path):
     """max_duration 1e7 s at rollout_dt 1 ms: main loaded it, and with a model that never
     reaches its target ~/generate rolled out 10^10 steps (memory +50 MB/s, no answer)."""
-    from gmmkvs_ros.core.model import ModelFileError
-    from gmmkvs_ros.core.skill import MotionSkill, SkillInputError
+    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.robot.skill import MotionSkill, SkillInputError
 
     arrays = _with_skill_meta(_arrays(good_model), max_duration=1e7, rollout_dt=1e-3)
     with pytest.raises(ModelFileError, match="rollout"):
@@ -193,7 +193,7 @@ def test_rollout_bound_is_limited(good_model, tmp_path):
 
 def test_model_for_another_arm_is_refused(good_model, tmp_path):
     """Held up on main too: other joint names, or another URDF, are refused at load."""
-    from gmmkvs_ros.core.model import ModelFileError
+    from gmmkvs_ros.learning.model import ModelFileError
 
     other = _with_skill_meta(_arrays(good_model), joint_names=[f"joint_{i}" for i in range(1, 7)])
     with pytest.raises(ModelFileError, match="joints"):
@@ -209,7 +209,7 @@ def test_model_for_another_arm_is_refused(good_model, tmp_path):
 # --------------------------------------------------------- files where files do not belong
 def test_atomic_write_does_not_replace_a_fifo_or_device(tmp_path):
     """On main a model_path naming a FIFO (or, as root, /dev/zero) was replaced by a file."""
-    from gmmkvs_ros.core.fileio import atomic_write_bytes
+    from gmmkvs_ros.data.fileio import atomic_write_bytes
 
     fifo = tmp_path / "skill.npz"
     os.mkfifo(fifo)
@@ -220,7 +220,7 @@ def test_atomic_write_does_not_replace_a_fifo_or_device(tmp_path):
 
 
 def test_learner_refuses_a_fifo_as_model_path(tmp_path):
-    from gmmkvs_ros.nodes.learner import TrainingError, _save_atomically
+    from gmmkvs_ros.ros.nodes.learner import TrainingError, _save_atomically
 
     fifo = tmp_path / "skill.npz"
     os.mkfifo(fifo)
@@ -233,7 +233,7 @@ def test_learner_refuses_a_fifo_as_model_path(tmp_path):
     ("/tmp/a\x00b", "NUL"), ("x" * 5000, "characters long"),
 ])
 def test_string_parameters_refuse_nul_and_overlong_text(value, fragment):
-    from gmmkvs_ros.nodes._common import ParamSpec
+    from gmmkvs_ros.ros.nodes._common import ParamSpec
 
     assert fragment in ParamSpec("model_path", "a", "path").validate(value)
     assert fragment in ParamSpec("bag_paths", (), "paths", kind="str_list").validate(["ok", value])
@@ -264,7 +264,7 @@ def test_header_stamps_stepping_back_do_not_scramble_the_demonstration(tmp_path)
     """The arm's clock steps back 5 s halfway through (NTP, a restarted driver). Main
     sorted by stamp: the end of the motion came first, interleaved with its start, and
     training went on without a word. The receive times are monotonic: use them."""
-    from gmmkvs_ros.core.demos import read_demonstration
+    from gmmkvs_ros.data.demos import read_demonstration
 
     t, q = motion(seed=1, duration=6.0, rate=100.0)
     log_ns = 1_700_000_000_000_000_000 + np.round(t * 1e9).astype(np.int64)
@@ -280,7 +280,7 @@ def test_header_stamps_stepping_back_do_not_scramble_the_demonstration(tmp_path)
 
 def test_small_stamp_reordering_is_still_sorted(tmp_path):
     """Two neighbours swapped (multi-threaded publisher): still timed by the stamps."""
-    from gmmkvs_ros.core.demos import read_demonstration
+    from gmmkvs_ros.data.demos import read_demonstration
 
     t, q = motion(seed=2, duration=2.0, rate=100.0)
     stamps = 1_700_000_000_000_000_000 + np.round(t * 1e9).astype(np.int64)
@@ -425,7 +425,7 @@ def test_a_raising_callback_does_not_end_the_node(tmp_path):
     code = textwrap.dedent(f"""
         import sys
         from rclpy.node import Node
-        from gmmkvs_ros.nodes._common import run_node
+        from gmmkvs_ros.ros.nodes._common import run_node
 
         class Flaky(Node):
             def __init__(self):
@@ -523,7 +523,6 @@ def test_generate_requests_queued_before_a_stop_do_not_move_the_arm(tmp_path, go
                                      "execution": "topic"})
         try:
             cli = probe.client(Trigger, "/generator/generate", timeout=30.0)
-            stop = probe.client(Trigger, "/generator/stop", timeout=30.0)
             states.wait_for(20, timeout=20.0, what="sim_arm states")
             futures = [cli.call_async(Trigger.Request()) for _ in range(10)]
             traj.wait_for(1, timeout=30.0, what="the first trajectory")
@@ -534,7 +533,7 @@ def test_generate_requests_queued_before_a_stop_do_not_move_the_arm(tmp_path, go
             rg.wait_until(lambda: all(f.done() for f in futures), 60.0, "every queued request")
             time.sleep(1.0)
             after = [m for m, t in zip(traj.messages, traj.stamps) if t > t_stop and len(m.points) > 1]
-            from gmmkvs_ros.conversions import joint_state_to_arrays
+            from gmmkvs_ros.ros.conversions import joint_state_to_arrays
 
             q = np.array([joint_state_to_arrays(m).positions for m in states.messages[n_stop:]])
         finally:

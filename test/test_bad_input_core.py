@@ -29,10 +29,10 @@ from bad_bags import (
     write_joint_bag,
     write_string_bag,
 )
-from gmmkvs_ros.core import demos as demos_mod
-from gmmkvs_ros.core import kselect
-from gmmkvs_ros.core import model as model_mod
-from gmmkvs_ros.core import skill as skill_mod
+from gmmkvs_ros.data import demos as demos_mod
+from gmmkvs_ros.learning import kselect
+from gmmkvs_ros.learning import model as model_mod
+from gmmkvs_ros.robot import skill as skill_mod
 
 # ----------------------------------------------------------------------------- bags
 
@@ -516,7 +516,7 @@ def test_skill_file_for_another_arm_is_refused(case, saved_skill, tmp_path):
 
 def test_skill_loaded_for_a_different_urdf_is_refused(saved_skill):
     """Same file, but the arm it is loaded for has another forearm length."""
-    from gmmkvs_ros.paths import config_path
+    from gmmkvs_ros.data.paths import config_path
 
     path, _ = saved_skill
     urdf = config_path("aubo_c5.urdf").read_text().replace('xyz="0.408 0 0"', 'xyz="0.425 0 0"')

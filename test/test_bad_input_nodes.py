@@ -121,7 +121,7 @@ TRAJ_TOPIC = "/bad_input/joint_trajectory"
 @pytest.fixture(scope="module")
 def skill_files(work):
     """A good Cartesian model file, a truncated one and one with an unreachable target."""
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     times, pos = [], []
     for seed in range(4):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
-from gmmkvs_ros.core.bag import (
+from gmmkvs_ros.data.bag import (
     BagError,
     BagWriteError,
     Rosbag2McapWriter,
@@ -158,7 +158,7 @@ _CHILD = textwrap.dedent(
     import os, signal, sys
     sys.path.insert(0, {testdir!r})
     from test_bag import _cdr, T0, JS
-    from gmmkvs_ros.core.bag import Rosbag2McapWriter, default_qos_profile
+    from gmmkvs_ros.data.bag import Rosbag2McapWriter, default_qos_profile
     w = Rosbag2McapWriter({bag!r}, fsync=True)
     w.add_topic("/joint_states", JS, [default_qos_profile()])
     for i in range({n}):

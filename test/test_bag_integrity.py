@@ -26,8 +26,8 @@ from mcap.reader import make_reader
 
 from bad_bags import chunk_table
 
-import gmmkvs_ros.core.bag as bagmod
-from gmmkvs_ros.core.bag import (
+import gmmkvs_ros.data.bag as bagmod
+from gmmkvs_ros.data.bag import (
     BagWriteError,
     Rosbag2McapWriter,
     default_qos_profile,
@@ -200,7 +200,7 @@ _CHILD = textwrap.dedent(
     import os, signal, sys
     sys.path.insert(0, {testdir!r})
     from test_bag_integrity import _open, _stream
-    from gmmkvs_ros.core import bag
+    from gmmkvs_ros.data import bag
     flushed = []
     real = os.fsync
     w = None

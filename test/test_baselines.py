@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from gmmkvs_ros.core import systems as S
-from gmmkvs_ros.core.baselines import DMPBaseline, DMPBaselineError
+from gmmkvs_ros.experiments import systems as S
+from gmmkvs_ros.experiments.baselines import DMPBaseline, DMPBaselineError
 
 
 @pytest.fixture(scope="module")

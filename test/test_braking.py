@@ -1,4 +1,4 @@
-"""~/stop's braking plan (gmmkvs_ros.core.braking): it always brakes, within the limits.
+"""~/stop's braking plan (gmmkvs_ros.robot.braking): it always brakes, within the limits.
 
 The motion is judged independently of the module under test: test/safety_oracle.py's
 ``sample_motion`` re-derives the controller's interpolation (cubic without accelerations,
@@ -11,13 +11,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gmmkvs_ros.core.braking import (
+from gmmkvs_ros.robot.braking import (
     DURATION_MARGIN,
     braking_plan,
     check_braking,
     commanded_state,
 )
-from gmmkvs_ros.core.timing import JointTrajectory, load_joint_limits, validate_joint_trajectory
+from gmmkvs_ros.robot.timing import JointTrajectory, load_joint_limits, validate_joint_trajectory
 from hypothesis_profiles import examples
 from safety_oracle import load_oracle_limits, sample_motion
 

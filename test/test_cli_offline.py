@@ -11,8 +11,8 @@ import yaml
 
 from bad_bags import messages_before
 from gmmkvs_ros import cli
-from gmmkvs_ros.core.demos import read_demonstration
-from gmmkvs_ros.core.kinematics import JOINT_NAMES
+from gmmkvs_ros.data.demos import read_demonstration
+from gmmkvs_ros.robot.kinematics import JOINT_NAMES
 
 SAMPLES = Path(__file__).resolve().parent.parent / "msg_samples" / "demos"
 MINE = ("train", "generate", "inspect", "evaluate", "make-samples", "recover")
@@ -219,7 +219,7 @@ def test_generate_to_a_goal(model, tmp_path, capsys):
     assert "from the goal, validated" in err
     import yaml
 
-    from gmmkvs_ros.core.kinematics import ArmKinematics
+    from gmmkvs_ros.robot.kinematics import ArmKinematics
 
     doc = yaml.safe_load((tmp_path / "g.yaml").read_text())
     pts = doc["points"] if isinstance(doc, dict) and "points" in doc else doc["trajectory"]["points"]

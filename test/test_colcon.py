@@ -111,7 +111,7 @@ def test_installed_package_resolves_from_install_space(workspace: Path) -> None:
     """The installed code and data are used, not the source tree's editable install."""
     env = _run_env(workspace, 0)
     probe = (
-        "import gmmkvs_ros, gmmkvs_ros.paths as p\n"
+        "import gmmkvs_ros, gmmkvs_ros.data.paths as p\n"
         "from ament_index_python.packages import get_package_prefix\n"
         "print(get_package_prefix('gmmkvs_ros')); print(gmmkvs_ros.__file__); print(p.share_dir())\n"
     )

@@ -1,4 +1,4 @@
-"""Workspace and self-collision gate (gmmkvs_ros.core.collision), checked against the
+"""Workspace and self-collision gate (gmmkvs_ros.robot.collision), checked against the
 independent oracle in test/workspace_oracle.py.
 
 * the URDF's capsules, the pairs checked and the batched point kinematics agree with an
@@ -22,7 +22,7 @@ import pytest
 
 import workspace_cases as wc
 import workspace_oracle as wo
-from gmmkvs_ros.core.collision import (
+from gmmkvs_ros.robot.collision import (
     CollisionModelError,
     WorkspaceError,
     WorkspaceGate,
@@ -31,15 +31,14 @@ from gmmkvs_ros.core.collision import (
     check_points,
     demonstrated_workspace,
 )
-from gmmkvs_ros.core.kinematics import JOINT_NAMES, ArmKinematics
-from gmmkvs_ros.core.skill import MotionSkill, PlanningError
-from gmmkvs_ros.core.timing import (
-    JointTrajectory,
+from gmmkvs_ros.robot.kinematics import ArmKinematics
+from gmmkvs_ros.robot.skill import MotionSkill, PlanningError
+from gmmkvs_ros.robot.timing import (
     load_joint_limits,
     sample_trajectory,
     time_parameterize,
 )
-from gmmkvs_ros.paths import config_path, samples_dir
+from gmmkvs_ros.data.paths import config_path, samples_dir
 
 READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
 KIN = ArmKinematics()
@@ -55,7 +54,7 @@ def gate() -> WorkspaceGate:
 
 @pytest.fixture(scope="module")
 def sample_demos():
-    from gmmkvs_ros.core.demos import read_demonstrations
+    from gmmkvs_ros.data.demos import read_demonstrations
 
     return read_demonstrations(DEMOS_DIR)
 
@@ -382,7 +381,7 @@ def test_the_random_motions_exercise_every_refusal():
 @pytest.mark.ros
 def test_generator_refuses_through_the_table_and_names_it(tmp_path, demo_skill, sample_demos):
     import rosgraph as rg
-    from gmmkvs_ros.conversions import parse_trigger_message
+    from gmmkvs_ros.ros.conversions import parse_trigger_message
 
     model = tmp_path / "skill.json"
     demo_skill.save(model)

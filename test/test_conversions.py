@@ -1,4 +1,4 @@
-"""conversions.py: arrays <-> ROS messages (no graph needed, messages are plain objects)."""
+"""ros/conversions.py: arrays <-> ROS messages (no graph needed, messages are plain objects)."""
 from __future__ import annotations
 
 import numpy as np
@@ -10,8 +10,8 @@ from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 from trajectory_msgs.msg import JointTrajectoryPoint
 from visualization_msgs.msg import Marker
 
-from gmmkvs_ros import conversions as cv
-from gmmkvs_ros.core.kinematics import JOINT_NAMES
+from gmmkvs_ros.ros import conversions as cv
+from gmmkvs_ros.robot.kinematics import JOINT_NAMES
 
 
 def test_joint_state_reordered_by_name():
@@ -79,7 +79,7 @@ def test_duration_rejects_bad(bad):
 
 
 def _core_traj(n=5, with_acc=True):
-    from gmmkvs_ros.core import timing
+    from gmmkvs_ros.robot import timing
 
     rng = np.random.default_rng(0)
     t = np.cumsum(np.full(n, 0.1))

@@ -139,8 +139,8 @@ def _finished_digest(d: Path, names: set[str]) -> dict[str, str]:
 
 
 def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
-    from gmmkvs_ros.core.bag import find_partial_bags, is_partial_bag
-    from gmmkvs_ros.core.demos import read_demonstration
+    from gmmkvs_ros.data.bag import find_partial_bags, is_partial_bag
+    from gmmkvs_ros.data.demos import read_demonstration
 
     demo_dir = tmp_path / "demos"
     demo_dir.mkdir()
@@ -178,7 +178,7 @@ def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
     assert len(partials) == 1, f"expected one partial bag, found {partials}"
     partial = partials[0]
     assert is_partial_bag(partial)
-    from gmmkvs_ros import demo_store
+    from gmmkvs_ros.data import demo_store
 
     assert [Path(p) for p in demo_store.list_partials(demo_dir)] == [partial], "not listed as partial"
     # the finished demo is untouched by the crash
@@ -214,7 +214,7 @@ def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
 
 
 def test_recorder_start_recovers_automatically(domain, probe, tmp_path):
-    from gmmkvs_ros.core.bag import find_partial_bags
+    from gmmkvs_ros.data.bag import find_partial_bags
 
     demo_dir = tmp_path / "demos"
     demo_dir.mkdir()
@@ -251,7 +251,7 @@ def test_recorder_start_recovers_automatically(domain, probe, tmp_path):
 def test_learner_sigkill_during_training_keeps_previous_model(domain, probe, tmp_path):
     from std_srvs.srv import Trigger
 
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     demos = tmp_path / "demos"
     for seed in range(4):

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gmmkvs_ros.core.bag import Rosbag2McapWriter, jazzy_typestore
-from gmmkvs_ros.core.demos import (
+from gmmkvs_ros.data.bag import Rosbag2McapWriter, jazzy_typestore
+from gmmkvs_ros.data.demos import (
     JOINT_STATE_TYPE,
     DemoError,
     DemoWarning,
@@ -20,7 +20,7 @@ from gmmkvs_ros.core.demos import (
     read_demonstrations,
     write_demonstration,
 )
-from gmmkvs_ros.core.kinematics import JOINT_NAMES
+from gmmkvs_ros.robot.kinematics import JOINT_NAMES
 
 T0 = 1_700_000_000_000_000_000
 DT = 5_000_000  # 200 Hz
@@ -406,7 +406,7 @@ def test_preprocess_threshold_parameters_are_checked():
 
 # -- the training read path: unusable bags in a folder are skipped and named (issue 14.6)
 def test_load_training_set_skips_unusable_bags_found_in_a_folder(tmp_path):
-    from gmmkvs_ros.core.demos import load_training_set
+    from gmmkvs_ros.data.demos import load_training_set
 
     folder = tmp_path / "demos"
     for name in ("a_good", "b_good"):

@@ -1,7 +1,7 @@
 """Atomic writes keep the previous file on failure and leave no temporary files."""
 import pytest
 
-from gmmkvs_ros.core.fileio import atomic_path, atomic_write_bytes, atomic_write_text
+from gmmkvs_ros.data.fileio import atomic_path, atomic_write_bytes, atomic_write_text
 
 
 def test_write_replaces_and_leaves_no_temporary(tmp_path):

@@ -22,7 +22,7 @@ CONTROLLER = "/joint_trajectory_controller/joint_trajectory"
 
 
 def _fit_skill(n_components, seeds, space="cartesian", **skill_params):
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     times, pos = [], []
     for seed in seeds:
@@ -127,7 +127,7 @@ def _wait_event(watch, kind, start, timeout):
 
 
 def _q(msg) -> np.ndarray:
-    from gmmkvs_ros.conversions import joint_state_to_arrays
+    from gmmkvs_ros.ros.conversions import joint_state_to_arrays
 
     return joint_state_to_arrays(msg).positions
 
@@ -146,8 +146,8 @@ def _generate(probe, timeout=20.0):
 
 def _jog(probe, watch, q_goal):
     """Move the simulated arm to q_goal with a validated trajectory (as an operator would)."""
-    from gmmkvs_ros.conversions import trajectory_to_msg
-    from gmmkvs_ros.core.timing import load_joint_limits, time_parameterize, validate_joint_trajectory
+    from gmmkvs_ros.ros.conversions import trajectory_to_msg
+    from gmmkvs_ros.robot.timing import load_joint_limits, time_parameterize, validate_joint_trajectory
 
     limits = load_joint_limits()
     q_now = _q(watch["states"].last())
@@ -176,9 +176,9 @@ def _controller_pub(probe):
 
 
 def test_generate_is_executed_by_sim_arm_to_the_target(nodes, probe, watch, models):
-    from gmmkvs_ros.conversions import parse_trigger_message
-    from gmmkvs_ros.core.kinematics import JOINT_NAMES, ArmKinematics
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.ros.conversions import parse_trigger_message
+    from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     skill = MotionSkill.load(str(models["a"]))
     target = np.asarray(skill.model_.target_)
@@ -233,7 +233,7 @@ def test_diagnostics_report_the_generator_state(nodes, probe, watch):
 
 
 def test_stop_holds_the_arm_mid_motion(nodes, probe, watch):
-    from gmmkvs_ros.conversions import parse_trigger_message
+    from gmmkvs_ros.ros.conversions import parse_trigger_message
 
     # seed 4: the longest of the training starts (seed 3's start has the wrist 4 cm below
     # the table plane z = 0, which the workspace gate refuses)
@@ -278,7 +278,7 @@ def test_stop_holds_the_arm_mid_motion(nodes, probe, watch):
 
 
 def test_dry_run_publishes_the_preview_only(nodes, probe, watch):
-    from gmmkvs_ros.conversions import parse_trigger_message
+    from gmmkvs_ros.ros.conversions import parse_trigger_message
 
     (res,) = probe.set_parameters("generator", {"dry_run": True})
     assert res.successful, res.reason
@@ -304,7 +304,7 @@ def test_model_announcement_replaces_the_model(nodes, probe, watch, models):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from gmmkvs_ros.conversions import parse_trigger_message
+    from gmmkvs_ros.ros.conversions import parse_trigger_message
 
     qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

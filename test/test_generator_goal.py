@@ -24,7 +24,7 @@ def setup(tmp_path_factory):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_srvs.srv import Trigger
 
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     work: Path = tmp_path_factory.mktemp("generator_goal")
     times, pos = [], []

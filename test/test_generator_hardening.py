@@ -180,7 +180,7 @@ class Streamer:
 
 # ------------------------------------------------------------------ 1. stop during planning
 def test_stop_during_planning_cancels_the_plan(graph_factory, slow_model):
-    from gmmkvs_ros.conversions import parse_trigger_message
+    from gmmkvs_ros.ros.conversions import parse_trigger_message
     from std_srvs.srv import Trigger
 
     g = graph_factory(model_path=str(slow_model))
@@ -228,7 +228,7 @@ def test_stop_during_planning_cancels_the_plan(graph_factory, slow_model):
 
 # ------------------------------------------------------------ 2. a second, stale publisher
 def test_second_stale_publisher_refuses_every_plan(graph_factory):
-    from gmmkvs_ros.core.kinematics import JOINT_NAMES
+    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
 
     g = graph_factory()
     g.ready_dry_run()
@@ -264,8 +264,8 @@ def test_second_stale_publisher_refuses_every_plan(graph_factory):
 
 # ------------------------------------------------- 3. gripper-only JointStates during ~/stop
 def _jog_trajectory(q_from, q_to):
-    from gmmkvs_ros.conversions import trajectory_to_msg
-    from gmmkvs_ros.core.timing import load_joint_limits, time_parameterize
+    from gmmkvs_ros.ros.conversions import trajectory_to_msg
+    from gmmkvs_ros.robot.timing import load_joint_limits, time_parameterize
 
     limits = load_joint_limits()
     path = q_from + np.linspace(0, 1, 30)[:, None] * (q_to - q_from)[None, :]
@@ -275,7 +275,7 @@ def _jog_trajectory(q_from, q_to):
 
 
 def test_stop_brakes_mid_motion_with_a_gripper_stream(graph_factory):
-    from gmmkvs_ros.conversions import joint_state_to_arrays, parse_trigger_message
+    from gmmkvs_ros.ros.conversions import joint_state_to_arrays, parse_trigger_message
     from trajectory_msgs.msg import JointTrajectory
 
     g = graph_factory()
@@ -345,7 +345,7 @@ def test_stop_brakes_mid_motion_with_a_gripper_stream(graph_factory):
 # ------------------------------------------------- 4. a moving arm without usable velocities
 @pytest.mark.parametrize("velocity", [[], [0.0] * 5], ids=["empty", "five_values"])
 def test_moving_arm_without_velocities_is_not_at_rest(graph_factory, velocity):
-    from gmmkvs_ros.core.kinematics import JOINT_NAMES
+    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
 
     g = graph_factory(sim=False)
     clock = g.probe.node
@@ -383,7 +383,7 @@ def test_moving_arm_without_velocities_is_not_at_rest(graph_factory, velocity):
 
 # ------------------------------------------------------ ~/stop without any usable joint state
 def test_stop_without_joint_states_brakes_from_the_commanded_setpoint(graph_factory):
-    from gmmkvs_ros.conversions import parse_trigger_message
+    from gmmkvs_ros.ros.conversions import parse_trigger_message
 
     g = graph_factory()
     g.ready_dry_run()

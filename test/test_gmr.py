@@ -1,9 +1,9 @@
-"""Tests of gmmkvs_ros.core.gmr: conditioning, fast single-point paths, agreement with gmr."""
+"""Tests of gmmkvs_ros.learning.gmr: conditioning, fast single-point paths, agreement with gmr."""
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from gmmkvs_ros.core.gmr import GMR, GMRError
+from gmmkvs_ros.learning.gmr import GMR, GMRError
 
 
 def random_mixture(rng, k, D):

@@ -1,4 +1,4 @@
-"""Tests of gmmkvs_ros.core.kinematics (Pinocchio model of the AUBO-C5); no ROS."""
+"""Tests of gmmkvs_ros.robot.kinematics (Pinocchio model of the AUBO-C5); no ROS."""
 from __future__ import annotations
 
 import subprocess
@@ -8,8 +8,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from gmmkvs_ros.core.kinematics import JOINT_NAMES, ArmKinematics, KinematicsError
-from gmmkvs_ros.paths import config_path
+from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics, KinematicsError
+from gmmkvs_ros.data.paths import config_path
 
 
 @pytest.fixture(scope="module")
@@ -153,7 +153,7 @@ def test_bad_inputs_raise_actionable_errors(kin):
 
 def test_core_kinematics_timing_skill_import_no_ros():
     code = (
-        "import sys, gmmkvs_ros.core.kinematics, gmmkvs_ros.core.timing, gmmkvs_ros.core.skill; "
+        "import sys, gmmkvs_ros.robot.kinematics, gmmkvs_ros.robot.timing, gmmkvs_ros.robot.skill; "
         "bad = [m for m in sys.modules if m.startswith('rclpy') or m.endswith('_msgs')]; "
         "assert not bad, bad"
     )

@@ -1,4 +1,4 @@
-"""Tests of gmmkvs_ros.core.kselect: KVS (eq. 7), elbow, BIC, overflow safety, bad input."""
+"""Tests of gmmkvs_ros.learning.kselect: KVS (eq. 7), elbow, BIC, overflow safety, bad input."""
 import json
 
 import numpy as np
@@ -7,7 +7,7 @@ from hypothesis import assume, given, settings, strategies as st
 from sklearn.cluster import KMeans
 from threadpoolctl import threadpool_limits
 
-from gmmkvs_ros.core.kselect import (
+from gmmkvs_ros.learning.kselect import (
     KSelection,
     SelectionInputError,
     select_k,
@@ -202,7 +202,7 @@ def test_prefix_seeded_path_equals_explicit_restarts():
     from sklearn.cluster import kmeans_plusplus
     from sklearn.utils import check_random_state
 
-    from gmmkvs_ros.core.kselect import _kmeans_path
+    from gmmkvs_ros.learning.kselect import _kmeans_path
 
     X = np.concatenate([blobs(5, seed=1), np.random.default_rng(1).normal(scale=5, size=(80, 2))])
     seeds = check_random_state(4).randint(np.iinfo(np.int32).max, size=3)

@@ -66,16 +66,16 @@ def _console_scripts(kwargs: dict[str, Any]) -> dict[str, str]:
 def _parameter_names(executable: str, kwargs: dict[str, Any]) -> set[str]:
     """Names in the parameter tables (tuples of ParamSpec) a console script's node declares.
 
-    The node module's own table, plus those of the gmmkvs_ros.nodes modules whose classes
-    it uses (the generator's execution parameters live in nodes/_execution.py).
+    The node module's own table, plus those of the gmmkvs_ros.ros.nodes modules whose classes
+    it uses (the generator's execution parameters live in ros/nodes/_execution.py).
     """
-    from gmmkvs_ros.nodes._common import ParamSpec
+    from gmmkvs_ros.ros.nodes._common import ParamSpec
 
     module = importlib.import_module(_console_scripts(kwargs)[executable].split(":")[0])
     related = {module}
     for value in vars(module).values():
         name = getattr(value, "__module__", None)
-        if isinstance(name, str) and name.startswith("gmmkvs_ros.nodes.") and name in sys.modules:
+        if isinstance(name, str) and name.startswith("gmmkvs_ros.ros.nodes.") and name in sys.modules:
             related.add(sys.modules[name])
     names: set[str] = set()
     own = 0

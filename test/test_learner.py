@@ -6,7 +6,6 @@ and talk to it through a probe node; waits are bounded and condition-based.
 from __future__ import annotations
 
 import json
-import math
 import time
 from pathlib import Path
 
@@ -16,7 +15,7 @@ import pytest
 import rosgraph as rg
 from bad_bags import mcap_of, motion, write_joint_bag
 
-from gmmkvs_ros.nodes.learner import LearnerConfig, LearnerConfigError, train
+from gmmkvs_ros.ros.nodes.learner import LearnerConfig, LearnerConfigError, train
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -67,7 +66,7 @@ def test_config_accepts_auto_and_numeric_theta():
 
 
 def test_train_writes_model_and_plots_atomically(demo_dir, tmp_path):
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     model = tmp_path / "model" / "skill.json"
     cfg = LearnerConfig(demo_dir=str(demo_dir), model_path=str(model), space="joint", k_max=8)
@@ -88,7 +87,7 @@ def test_train_writes_model_and_plots_atomically(demo_dir, tmp_path):
 
 
 def _times_of(cfg: LearnerConfig) -> list[np.ndarray]:
-    from gmmkvs_ros.nodes.learner import load_training_demos
+    from gmmkvs_ros.ros.nodes.learner import load_training_demos
 
     demos, _, _ = load_training_demos(cfg)
     return [d.times for d in demos]
@@ -199,8 +198,8 @@ def test_train_over_service_answers_others_during_training_and_announces(
         learner, probe, announcements, diagnostics, work):
     from std_srvs.srv import Trigger
 
-    from gmmkvs_ros.conversions import parse_trigger_message
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.ros.conversions import parse_trigger_message
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     cli = probe.client(Trigger, "/learner/train")
     t0 = time.monotonic()

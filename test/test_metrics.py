@@ -1,8 +1,8 @@
-"""Tests of gmmkvs_ros.core.metrics (paper eqs. 15-16)."""
+"""Tests of gmmkvs_ros.experiments.metrics (paper eqs. 15-16)."""
 import numpy as np
 import pytest
 
-from gmmkvs_ros.core.metrics import MetricsError, evaluate, final_distance, mae, point_errors, rmse
+from gmmkvs_ros.experiments.metrics import MetricsError, evaluate, final_distance, mae, point_errors, rmse
 
 
 def test_one_dimensional_is_paper_formula():
@@ -56,7 +56,7 @@ def test_final_distance_shape_mismatch():
 
 
 # ----------------------------------------------------------------- accuracy metrics
-from gmmkvs_ros.core.metrics import (  # noqa: E402
+from gmmkvs_ros.experiments.metrics import (  # noqa: E402
     arrival_time,
     nearest_demo_floor,
     peak_error,

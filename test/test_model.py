@@ -1,4 +1,4 @@
-"""Tests of gmmkvs_ros.core.model.TrajectoryModel: fit, GMR, rollout, files, bad input."""
+"""Tests of gmmkvs_ros.learning.model.TrajectoryModel: fit, GMR, rollout, files, bad input."""
 import json
 import os
 import pickle
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from gmmkvs_ros.core.kselect import KSelection
-from gmmkvs_ros.core.model import (
+from gmmkvs_ros.learning.kselect import KSelection
+from gmmkvs_ros.learning.model import (
     ModelFileError,
     ModelInputError,
     NotFittedError,
@@ -288,7 +288,7 @@ def test_noise_free_joint_demonstrations_fit():
 
 
 def test_spd_inverse_matches_inv_when_well_conditioned():
-    from gmmkvs_ros.core.kselect import _spd_inverse
+    from gmmkvs_ros.learning.kselect import _spd_inverse
 
     rng = np.random.default_rng(3)
     a = rng.normal(size=(4, 4))
@@ -302,7 +302,7 @@ def test_spd_inverse_matches_inv_when_well_conditioned():
 
 
 # ----------------------------------------------------------------- generate / phase mode
-from gmmkvs_ros.core.model import FILE_VERSION, blend_profile  # noqa: E402
+from gmmkvs_ros.learning.model import FILE_VERSION, blend_profile  # noqa: E402
 
 
 def _curved_demos(n=5, seed=0):
@@ -326,7 +326,7 @@ def phase_model():
 
 
 def test_phase_generate_is_exact_at_both_ends_and_follows_the_demonstrations(phase_model):
-    from gmmkvs_ros.core.metrics import shape_error
+    from gmmkvs_ros.experiments.metrics import shape_error
 
     m, P, Ts = phase_model
     assert m.theta_divisor_ == 100.0 and m.n_components_ >= 2
@@ -342,7 +342,7 @@ def test_phase_generate_is_exact_at_both_ends_and_follows_the_demonstrations(pha
 
 
 def test_phase_goal_moves_the_end_and_keeps_the_shape(phase_model):
-    from gmmkvs_ros.core.metrics import shape_error
+    from gmmkvs_ros.experiments.metrics import shape_error
 
     m, P, _ = phase_model
     base = m.generate(P[0][0], 0.01)

@@ -14,7 +14,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from gmmkvs_ros.core.model import FILE_VERSION, ModelFileError, TrajectoryModel
+from gmmkvs_ros.learning.model import FILE_VERSION, ModelFileError, TrajectoryModel
 from test_model import demos
 
 KINDS = ["state-stabilized", "state-unstabilized", "time"]

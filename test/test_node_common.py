@@ -1,4 +1,4 @@
-"""nodes/_common.py: parameter table -> descriptors, validation at start-up and on set.
+"""ros/nodes/_common.py: parameter table -> descriptors, validation at start-up and on set.
 
 In-process nodes in a private Context (no graph traffic is needed: parameters are set
 through the node's own API, which runs the same callbacks as a remote `ros2 param set`).
@@ -14,7 +14,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from gmmkvs_ros.nodes._common import ParamSpec, ParameterBinding, ParameterError, positive
+from gmmkvs_ros.ros.nodes._common import ParamSpec, ParameterBinding, ParameterError, positive
 
 import rosgraph
 

@@ -12,10 +12,10 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from gmmkvs_ros import demo_store
-from gmmkvs_ros.conversions import joint_state_msg, joint_state_to_arrays, parse_trigger_message
-from gmmkvs_ros.core.bag import Rosbag2McapWriter
-from gmmkvs_ros.core.kinematics import JOINT_NAMES
+from gmmkvs_ros.data import demo_store
+from gmmkvs_ros.ros.conversions import joint_state_msg, joint_state_to_arrays, parse_trigger_message
+from gmmkvs_ros.data.bag import Rosbag2McapWriter
+from gmmkvs_ros.robot.kinematics import JOINT_NAMES
 
 import rosgraph
 
@@ -253,7 +253,7 @@ def test_manual_start_stop_writes_the_raw_bytes(graph):
     content = BagContent(bag)
     np.testing.assert_allclose(content.positions[-1], stream.q, atol=1e-12)
     # what the learner reads (core.demos; messages without efforts, as rclpy serialises them)
-    from gmmkvs_ros.core.demos import read_demonstration
+    from gmmkvs_ros.data.demos import read_demonstration
 
     demo = read_demonstration(bag)
     assert demo.n_samples == n
@@ -417,7 +417,7 @@ def test_recovered_bag_whose_name_is_taken_is_renamed_consistently(tmp_path):
 
 
 def test_late_then_catching_up_stamps_are_gaps_not_drops(tmp_path):
-    from gmmkvs_ros.nodes.recorder import _Recording
+    from gmmkvs_ros.ros.nodes.recorder import _Recording
 
     class W:  # stands in for the bag writer: only the statistics are under test
         def write_raw(self, *a):

@@ -20,7 +20,7 @@ from rclpy.qos import QoSProfile
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from gmmkvs_ros.conversions import joint_state_msg, parse_trigger_message
+from gmmkvs_ros.ros.conversions import joint_state_msg, parse_trigger_message
 
 import rosgraph
 from bad_bags import motion, write_joint_bag
@@ -318,8 +318,8 @@ def test_new_parameters_refuse_abuse(g, name, value):
 
 # ------------------------------------------------------------------------- no graph
 def test_joint_name_check_is_linear_and_its_message_short():
-    from gmmkvs_ros.conversions import joint_name_mismatch
-    from gmmkvs_ros.core.kinematics import JOINT_NAMES
+    from gmmkvs_ros.ros.conversions import joint_name_mismatch
+    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
 
     n = 200_000  # quadratic names.count() took minutes here; one pass is instant
     names = [f"j{i}" for i in range(n)] + [JOINT_NAMES[0]] * 2
@@ -331,7 +331,7 @@ def test_joint_name_check_is_linear_and_its_message_short():
 
 
 def test_stamp_clock_flags_jumps_once_and_follows_a_clock_reset():
-    from gmmkvs_ros.nodes.recorder import _StampClock
+    from gmmkvs_ros.ros.nodes.recorder import _StampClock
 
     clock = _StampClock(tolerance=1.0)
     out = [clock(100.0 + 0.005 * k, 5.0 + 0.005 * k) for k in range(10)]
@@ -348,7 +348,7 @@ def test_stamp_clock_flags_jumps_once_and_follows_a_clock_reset():
 @pytest.mark.parametrize("attack", [_delete_bag_dir, _replace_data_file],
                          ids=["bag_dir_deleted", "data_file_replaced"])
 def test_writer_detects_its_data_file_gone_and_writes_no_metadata(tmp_path, attack):
-    from gmmkvs_ros.core.bag import BagWriteError, Rosbag2McapWriter
+    from gmmkvs_ros.data.bag import BagWriteError, Rosbag2McapWriter
     from rclpy.serialization import serialize_message
 
     bag = tmp_path / "bag"

@@ -16,13 +16,13 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from gmmkvs_ros.commands import replay
-from gmmkvs_ros.conversions import joint_state_msg, parse_trigger_message
-from gmmkvs_ros.core.bag import Rosbag2McapWriter
+from gmmkvs_ros.cli import replay
+from gmmkvs_ros.ros.conversions import joint_state_msg, parse_trigger_message
+from gmmkvs_ros.data.bag import Rosbag2McapWriter
 
 import rosgraph
 
-REPLAY = "gmmkvs_ros.commands.replay"  # the subcommand alone: the full CLI imports much more
+REPLAY = "gmmkvs_ros.cli.replay"  # the subcommand alone: the full CLI imports much more
 
 READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
 

@@ -8,14 +8,11 @@ tool would have.
 """
 from __future__ import annotations
 
-import json
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from gmmkvs_ros.core.kinematics import ArmKinematics, KinematicsError, load_robot_description
+from gmmkvs_ros.robot.kinematics import ArmKinematics, KinematicsError, load_robot_description
 
 ROBOT = """<?xml version="1.0"?>
 <robot name="customer_c5">
@@ -70,7 +67,7 @@ Q = np.array([[0.0, -0.26, 1.74, 0.43, 1.57, 0.0], [0.4, 0.2, 1.1, -0.3, 1.2, 0.
 def _fit(seeds=range(4)):
     from bad_bags import motion
 
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     times, pos = zip(*(motion(seed=s, duration=2.5, rate=100.0) for s in seeds))
     return MotionSkill(space="cartesian", n_components=2, random_state=0).fit(list(times), list(pos))
@@ -122,15 +119,15 @@ def test_unusable_descriptions_are_refused_with_the_reason(urdf, frames, match) 
 
 
 def test_a_skill_plans_on_the_robots_description_and_refuses_another_arm(tmp_path) -> None:
-    from gmmkvs_ros.core.model import ModelFileError
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     f = tmp_path / "skill.json"
     skill = _fit()
     skill.save(f)
     # the same arm under other link names: plans exactly as with the package URDF
     mine = MotionSkill.load(f, urdf=ROBOT, **FRAMES)
-    from gmmkvs_ros.core.collision import WorkspaceSettings
+    from gmmkvs_ros.robot.collision import WorkspaceSettings
 
     wide = WorkspaceSettings(workspace_margin=WIDE_MARGIN)
     a, b = skill.plan(Q[0], workspace=wide), mine.plan(Q[0], workspace=wide)
@@ -143,8 +140,8 @@ def test_a_skill_plans_on_the_robots_description_and_refuses_another_arm(tmp_pat
 
 def test_rounded_angles_are_the_same_arm_a_shorter_link_is_not(tmp_path) -> None:
     """The flange-pose check tolerates rpy written to 4 decimals, not a 1 mm change."""
-    from gmmkvs_ros.core.model import ModelFileError
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     f = tmp_path / "skill.json"
     _fit().save(f)
@@ -247,7 +244,7 @@ def test_generator_waits_for_then_uses_the_latched_robot_description(graph) -> N
     msg = path.last()
     assert msg.header.frame_id == "base"  # base_frame, not a frame the driver lacks
     # the preview is the package arm's tool path (the same chain under other names)
-    from gmmkvs_ros.core.skill import MotionSkill
+    from gmmkvs_ros.robot.skill import MotionSkill
 
     target = np.asarray(MotionSkill.load(g["model"]).model_.target_)
     last = msg.poses[-1].pose.position

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import yaml
 
-from gmmkvs_ros.core.demos import read_demonstration, read_demonstrations
-from gmmkvs_ros.core.kinematics import JOINT_NAMES, ArmKinematics
-from gmmkvs_ros.core.samples import (
+from gmmkvs_ros.data.demos import read_demonstration, read_demonstrations
+from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.experiments.samples import (
     PLACE_POSITION,
     SampleError,
     design_demonstrations,

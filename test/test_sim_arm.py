@@ -9,8 +9,8 @@ from builtin_interfaces.msg import Duration, Time
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 from trajectory_msgs.msg import JointTrajectoryPoint
 
-from gmmkvs_ros.core.kinematics import JOINT_NAMES, ArmKinematics
-from gmmkvs_ros.nodes.sim_arm import READY_POSE, Spline, check_trajectory_msg
+from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.ros.nodes.sim_arm import READY_POSE, Spline, check_trajectory_msg
 
 import rosgraph
 
@@ -324,7 +324,7 @@ def test_hand_guide_with_a_missing_bag_fails_cleanly(graph, tmp_path):
 
 
 def test_hand_guided_plays_the_demonstration(graph, tmp_path):
-    from gmmkvs_ros.core.demos import Demonstration, write_demonstration
+    from gmmkvs_ros.data.demos import Demonstration, write_demonstration
 
     probe, states, events = graph["probe"], graph["states"], graph["events"]
     t = np.arange(0, 1.5, 0.005)
@@ -363,7 +363,7 @@ def test_hand_guided_plays_the_demonstration(graph, tmp_path):
     assert stamps[moving[-1]] - stamps[moving[0]] == pytest.approx(t[-1] - t[0], abs=0.1)
     np.testing.assert_allclose(played[-1], q[-1], atol=1e-9)
     # the recorder (auto segmentation) recorded the drag; core.demos reads its bag back
-    from gmmkvs_ros.core.demos import read_demonstration
+    from gmmkvs_ros.data.demos import read_demonstration
 
     col = rec_status
     col.wait_for(lambda ms: json.loads(ms[-1].data)["saved"] == saved_before + 1
@@ -378,7 +378,7 @@ def test_hand_guided_plays_the_demonstration(graph, tmp_path):
 
 # ------------------------------------------------- action tolerances (no graph, no control_msgs)
 def _settings(**over):
-    from gmmkvs_ros.nodes.sim_arm import SimArmSettings
+    from gmmkvs_ros.ros.nodes.sim_arm import SimArmSettings
 
     base = dict(joint_names=JOINT_NAMES, initial_positions=READY_POSE, publish_rate=200.0,
                 joint_states_topic="/joint_states", trajectory_topic="/t", action_name="/a",
@@ -406,7 +406,7 @@ def _goal(path=(), goal=(), goal_time=0.0):
 
 
 def test_goal_tolerances_zero_keeps_default_negative_disables_positive_replaces():
-    from gmmkvs_ros.nodes.sim_arm import goal_tolerances
+    from gmmkvs_ros.ros.nodes.sim_arm import goal_tolerances
 
     s = _settings(path_tolerance=0.2, goal_tolerance=0.05, goal_time=1.5)
     tol = goal_tolerances(_goal(path=[_tol("wrist1_joint", position=-1.0),
@@ -423,14 +423,14 @@ def test_goal_tolerances_zero_keeps_default_negative_disables_positive_replaces(
 
 
 def test_goal_tolerance_for_an_unknown_joint_is_a_rejection_reason():
-    from gmmkvs_ros.nodes.sim_arm import goal_tolerances
+    from gmmkvs_ros.ros.nodes.sim_arm import goal_tolerances
 
     why = goal_tolerances(_goal(goal=[_tol("elbow", position=0.1)]), JOINT_NAMES, _settings())
     assert isinstance(why, str) and "'elbow'" in why and "goal_tolerance" in why
 
 
 def test_tolerance_violation_names_the_joint_and_quantity():
-    from gmmkvs_ros.nodes.sim_arm import tolerance_violation
+    from gmmkvs_ros.ros.nodes.sim_arm import tolerance_violation
 
     tol = np.zeros((3, 6))
     tol[0, 3] = 0.05

@@ -1,14 +1,14 @@
-"""Tests of gmmkvs_ros.core.skill.MotionSkill: both learning spaces, rejections, files."""
+"""Tests of gmmkvs_ros.robot.skill.MotionSkill: both learning spaces, rejections, files."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from gmmkvs_ros.core.kinematics import JOINT_NAMES, ArmKinematics
-from gmmkvs_ros.core.model import ModelFileError, TrajectoryModel
-from gmmkvs_ros.core.skill import MotionSkill, PlanningError, SkillInputError
-from gmmkvs_ros.core.timing import load_joint_limits, validate_joint_trajectory
-from gmmkvs_ros.paths import config_path
+from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.learning.model import ModelFileError, TrajectoryModel
+from gmmkvs_ros.robot.skill import MotionSkill, PlanningError, SkillInputError
+from gmmkvs_ros.robot.timing import load_joint_limits, validate_joint_trajectory
+from gmmkvs_ros.data.paths import config_path
 
 READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
 PLACE = np.array([0.6, -0.1, 1.5, 0.2, 1.4, 0.3])
@@ -223,8 +223,8 @@ def test_sample_demonstrations_plan_from_every_start_in_reasonable_time():
     """The shipped samples (msg_samples/): a plan from each demonstration's start is valid
     and not slowed down by the rollout's slow creep towards the target (regression: the
     micrometre steps of that creep once stretched one motion to 23 s)."""
-    from gmmkvs_ros.core.demos import read_demonstrations
-    from gmmkvs_ros.paths import samples_dir
+    from gmmkvs_ros.data.demos import read_demonstrations
+    from gmmkvs_ros.data.paths import samples_dir
 
     demos_ = read_demonstrations(samples_dir() / "demos")
     skill = MotionSkill(space="cartesian", n_components=5).fit(
@@ -257,7 +257,7 @@ def test_plan_to_a_goal_set_at_run_time(cart):
     assert plan.final_distance < 1e-4
     np.testing.assert_allclose(plan.tool_path[-1], goal, atol=1e-12)
     # the motion keeps its shape: the paths differ by at most the shift
-    from gmmkvs_ros.core.metrics import shape_error
+    from gmmkvs_ros.experiments.metrics import shape_error
     assert shape_error(base.tool_path, plan.tool_path) < 0.06
     for bad, match in [([0.1, 0.2], "3 finite"), ([np.nan, 0.0, 0.3], "3 finite"),
                        ([1.5, 0.0, 0.3], "outside the arm's reachable workspace")]:

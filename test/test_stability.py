@@ -1,4 +1,4 @@
-"""Tests of gmmkvs_ros.core.stability: convergence guarantee of stabilised rollouts."""
+"""Tests of gmmkvs_ros.learning.stability: convergence guarantee of stabilised rollouts."""
 import math
 
 import numpy as np
@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.integrate import solve_ivp
 
-from gmmkvs_ros.core.model import TrajectoryModel
-from gmmkvs_ros.core.stability import Stabilizer, StabilityError, compile_rollout
+from gmmkvs_ros.learning.model import TrajectoryModel
+from gmmkvs_ros.learning.stability import Stabilizer, StabilityError, compile_rollout
 
 
 def system3(t, x):

@@ -1,10 +1,10 @@
-"""gmmkvs_ros.core.state_monitor: which joint state a plan may start from (no ROS)."""
+"""gmmkvs_ros.robot.state_monitor: which joint state a plan may start from (no ROS)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from gmmkvs_ros.core.state_monitor import JointStateMonitor, StateError
+from gmmkvs_ros.robot.state_monitor import JointStateMonitor, StateError
 
 Q = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
 T0 = 1_700_000_000.0  # node clock (s since the epoch)

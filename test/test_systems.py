@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from gmmkvs_ros.core import systems as S
+from gmmkvs_ros.experiments import systems as S
 
 
 def test_system1_integrator_matches_closed_form():

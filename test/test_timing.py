@@ -1,4 +1,4 @@
-"""Tests of gmmkvs_ros.core.timing: limits loading, time parameterisation, the validation gate."""
+"""Tests of gmmkvs_ros.robot.timing: limits loading, time parameterisation, the validation gate."""
 from __future__ import annotations
 
 import dataclasses
@@ -8,9 +8,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from gmmkvs_ros.core.kinematics import JOINT_NAMES
-from gmmkvs_ros.core.timing import (
-    JointLimits,
+from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+from gmmkvs_ros.robot.timing import (
     JointTrajectory,
     TimingError,
     load_joint_limits,
@@ -61,7 +60,7 @@ def test_bad_limits_file_gives_actionable_error(tmp_path):
 def test_yaml_velocity_only_used_when_stricter(tmp_path):
     import yaml
 
-    from gmmkvs_ros.paths import config_path
+    from gmmkvs_ros.data.paths import config_path
 
     doc = yaml.safe_load(config_path("joint_limits.yaml").read_text())
     doc["joint_limits"]["wrist3_joint"]["max_velocity"] = 1.0
@@ -350,7 +349,7 @@ def test_injected_violations_rejected_for_the_right_reason(wps, kind, where, joi
 @given(seed=st.integers(0, 10_000), quintic=st.booleans())
 def test_segment_bounds_enclose_dense_sampling(seed, quintic):
     """The gate's closed-form/enclosure bounds are never below a 1000-point dense sampling."""
-    from gmmkvs_ros.core import timing as tm
+    from gmmkvs_ros.robot import timing as tm
 
     rng = np.random.default_rng(seed)
     S = 12

@@ -20,7 +20,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gmmkvs_ros.core import timing
+from gmmkvs_ros.robot import timing
 from hypothesis_profiles import examples
 from safety_cases import ModelSpec, run_case
 from safety_oracle import DRIVER_JOINTS, LIMITS_YAML, OracleLimits, check_trajectory, load_oracle_limits

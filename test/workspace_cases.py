@@ -1,7 +1,7 @@
 """Cases for the workspace gate shared by test/test_collision.py and bench/trajectory_safety.py.
 
 :func:`judge_motion` builds a random timed joint motion, asks the gate
-(:class:`gmmkvs_ros.core.collision.WorkspaceGate`) and the independent oracle
+(:class:`gmmkvs_ros.robot.collision.WorkspaceGate`) and the independent oracle
 (test/workspace_oracle.py) and classifies the pair of verdicts; :func:`judge_plan` checks
 a trajectory ``MotionSkill.plan`` returned with the oracle. No ROS here.
 """
@@ -32,15 +32,15 @@ def pairs() -> tuple:
 
 @functools.lru_cache(maxsize=1)
 def _limits():
-    from gmmkvs_ros.core.timing import load_joint_limits
+    from gmmkvs_ros.robot.timing import load_joint_limits
 
     return load_joint_limits()
 
 
 @functools.lru_cache(maxsize=32)
 def gate(settings):
-    from gmmkvs_ros.core.collision import WorkspaceGate
-    from gmmkvs_ros.core.kinematics import ArmKinematics
+    from gmmkvs_ros.robot.collision import WorkspaceGate
+    from gmmkvs_ros.robot.kinematics import ArmKinematics
 
     return WorkspaceGate(ArmKinematics(), settings=settings)
 
@@ -49,7 +49,7 @@ def random_motion(seed: int, n_via: int, vs: float):
     """A timed random joint motion through 2-4 random poses inside the limits (the
     project's timing, from rest at the first pose): they often fold the arm, dip below
     the table or leave the box. Returns (JointTrajectory, measured start (6,))."""
-    from gmmkvs_ros.core.timing import time_parameterize
+    from gmmkvs_ros.robot.timing import time_parameterize
 
     lim = _limits()
     rng = np.random.default_rng(seed)
@@ -80,7 +80,7 @@ def judge_motion(seed: int, n_via: int, vs: float, table: float, margin: float):
     oracle finds clear of every limit by more than its tolerance), ``bad_reason`` (a
     refusal without a known code or sample time).
     """
-    from gmmkvs_ros.core.collision import WorkspaceSettings
+    from gmmkvs_ros.robot.collision import WorkspaceSettings
 
     s = WorkspaceSettings(workspace_box=BOX, table_height=table, self_collision_margin=margin)
     traj, q_now = random_motion(seed, n_via, vs)
@@ -97,7 +97,7 @@ def judge_motion(seed: int, n_via: int, vs: float, table: float, margin: float):
 
 def judge_plan(demos_positions, plan, q_now, settings=None):
     """Oracle verdict on a planned trajectory, with the box from the demonstrations."""
-    from gmmkvs_ros.core.collision import WorkspaceSettings
+    from gmmkvs_ros.robot.collision import WorkspaceSettings
 
     s = settings or WorkspaceSettings()
     box = wo.demonstrated_box(arm(), demos_positions, s.workspace_margin)

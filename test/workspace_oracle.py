@@ -1,6 +1,6 @@
 """Independent oracle for the workspace and self-collision gate (test and bench helper).
 
-It shares no code with :mod:`gmmkvs_ros.core.collision` or :mod:`gmmkvs_ros.core.kinematics`:
+It shares no code with :mod:`gmmkvs_ros.robot.collision` or :mod:`gmmkvs_ros.robot.kinematics`:
 
 * the kinematic chain and the collision cylinders are read from the URDF with ElementTree;
 * forward kinematics is written here (URDF rpy and axis-angle rotations in numpy), for all

@@ -1,6 +1,8 @@
-"""ROS-free numerical core: k selection, GMM/GMR trajectory models, kinematics, timing, bags.
+"""The public, ROS-free API of gmmkvs_ros in one import.
 
-Nothing under this package may import rclpy or any ``*_msgs`` package.
+The code lives in the layers (:mod:`gmmkvs_ros.learning`, :mod:`gmmkvs_ros.robot`,
+:mod:`gmmkvs_ros.data`, :mod:`gmmkvs_ros.experiments`; see docs/architecture.md); this module
+only names what users import. None of those layers imports rclpy or any ``*_msgs`` package.
 
 The public API is importable from here (``from gmmkvs_ros.core import TrajectoryModel,
 select_k``); the names are resolved on first use, so importing a submodule (as the CLI
@@ -11,29 +13,29 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-#: public name -> submodule that defines it
+#: public name -> module that defines it
 _EXPORTS = {
-    "TrajectoryModel": "model",
-    "ModelFileError": "model",
-    "ModelInputError": "model",
-    "NotFittedError": "model",
-    "estimate_velocity": "model",
-    "select_k": "kselect",
-    "KSelection": "kselect",
-    "GMR": "gmr",
-    "MotionSkill": "skill",
-    "Plan": "skill",
-    "PlanningError": "skill",
-    "SkillInputError": "skill",
-    "DMPBaseline": "baselines",
-    "ArmKinematics": "kinematics",
-    "JOINT_NAMES": "kinematics",
-    "shape_error": "metrics",
-    "swept_error_area": "metrics",
-    "nearest_demo_floor": "metrics",
+    "TrajectoryModel": "gmmkvs_ros.learning.model",
+    "ModelFileError": "gmmkvs_ros.learning.model",
+    "ModelInputError": "gmmkvs_ros.learning.model",
+    "NotFittedError": "gmmkvs_ros.learning.model",
+    "estimate_velocity": "gmmkvs_ros.learning.model",
+    "select_k": "gmmkvs_ros.learning.kselect",
+    "KSelection": "gmmkvs_ros.learning.kselect",
+    "GMR": "gmmkvs_ros.learning.gmr",
+    "MotionSkill": "gmmkvs_ros.robot.skill",
+    "Plan": "gmmkvs_ros.robot.skill",
+    "PlanningError": "gmmkvs_ros.robot.skill",
+    "SkillInputError": "gmmkvs_ros.robot.skill",
+    "DMPBaseline": "gmmkvs_ros.experiments.baselines",
+    "ArmKinematics": "gmmkvs_ros.robot.kinematics",
+    "JOINT_NAMES": "gmmkvs_ros.robot.kinematics",
+    "shape_error": "gmmkvs_ros.experiments.metrics",
+    "swept_error_area": "gmmkvs_ros.experiments.metrics",
+    "nearest_demo_floor": "gmmkvs_ros.experiments.metrics",
 }
 
-__all__ = sorted(_EXPORTS)
+__all__ = list(sorted(_EXPORTS))
 
 
 def __getattr__(name: str) -> Any:
@@ -41,7 +43,7 @@ def __getattr__(name: str) -> Any:
         module = _EXPORTS[name]
     except KeyError:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    value = getattr(importlib.import_module(module), name)
     globals()[name] = value
     return value
 

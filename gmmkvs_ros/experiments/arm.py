@@ -24,7 +24,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from gmmkvs_ros.core.fileio import atomic_write_bytes
+from gmmkvs_ros.data.fileio import atomic_write_bytes
 
 __all__ = [
     "ArmConfig",
@@ -74,7 +74,7 @@ class ArmConfig:
     learn_every : int
         Every n-th sample is learned from (first and last always).
     motion_threshold : float
-        rad, idle trimming of :func:`gmmkvs_ros.core.demos.preprocess`.
+        rad, idle trimming of :func:`gmmkvs_ros.data.demos.preprocess`.
     test : tuple of int or None
         0-based indices of the test demonstrations (None: first, middle, last).
     k_max : int
@@ -138,7 +138,7 @@ def _hold(Y: np.ndarray, n: int) -> np.ndarray:
 
 def arc_length_resample(P: np.ndarray, n: int) -> np.ndarray:
     """``n`` points evenly spaced by arc length along the polyline P (m, d)."""
-    from gmmkvs_ros.core.metrics import resample_arc_length
+    from gmmkvs_ros.experiments.metrics import resample_arc_length
 
     return resample_arc_length(P, n)
 
@@ -179,11 +179,11 @@ def run_arm_experiment(
         ``demo/<name>`` (n_i, 3) tool paths in mm; ``test<j>/<method>`` generated (N, 3) mm;
         ``test<j>/reference`` (N, 3) mm.
     """
-    from gmmkvs_ros.core.baselines import DMPBaseline
-    from gmmkvs_ros.core.demos import preprocess
-    from gmmkvs_ros.core.kinematics import ArmKinematics
-    from gmmkvs_ros.core.metrics import evaluate, nearest_demo_floor, peak_error
-    from gmmkvs_ros.core.model import TrajectoryModel
+    from gmmkvs_ros.experiments.baselines import DMPBaseline
+    from gmmkvs_ros.data.demos import preprocess
+    from gmmkvs_ros.robot.kinematics import ArmKinematics
+    from gmmkvs_ros.experiments.metrics import evaluate, nearest_demo_floor, peak_error
+    from gmmkvs_ros.learning.model import TrajectoryModel
 
     cfg = (cfg or ArmConfig()).validate()
     say = progress or (lambda msg: None)
@@ -377,7 +377,7 @@ def table_markdown(results: dict[str, Any]) -> str:
 
 
 def _figures(results: dict[str, Any], trajs: dict[str, np.ndarray], out: Path) -> list[Path]:
-    from gmmkvs_ros.commands._common import pyplot, save_figure
+    from gmmkvs_ros.app.plots import pyplot, save_figure
 
     plt = pyplot()
     colors = {"DMP": "tab:green", "GMM": "tab:blue", "GMM-KVS": "tab:red"}

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from gmmkvs_ros.core.fileio import atomic_write_bytes
+from gmmkvs_ros.data.fileio import atomic_write_bytes
 
 __all__ = ["make_all"]
 

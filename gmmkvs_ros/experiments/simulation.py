@@ -1,11 +1,11 @@
 """The paper's simulation experiment (section 4.1, Table 1, Figs 4-10) on our protocol.
 
 The protocol (systems, demonstrations, 18 test starts, comparison) is fixed in
-``docs/reproduction.md`` and :mod:`gmmkvs_ros.core.systems`; this module only runs it:
+``docs/reproduction.md`` and :mod:`gmmkvs_ros.experiments.systems`; this module only runs it:
 
 1. learn every method from each system's demonstrations;
 2. generate from each test start at the true trajectory's time stamps;
-3. score with :func:`gmmkvs_ros.core.metrics.evaluate`, average over the starts, 95 %
+3. score with :func:`gmmkvs_ros.experiments.metrics.evaluate`, average over the starts, 95 %
    t-intervals of the means;
 4. write ``results.json``, ``table.md``, ``trajectories.npz`` and the PNG figures.
 
@@ -24,9 +24,9 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from gmmkvs_ros.core import systems as S
-from gmmkvs_ros.core.baselines import DMPBaseline
-from gmmkvs_ros.core.fileio import atomic_write_bytes
+from gmmkvs_ros.experiments import systems as S
+from gmmkvs_ros.experiments.baselines import DMPBaseline
+from gmmkvs_ros.data.fileio import atomic_write_bytes
 
 __all__ = [
     "METHODS",
@@ -191,7 +191,7 @@ def _hold_to_length(Y: np.ndarray, n: int) -> np.ndarray:
 
 def _score(y_true: np.ndarray, y_gen: np.ndarray | None) -> dict[str, Any]:
     """Errors of one generated trajectory; all None (and diverged=True) if it blew up."""
-    from gmmkvs_ros.core.metrics import evaluate
+    from gmmkvs_ros.experiments.metrics import evaluate
 
     if y_gen is None or not np.all(np.isfinite(y_gen)):
         return {"mae": None, "rmse": None, "overall": None, "final_distance_to_origin": None,
@@ -219,7 +219,7 @@ def _selection_dict(sel: Any) -> dict[str, Any] | None:
 
 
 def _fit_gmm(args: dict[str, Any], cfg: SimulationConfig, system_name: str, times, positions):
-    from gmmkvs_ros.core.model import TrajectoryModel
+    from gmmkvs_ros.learning.model import TrajectoryModel
 
     nc = args["n_components"]
     if nc == "paper":

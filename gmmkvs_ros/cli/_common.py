@@ -1,0 +1,178 @@
+"""Helpers shared by the offline subcommands (argument types, progress).
+
+Plots live in :mod:`gmmkvs_ros.app.plots`.
+
+Not a subcommand: the CLI skips modules whose name starts with ``_``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+
+K_METHODS = ("kvs", "elbow", "bic")
+
+
+def k_choice(value: str) -> str | int:
+    """``--k``: kvs, elbow, bic or a positive integer."""
+    v = value.strip().lower()
+    if v in K_METHODS:
+        return v
+    try:
+        k = int(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--k must be one of {', '.join(K_METHODS)} or a number of components >= 1, "
+            f"got {value!r}") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"--k must be >= 1 components, got {k}")
+    return k
+
+
+def theta_value(value: str) -> str | float:
+    """``--theta``: auto or a finite number > 0."""
+    if value.strip().lower() == "auto":
+        return "auto"
+    try:
+        v = float(value)
+    except ValueError:
+        v = float("nan")
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"--theta must be 'auto' or a finite number > 0, got {value!r}")
+    return v
+
+
+def positive_int(name: str) -> Callable[[str], int]:
+    def parse(value: str) -> int:
+        try:
+            v = int(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer >= 1, got {value!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer >= 1, got {v}")
+        return v
+    return parse
+
+
+def positive_float(name: str, allow_zero: bool = False) -> Callable[[str], float]:
+    def parse(value: str) -> float:
+        try:
+            v = float(value)
+        except ValueError:
+            v = float("nan")
+        if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+            bound = ">= 0" if allow_zero else "> 0"
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number {bound}, got {value!r}")
+        return v
+    return parse
+
+
+def float_list(value: str, n: int, name: str) -> np.ndarray:
+    """Parse ``"a,b,c"`` into n finite floats; ValueError names the option."""
+    parts = [p for p in value.replace(" ", ",").split(",") if p != ""]
+    if len(parts) != n:
+        raise ValueError(f"{name} needs {n} comma-separated numbers, got {len(parts)}: {value!r}")
+    try:
+        out = np.array([float(p) for p in parts])
+    except ValueError:
+        raise ValueError(f"{name} must be {n} numbers separated by commas, got {value!r}") from None
+    if not np.all(np.isfinite(out)):
+        raise ValueError(f"{name} must be finite numbers (no nan/inf), got {value!r}")
+    return out
+
+
+class Progress:
+    """Timestamped progress lines on stderr (stdout stays for results)."""
+
+    def __init__(self, quiet: bool = False) -> None:
+        self.quiet = quiet
+        self.t0 = time.perf_counter()
+
+    def __call__(self, msg: str) -> None:
+        if not self.quiet:
+            print(f"[{time.perf_counter() - self.t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+
+def fail(cmd: str, msg: str, code: int = 1) -> int:
+    print(f"gmmkvs {cmd}: {msg}", file=sys.stderr)
+    return code
+
+
+def check_output_path(path: Path) -> str | None:
+    """Why ``path`` cannot be written (None if it can): its folder must exist."""
+    parent = path.expanduser().resolve().parent
+    if path.is_dir():
+        return f"{path} is a directory; give a file name"
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        return f"cannot write {path}: {probe} is a file, not a folder"
+    if not parent.is_dir():
+        return f"cannot write {path}: folder {parent} does not exist; create it first"
+    if not os.access(parent, os.W_OK):
+        return f"cannot write {path}: folder {parent} is not writable"
+    return None
+
+
+def read_and_preprocess(paths: Sequence[Path], args: Any, progress: Progress):
+    """Read every bag under ``paths`` and preprocess it (core.demos.load_training_set).
+
+    Unusable bags found inside a folder are skipped with a warning naming them; a bag
+    given by its own path must be usable (DemoError propagates).
+
+    Returns
+    -------
+    bags, raws, demos, reports, skipped
+        ``skipped`` lists ``{"path", "reason"}`` per bag left out.
+    """
+    import warnings
+
+    from gmmkvs_ros.data.demos import DemoWarning, load_training_set
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DemoWarning)
+        loaded = load_training_set(
+            paths, skip="found", topic=args.topic, use_header_stamp=not args.receive_time,
+            motion_threshold=args.motion_threshold,
+            rate=args.rate if args.rate > 0 else None,
+            smoothing_window=args.smoothing if args.smoothing > 0 else None,
+        )
+    for w in caught:  # partly read bags, skipped bags: one plain line each
+        print(f"warning: {w.message}", file=sys.stderr)
+    n = len(loaded.bags)
+    for i, (b, raw, demo, rep) in enumerate(zip(loaded.bags, loaded.raws, loaded.demos,
+                                                loaded.reports), 1):
+        fixed = rep["nonfinite"]["repaired"] + rep["nonfinite"]["dropped"]
+        progress(f"read {i}/{n} {b}: {raw.n_samples} joint states "
+                 f"({raw.duration:.2f} s, {raw.stats['rate_hz']:.0f} Hz), trimmed "
+                 f"{rep['trim']['removed_start_s']:.2f} s + {rep['trim']['removed_end_s']:.2f} s, "
+                 f"{demo.n_samples} samples kept"
+                 + (f", {fixed} non-finite samples repaired or dropped" if fixed else ""))
+    if not loaded.demos:
+        from gmmkvs_ros.data.demos import DemoError
+
+        raise DemoError("no usable demonstration: " + "; ".join(
+            f"{s['path']}: {s['reason']}" for s in loaded.skipped))
+    return loaded.bags, loaded.raws, loaded.demos, loaded.reports, loaded.skipped
+
+
+def add_demo_options(parser: argparse.ArgumentParser) -> None:
+    """Reading and preprocessing options (same defaults as the learner node)."""
+    g = parser.add_argument_group("reading and preprocessing")
+    g.add_argument("--topic", default="/joint_states", help="JointState topic (default /joint_states)")
+    g.add_argument("--receive-time", action="store_true",
+                   help="time samples by receive time instead of header.stamp")
+    g.add_argument("--motion-threshold", type=positive_float("--motion-threshold"), default=0.01,
+                   help="rad; idle start/end closer than this to the end poses is trimmed (default 0.01)")
+    g.add_argument("--rate", type=positive_float("--rate", allow_zero=True), default=100.0,
+                   help="resample to this rate in Hz, 0 keeps the samples (default 100)")
+    g.add_argument("--smoothing", type=positive_float("--smoothing", allow_zero=True), default=0.0,
+                   help="Savitzky-Golay smoothing window in s, 0 for none (default 0)")

@@ -1,0 +1,1 @@
+"""Learning: k-value selection, GMM fitting, GMR and the stabilised rollout; ROS-free."""

@@ -1,0 +1,748 @@
+"""MotionSkill: a learned motion of the AUBO-C5, from joint-space demonstrations to a
+validated joint trajectory, in one of two learning spaces chosen by a parameter.
+
+* ``space="cartesian"``: demonstrations (joint space) -> FK -> tool positions (m) ->
+  :class:`~gmmkvs_ros.learning.model.TrajectoryModel` (``mode``: "phase" by default, the
+  paper's "state" DS selectable). Planning generates the motion
+  (:meth:`~gmmkvs_ros.learning.model.TrajectoryModel.generate`) from the tool position of the
+  measured joint state to the goal (the learned target, or ``plan(goal=...)``), then
+  solves IK along that path (each point warm-started from the previous solutions) with the
+  orientation held, and rejects the WHOLE path if any IK step fails, jumps more than
+  ``max_joint_step``, comes within ``limit_margin`` of a joint limit or has manipulability
+  below ``min_manipulability`` (a singularity).
+* ``space="joint"``: the TrajectoryModel is fitted directly on the six joint positions and
+  generated from the measured joint state.
+
+Either way the joint path is time-parameterised by :func:`~gmmkvs_ros.robot.timing.time_parameterize`
+and must pass :func:`~gmmkvs_ros.robot.timing.validate_joint_trajectory` and the workspace and
+self-collision check (:class:`~gmmkvs_ros.robot.collision.WorkspaceGate`, on every sample of
+the interpolated motion); otherwise :class:`PlanningError` says why. A partial trajectory is never returned. No ROS here.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import numbers
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from gmmkvs_ros.robot.collision import (
+    CollisionModelError,
+    WorkspaceError,
+    WorkspaceGate,
+    WorkspaceReport,
+    WorkspaceSettings,
+    demonstrated_workspace,
+)
+from gmmkvs_ros.robot.kinematics import (
+    DEFAULT_BASE_FRAME,
+    DEFAULT_TOOL_FRAME,
+    JOINT_NAMES,
+    ArmKinematics,
+    KinematicsError,
+)
+from gmmkvs_ros.learning.model import DEFAULT_MAX_STEPS, ModelFileError, TrajectoryModel
+from gmmkvs_ros.robot.timing import (
+    JointLimits,
+    JointTrajectory,
+    TimingError,
+    ValidationReport,
+    load_joint_limits,
+    time_parameterize,
+    validate_joint_trajectory,
+)
+
+__all__ = ["MotionSkill", "Plan", "PlanningError", "SkillInputError", "SKILL_FORMAT"]
+
+SKILL_FORMAT = "gmmkvs_ros.MotionSkill"
+#: 2 adds the model mode (version-1 skills are state mode and still load).
+SKILL_VERSION = 2
+_READABLE_SKILL_VERSIONS = (1, 2)
+#: Largest difference of the flange poses (m for positions, rotation-matrix entries ~ rad)
+#: at the reference joint vectors for which two descriptions count as the same arm: far
+#: below what a learned path resolves, far above rounding (e.g. rpy written as 1.5708).
+FLANGE_POSE_TOLERANCE = 1e-4
+_SPACES = ("cartesian", "joint")
+_MODES = ("phase", "state")
+_ORIENTATIONS = ("demonstrated", "start")
+
+
+class PlanningError(ValueError):
+    """No safe trajectory from this start; the message gives the reason (nothing is sent)."""
+
+
+class SkillInputError(ValueError):
+    """Bad hyperparameter or demonstrations given to MotionSkill; the message says the fix."""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A validated plan.
+
+    Attributes
+    ----------
+    trajectory : JointTrajectory
+        Passed :func:`validate_joint_trajectory` against the start state.
+    tool_path : ndarray (n, 3) or None
+        Learned Cartesian tool path (m) the joint path follows (cartesian space), else None.
+    joint_path : ndarray (m, 6)
+        Geometric joint path before timing.
+    final_distance : float
+        Distance from where the trajectory ends to the goal (the learned target unless
+        ``plan(goal=...)``): metres (tool position, cartesian) or rad (joint).
+    timings : dict of str to float
+        Seconds spent in ``rollout``, ``ik``, ``timing``, ``validation`` and ``workspace``.
+    validation : ValidationReport
+    workspace : WorkspaceReport
+        The workspace / self-collision verdict (its ``notes`` say when a default box was
+        used or a check is switched off).
+    """
+
+    trajectory: JointTrajectory
+    tool_path: np.ndarray | None
+    joint_path: np.ndarray
+    final_distance: float
+    timings: dict[str, float]
+    validation: ValidationReport = field(repr=False, default=None)  # type: ignore[assignment]
+    workspace: WorkspaceReport = field(repr=False, default=None)  # type: ignore[assignment]
+
+
+def _resample(path: np.ndarray, step: float) -> np.ndarray:
+    """Points at equal arc-length spacing (<= ``step``) along a polyline, ends kept exactly.
+
+    A learned rollout is an Euler polyline whose spacing follows the learned speed: coarse
+    where the motion is fast, and micrometre steps where it creeps towards the target. Only
+    the geometry matters downstream (timing re-times it), and micrometre steps carrying
+    IK-tolerance noise would look like huge curvature to the time parameterisation.
+    """
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0.0:
+        return path[:1].copy()
+    n = max(1, int(math.ceil(s[-1] / step)))
+    u = np.linspace(0.0, s[-1], n + 1)
+    k = np.clip(np.searchsorted(s, u, side="right") - 1, 0, len(seg) - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.where(seg[k] > 0, (u - s[k]) / seg[k], 0.0)
+    out = path[k] + f[:, None] * (path[k + 1] - path[k])
+    out[0], out[-1] = path[0], path[-1]
+    return out
+
+
+def _mean_rotation(Rs: np.ndarray) -> np.ndarray:
+    """Chordal L2 mean of rotations (n, 3, 3): projection of their sum onto SO(3)."""
+    U, _, Vt = np.linalg.svd(Rs.sum(axis=0))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def _urdf_identity(urdf: str | Path | None) -> dict[str, str]:
+    if urdf is None:
+        from gmmkvs_ros.data.paths import config_path
+
+        urdf = config_path("aubo_c5.urdf")
+    text = str(urdf)
+    if isinstance(urdf, Path) or "<robot" not in text:
+        name = str(urdf)
+        try:
+            text = Path(text).read_text()
+        except OSError as err:
+            raise SkillInputError(f"cannot read URDF {urdf}: {err}") from err
+    else:
+        name = "<xml string>"
+    return {"sha256": hashlib.sha256(text.encode()).hexdigest(), "source": name}
+
+
+def _num(name: str, value: Any, lo: float, hi: float = math.inf, *, lo_open: bool = True) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise SkillInputError(f"{name} must be a finite number, got {value!r}")
+    ok = (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        lb = "(" if lo_open else "["
+        raise SkillInputError(f"{name} must be in {lb}{lo}, {hi}], got {value!r}")
+    return float(value)
+
+
+class MotionSkill:
+    """Learn a motion from joint-space demonstrations, plan validated joint trajectories.
+
+    Parameters
+    ----------
+    space : {"cartesian", "joint"}
+        Learning space (see module docstring).
+    n_components, k_max, theta, stabilize, random_state
+        Passed to :class:`~gmmkvs_ros.learning.model.TrajectoryModel` (state mode).
+    tool_offset : array_like (3,)
+        Tool point in the flange frame (m); the Cartesian path is the tool's.
+    orientation : {"demonstrated", "start"}
+        Cartesian space: tool orientation along the path. "demonstrated" turns smoothly
+        (slerp over path progress) from the start orientation to the mean final
+        demonstrated orientation; "start" holds the start orientation.
+    urdf : str or Path, optional
+        URDF path or XML (default config/aubo_c5.urdf).
+    base_frame, tool_frame : str
+        Frame the Cartesian path is expressed in and the flange link (see
+        :class:`~gmmkvs_ros.robot.kinematics.ArmKinematics`; defaults the driver's).
+    limits : JointLimits or path, optional
+        Joint limits (default :func:`load_joint_limits`).
+    rollout_dt : float
+        Rollout step (s) of the learned model.
+    rollout_tol : float, optional
+        Rollout stops within this distance of the target (m or rad); default 1e-3.
+    max_duration : float
+        Longest rollout (s) before the plan is refused as "does not reach the target".
+    max_joint_step : float
+        Largest joint change (rad) between consecutive IK solutions.
+    path_step : float, optional
+        Spacing of the path handed to IK / timing: the rollout polyline is resampled at
+        equal arc length <= this. Default 0.005 m (cartesian) or 0.02 rad (joint).
+    limit_margin : float
+        Distance (rad) every path point keeps from the joint limits.
+    min_manipulability : float
+        Smallest Yoshikawa manipulability allowed along a Cartesian path.
+    model_params : dict, optional
+        Extra keyword arguments for TrajectoryModel (e.g. ``{"n_init": 5}``).
+    mode : {"phase", "state"}
+        TrajectoryModel mode: "phase" (default; GMR of position given the motion's phase,
+        exactly from the start to the goal at the demonstrated pace, docs/accuracy.md) or
+        "state" (the paper's dynamical system, docs/stability.md).
+
+    Attributes
+    ----------
+    model_ : TrajectoryModel
+    kinematics_ : ArmKinematics
+    limits_ : JointLimits
+    held_orientation_ : ndarray (3, 3) or None
+        Mean final demonstrated tool orientation (cartesian space).
+    target_joints_ : ndarray (6,)
+        Mean final demonstrated joint state.
+    workspace_ : dict or None
+        Demonstrated workspace (:func:`~gmmkvs_ros.robot.collision.demonstrated_workspace`:
+        bounding box of the link origins and the tool over every demonstration sample, m);
+        None for skill files written before it was recorded.
+    """
+
+    def __init__(
+        self,
+        space: str = "cartesian",
+        n_components: str | int = "kvs",
+        k_max: int = 15,
+        theta: float | str = "auto",
+        stabilize: bool = True,
+        random_state: int | None = 0,
+        tool_offset: Sequence[float] = (0.0, 0.0, 0.0),
+        *,
+        orientation: str = "demonstrated",
+        urdf: str | Path | None = None,
+        base_frame: str = DEFAULT_BASE_FRAME,
+        tool_frame: str = DEFAULT_TOOL_FRAME,
+        limits: JointLimits | str | Path | None = None,
+        rollout_dt: float = 0.01,
+        rollout_tol: float | None = None,
+        max_duration: float = 60.0,
+        max_joint_step: float = 0.1,
+        path_step: float | None = None,
+        limit_margin: float = 0.05,
+        min_manipulability: float = 2e-3,
+        model_params: dict | None = None,
+        mode: str = "phase",
+    ) -> None:
+        self.space = space
+        self.n_components = n_components
+        self.k_max = k_max
+        self.theta = theta
+        self.stabilize = stabilize
+        self.random_state = random_state
+        self.tool_offset = tuple(float(v) for v in np.asarray(tool_offset, dtype=float).ravel())
+        self.orientation = orientation
+        self.urdf = urdf
+        self.base_frame = base_frame
+        self.tool_frame = tool_frame
+        self.limits = limits
+        self.rollout_dt = rollout_dt
+        self.rollout_tol = rollout_tol
+        self.max_duration = max_duration
+        self.max_joint_step = max_joint_step
+        self.path_step = path_step
+        self.limit_margin = limit_margin
+        self.min_manipulability = min_manipulability
+        self.model_params = dict(model_params or {})
+        self.mode = mode
+
+    _PLAN_PARAMS = ("orientation", "rollout_dt", "rollout_tol", "max_duration",
+                    "max_joint_step", "path_step", "limit_margin", "min_manipulability")
+
+    def __repr__(self) -> str:
+        return (f"MotionSkill(space={self.space!r}, mode={self.mode!r}, "
+                f"n_components={self.n_components!r}, "
+                f"tool_offset={self.tool_offset})")
+
+    # ------------------------------------------------------------------ checks
+    def _validate_params(self) -> None:
+        if self.space not in _SPACES:
+            raise SkillInputError(f"space must be one of {_SPACES}, got {self.space!r}")
+        if self.mode not in _MODES:
+            raise SkillInputError(f"mode must be one of {_MODES}, got {self.mode!r}")
+        if self.orientation not in _ORIENTATIONS:
+            raise SkillInputError(
+                f"orientation must be one of {_ORIENTATIONS}, got {self.orientation!r}")
+        if len(self.tool_offset) != 3:
+            raise SkillInputError(
+                f"tool_offset must be 3 numbers (m, flange frame), got {self.tool_offset}")
+        if not all(math.isfinite(v) for v in self.tool_offset):
+            raise SkillInputError(f"tool_offset must be finite (m), got {self.tool_offset}")
+        _num("rollout_dt", self.rollout_dt, 0.0, 1.0)
+        if self.rollout_tol is not None:
+            _num("rollout_tol", self.rollout_tol, 0.0, 1.0)
+        _num("max_duration", self.max_duration, 0.0)
+        # plan() rolls out at most max_duration / rollout_dt steps: bound it, so that a
+        # model that never reaches its target is refused in bounded time and memory.
+        if self.max_duration / self.rollout_dt > DEFAULT_MAX_STEPS:
+            raise SkillInputError(
+                f"max_duration / rollout_dt = {self.max_duration / self.rollout_dt:.3g} rollout "
+                f"steps; at most {DEFAULT_MAX_STEPS} are allowed: shorten max_duration or "
+                "raise rollout_dt")
+        _num("max_joint_step", self.max_joint_step, 0.0, math.pi)
+        if self.path_step is not None:
+            _num("path_step", self.path_step, 0.0, 0.5)
+        _num("limit_margin", self.limit_margin, 0.0, 1.0, lo_open=False)
+        _num("min_manipulability", self.min_manipulability, 0.0, 1.0, lo_open=False)
+
+    def _setup(self) -> None:
+        self._validate_params()
+        try:
+            self.kinematics_ = ArmKinematics(self.urdf, tool_offset=self.tool_offset,
+                                             base_frame=self.base_frame, tool_frame=self.tool_frame)
+        except KinematicsError as err:
+            raise SkillInputError(str(err)) from err
+        lim = self.limits
+        try:
+            self.limits_ = lim if isinstance(lim, JointLimits) else load_joint_limits(
+                lim, kinematics=self.kinematics_)
+        except TimingError as err:
+            raise SkillInputError(str(err)) from err
+        if tuple(self.limits_.joint_names) != tuple(self.kinematics_.joint_names):
+            raise SkillInputError("limits and URDF name different joints")
+        if self.limit_margin < self.limits_.position_margin:
+            raise SkillInputError(
+                f"limit_margin {self.limit_margin} is below the validator's position_margin "
+                f"{self.limits_.position_margin}: every plan would be refused; raise it")
+        self._gates: dict[tuple, WorkspaceGate] = {}
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "model_"):
+            raise SkillInputError("this MotionSkill is not fitted; call fit() or MotionSkill.load()")
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, times: Sequence[np.ndarray], joint_positions: Sequence[np.ndarray]) -> "MotionSkill":
+        """Learn from demonstrations.
+
+        Parameters
+        ----------
+        times : list of ndarray (n_i,)
+            Seconds, strictly increasing per demonstration.
+        joint_positions : list of ndarray (n_i, 6)
+            Joint positions (rad) in :data:`JOINT_NAMES` order.
+
+        Returns
+        -------
+        self
+        """
+        self._setup()
+        if isinstance(times, np.ndarray) and times.ndim == 1:
+            times = [times]
+        if isinstance(joint_positions, np.ndarray) and joint_positions.ndim == 2:
+            joint_positions = [joint_positions]
+        if len(times) != len(joint_positions) or len(times) == 0:
+            raise SkillInputError(
+                f"need one times array per demonstration: got {len(times)} times and "
+                f"{len(joint_positions)} position arrays")
+        Q = []
+        for i, q in enumerate(joint_positions):
+            q = np.asarray(q, dtype=float)
+            if q.ndim != 2 or q.shape[1] != 6:
+                raise SkillInputError(
+                    f"demonstration {i}: joint positions must have shape (n, 6) in order "
+                    f"{JOINT_NAMES}, got {q.shape}")
+            if not np.all(np.isfinite(q)):
+                raise SkillInputError(f"demonstration {i} contains NaN or inf joint positions")
+            Q.append(q)
+        T = [np.asarray(t, dtype=float) for t in times]
+        kin = self.kinematics_
+        finals = np.array([q[-1] for q in Q])
+        self.target_joints_ = finals.mean(axis=0)
+        self.workspace_ = demonstrated_workspace(kin, Q)
+        if self.space == "cartesian":
+            data = [kin.fk_positions(q) for q in Q]
+            self.held_orientation_ = _mean_rotation(kin.fk_poses(finals)[:, :3, :3])
+        else:
+            data = Q
+            self.held_orientation_ = None
+        model = TrajectoryModel(
+            n_components=self.n_components, k_max=self.k_max, theta=self.theta, mode=self.mode,
+            stabilize=self.stabilize, random_state=self.random_state, **self.model_params)
+        model.fit(data, T)  # ModelInputError (a ValueError) names the problem
+        self.model_ = model
+        return self
+
+    # ------------------------------------------------------------------ plan
+    def plan(
+        self,
+        q_start: np.ndarray | Sequence[float],
+        velocity_scaling: float | None = None,
+        acceleration_scaling: float | None = None,
+        waypoint_period: float | None = None,
+        *,
+        current_velocities: np.ndarray | None = None,
+        goal: np.ndarray | Sequence[float] | None = None,
+        workspace: WorkspaceSettings | None = None,
+    ) -> Plan:
+        """Plan a validated joint trajectory from the measured joint state to the target.
+
+        Parameters
+        ----------
+        q_start : array_like (6,)
+            Measured joint positions (rad), :data:`JOINT_NAMES` order.
+        velocity_scaling, acceleration_scaling : float in (0, 1], optional
+            Fractions of the joint limits (default from config/joint_limits.yaml).
+        waypoint_period : float, optional
+            Spacing (s) of the trajectory points (default from the limits file).
+        current_velocities : array_like (6,), optional
+            Measured joint velocities for the check of the first segment (default zero).
+        goal : array_like, optional
+            Where the motion ends instead of the learned target: the tool position (3,)
+            in the base frame (m, cartesian space) or the joint vector (6,) (rad, joint
+            space). Must be finite and (cartesian) reachable with the held orientation.
+        workspace : WorkspaceSettings, optional
+            Keep-in box, table and self-collision settings (default
+            ``WorkspaceSettings()``: every check on, the demonstrated workspace + 0.1 m).
+
+        Returns
+        -------
+        Plan
+
+        Raises
+        ------
+        PlanningError
+            With the reason; never a partial trajectory.
+        """
+        self._check_fitted()
+        lim, kin = self.limits_, self.kinematics_
+        q0 = np.asarray(q_start, dtype=float)
+        if q0.shape != (6,) or not np.all(np.isfinite(q0)):
+            raise PlanningError(
+                f"start joint state must be 6 finite numbers in order {JOINT_NAMES}, got {q_start!r}")
+        try:
+            lim.scaled(velocity_scaling, acceleration_scaling)
+        except TimingError as err:
+            raise PlanningError(str(err)) from err
+        outside = np.nonzero((q0 < lim.lower) | (q0 > lim.upper))[0]
+        if outside.size:
+            j = int(outside[0])
+            raise PlanningError(
+                f"start {JOINT_NAMES[j]} = {q0[j]:.4f} rad is outside its limits "
+                f"[{lim.lower[j]}, {lim.upper[j]}]; move the arm back inside first")
+        self._check_margin(q0[None], "the start state")
+        timings: dict[str, float] = {}
+        tol = 1e-3 if self.rollout_tol is None else float(self.rollout_tol)
+        model = self.model_
+        n_max = int(math.ceil(self.max_duration / self.rollout_dt))
+
+        target = self._check_goal(goal, q0)
+        t0 = time.perf_counter()
+        if self.space == "cartesian":
+            T_start = kin.fk(q0)
+            x0 = T_start[:3, 3]
+        else:
+            T_start = None
+            x0 = q0
+        try:
+            # exactly from x0 to exactly the goal (state mode: closed within tol, or an
+            # error naming the distance left after max_duration)
+            path = model.generate(x0, self.rollout_dt, target, tol=tol,
+                                  max_duration=n_max * self.rollout_dt)
+        except ValueError as err:
+            raise PlanningError(
+                f"the learned motion does not reach the goal from this start: {err}") from err
+        # Only the path's geometry is used (timing re-times it): resample the rollout
+        # polyline at equal spacing <= path_step (small steps for warm-started IK, no
+        # micrometre creep near the target).
+        step = self.path_step if self.path_step is not None else (
+            0.005 if self.space == "cartesian" else 0.02)
+        path = _resample(path, step)
+        timings["rollout"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        if self.space == "cartesian":
+            rots = self._orientations(T_start[:3, :3], path)
+            res = kin.ik_path(path, rots, q0)
+            if res.failed_index is not None:
+                i = res.failed_index
+                last = (f"; manipulability {res.manipulability[-1]:.3g} at the last solved point"
+                        if res.manipulability.size else "")
+                raise PlanningError(
+                    f"IK failed at path point {i} of {len(path)} (tool at "
+                    f"{np.round(path[i], 4).tolist()} m, {100.0 * i / len(path):.0f}% along "
+                    f"the path; error {res.position_error:.3g} m / {res.orientation_error:.3g} rad"
+                    f"{last}): the path leaves the reachable workspace or crosses a singularity; "
+                    "start elsewhere or use space='joint'")
+            joint_path = res.q
+            low = np.nonzero(res.manipulability < self.min_manipulability)[0]
+            if low.size:
+                i = int(low[0])
+                raise PlanningError(
+                    f"the path comes near a singularity at point {i} of {len(path)} "
+                    f"(manipulability {res.manipulability[i]:.3g} < {self.min_manipulability:g}); "
+                    "start away from a stretched elbow or straight wrist, or use space='joint'")
+            tool_path = path
+        else:
+            joint_path = path
+            tool_path = None
+        steps = np.abs(np.diff(joint_path, axis=0))
+        if steps.size and steps.max() > self.max_joint_step:
+            i, j = np.unravel_index(int(np.argmax(steps)), steps.shape)
+            why = ("the IK switched branch near a singularity: start elsewhere"
+                   if self.space == "cartesian" else "lower path_step")
+            raise PlanningError(
+                f"the joint path jumps {steps[i, j]:.3f} rad on {JOINT_NAMES[j]} between points "
+                f"{i} and {i + 1} (threshold {self.max_joint_step}); {why}")
+        self._check_margin(joint_path, "the path")
+        timings["ik"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        try:
+            traj = time_parameterize(joint_path, lim, velocity_scaling, acceleration_scaling,
+                                     waypoint_period, approach_from=q0)
+        except TimingError as err:
+            raise PlanningError(f"time parameterisation failed: {err}") from err
+        timings["timing"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        report = validate_joint_trajectory(
+            traj, lim, q0, current_velocities=current_velocities,
+            velocity_scaling=velocity_scaling, acceleration_scaling=acceleration_scaling)
+        timings["validation"] = time.perf_counter() - t0
+        if not report.ok:
+            raise PlanningError("trajectory rejected by validation: " + "; ".join(report.reasons))
+        t0 = time.perf_counter()
+        ws = self.check_workspace(traj, q0, current_velocities, workspace)
+        timings["workspace"] = time.perf_counter() - t0
+        if not ws.ok:
+            raise PlanningError(
+                "trajectory rejected by the workspace and collision check: " + "; ".join(ws.reasons))
+
+        q_end = traj.positions[-1]
+        if self.space == "cartesian":
+            final = float(np.linalg.norm(kin.fk(q_end)[:3, 3] - target))
+        else:
+            final = float(np.linalg.norm(q_end - target))
+        return Plan(traj, tool_path, joint_path, final, timings, report, ws)
+
+    def workspace_gate(self, settings: WorkspaceSettings | None = None) -> WorkspaceGate:
+        """The (cached) workspace and self-collision gate of this skill.
+
+        Raises
+        ------
+        PlanningError
+            The settings or the URDF's collision geometry cannot be used.
+        """
+        self._check_fitted()
+        settings = settings or WorkspaceSettings()
+        ws = getattr(self, "workspace_", None)
+        key = (settings, repr(ws))  # a replaced workspace_ gets a new gate
+        gate = self._gates.get(key)
+        if gate is None:
+            try:
+                gate = WorkspaceGate(self.kinematics_, None, settings, ws)
+            except (WorkspaceError, CollisionModelError) as err:
+                raise PlanningError(f"workspace check unavailable: {err}") from err
+            self._gates[key] = gate
+        return gate
+
+    def check_workspace(self, traj: JointTrajectory, q_now: np.ndarray,
+                        v_now: np.ndarray | None = None,
+                        settings: WorkspaceSettings | None = None) -> WorkspaceReport:
+        """Workspace and self-collision verdict on the motion from the measured state.
+
+        Parameters
+        ----------
+        traj : JointTrajectory
+            Passed :func:`validate_joint_trajectory`.
+        q_now, v_now : array_like (6,)
+            Measured joint positions (rad) and velocities (rad/s, default zero).
+        settings : WorkspaceSettings, optional
+
+        Returns
+        -------
+        WorkspaceReport
+        """
+        return self.workspace_gate(settings).check(traj, q_now, v_now)
+
+    def _check_goal(self, goal: Any, q0: np.ndarray) -> np.ndarray:
+        """The goal in the model's space: the learned target, or a validated ``goal``."""
+        if goal is None:
+            return np.asarray(self.model_.target_, dtype=float)
+        d = 3 if self.space == "cartesian" else 6
+        try:
+            g = np.asarray(goal, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as err:
+            raise PlanningError(f"goal must be {d} numbers, got {goal!r}") from err
+        if g.shape != (d,) or not np.all(np.isfinite(g)):
+            what = "[x, y, z] in m (base frame)" if d == 3 else f"6 joint positions in rad ({JOINT_NAMES})"
+            raise PlanningError(f"goal must be {d} finite numbers, {what}; got {goal!r}")
+        if self.space == "joint":
+            self._check_margin(g[None], "the goal")
+            return g
+        if self.orientation == "start" or self.held_orientation_ is None:
+            rot = self.kinematics_.fk(q0)[:3, :3]
+        else:
+            rot = self.held_orientation_
+        res = self.kinematics_.ik(g, self.target_joints_, orientation=rot, restarts=2, rng=0)
+        if not res.success:
+            raise PlanningError(
+                f"goal {np.round(g, 4).tolist()} m is outside the arm's reachable workspace "
+                f"with the demonstrated final orientation (IK error {res.position_error:.3g} m); "
+                "choose a goal the tool can reach")
+        self._check_margin(np.asarray(res.q)[None], "the goal's joint solution")
+        return g
+
+    def _check_margin(self, Q: np.ndarray, what: str) -> None:
+        lim = self.limits_
+        m = self.limit_margin
+        bad = (Q < lim.lower + m) | (Q > lim.upper - m)
+        if np.any(bad):
+            i, j = map(int, np.argwhere(bad)[0])
+            raise PlanningError(
+                f"{what} comes within {m} rad of the {JOINT_NAMES[j]} limit "
+                f"({Q[i, j]:.4f} rad at point {i}; limits [{lim.lower[j]}, {lim.upper[j]}]); "
+                "start further from the joint limits")
+
+    def _orientations(self, R_start: np.ndarray, path: np.ndarray) -> np.ndarray:
+        if self.orientation == "start" or self.held_orientation_ is None:
+            return R_start
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        s = np.concatenate([[0.0], np.cumsum(seg)])
+        u = s / s[-1] if s[-1] > 0 else np.ones_like(s)
+        w = u * u * (3.0 - 2.0 * u)  # smoothstep: no angular velocity step at either end
+        key = Rotation.from_matrix(np.stack([R_start, self.held_orientation_]))
+        return Slerp([0.0, 1.0], key)(w).as_matrix()
+
+    # ------------------------------------------------------------------ files
+    def _metadata(self) -> dict:
+        return {
+            "format": SKILL_FORMAT,
+            "version": SKILL_VERSION,
+            "space": self.space,
+            "mode": self.mode,
+            "joint_names": list(self.kinematics_.joint_names),
+            "tool_offset": list(self.tool_offset),
+            "held_orientation": None if self.held_orientation_ is None
+            else self.held_orientation_.tolist(),
+            "target_joints": self.target_joints_.tolist(),
+            "workspace": getattr(self, "workspace_", None),
+            "urdf": {**_urdf_identity(self.urdf), "base_frame": self.base_frame,
+                     "tool_frame": self.tool_frame,
+                     # where this arm puts the flange: what load() compares
+                     "reference_poses": self.kinematics_.reference_poses().tolist()},
+            "params": {
+                "n_components": self.n_components, "k_max": self.k_max, "theta": self.theta,
+                "stabilize": self.stabilize, "random_state": self.random_state,
+                "model_params": self.model_params,
+                **{p: getattr(self, p) for p in self._PLAN_PARAMS},
+            },
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the skill atomically (a TrajectoryModel file with the skill in its metadata)."""
+        self._check_fitted()
+        self.model_.save(path, metadata={"skill": self._metadata()})
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, *, urdf: str | Path | None = None,
+             limits: JointLimits | str | Path | None = None,
+             check_urdf: bool = True, base_frame: str = DEFAULT_BASE_FRAME,
+             tool_frame: str = DEFAULT_TOOL_FRAME) -> "MotionSkill":
+        """Read a file written by :meth:`save`.
+
+        Parameters
+        ----------
+        urdf, limits, base_frame, tool_frame : optional
+            The arm to plan for (default the package's). With ``check_urdf`` that arm must
+            be kinematically the one the skill was trained with, since a Cartesian skill's
+            tool path means nothing on a different arm: its flange poses at reference joint
+            values must agree within :data:`FLANGE_POSE_TOLERANCE` (link names, extra fixed
+            links and comments may differ). Files without those poses need the same URDF
+            text (SHA-256).
+
+        Raises
+        ------
+        ModelFileError
+            Not a skill file, unsupported version, or trained for another arm / joints.
+        """
+        model = TrajectoryModel.load(path)
+        meta = model.metadata_.get("skill") if isinstance(model.metadata_, dict) else None
+        if not isinstance(meta, dict) or meta.get("format") != SKILL_FORMAT:
+            raise ModelFileError(
+                f"{path}: a TrajectoryModel file without MotionSkill metadata; "
+                "train it with MotionSkill (gmmkvs train) to plan arm trajectories")
+        if meta.get("version") not in _READABLE_SKILL_VERSIONS:
+            raise ModelFileError(f"{path}: skill version {meta.get('version')!r} not supported "
+                                 f"(this code reads {_READABLE_SKILL_VERSIONS}); retrain")
+        try:
+            p = meta["params"]
+            skill = cls(
+                space=meta["space"], n_components=p["n_components"], k_max=p["k_max"],
+                theta=p["theta"], stabilize=p["stabilize"], random_state=p["random_state"],
+                tool_offset=meta["tool_offset"], urdf=urdf, limits=limits,
+                base_frame=base_frame, tool_frame=tool_frame,
+                model_params=p.get("model_params") or {},
+                mode=meta.get("mode", "state"),  # version 1: state mode only
+                **{k: p[k] for k in cls._PLAN_PARAMS},
+            )
+            skill._setup()
+            if tuple(meta["joint_names"]) != tuple(skill.kinematics_.joint_names):
+                raise ModelFileError(f"{path}: trained for joints {meta['joint_names']}, "
+                                     f"this arm has {skill.kinematics_.joint_names}")
+            trained = meta["urdf"]
+            if check_urdf and "reference_poses" in trained:
+                diff = np.abs(np.asarray(trained["reference_poses"], dtype=float)
+                              - skill.kinematics_.reference_poses())
+                if not diff.max() <= FLANGE_POSE_TOLERANCE:  # also refuses NaN
+                    raise ModelFileError(
+                        f"{path}: trained for a different arm: the flange "
+                        f"({trained.get('tool_frame')} in {trained.get('base_frame')}, URDF "
+                        f"{trained['source']}) lies {diff.max():.3g} away from where this "
+                        f"URDF puts {tool_frame} in {base_frame}; retrain with this robot "
+                        "description, or fix base_frame/tool_frame")
+            elif check_urdf and trained["sha256"] != _urdf_identity(urdf)["sha256"]:
+                raise ModelFileError(
+                    f"{path}: trained with a different URDF ({meta['urdf']['source']}); "
+                    "retrain for this arm or pass check_urdf=False if only comments changed")
+            expected_d = 3 if skill.space == "cartesian" else 6
+            if model.n_features_in_ != expected_d or model.mode != skill.mode:
+                raise ModelFileError(f"{path}: model has {model.n_features_in_} features "
+                                     f"in {model.mode} mode; a {skill.space} {skill.mode}-mode "
+                                     f"skill needs {expected_d} in {skill.mode} mode")
+            held = meta["held_orientation"]
+            skill.held_orientation_ = None if held is None else np.asarray(held, dtype=float)
+            R = skill.held_orientation_
+            if R is not None and (R.shape != (3, 3) or not np.all(np.isfinite(R))
+                                  or not np.allclose(R.T @ R, np.eye(3), atol=1e-6)
+                                  or np.linalg.det(R) <= 0):
+                raise ModelFileError(f"{path}: held_orientation is not a rotation matrix")
+            skill.target_joints_ = np.asarray(meta["target_joints"], dtype=float)
+            # absent from files written before it was recorded: the gate then uses the
+            # configured default box and says so
+            skill.workspace_ = meta.get("workspace")
+        except ModelFileError:
+            raise
+        except (KeyError, TypeError, ValueError) as err:
+            raise ModelFileError(f"{path}: inconsistent skill metadata ({err}); retrain") from err
+        skill.model_ = model
+        return skill

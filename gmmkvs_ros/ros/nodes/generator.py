@@ -1,0 +1,1050 @@
+"""generator node: plans a joint trajectory with the learned skill and sends it to the controller.
+
+Interfaces
+----------
+~/generate : std_srvs/Trigger
+    Takes the newest good ``/joint_states`` (see :mod:`gmmkvs_ros.robot.state_monitor`:
+    refused when older than ``max_state_age`` by receive time or header stamp, when the
+    newest message with the arm's joints is malformed, when two streams of the arm's
+    joints are seen, or when the arm moves or its speed cannot be told), plans model ->
+    path -> IK -> timing -> validation from it and hands the trajectory to
+    :meth:`GeneratorNode._send_to_controller`, which re-checks everything against the
+    newest state and sends a trajectory_msgs/JointTrajectory (stamp 0, six joints,
+    velocities in every point, last point at rest) as a FollowJointTrajectory goal to
+    ``action_name`` (``execution: action``, the default) or on ``trajectory_topic``
+    (``execution: topic``); see :mod:`gmmkvs_ros.ros.nodes._execution`. It succeeds only once
+    the goal is accepted (or, with ``wait_for_result: true``, after the motion ended, with
+    its result); it fails with the reason when no server answers within
+    ``server_timeout``, the controller rejects the goal, the topic has no subscriber, or
+    planning refused. ``dry_run: true`` publishes only the preview. The response says the
+    duration, the number of points and the predicted final distance to the target.
+~/stop : std_srvs/Trigger
+    Invalidates every plan in progress. With a goal active (``execution: action``) it
+    cancels it: the controller then holds. Otherwise it sends the braking plan of
+    :func:`gmmkvs_ros.robot.braking.braking_plan` from the last good joint state (or, with
+    none, from the controller's setpoint of the last trajectory sent): one point where the
+    arm comes to rest within the acceleration limits, or a hold at rest. It is never
+    refused because the arm is near a limit or fast. Sent also in dry-run mode: stopping
+    never adds motion.
+~/planned_path : nav_msgs/Path, ~/planned_markers : visualization_msgs/MarkerArray
+    Preview of the planned tool path (latched), for RViz and Foxglove.
+``model_topic`` (default /learner/model) : std_msgs/String, latched
+    Each announcement (JSON with ``model_path``) makes the generator load that model.
+~/execution : std_msgs/String, latched
+    JSON of each goal's state: executing, then succeeded, aborted (path or goal
+    tolerance), canceled or preempted by a newer goal, with error_code, error_string,
+    duration and the final joint error.
+/robot_description : std_msgs/String, latched (``robot_description_source: topic``)
+    The arm's URDF as the driver publishes it; planning waits for it, and a new one
+    reloads the model for it. ``file`` reads ``urdf_path`` (default the package's URDF).
+    Either is checked against the controller's six joints, ``base_frame`` and
+    ``tool_frame``; the preview is published in ``base_frame``.
+/diagnostics : diagnostic_msgs/DiagnosticArray
+
+Nothing reaches the controller except through ``_send_to_controller``: a plan must carry
+the stop token it was started with (a ``~/stop`` since then cancels it) and pass
+:func:`gmmkvs_ros.robot.timing.validate_joint_trajectory` and the workspace and
+self-collision check (:class:`gmmkvs_ros.robot.collision.WorkspaceGate`: keep-in box, table
+plane, link capsules, on every 200 Hz sample) against the newest measured state;
+a stop must pass :func:`gmmkvs_ros.robot.braking.check_braking`.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from nav_msgs.msg import Path as PathMsg
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
+from visualization_msgs.msg import MarkerArray
+
+from gmmkvs_ros.ros.conversions import (
+    JointNameError,
+    joint_state_to_arrays,
+    tool_path_markers,
+    tool_path_to_path_msg,
+    trajectory_to_msg,
+    trigger_message,
+)
+from gmmkvs_ros.robot.kinematics import (
+    DEFAULT_BASE_FRAME,
+    DEFAULT_TOOL_FRAME,
+    JOINT_NAMES,
+    KinematicsError,
+    RobotDescription,
+    load_robot_description,
+)
+from gmmkvs_ros.robot.state_monitor import JointStateMonitor, MotionState, StateError
+from gmmkvs_ros.ros.nodes._common import (
+    ERROR,
+    OK,
+    WARN,
+    DiagnosticsPublisher,
+    ParameterBinding,
+    ParameterError,
+    ParamSpec,
+    run_node,
+)
+from gmmkvs_ros.ros.nodes._execution import (
+    EXECUTION_PARAMS,
+    ControllerExecution,
+    ExecutionError,
+    Outcome,
+    headline,
+)
+
+NODE_NAME = "generator"
+#: Largest number of poses in the ~/planned_path / ~/planned_markers preview.
+MAX_PREVIEW_POINTS = 200
+#: Seconds ~/generate waits for a model announced just before it to finish loading.
+MODEL_LOAD_WAIT = 15.0
+#: Latched URDF of the arm (robot_state_publisher), read with robot_description_source: topic.
+ROBOT_DESCRIPTION_TOPIC = "/robot_description"
+
+
+class GenerationError(ValueError):
+    """A trajectory was not generated; the message says why and what to do."""
+
+
+class CancelledByStop(GenerationError):
+    """A ``~/stop`` came while the plan was being computed: it is never sent."""
+
+
+@dataclass(frozen=True)
+class GeneratorConfig:
+    """Validated generator parameters (see :data:`PARAMS` for their meaning)."""
+
+    model_path: str = "~/gmmkvs_models/skill.json"
+    model_topic: str = "/learner/model"
+    joint_states_topic: str = "/joint_states"
+    trajectory_topic: str = "/joint_trajectory_controller/joint_trajectory"
+    robot_description_source: str = "file"
+    urdf_path: str = ""
+    base_frame: str = DEFAULT_BASE_FRAME
+    tool_frame: str = DEFAULT_TOOL_FRAME
+    joint_limits_path: str = ""
+    max_state_age: float = 0.5
+    max_start_speed: float = 0.01
+    dry_run: bool = False
+    velocity_scaling: float = 0.5
+    acceleration_scaling: float = 0.5
+    waypoint_period: float = 0.01
+    stop_duration: float = 0.2
+    stop_acceleration_scaling: float = 1.0
+    state_conflict_window: float = 10.0
+    diagnostics_period: float = 1.0
+    goal_position: tuple = ()
+    check_workspace: bool = True
+    check_self_collision: bool = True
+    workspace_box: tuple = ()
+    workspace_margin: float = 0.10
+    default_workspace_box: tuple = (-1.0, -1.0, -1.0, 1.0, 1.0, 1.25)
+    table_height: float = 0.0
+    table_margin: float = 0.03
+    self_collision_margin: float = 0.005
+    collision_sample_rate: float = 200.0
+    collision_urdf: str = ""
+
+    @property
+    def model_file(self) -> Path:
+        return Path(os.path.expanduser(self.model_path))
+
+    def workspace_settings(self) -> Any:
+        """The :class:`~gmmkvs_ros.robot.collision.WorkspaceSettings` of these parameters."""
+        from gmmkvs_ros.robot.collision import WorkspaceSettings
+
+        return WorkspaceSettings(
+            check_workspace=self.check_workspace, check_self_collision=self.check_self_collision,
+            workspace_box=tuple(self.workspace_box) or None,
+            workspace_margin=self.workspace_margin,
+            default_workspace_box=tuple(self.default_workspace_box),
+            table_height=self.table_height, table_margin=self.table_margin,
+            self_collision_margin=self.self_collision_margin,
+            sample_rate=self.collision_sample_rate,
+            collision_urdf=os.path.expanduser(self.collision_urdf) or None)
+
+
+def _positive(name: str):
+    return lambda v: None if v > 0 else f"{name}={v!r} must be greater than 0"
+
+
+#: Coarse reach check of goal_position (m from the base origin); the plan checks the goal
+#: exactly by IK with the demonstrated final orientation.
+GOAL_MAX_RADIUS = 1.0
+
+
+def _goal(v) -> str | None:
+    if len(v) == 0:
+        return None
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        return f"goal_position={list(v)!r} must be empty or 3 finite numbers [x, y, z] (m)"
+    if math.hypot(*v) > GOAL_MAX_RADIUS:
+        return (f"goal_position={list(v)!r} is {math.hypot(*v):.3f} m from the base, beyond "
+                f"the arm's reach ({GOAL_MAX_RADIUS} m)")
+    return None
+
+
+def _box(name: str, allow_empty: bool):
+    def check(v):
+        if allow_empty and len(v) == 0:
+            return None
+        if len(v) != 6:
+            return (f"{name} has {len(v)} elements; give 6 [x_min, y_min, z_min, x_max, y_max, "
+                    f"z_max] (m, base frame){' or [] for the demonstrated workspace' if allow_empty else ''}")
+        if any(lo >= hi for lo, hi in zip(v[:3], v[3:])):
+            return f"{name}={list(v)!r}: every minimum must be below its maximum"
+        return None
+    return check
+
+
+def _topic(name: str):
+    return lambda v: None if v.startswith("/") or v.startswith("~/") else (
+        f"{name}={v!r} must be an absolute topic name (start with /)")
+
+
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("model_path", "~/gmmkvs_models/skill.json",
+              "Model file loaded at start-up (if present); announcements on model_topic replace it"),
+    ParamSpec("model_topic", "/learner/model", "Latched std_msgs/String model announcements",
+              read_only=True, check=_topic("model_topic")),
+    ParamSpec("joint_states_topic", "/joint_states", "Measured sensor_msgs/JointState",
+              read_only=True, check=_topic("joint_states_topic")),
+    ParamSpec("trajectory_topic", "/joint_trajectory_controller/joint_trajectory",
+              "trajectory_msgs/JointTrajectory topic of the controller (published reliable)",
+              read_only=True, check=_topic("trajectory_topic")),
+    ParamSpec("robot_description_source", "file",
+              "file: the URDF at urdf_path; topic: the latched /robot_description the driver "
+              "publishes", choices=("file", "topic"), read_only=True),
+    ParamSpec("urdf_path", "", "URDF file when robot_description_source is file (empty: the "
+              "package's config/aubo_c5.urdf)", read_only=True),
+    ParamSpec("base_frame", DEFAULT_BASE_FRAME,
+              "Link the plan and the preview are expressed in (fixed to the URDF root)",
+              read_only=True),
+    ParamSpec("tool_frame", DEFAULT_TOOL_FRAME,
+              "Flange link the learned tool path is of (tool_offset is applied to it)",
+              read_only=True),
+    ParamSpec("joint_limits_path", "",
+              "Joint limits YAML (empty: the package's config/joint_limits.yaml)", read_only=True),
+    ParamSpec("max_state_age", 0.5,
+              "Oldest /joint_states (seconds since it was received, and of its header stamp "
+              "against this node's clock) a plan may start from",
+              min=0.001, max=10.0),
+    ParamSpec("max_start_speed", 0.01,
+              "rad/s; a plan starts only when every measured joint speed is below this",
+              min=0.0, max=1.0, check=_positive("max_start_speed")),
+    ParamSpec("dry_run", False, "Plan and publish the preview only; nothing to the controller"),
+    ParamSpec("velocity_scaling", 0.5, "Fraction of the joint velocity limits, in (0, 1]",
+              min=0.0, max=1.0, check=_positive("velocity_scaling")),
+    ParamSpec("acceleration_scaling", 0.5, "Fraction of the joint acceleration limits, in (0, 1]",
+              min=0.0, max=1.0, check=_positive("acceleration_scaling")),
+    ParamSpec("waypoint_period", 0.01, "Seconds between trajectory points sent to the controller",
+              min=0.001, max=1.0),
+    ParamSpec("stop_duration", 0.2,
+              "Shortest time_from_start of the ~/stop point (the hold time of an arm at rest)",
+              min=0.01, max=5.0),
+    ParamSpec("stop_acceleration_scaling", 1.0,
+              "Fraction of the joint acceleration limits ~/stop may brake with, in (0, 1]",
+              min=0.0, max=1.0, check=_positive("stop_acceleration_scaling")),
+    ParamSpec("state_conflict_window", 10.0,
+              "Seconds ~/generate is refused after two streams of the arm's joints were seen "
+              "(stamps or sequence numbers going back)", min=0.0, max=3600.0),
+    ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
+              min=0.05, max=60.0, read_only=True),
+    ParamSpec("goal_position", [], "Tool goal [x, y, z] (m, base frame) of the next plan; "
+              "empty: the learned target (cartesian skills only)", kind="float_list",
+              check=_goal),
+    ParamSpec("check_workspace", True,
+              "Refuse motions taking a link origin or the tool out of the keep-in box or "
+              "below table_height + table_margin (false: OFF, warned on every request)"),
+    ParamSpec("check_self_collision", True,
+              "Refuse motions where the URDF's link capsules come within self_collision_margin "
+              "(false: OFF, warned on every request)"),
+    ParamSpec("workspace_box", [], "Keep-in box [x_min, y_min, z_min, x_max, y_max, z_max] (m, "
+              "base frame); [] = the skill's demonstrated workspace + workspace_margin",
+              kind="float_list", min=-5.0, max=5.0, check=_box("workspace_box", True)),
+    ParamSpec("workspace_margin", 0.10, "m added around the demonstrated workspace",
+              min=0.0, max=2.0),
+    ParamSpec("default_workspace_box", [-1.0, -1.0, -1.0, 1.0, 1.0, 1.25],
+              "Keep-in box (m) for skills that store no demonstrated workspace (older files)",
+              min=-5.0, max=5.0, check=_box("default_workspace_box", False)),
+    ParamSpec("table_height", 0.0, "z (m, base frame) of the table surface", min=-2.0, max=2.0),
+    ParamSpec("table_margin", 0.03, "m every link origin and the tool keep above the table",
+              min=0.0, max=1.0),
+    ParamSpec("self_collision_margin", 0.005, "m the link capsules keep from each other",
+              min=0.0, max=0.2),
+    ParamSpec("collision_sample_rate", 200.0,
+              "Hz at which the interpolated motion is checked (the controller's rate)",
+              min=10.0, max=10000.0),
+    ParamSpec("collision_urdf", "", "URDF whose <collision> cylinders are the link capsules, "
+              "attached to the arm by joint name (empty: the package's config/aubo_c5.urdf)"),
+)
+
+
+class GeneratorNode(Node):
+    """Turns the learned skill into validated controller trajectories on ``~/generate``.
+
+    Parameters
+    ----------
+    **kwargs
+        Forwarded to ``rclpy.node.Node`` (e.g. ``parameter_overrides``, ``context``).
+
+    Raises
+    ------
+    ParameterError
+        A parameter value is rejected (before any interface is created).
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self._binding = ParameterBinding(self, PARAMS, GeneratorConfig, on_change=self._on_config)
+        self.config: GeneratorConfig = self._binding.settings
+        from gmmkvs_ros.robot.timing import load_joint_limits
+
+        try:
+            self._limits = load_joint_limits(self.config.joint_limits_path or None)
+        except (ValueError, OSError) as err:  # reported like a bad parameter: exit 2
+            raise ParameterError(
+                f"node 'generator': joint_limits_path={self.config.joint_limits_path!r} cannot "
+                f"be used: {err}; point it at a joint limits YAML or leave it empty") from err
+        self._lock = threading.Lock()
+        self._loaded = threading.Condition(self._lock)  # notified when a model load ends
+        self._loading = 0  # model loads in progress
+        self._skill: Any = None
+        self._model_info: dict[str, Any] = {"loaded": False}
+        self._model_error = ""
+        self._states = JointStateMonitor(self.config.joint_states_topic, len(JOINT_NAMES),
+                                         conflict_window=self.config.state_conflict_window)
+        # Stop token: a plan takes it when it starts; ~/stop bumps it, so a plan computed
+        # across a stop is never sent. _send_lock makes "check the token, send" atomic
+        # against a stop's "bump, brake".
+        self._send_lock = threading.RLock()
+        self._token = 0
+        self._n_stops = 0
+        self._n_cancelled = 0
+        # What the controller was last sent: (monotonic send time, q (6,), v (6,) it was
+        # checked against, core JointTrajectory); a stop without joint states brakes from it.
+        self._commanded: tuple[float, np.ndarray, np.ndarray, Any] | None = None
+        self._last: dict[str, Any] = {"result": "nothing generated yet"}
+        self._n_published = 0
+        self._planned_with: dict[str, Any] = {}  # model info of the latest plan
+        self._planned_skill: Any = None  # the skill of the latest plan (its workspace gate)
+        self._warn_checks_off(self.config)
+        self._description: RobotDescription | None = None
+        self._description_error = ""
+        self._pending_model: tuple[Path, str, Mapping | None] | None = None
+        if self.config.robot_description_source == "file":  # before any thread starts
+            try:
+                self._set_description(load_robot_description(
+                    self.config.urdf_path or None, base_frame=self.config.base_frame,
+                    tool_frame=self.config.tool_frame))
+            except (KinematicsError, ValueError, OSError) as err:
+                raise ParameterError(
+                    f"node 'generator': {err}; set urdf_path, base_frame and tool_frame for "
+                    "this arm, or robot_description_source: topic") from err
+
+        latched = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        # Exits (ParameterError) when execution: action and control_msgs is missing.
+        self._execution = ControllerExecution(
+            self, self.config.trajectory_topic,
+            on_outcome=lambda _o: getattr(self, "_diagnostics", None) and self._diagnostics.publish(),
+            specs=EXECUTION_PARAMS)  # the generator's second parameter table
+        self._path_pub = self.create_publisher(PathMsg, "~/planned_path", latched)
+        self._marker_pub = self.create_publisher(MarkerArray, "~/planned_markers", latched)
+        # Three groups: joint states keep arriving while a plan is computed, and a model
+        # announcement never waits behind a plan (it swaps the skill under a lock).
+        self._state_group = MutuallyExclusiveCallbackGroup()
+        # Reentrant, with a non-blocking lock in _on_generate: a request that arrives while
+        # one is served is refused as busy at once instead of waiting in the queue, where it
+        # would take a fresh stop token after a ~/stop and move the arm (attack finding).
+        self._plan_group = ReentrantCallbackGroup()
+        self._generate_busy = threading.Lock()
+        self._model_group = MutuallyExclusiveCallbackGroup()
+        self._start_state_listener()
+        if self.config.robot_description_source == "topic":
+            self._description_error = (  # the name after remapping, as the user set it
+                f"nothing received on {self.resolve_topic_name(ROBOT_DESCRIPTION_TOPIC)} yet")
+            self.create_subscription(String, ROBOT_DESCRIPTION_TOPIC, self._on_robot_description,
+                                     latched, callback_group=self._model_group)
+        self.create_subscription(String, self.config.model_topic, self._on_model_announcement,
+                                 latched, callback_group=self._model_group)
+        self.create_service(Trigger, "~/generate", self._on_generate,
+                            callback_group=self._plan_group)
+        self.create_service(Trigger, "~/stop", self._on_stop, callback_group=self._state_group)
+        self._diagnostics = DiagnosticsPublisher(
+            self, self._status, period=self.config.diagnostics_period,
+            hardware_id="gmmkvs_generator", callback_group=self._model_group)
+        if os.path.isfile(self.config.model_file):
+            self._load_model(self.config.model_file, reason="start-up")
+        else:
+            self.get_logger().info(
+                f"no model at {self.config.model_file} yet; waiting for {self.config.model_topic}")
+            # Import the planning stack now, not when the first announcement arrives.
+            self._warmup_timer = self.create_timer(0.01, self._warm_up,
+                                                   callback_group=self._model_group)
+        self.get_logger().info(
+            f"generator ready: trajectories to the {self._execution.target}"
+            f"{' (dry run)' if self.config.dry_run else ''}")
+
+    def _on_config(self, cfg: GeneratorConfig) -> None:
+        old = self.config
+        self.config = cfg
+        self._warn_checks_off(cfg)
+        self._states.conflict_window = cfg.state_conflict_window
+        if cfg.model_path != old.model_path and os.path.isfile(cfg.model_file):
+            self._load_model(cfg.model_file, reason="model_path changed")
+
+    # -- inputs -----------------------------------------------------------------------
+    def _start_state_listener(self) -> None:
+        """Take /joint_states in a node and thread of their own.
+
+        rclpy's MultiThreadedExecutor busy-waits while a ready message waits for its
+        callback group: with /joint_states at 200 Hz the idle generator used a whole core
+        (103 %, against 11 % single-threaded), and plans took ~10x longer than in-process.
+        A listener node spun by a SingleThreadedExecutor in a thread takes the states; the
+        services and the model topic stay on this node's executor.
+        """
+        # The listener ignores the process's global ROS arguments (a `__node:=` remap would
+        # give it this node's name), so it subscribes to the name resolved here, remaps
+        # included.
+        topic = self.resolve_topic_name(self.config.joint_states_topic)
+        self._listener = Node(f"{self.get_name()}_state_listener", context=self.context,
+                              use_global_arguments=False, start_parameter_services=False)
+        # Best effort receives from reliable and best-effort publishers alike; only the
+        # newest state matters here.
+        self._listener.create_subscription(JointState, topic, self._on_joint_state,
+                                           qos_profile_sensor_data)
+        self._listener_executor = SingleThreadedExecutor(context=self.context)
+        self._listener_executor.add_node(self._listener)
+        self._listener_thread = threading.Thread(
+            target=self._spin_listener, name="joint_states_listener", daemon=True)
+        self._listener_thread.start()
+
+    def _spin_listener(self) -> None:
+        try:
+            self._listener_executor.spin()
+        except Exception:  # the context shut down under it (SIGINT/SIGTERM): just end
+            pass
+
+    def destroy_node(self) -> None:
+        """Stop and join the state listener before the node itself goes."""
+        listener = getattr(self, "_listener", None)
+        if listener is not None:
+            self._listener_executor.shutdown(timeout_sec=2.0)
+            self._listener_thread.join(timeout=5.0)
+            listener.destroy_node()
+            self._listener = None
+        if getattr(self, "_execution", None) is not None:
+            self._execution.destroy()
+        super().destroy_node()
+
+    def _on_joint_state(self, msg: JointState, info: Any) -> None:
+        """Feed one message to the state monitor (``info``: rclpy's message info dict)."""
+        received = time.monotonic()
+        clock = self.get_clock().now().nanoseconds * 1e-9
+        try:
+            sample = joint_state_to_arrays(msg, JOINT_NAMES)
+        except JointNameError as err:
+            if set(JOINT_NAMES) - set(msg.name):
+                self._states.ignore(str(err))  # not the arm's state (a gripper, another arm)
+            else:
+                self._states.malformed(str(err), received)
+            return
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+        self._states.add(received, clock, sample.stamp, sample.positions, sample.velocities,
+                         sample.velocity_problem, seq, max_stamp_offset=self.config.max_state_age)
+
+    def _warm_up(self) -> None:
+        self._warmup_timer.cancel()
+        self.destroy_timer(self._warmup_timer)
+        import gmmkvs_ros.robot.skill  # noqa: F401
+
+    def _on_model_announcement(self, msg: String) -> None:
+        with self._lock:
+            self._loading += 1  # a ~/generate arriving now waits for this model
+        try:
+            try:
+                info = json.loads(msg.data)  # RecursionError: '[' * 100000 from anyone
+                if not isinstance(info, dict) or not isinstance(info.get("model_path"), str):
+                    raise TypeError("not a JSON object with a model_path string")
+                path = Path(os.path.expanduser(info["model_path"]))
+            except (ValueError, TypeError, RecursionError) as err:
+                self.get_logger().error(
+                    f"ignored model announcement without a model_path: {str(err)[:200]}")
+                return
+            self._load_model(path, reason="announcement", announcement=info)
+        finally:
+            with self._lock:
+                self._loading -= 1
+                self._loaded.notify_all()
+
+    def _set_description(self, desc: RobotDescription) -> None:
+        """Plan for this description from now on: its limits, then the model reloaded for it."""
+        from gmmkvs_ros.robot.timing import load_joint_limits
+
+        limits = load_joint_limits(self.config.joint_limits_path or None,
+                                   kinematics=desc.kinematics())
+        with self._lock:
+            if desc == self._description:  # the same URDF latched again
+                return
+            loaded = self._model_info.get("path") if self._model_info.get("loaded") else None
+            if self._description is not None and self._description != desc:
+                # the skill's kinematics are the old arm's: nothing plans with them again
+                self._skill, self._model_info = None, {"loaded": False}
+                self._model_error = "unloaded: the robot description changed"
+            self._description, self._limits, self._description_error = desc, limits, ""
+            pending, self._pending_model = self._pending_model, None
+            self._loading += 1  # a ~/generate arriving now waits for the model reload
+        self.get_logger().info(
+            f"robot description from {desc.source}: base {desc.base_frame}, flange {desc.tool_frame}")
+        try:
+            if pending is not None:
+                self._load_model(pending[0], reason=pending[1], announcement=pending[2])
+            elif loaded is not None:  # a new description: the model must fit it
+                self._load_model(Path(loaded), reason=f"robot description from {desc.source}")
+        finally:
+            with self._lock:
+                self._loading -= 1
+                self._loaded.notify_all()
+
+    def _on_robot_description(self, msg: String) -> None:
+        cfg = self.config
+        try:
+            desc = load_robot_description(msg.data, base_frame=cfg.base_frame,
+                                          tool_frame=cfg.tool_frame,
+                                          source=self.resolve_topic_name(ROBOT_DESCRIPTION_TOPIC))
+            self._set_description(desc)
+        except (KinematicsError, ValueError, OSError) as err:  # keep what was in use
+            with self._lock:
+                self._description_error = str(err)
+            self.get_logger().error(f"robot description not used: {err}")
+
+    def _load_model(self, path: Path, *, reason: str, announcement: Mapping | None = None) -> bool:
+        from gmmkvs_ros.robot.skill import MotionSkill
+
+        with self._lock:
+            desc = self._description
+            if desc is None:  # topic source: loaded once the description arrives
+                self._pending_model = (path, reason, announcement)
+        if desc is None:
+            self.get_logger().info(f"model {path} waits for the robot description")
+            return False
+        t0 = time.perf_counter()
+        try:
+            skill = MotionSkill.load(str(path), urdf=desc.urdf, base_frame=desc.base_frame,
+                                     tool_frame=desc.tool_frame)
+        except Exception as err:  # a bad file keeps the previous model in service
+            text = str(err) if isinstance(err, ValueError) else f"{type(err).__name__}: {err}"
+            with self._lock:
+                self._model_error = f"could not load {path}: {text}"
+            self.get_logger().error(f"model {path} not loaded ({reason}), previous kept: {text}")
+            return False
+        model = skill.model_
+        info = {"loaded": True, "path": str(path), "reason": reason,
+                "k": int(model.n_components_), "space": getattr(skill, "space", "?"),
+                "load_time": time.perf_counter() - t0}
+        if announcement and "sequence" in announcement:
+            info["sequence"] = announcement["sequence"]
+        with self._lock:
+            self._skill = skill
+            self._model_info = info
+            self._model_error = ""
+        self.get_logger().info(f"loaded model {path} (k={info['k']}, space {info['space']}; {reason})")
+        return True
+
+    def _state_publishers(self) -> str:
+        """Who publishes on the state topic (graph), for refusals and diagnostics."""
+        try:
+            infos = self.get_publishers_info_by_topic(
+                self.resolve_topic_name(self.config.joint_states_topic))
+        except Exception:  # the graph is unavailable (shutting down): say nothing
+            return ""
+        return f"{len(infos)}: " + ", ".join(
+            sorted(f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos)) if infos else "0"
+
+    def motion_state(self) -> MotionState:
+        """The newest good joint state a plan may start from, with its speed, checked.
+
+        Raises
+        ------
+        GenerationError
+            See :meth:`gmmkvs_ros.robot.state_monitor.JointStateMonitor.motion_state`, plus
+            the arm moving faster than ``max_start_speed``.
+        """
+        cfg = self.config
+        try:
+            state = self._states.motion_state(
+                time.monotonic(), self.get_clock().now().nanoseconds * 1e-9, cfg.max_state_age,
+                publishers=self._state_publishers())
+        except StateError as err:
+            raise GenerationError(str(err)) from err
+        speed = float(np.max(state.peak_speed))
+        if speed > cfg.max_start_speed:
+            how = "" if state.velocity_source == "published" else f", {state.velocity_source}"
+            raise GenerationError(
+                f"the arm is moving (largest joint speed {speed:.3f} rad/s{how} > "
+                f"max_start_speed {cfg.max_start_speed}); wait until it is at rest or call ~/stop")
+        return state
+
+    def latest_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (6,) and velocities (6,) of :meth:`motion_state` (an arm at rest)."""
+        state = self.motion_state()
+        return state.sample.positions.copy(), state.velocities.copy()
+
+    def _warn_checks_off(self, cfg: GeneratorConfig) -> None:
+        for name in ("check_workspace", "check_self_collision"):
+            if not getattr(cfg, name):
+                self.get_logger().warning(
+                    f"{name} is false: trajectories are sent WITHOUT that check; set it true "
+                    "unless the motion is watched with the e-stop in hand")
+
+    def _check_workspace(self, traj: Any, q_now: np.ndarray, v_now: np.ndarray) -> Any:
+        """The workspace / self-collision verdict of the planning skill; raises when refused."""
+        from gmmkvs_ros.robot.skill import PlanningError
+
+        try:
+            report = self._planned_skill.check_workspace(
+                traj, q_now, v_now, self.config.workspace_settings())
+        except PlanningError as err:
+            raise GenerationError(str(err)) from err
+        if not report.ok:
+            raise GenerationError("trajectory rejected by the workspace and collision check: "
+                                  + "; ".join(report.reasons))
+        return report
+
+    # -- planning ---------------------------------------------------------------------
+    def _validate(self, traj: Any, q_now: np.ndarray, v_now: np.ndarray) -> None:
+        from gmmkvs_ros.robot.timing import validate_joint_trajectory
+
+        cfg = self.config
+        report = validate_joint_trajectory(
+            traj, self._limits, q_now, current_velocities=v_now,
+            velocity_scaling=cfg.velocity_scaling, acceleration_scaling=cfg.acceleration_scaling)
+        if not report.ok:
+            raise GenerationError("trajectory rejected by validation: " + "; ".join(report.reasons))
+
+    def plan(self) -> tuple[Any, np.ndarray, dict[str, float]]:
+        """Plan from the newest good state; returns (Plan, tool path (n, 3), timings)."""
+        from gmmkvs_ros.robot.skill import PlanningError
+
+        cfg = self.config
+        with self._lock:
+            # A model just announced is being loaded: plan with it, not with the old one.
+            self._loaded.wait_for(lambda: self._loading == 0, timeout=MODEL_LOAD_WAIT)
+            skill = self._skill
+            model_error = self._model_error
+            info = dict(self._model_info)
+            desc, desc_error = self._description, self._description_error
+        if desc is None:
+            raise GenerationError(
+                f"no robot description: {desc_error}; start the driver's robot_state_publisher "
+                "or set robot_description_source: file")
+        if skill is None:
+            extra = f" ({model_error})" if model_error else ""
+            raise GenerationError(
+                f"no model loaded{extra}; train one (call /learner/train) or set model_path")
+        q0, v0 = self.latest_state()
+        t0 = time.perf_counter()
+        try:
+            plan = skill.plan(q0, velocity_scaling=cfg.velocity_scaling,
+                              acceleration_scaling=cfg.acceleration_scaling,
+                              waypoint_period=cfg.waypoint_period, current_velocities=v0,
+                              workspace=cfg.workspace_settings(),
+                              goal=list(cfg.goal_position) or None)
+        except PlanningError as err:
+            raise GenerationError(f"planning failed: {err}") from err
+        t_plan = time.perf_counter() - t0
+        tool_path = plan.tool_path
+        if tool_path is None:  # joint-space skill: preview the tool through FK
+            from gmmkvs_ros.robot.kinematics import ArmKinematics
+
+            kin = getattr(skill, "kinematics_", None) or ArmKinematics(
+                tool_offset=tuple(getattr(skill, "tool_offset", (0.0, 0.0, 0.0))))
+            tool_path = kin.fk_positions(np.asarray(plan.trajectory.positions))
+        timings = {"plan": t_plan, **{k: float(v) for k, v in dict(plan.timings).items()}}
+        self._planned_with = info
+        self._planned_skill = skill
+        return plan, np.asarray(tool_path, dtype=float), timings
+
+    def _publish_preview(self, tool_path: np.ndarray) -> None:
+        # A display needs no more than a few hundred poses; keep both ends exact.
+        if len(tool_path) > MAX_PREVIEW_POINTS:
+            idx = np.unique(np.linspace(0, len(tool_path) - 1, MAX_PREVIEW_POINTS).round().astype(int))
+            tool_path = tool_path[idx]
+        stamp = self.get_clock().now().to_msg()
+        self._path_pub.publish(tool_path_to_path_msg(tool_path, self.config.base_frame, stamp))
+        self._marker_pub.publish(tool_path_markers(tool_path, self.config.base_frame, stamp))
+
+    # -- the one way to the controller ---------------------------------------------------
+    def _take_token(self) -> int:
+        """The stop token a plan starts with; a later ~/stop makes it stale."""
+        with self._send_lock:
+            return self._token
+
+    def _send_to_controller(self, traj: Any, token: int, *,
+                            brake_from: tuple[np.ndarray, np.ndarray] | None = None,
+                            timings: dict[str, float] | None = None) -> Outcome:
+        """Check ``traj`` once more and hand it to the controller: the ONLY way there.
+
+        1. its message is built, then its gate runs on it: a motion (``brake_from`` None)
+           must pass every state check on the NEWEST state (fresh, one stream, at rest) and
+           :func:`validate_joint_trajectory` and the planning skill's workspace and
+           self-collision gate from it, so the approach segment from where the arm is now
+           stays within the limits and the workspace; a stop :func:`check_braking` from the
+           state it was planned from (holding still adds no motion: no workspace check);
+        2. under ``_send_lock`` (a stop's "bump the token, send the brake" holds it too, so
+           nothing slips between), ``token`` must still be current: a ``~/stop`` since the
+           plan started cancels it (:class:`CancelledByStop`);
+        3. :meth:`_deliver` sends it, and it becomes the commanded trajectory; returns the
+           :class:`~gmmkvs_ros.ros.nodes._execution.Outcome` (goal accepted, or published).
+
+        The gate runs outside the lock, so a stop never waits for a long validation; the
+        state it checks is as old as the validation takes (tens of ms at the defaults).
+
+        Parameters
+        ----------
+        traj : gmmkvs_ros.robot.timing.JointTrajectory
+            In :data:`JOINT_NAMES` order.
+        token : int
+            From :meth:`_take_token` when the plan started (a stop passes its own).
+        brake_from : (q (6,), v (6,)) or None
+            The state a braking plan starts from; None for a motion.
+        timings : dict, optional
+            Gets ``final_workspace`` (s spent in the workspace gate).
+
+        Raises
+        ------
+        GenerationError
+            Cancelled, or refused by a check; nothing was sent.
+        """
+        from gmmkvs_ros.robot.braking import check_braking
+
+        msg = trajectory_to_msg(traj)
+        if brake_from is None:
+            q, v = self.latest_state()
+            self._validate(traj, q, v)
+            t0 = time.perf_counter()
+            self._check_workspace(traj, q, v)
+            if timings is not None:
+                timings["final_workspace"] = time.perf_counter() - t0
+        else:
+            q, v = brake_from
+            report = check_braking(traj, q, v, self._limits,
+                                   acceleration_scaling=self.config.stop_acceleration_scaling)
+            if not report.ok:
+                raise GenerationError("braking plan refused by its check: " + "; ".join(report.reasons))
+        with self._send_lock:
+            if token != self._token:
+                self._n_cancelled += 1
+                raise CancelledByStop(
+                    f"cancelled: ~/stop was called while this plan was computed (stop "
+                    f"#{self._n_stops}); nothing was sent")
+            outcome = self._deliver(msg)
+            self._commanded = (time.monotonic(), np.array(q, float), np.array(v, float), traj)
+            return outcome
+
+    def _deliver(self, msg: JointTrajectoryMsg) -> Outcome:
+        """Put a checked trajectory on the controller's interface (action or topic).
+
+        Called only by :meth:`_send_to_controller`, under ``_send_lock``.
+        """
+        try:
+            return self._execution.send(msg)
+        except ExecutionError as err:
+            raise GenerationError(str(err)) from err
+
+    def _cancel_motion(self) -> str:
+        """Cancel the controller's active motion without a new trajectory, if possible.
+
+        Returns what was done, or "" when the interface cannot cancel: a topic has no goal
+        to cancel (the controller follows its newest message until it ends). Used by
+        ``~/stop`` for the active goal, and when it has no state to brake from. Called under
+        ``_send_lock``.
+        """
+        try:
+            record = self._execution.cancel()
+        except ExecutionError as err:
+            self.get_logger().error(f"stop: {err}")
+            return ""
+        if record is None:
+            return ""
+        return f"canceled goal {record.goal_id[:8]}: the controller holds"
+
+    def _commanded_now(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The controller's setpoint now (q (6,), v (6,)) from the last trajectory sent."""
+        from gmmkvs_ros.robot.braking import commanded_state
+
+        with self._send_lock:
+            sent = self._commanded
+        if sent is None:
+            return None
+        t_sent, q0, v0, traj = sent
+        return commanded_state(traj, q0, v0, time.monotonic() - t_sent)
+
+    def _on_generate(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if not self._generate_busy.acquire(blocking=False):
+            self._fail(response, "busy: another ~/generate is being served; call again when it "
+                                 "has answered")
+            return response
+        try:
+            return self._serve_generate(response)
+        finally:
+            self._generate_busy.release()
+
+    def _serve_generate(self, response: Trigger.Response) -> Trigger.Response:
+        t_start = time.perf_counter()
+        cfg = self.config
+        token = self._take_token()
+        outcome = None
+        try:
+            plan, tool_path, timings = self.plan()
+            traj = plan.trajectory
+            if not cfg.dry_run:
+                t0 = time.perf_counter()
+                outcome = self._send_to_controller(traj, token, timings=timings)
+                timings["final_validation"] = time.perf_counter() - t0
+            # The preview follows the trajectory: the arm waits for nothing it does not need.
+            t0 = time.perf_counter()
+            self._publish_preview(tool_path)
+            timings["preview"] = time.perf_counter() - t0
+        except (GenerationError, ValueError) as err:
+            reason = str(err)
+            self._fail(response, reason)
+            return response
+        except Exception as err:  # never let a planning bug kill the node
+            self._fail(response, f"{type(err).__name__}: {err}")
+            return response
+        waited = outcome is not None and self._execution.settings.wait_for_result
+        if waited:
+            outcome = self._execution.wait_result(outcome)
+        times = np.asarray(traj.times)
+        fields = {
+            "duration": float(times[-1]),
+            "points": int(times.shape[0]),
+            "final_distance": float(plan.final_distance),
+            "final_distance_unit": "m" if self._planned_with.get("space") == "cartesian" else "rad",
+            "k": self._planned_with.get("k"),
+            "model_path": self._planned_with.get("path"),
+            "space": self._planned_with.get("space"),
+            "dry_run": bool(cfg.dry_run),
+            "published": not cfg.dry_run,
+            "workspace": {"box": plan.workspace.box, "box_source": plan.workspace.box_source,
+                          "samples": plan.workspace.samples, "notes": plan.workspace.notes},
+            "timings": timings,
+            "total_time": time.perf_counter() - t_start,
+            "execution": None if outcome is None else outcome.as_dict(),
+        }
+        with self._lock:
+            self._last = {"result": "ok", **{k: fields[k] for k in ("duration", "points",
+                                                                     "final_distance", "dry_run")}}
+            if not cfg.dry_run:
+                self._n_published += 1
+        unit = fields["final_distance_unit"]
+        text = (
+            f"{'planned (dry run, not sent)' if cfg.dry_run else 'sent'} trajectory: "
+            f"{fields['duration']:.2f} s, {fields['points']} points, predicted final distance "
+            f"to target {fields['final_distance']:.4g} {unit}"
+            + ("" if outcome is None else f"; {headline(outcome)}"))
+        # wait_for_result: the answer is the motion's result, not the acceptance
+        response.success = not waited or outcome.state == "succeeded"
+        if not response.success:
+            with self._lock:
+                self._last = {"result": f"motion {outcome.state}", "reason": outcome.reason}
+        if response.success:  # (one severity per call site: rclpy refuses a second one)
+            self.get_logger().info(text)
+        else:
+            self.get_logger().error(text)
+        for note in plan.workspace.notes:
+            self.get_logger().warning(f"workspace check: {note}")
+        response.message = trigger_message(text, fields)
+        return response
+
+    def _fail(self, response: Trigger.Response, reason: str) -> None:
+        with self._lock:
+            self._last = {"result": "failed", "reason": reason}
+        self.get_logger().error(f"generate failed: {reason}")
+        response.success = False
+        response.message = trigger_message(f"not generated: {reason}", {"reason": reason})
+
+    def _brake_source(self) -> tuple[np.ndarray, np.ndarray, str] | None:
+        """(q (6,), v (6,), how) a stop brakes from, or None when nothing is known.
+
+        1. the last GOOD joint state if it is younger than ``max_state_age`` (whatever
+           came after it: a gripper's message, a malformed one), moved on by its age at its
+           velocity (the latency a real stream has); its velocity as published, else
+           estimated from positions, else the controller's setpoint velocity, else zero.
+           Also while two streams of the arm's joints are seen (the answer says so): the
+           setpoint of a trajectory sent long ago is no better a guess, and a stale stream
+           is rejected by its stamps before it can become the good state;
+        2. else the controller's setpoint from the last trajectory this node sent (a hold
+           at its last point once it has ended);
+        3. else None.
+        """
+        now = time.monotonic()
+        good = self._states.last_good()
+        commanded = self._commanded_now()
+        conflict = self._states.conflict(now)
+        warn = f"; WARNING: {conflict}" if conflict else ""
+        if good is not None and now - good.received <= self.config.max_state_age:
+            age = now - good.received
+            v, _, source = self._states.velocities_of(good)
+            if v is None:
+                if commanded is not None:
+                    v, source = commanded[1], f"{source}: the setpoint velocity of the last trajectory sent"
+                else:
+                    v, source = np.zeros_like(good.positions), (
+                        f"{source}, nothing sent by this node: velocity taken as zero")
+            return good.positions + v * age, v, (
+                f"the last good joint state ({age * 1e3:.0f} ms old, velocities {source}){warn}")
+        if commanded is not None:
+            what = ("none received" if good is None else
+                    f"the last good one is {now - good.received:.3f} s old")
+            return commanded[0], commanded[1], (
+                f"the controller's setpoint of the last trajectory sent (no usable joint state: {what})")
+        return None
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """Invalidate every plan in progress and brake (or hold); see :mod:`core.braking`."""
+        from gmmkvs_ros.robot.braking import braking_plan
+
+        cfg = self.config
+        with self._send_lock:  # no plan is sent between the token bump and the brake
+            self._token += 1
+            self._n_stops += 1
+            token = self._token
+            if self._execution.active() is not None:
+                cancelled = self._cancel_motion()  # the controller holds (JTC's cancel)
+                if cancelled:
+                    return self._stop_answer(response, True, cancelled,
+                                             {"mode": "cancel", "cancelled": cancelled})
+            source = None
+            try:
+                source = self._brake_source()
+                if source is not None:
+                    q, v, how = source
+                    plan = braking_plan(q, v, self._limits,
+                                        acceleration_scaling=cfg.stop_acceleration_scaling,
+                                        min_duration=cfg.stop_duration)
+                    self._send_to_controller(plan.trajectory, token, brake_from=(q, v))
+            except Exception as err:  # a bug, or the interface failed: still try to cancel
+                cancelled = self._cancel_motion()
+                return self._stop_answer(response, False if not cancelled else True,
+                                         f"braking plan not sent ({err})"
+                                         + (f"; {cancelled}" if cancelled else
+                                            "; use the emergency stop if the arm moves"),
+                                         {"reason": str(err), "cancelled": cancelled})
+            if source is None:
+                cancelled = self._cancel_motion()
+                if cancelled:
+                    return self._stop_answer(response, True, f"no joint state to brake from: {cancelled}",
+                                             {"mode": "cancel", "cancelled": cancelled})
+                reason = (f"no usable {cfg.joint_states_topic} and no trajectory sent by this "
+                          "node: nothing to brake from and no goal to cancel; plans in progress are "
+                          "cancelled. Use the emergency stop if the arm moves")
+                return self._stop_answer(response, False, f"stop not sent: {reason}",
+                                         {"reason": reason, "mode": "none"})
+        what = ("holding the current position" if plan.mode == "hold"
+                else f"braking to rest over {plan.duration:.3f} s")
+        headline = f"{what} (from {how})" + (f"; WARNING: {'; '.join(plan.notes)}" if plan.notes else "")
+        fields = {"mode": plan.mode, "positions": plan.stop_positions.tolist(),
+                  "time_from_start": plan.duration, "from_positions": q.tolist(),
+                  "from_velocities": v.tolist(), "source": how, "notes": plan.notes,
+                  "peak_deceleration": plan.peak_deceleration.tolist()}
+        with self._lock:
+            self._last = {"result": "stopped", "stop_mode": plan.mode}
+        self.get_logger().info(f"stop: {headline}; rest at {np.round(plan.stop_positions, 4).tolist()}")
+        if plan.notes:
+            self.get_logger().warning("stop: " + "; ".join(plan.notes))
+        response.success = True
+        response.message = trigger_message(headline, fields)
+        return response
+
+    def _stop_answer(self, response: Trigger.Response, ok: bool, text: str,
+                     fields: dict[str, Any]) -> Trigger.Response:
+        with self._lock:
+            self._last = {"result": "stopped" if ok else "stop failed", "reason": text}
+        if ok:  # one severity per call site: rclpy raises on a second one from the same line
+            self.get_logger().warning(f"stop: {text}")
+        else:
+            self.get_logger().error(f"stop: {text}")
+        response.success = ok
+        response.message = trigger_message(text, fields)
+        return response
+
+    # -- diagnostics ------------------------------------------------------------------
+    def _status(self) -> tuple[int, str, dict[str, Any]]:
+        with self._lock:
+            info, model_error, last = dict(self._model_info), self._model_error, dict(self._last)
+            n_pub = self._n_published
+            desc, desc_error = self._description, self._description_error
+        with self._send_lock:
+            n_stops, n_cancelled = self._n_stops, self._n_cancelled
+        now = time.monotonic()
+        good = self._states.last_good()
+        age = None if good is None else now - good.received
+        state_error = self._states.newest_is_bad()
+        conflict = self._states.conflict(now)
+        values: dict[str, Any] = {
+            "model_loaded": info.get("loaded", False),
+            "model_path": info.get("path", str(self.config.model_file)),
+            "k": info.get("k", ""),
+            "space": info.get("space", ""),
+            "dry_run": self.config.dry_run,
+            "joint_state_age": "none" if age is None else f"{age:.3f}",
+            "trajectories_published": n_pub,
+            "stops": n_stops,
+            "plans_cancelled_by_stop": n_cancelled,
+            "joint_states_publishers": self._state_publishers(),
+            **self._states.snapshot(),
+            **{f"last_{k}": v for k, v in last.items()},
+            **self._execution.diagnostic_values(),
+        }
+        if model_error:
+            values["model_error"] = model_error
+        values["robot_description"] = desc.source if desc is not None else "none"
+        if desc_error:
+            values["robot_description_error"] = desc_error
+        if desc is None:
+            return WARN, f"no robot description ({desc_error})", values
+        if conflict:
+            return ERROR, f"{self.config.joint_states_topic} is not one stream: {conflict}", values
+        if state_error:
+            return ERROR, f"latest {self.config.joint_states_topic} rejected: {state_error}", values
+        if not info.get("loaded"):
+            return WARN, "no model loaded", values
+        if age is None or age > self.config.max_state_age:
+            return WARN, "no fresh joint states", values
+        off = [n for n in ("check_workspace", "check_self_collision") if not getattr(self.config, n)]
+        if off:
+            return WARN, f"ready, but {' and '.join(off)} OFF", values
+        return OK, "ready" + (" (dry run)" if self.config.dry_run else ""), values
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run gmmkvs_ros generator``; exit 0 on SIGINT/SIGTERM, 2 on bad parameters."""
+    return run_node(GeneratorNode, args, multithreaded=True, num_threads=4)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

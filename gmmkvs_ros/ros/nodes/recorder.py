@@ -1,0 +1,806 @@
+"""recorder: each demonstration on /joint_states becomes one rosbag2 MCAP bag.
+
+* Subscribes ``joint_states_topic`` with ``raw=True``: the CDR bytes as received are
+  written to the bag (no decode/re-encode); messages are also deserialized, only to
+  check joint names and to measure joint speed.
+* Services (std_srvs/Trigger): ``~/start``, ``~/stop`` (save), ``~/discard``.
+  ``segmentation: auto`` starts a demonstration when the largest joint speed exceeds
+  ``speed_threshold`` (keeping ``pre_roll`` s from before) and ends it after
+  ``still_time`` s without motion; motions shorter than ``min_duration`` are dropped.
+* A bag is written under ``demo_dir/.partial/NAME`` and moved to ``demo_dir/NAME``
+  when complete; crash leftovers are rebuilt at start-up (``recover_on_start``).
+  Chunks are written out every ``chunk_size`` bytes or ``flush_period`` s (fsync-ed
+  with ``fsync: true``), which bounds what a SIGKILL loses.
+* Responses and ``~/status`` (std_msgs/String JSON, transient local) give the bag's
+  name, duration, message count and drops (messages missing by the header stamps'
+  nominal period) and gaps (stamp intervals over ``gap_factor`` periods); /diagnostics too.
+* Every message is judged on its own: larger than ``max_message_bytes`` (refused
+  unread), undecodable, without the arm's joints, or with positions not matching its
+  names: refused and counted (``rejected``) in the answer, the bag's metadata.yaml
+  ``custom_data`` and diagnostics. Non-finite positions and header stamps that jump
+  (backwards, or ahead of the receive clock by more than ``stamp_tolerance``) are kept
+  (a bag is a record) but counted and flagged; time limits never trust such a stamp.
+"""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from gmmkvs_ros.data import demo_store
+from gmmkvs_ros.ros.conversions import joint_name_mismatch, trigger_message
+from gmmkvs_ros.data.bag import BagError, Rosbag2McapWriter, default_qos_profile
+from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+from gmmkvs_ros.ros.nodes._common import (
+    ERROR,
+    OK,
+    WARN,
+    DiagnosticsPublisher,
+    ParameterBinding,
+    ParamSpec,
+    positive,
+    run_node,
+)
+
+__all__ = ["Recorder", "RecorderSettings", "main"]
+
+MSGTYPE = "sensor_msgs/msg/JointState"
+
+
+def _names_check(v: Sequence[str]) -> str | None:
+    if len(set(v)) != len(v) or any(not n for n in v):
+        return f"joint_names must be distinct and non-empty; got {list(v)}"
+    return None
+
+
+SPECS = (
+    ParamSpec("joint_states_topic", "/joint_states", "Topic recorded (sensor_msgs/JointState).",
+              read_only=True),
+    ParamSpec("qos_reliability", "reliable", "Reliability of the subscription.",
+              choices=("reliable", "best_effort"), read_only=True),
+    ParamSpec("qos_depth", 1000, "Subscription queue depth (deep: nothing dropped while writing).",
+              min=1, max=100000, read_only=True),
+    ParamSpec("joint_names", list(JOINT_NAMES), "Joints of the configured arm.", kind="str_list",
+              read_only=True, check=_names_check),
+    ParamSpec("demo_dir", "~/gmmkvs_demos", "Directory every bag is written under.",
+              read_only=True, check=lambda v: None if v.strip() else "demo_dir is empty; give a directory"),
+    ParamSpec("demo_name", "",
+              "Name of the next bag relative to demo_dir ('' = <name_prefix>_NNNN); used once.",
+              check=demo_store.check_demo_name),
+    ParamSpec("name_prefix", "demo", "Prefix of automatic bag names.", check=demo_store.check_prefix),
+    ParamSpec("segmentation", "manual", "manual: ~/start and ~/stop; auto: by joint speed.",
+              choices=("manual", "auto")),
+    ParamSpec("speed_threshold", 0.05, "rad/s; largest joint speed that counts as moving (auto).",
+              min=0.0, max=10.0, check=positive("speed_threshold")),
+    ParamSpec("still_time", 0.6, "s without motion that ends an auto demonstration.",
+              min=0.01, max=60.0),
+    ParamSpec("min_duration", 1.0, "s; shorter auto demonstrations (blips) are discarded.",
+              min=0.0, max=600.0),
+    ParamSpec("pre_roll", 0.2, "s of data kept from before the motion started (auto).",
+              min=0.0, max=10.0),
+    ParamSpec("max_duration", 600.0, "s; a longer recording is stopped and saved.",
+              min=1.0, max=86400.0),
+    ParamSpec("gap_factor", 1.5, "A stamp gap above gap_factor x the nominal period counts as a gap.",
+              min=1.01, max=100.0),
+    ParamSpec("max_message_bytes", 65536,
+              "Bytes; a serialized JointState larger than this is refused unread and counted.",
+              min=256, max=64 * 1024 * 1024),
+    ParamSpec("stamp_tolerance", 1.0,
+              "s; a header stamp going backwards, or ahead of the receive clock by more than "
+              "this since the last trusted stamp, is a stamp jump (counted, not trusted).",
+              min=0.01, max=60.0),
+    ParamSpec("chunk_size", 32768, "Bytes per MCAP chunk.", min=1024, max=64 * 1024 * 1024,
+              read_only=True),
+    ParamSpec("flush_period", 0.5, "s; a chunk is written out at least this often.",
+              min=0.01, max=10.0, read_only=True),
+    ParamSpec("fsync", True, "fsync each written chunk.", read_only=True),
+    ParamSpec("recover_on_start", True, "Rebuild partial bags left by a crash at start-up.",
+              read_only=True),
+    ParamSpec("status_period", 1.0, "s between /diagnostics and ~/status updates.",
+              min=0.05, max=60.0, read_only=True),
+)
+
+
+@dataclass(frozen=True)
+class RecorderSettings:
+    """Validated parameters of :class:`Recorder`."""
+
+    joint_states_topic: str
+    qos_reliability: str
+    qos_depth: int
+    joint_names: tuple[str, ...]
+    demo_dir: str
+    demo_name: str
+    name_prefix: str
+    segmentation: str
+    speed_threshold: float
+    still_time: float
+    min_duration: float
+    pre_roll: float
+    max_duration: float
+    gap_factor: float
+    max_message_bytes: int
+    stamp_tolerance: float
+    chunk_size: int
+    flush_period: float
+    fsync: bool
+    recover_on_start: bool
+    status_period: float
+
+
+#: Kinds of refused messages, in the order reports list them.
+REJECT_KINDS = ("oversize", "undecodable", "mismatched", "malformed")
+
+
+class _StampClock:
+    """Header stamps checked against the receive clock: the time axis of segmentation.
+
+    A stamp is trusted when it does not go backwards and has not advanced more than
+    the receive clock plus ``tolerance`` since the last trusted stamp (stamps may lag:
+    a backlog delivered after a stall arrives in a burst). Otherwise it is a *jump*:
+    counted, and the time advances by the receive interval instead. A stream whose
+    stamps stepped and then go on consistently from the new value (a clock reset) is
+    followed from the second message on, so one bad stamp counts one jump.
+    """
+
+    def __init__(self, tolerance: float) -> None:
+        self.tolerance = tolerance
+        self._anchor: tuple[float, float, float] | None = None     # (stamp, recv, t) trusted
+        self._candidate: tuple[float, float, float] | None = None  # after a jump
+        self._last: tuple[float, float] | None = None               # (recv, t) of the last message
+
+    def _fits(self, ref: tuple[float, float, float], stamp: float, recv: float) -> bool:
+        ds, dr = stamp - ref[0], recv - ref[1]
+        return 0.0 <= ds <= dr + self.tolerance
+
+    def __call__(self, stamp: float, recv: float) -> tuple[float, bool]:
+        """Time (s) of a message stamped ``stamp`` received at ``recv``, and whether it jumped."""
+        jumped = False
+        if self._anchor is None:
+            t = stamp
+            self._anchor = (stamp, recv, t)
+        elif self._fits(self._anchor, stamp, recv):
+            t = self._anchor[2] + (stamp - self._anchor[0])
+            self._anchor, self._candidate = (stamp, recv, t), None
+        elif self._candidate is not None and self._fits(self._candidate, stamp, recv):
+            t = self._candidate[2] + (stamp - self._candidate[0])
+            self._anchor, self._candidate = (stamp, recv, t), None
+        else:
+            last_recv, last_t = self._last
+            t = last_t + max(0.0, recv - last_recv)
+            self._candidate = (stamp, recv, t)
+            jumped = True
+        self._last = (recv, t)
+        return t, jumped
+
+
+class _Recording:
+    """One bag being written plus the statistics the response reports.
+
+    Durations and the drop/gap statistics use the checked time axis of
+    :class:`_StampClock` (``t``); ``receive_duration`` is what ``max_duration`` limits.
+    """
+
+    def __init__(self, name: str, staged: Path, final: Path, writer: Rosbag2McapWriter,
+                 topic: str, gap_factor: float, how: str) -> None:
+        self.name, self.staged, self.final, self.writer, self.topic = name, staged, final, writer, topic
+        self.gap_factor = gap_factor
+        self.how = how
+        self.count = 0
+        self.rejected = dict.fromkeys(REJECT_KINDS, 0)
+        self.nonfinite = 0
+        self.stamp_jumps = 0
+        self.first_recv: int | None = None
+        self.last_recv: int | None = None
+        self.first_t: float | None = None
+        self.last_t: float | None = None
+        self.periods: list[float] = []  # first few stamp periods: nominal rate estimate
+        self.period: float | None = None
+        self.slots = 0      # nominal periods spanned, each interval rounded on its own
+        self.intervals = 0  # intervals measured (count - 1 once the period is known)
+        self.gaps = 0
+        self.max_gap = 0.0
+        self.backwards = 0
+
+    def add(self, data: bytes, recv_ns: int, stamp_s: float, t: float | None = None, *,
+            nonfinite: bool = False, jumped: bool = False) -> None:
+        """Write one message (raw CDR) and update the statistics.
+
+        ``t`` is the message's time on the checked axis (default: its stamp, or the
+        receive time when unstamped); ``nonfinite`` / ``jumped`` flag a message with
+        NaN/inf positions or a stamp jump (written all the same: a bag is a record).
+        """
+        stamp_ns = int(round(stamp_s * 1e9)) if stamp_s > 0 else recv_ns
+        self.writer.write_raw(self.topic, data, recv_ns, stamp_ns)
+        self.count += 1
+        self.nonfinite += bool(nonfinite)
+        self.stamp_jumps += bool(jumped)
+        self.first_recv = recv_ns if self.first_recv is None else self.first_recv
+        self.last_recv = recv_ns
+        if t is None:
+            t = stamp_s if stamp_s > 0 else recv_ns * 1e-9
+        if self.last_t is not None:
+            dt = t - self.last_t
+            if dt <= 0:
+                self.backwards += 1
+            else:
+                self.max_gap = max(self.max_gap, dt)
+                if self.period is None:
+                    self.periods.append(dt)
+                    if len(self.periods) >= 20:
+                        self.period = float(np.median(self.periods))
+                        for p in self.periods:
+                            self._gap(p)
+                        self.periods = []
+                else:
+                    self._gap(dt)
+        else:
+            self.first_t = t
+        self.last_t = max(t, self.last_t or t)
+
+    def _gap(self, dt: float) -> None:
+        self.intervals += 1
+        self.slots += int(round(dt / self.period))
+        if dt > self.gap_factor * self.period:
+            self.gaps += 1
+
+    @property
+    def drops(self) -> int:
+        """Messages missing: nominal periods spanned minus the intervals received.
+
+        Each interval is rounded to whole periods on its own, so a small error of the
+        period estimate does not add up over a long recording, and a publisher that
+        sends late and then catches up (1.8 + 0.2 periods) loses nothing.
+        """
+        return max(0, self.slots - self.intervals)
+
+    @property
+    def duration(self) -> float:
+        """s from the first to the last message on the checked time axis."""
+        return 0.0 if self.first_t is None else float(self.last_t - self.first_t)
+
+    @property
+    def receive_duration(self) -> float:
+        """s from the first to the last message by the recorder's clock."""
+        return 0.0 if self.first_recv is None else (self.last_recv - self.first_recv) * 1e-9
+
+    def counters(self) -> dict[str, str]:
+        """What was refused or flagged, as metadata.yaml ``custom_data`` strings."""
+        out = {"rejected_messages": str(sum(self.rejected.values()))}
+        out.update({f"rejected_{k}": str(v) for k, v in self.rejected.items()})
+        out["nonfinite_messages"] = str(self.nonfinite)
+        out["stamp_jumps"] = str(self.stamp_jumps)
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        period = self.period or (float(np.median(self.periods)) if self.periods else None)
+        return {
+            "name": self.name,
+            "path": str(self.final),
+            "duration": round(self.duration, 6),
+            "count": self.count,
+            "drops": self.drops,
+            "gaps": self.gaps,
+            "max_gap": round(self.max_gap, 6),
+            "rate": round(1.0 / period, 3) if period else None,
+            "out_of_order": self.backwards,
+            "rejected": sum(self.rejected.values()),
+            "rejected_by_kind": dict(self.rejected),
+            "nonfinite": self.nonfinite,
+            "stamp_jumps": self.stamp_jumps,
+            "receive_duration": round(self.receive_duration, 6),
+            "started_by": self.how,
+        }
+
+
+class Recorder(Node):
+    """Record demonstrations from /joint_states into rosbag2 MCAP bags (raw CDR)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("recorder", **kwargs)
+        self._params = ParameterBinding(self, SPECS, RecorderSettings, on_change=self._settings_changed)
+        s = self._params.settings
+        self._demo_dir = Path(s.demo_dir).expanduser().resolve()
+        self._names = tuple(s.joint_names)
+        self._rec: _Recording | None = None
+        self._pre: deque[tuple[bytes, int, float, float, bool, bool]] = deque()
+        self._auto_blocked = False
+        self._prev: tuple[float, np.ndarray] | None = None
+        self._last_motion: float | None = None
+        self._motion_start: float | None = None
+        # joint-name check cached per name list (the verdict depends on the names only);
+        # everything else about a message is checked on every message
+        self._names_key: tuple[str, ...] | None = None
+        self._names_problem: str | None = None
+        self._names_index: list[int] | None = None
+        self._last_problem: tuple[str, str] | None = None  # (kind, reason) if the newest was bad
+        self._logged_problem: str | None = None
+        self._last_good_ns: int | None = None
+        self._rejected = dict.fromkeys(REJECT_KINDS, 0)
+        self._nonfinite = 0
+        self._stamp_jumps = 0
+        self._stamps = _StampClock(s.stamp_tolerance)
+        self._received = 0
+        self._saved = 0
+        self._discarded = 0
+        self._blips = 0
+        self._last_result: dict[str, Any] | None = None
+        self._error: str | None = None
+        self._recovered: list[dict] = []
+
+        if s.recover_on_start:
+            self._recover()
+        qos = QoSProfile(
+            depth=s.qos_depth, history=HistoryPolicy.KEEP_LAST,
+            reliability=(ReliabilityPolicy.RELIABLE if s.qos_reliability == "reliable"
+                         else ReliabilityPolicy.BEST_EFFORT),
+        )
+        self._sub = self.create_subscription(JointState, s.joint_states_topic, self._on_msg, qos, raw=True)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        self._status_pub = self.create_publisher(String, "~/status", latched)
+        self.create_service(Trigger, "~/start", self._on_start)
+        self.create_service(Trigger, "~/stop", self._on_stop)
+        self.create_service(Trigger, "~/discard", self._on_discard)
+        self._diag = DiagnosticsPublisher(self, self._diag_status, period=s.status_period,
+                                          hardware_id="gmmkvs_recorder")
+        self.create_timer(s.status_period, self._publish_status)
+        self.create_timer(s.flush_period, self._flush)
+        self.get_logger().info(
+            f"recording {s.joint_states_topic} into {self._demo_dir} "
+            f"(segmentation {s.segmentation}, chunks of {s.chunk_size} B or {s.flush_period:g} s)"
+        )
+        self._publish_status()
+
+    # -- start-up ------------------------------------------------------------------------
+    def _recover(self) -> None:
+        if not self._demo_dir.is_dir():
+            return
+        try:
+            results = demo_store.recover_partials(self._demo_dir, fsync=self._params.settings.fsync)
+        except (OSError, ValueError) as err:
+            self._error = f"recovering partial bags under {self._demo_dir} failed: {err}"
+            self.get_logger().error(self._error)
+            return
+        for r in results:
+            self._recovered.append(r.to_dict())
+            if r.ok:
+                self.get_logger().warning(
+                    f"recovered partial bag {r.partial} -> {r.final} ({r.messages} messages)")
+            else:
+                self.get_logger().error(f"could not recover {r.partial}: {'; '.join(r.notes)}")
+        io_errors = [r.error for r in results if r.error]
+        if io_errors:
+            self._error = (f"recovering partial bags under {self._demo_dir} failed: "
+                           + "; ".join(io_errors))
+
+    def _settings_changed(self, s: RecorderSettings) -> None:
+        self._stamps.tolerance = s.stamp_tolerance  # max_message_bytes is read per message
+        self.get_logger().info(f"parameters changed: segmentation {s.segmentation}, "
+                               f"speed_threshold {s.speed_threshold:g}, demo_name {s.demo_name!r}")
+        self._publish_status()
+
+    # -- messages ------------------------------------------------------------------------
+    def _on_msg(self, data: bytes) -> None:
+        recv_ns = self.get_clock().now().nanoseconds
+        self._received += 1
+        s = self._params.settings
+        if len(data) > s.max_message_bytes:  # refused unread: decoding it would stall us
+            self._reject("oversize", f"a {len(data)}-byte JointState is larger than "
+                                     f"max_message_bytes {s.max_message_bytes}")
+            return
+        try:
+            msg = deserialize_message(data, JointState)
+        except Exception as err:  # noqa: BLE001 - malformed bytes must not kill the node
+            self._reject("undecodable", f"undecodable JointState: {err}")
+            return
+        names = tuple(msg.name)
+        if names != self._names_key:
+            self._names_key = names
+            self._names_problem = joint_name_mismatch(names, self._names)
+            where = {n: i for i, n in enumerate(names)}
+            self._names_index = None if self._names_problem else [where[n] for n in self._names]
+        if self._names_problem:
+            self._reject("mismatched", self._names_problem)
+            return  # never mix another arm's (or a broken publisher's) data into a demo
+        if len(msg.position) != len(names):
+            self._reject("malformed", f"{len(names)} joint names but {len(msg.position)} positions")
+            return
+        self._last_problem = None
+        self._last_good_ns = recv_ns
+        q = np.asarray(msg.position, float)[self._names_index]
+        nonfinite = not bool(np.all(np.isfinite(q)))
+        if nonfinite:
+            self._nonfinite += 1
+            self.get_logger().warning("/joint_states: non-finite joint position recorded as is "
+                                      "(counted; preprocessing repairs or refuses it)",
+                                      throttle_duration_sec=5.0)
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        t, jumped = self._stamps(stamp if stamp > 0 else recv_ns * 1e-9, recv_ns * 1e-9)
+        if jumped:
+            self._stamp_jumps += 1
+            self.get_logger().warning(
+                f"/joint_states: header stamp {stamp:.6f} s jumped (backwards or more than "
+                f"stamp_tolerance {s.stamp_tolerance:g} s ahead of the receive clock); "
+                "counted, timed by receive time", throttle_duration_sec=5.0)
+        speed = self._speed(msg, q, t, nonfinite)
+        if s.segmentation == "auto":
+            self._auto(data, recv_ns, stamp, t, speed, s, nonfinite, jumped)
+        elif self._rec is not None:
+            self._write(data, recv_ns, stamp, t, nonfinite, jumped)
+        # the limit follows the receive clock: a stamp, however wrong, cannot end a recording
+        if self._rec is not None and self._rec.receive_duration >= s.max_duration:
+            self.get_logger().warning(f"{self._rec.name} reached max_duration {s.max_duration:g} s; saving")
+            self._finish()
+
+    def _reject(self, kind: str, reason: str) -> None:
+        """Count a refused message (totals, and the recording in progress)."""
+        self._rejected[kind] += 1
+        if self._rec is not None:
+            self._rec.rejected[kind] += 1
+        self._last_problem = (kind, reason)
+        if reason != self._logged_problem:  # each new problem once, repeats throttled
+            self._logged_problem = reason
+            self.get_logger().error(f"/joint_states message refused ({kind}): {reason}")
+        else:
+            self.get_logger().error(f"/joint_states messages refused ({kind}): {reason}",
+                                    throttle_duration_sec=5.0)
+
+    def _stream_problem(self) -> str | None:
+        """Why no good state is arriving: the newest message was bad and none was good lately."""
+        if self._last_problem is None:
+            return None
+        now = self.get_clock().now().nanoseconds
+        if self._last_good_ns is not None and now - self._last_good_ns < 500_000_000:
+            return None  # good messages are arriving too (e.g. a gripper's own states interleaved)
+        return self._last_problem[1]
+
+    def _speed(self, msg: JointState, q: np.ndarray, t: float, nonfinite: bool) -> float:
+        speed = math.nan
+        if len(msg.velocity) == len(msg.name):
+            v = np.asarray(msg.velocity, float)[self._names_index]
+            if np.all(np.isfinite(v)):
+                speed = float(np.max(np.abs(v)))
+        if math.isnan(speed) and not nonfinite and self._prev is not None and t > self._prev[0]:
+            speed = float(np.max(np.abs(q - self._prev[1]))) / (t - self._prev[0])
+        if not nonfinite:
+            self._prev = (t, q)
+        return 0.0 if math.isnan(speed) else speed
+
+    def _auto(self, data: bytes, recv_ns: int, stamp: float, t: float, speed: float,
+              s: RecorderSettings, nonfinite: bool, jumped: bool) -> None:
+        moving = speed > s.speed_threshold
+        if self._rec is None:
+            self._pre.append((data, recv_ns, stamp, t, nonfinite, jumped))
+            while self._pre and t - self._pre[0][3] > s.pre_roll:
+                self._pre.popleft()
+            if not moving:
+                self._auto_blocked = False
+                return
+            if self._auto_blocked:
+                return  # opening failed during this motion: retry when the arm was still
+            if self._begin("auto") is not None:
+                self._auto_blocked = True
+                self._pre.clear()
+                return
+            self._motion_start = t
+            self._last_motion = t
+            for data_i, recv_i, stamp_i, t_i, bad_i, jump_i in self._pre:
+                self._write(data_i, recv_i, stamp_i, t_i, bad_i, jump_i)
+                if self._rec is None:
+                    break
+            self._pre.clear()
+            return
+        self._write(data, recv_ns, stamp, t, nonfinite, jumped)
+        if self._rec is None:
+            return
+        if moving:
+            self._last_motion = t
+            return
+        if self._last_motion is not None and t - self._last_motion >= s.still_time:
+            motion = self._last_motion - (self._motion_start or self._last_motion)
+            if self._rec.how == "auto" and motion < s.min_duration:
+                self._blips += 1
+                self.get_logger().info(f"motion of {motion:.3f} s < min_duration {s.min_duration:g} s: "
+                                       "discarded as a blip")
+                self._abort()
+            else:
+                self._finish()
+
+    def _write(self, data: bytes, recv_ns: int, stamp: float, t: float, nonfinite: bool,
+               jumped: bool) -> None:
+        rec = self._rec
+        try:
+            rec.add(data, recv_ns, stamp, t, nonfinite=nonfinite, jumped=jumped)
+        except (BagError, OSError) as err:
+            self._fail(f"writing {rec.staged} failed: {err}")
+
+    def _flush(self) -> None:
+        if self._rec is None:
+            return
+        try:
+            self._rec.writer.flush()
+        except (BagError, OSError) as err:
+            self._fail(f"flushing {self._rec.staged} failed: {err}")
+
+    def _fail(self, reason: str) -> None:
+        """A write error (disk full, bag directory removed, file replaced): stop, say what is left."""
+        rec = self._rec
+        self._rec = None
+        self._last_motion = self._motion_start = None
+        try:
+            rec.writer.check_on_disk()
+            on_disk = True
+        except (BagError, OSError):
+            on_disk = False  # deleted or replaced: nothing of this recording can be recovered
+        try:
+            rec.writer.abort()
+        except Exception:  # noqa: BLE001 - already failing; the report below is what matters
+            pass
+        if on_disk:
+            kept = (f"; {rec.name} is NOT saved: what reached the disk stays in {rec.staged} "
+                    f"(`gmmkvs recover {self._demo_dir}` restores it)")
+        else:
+            kept = f"; {rec.name} is NOT saved: none of its {rec.count} messages is on disk"
+        self._error = reason + kept
+        self.get_logger().error(self._error)
+        self._last_result = {**rec.summary(), "saved": False, "error": self._error}
+        self._publish_status()
+
+    # -- recordings ----------------------------------------------------------------------
+    def _begin(self, how: str) -> str | None:
+        """Open a new bag; returns the reason it could not be opened, or None."""
+        s = self._params.settings
+        name = s.demo_name or demo_store.next_demo_name(self._demo_dir, s.name_prefix)
+        try:
+            final = demo_store.resolve_demo_path(self._demo_dir, name)
+            if final.exists():
+                raise demo_store.DemoPathError(
+                    f"{final} exists already; set demo_name to a new name (bags are never overwritten)")
+            staged = demo_store.staging_path(self._demo_dir, name)
+            if staged.exists():
+                raise demo_store.DemoPathError(
+                    f"{staged} exists (a partial bag): restart the recorder or run `gmmkvs recover "
+                    f"{self._demo_dir}`, or choose another demo_name")
+            staged.parent.mkdir(parents=True, exist_ok=True)
+            writer = Rosbag2McapWriter(staged, chunk_size=s.chunk_size,
+                                       max_chunk_duration=s.flush_period, fsync=s.fsync,
+                                       custom_data={"recorded_by": "gmmkvs_ros recorder",
+                                                    "started_by": how})
+            writer.add_topic(s.joint_states_topic, MSGTYPE, [self._offered_qos(s)])
+        except (ValueError, OSError) as err:  # DemoPathError and BagError are ValueErrors
+            reason = f"cannot start recording {name!r} under {self._demo_dir}: {err}"
+            self._error = reason
+            self.get_logger().error(reason)
+            return reason
+        self._error = None
+        self._rec = _Recording(name, staged, final, writer, s.joint_states_topic, s.gap_factor, how)
+        if s.demo_name:
+            from rclpy.parameter import Parameter
+
+            self.set_parameters([Parameter("demo_name", value="")])  # a name is used once
+        self.get_logger().info(f"recording {name} ({how})")
+        self._publish_status()
+        return None
+
+    def _offered_qos(self, s: RecorderSettings) -> dict[str, Any]:
+        infos = self.get_publishers_info_by_topic(s.joint_states_topic)
+        if infos:
+            q = infos[0].qos_profile
+            prof = default_qos_profile(
+                "reliable" if q.reliability == ReliabilityPolicy.RELIABLE else "best_effort",
+                max(int(q.depth), 1))
+            prof["durability"] = ("transient_local" if q.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                  else "volatile")
+            return prof
+        return default_qos_profile(s.qos_reliability, s.qos_depth)
+
+    def _finish(self) -> dict[str, Any] | str:
+        """Close and move the current bag into place; returns its summary or a failure reason."""
+        rec = self._rec
+        self._rec = None
+        self._last_motion = self._motion_start = None
+        try:
+            _close_bag(rec)
+        except (ValueError, OSError) as err:
+            if not rec.writer.data_path.is_file():
+                left = "; none of its data is on disk"
+            elif "gmmkvs recover" in str(err):
+                left = ""  # the writer's message already says how to restore it
+            else:
+                left = f"; the partial bag stays in {rec.staged} (`gmmkvs recover {self._demo_dir}`)"
+            self._error = f"saving {rec.name} failed, it is NOT saved: {err}{left}"
+            self.get_logger().error(self._error)
+            self._last_result = {**rec.summary(), "saved": False, "error": self._error}
+            self._publish_status()
+            return self._error
+        self._saved += 1
+        result = {**rec.summary(), "saved": True}
+        if self._rejected["mismatched"]:
+            result["mismatched_total"] = self._rejected["mismatched"]
+        self._last_result = result
+        self.get_logger().info(_headline("saved", result))
+        self._publish_status()
+        return result
+
+    def _abort(self) -> dict[str, Any]:
+        rec = self._rec
+        self._rec = None
+        self._last_motion = self._motion_start = None
+        try:
+            rec.writer.abort()
+        finally:
+            shutil.rmtree(rec.staged, ignore_errors=True)
+            demo_store._prune_empty(rec.staged.parent, self._demo_dir / demo_store.STAGING)
+        self._discarded += 1
+        result = {**rec.summary(), "saved": False, "discarded": True}
+        self._last_result = result
+        self._publish_status()
+        return result
+
+    # -- services ------------------------------------------------------------------------
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        s = self._params.settings
+        response.success = False
+        if self._rec is not None:
+            response.message = trigger_message(
+                f"already recording {self._rec.name}: call ~/stop or ~/discard first",
+                self._rec.summary())
+            return response
+        if s.segmentation == "auto":
+            response.message = ("segmentation is auto: demonstrations start when the arm moves; "
+                                "set segmentation to manual to start by hand")
+            return response
+        problem = self._stream_problem()
+        if problem:
+            response.message = (f"not started: no usable /joint_states (the latest was refused: "
+                                f"{problem}); fix the publisher or the recorder's joint_names")
+            return response
+        reason = self._begin("manual")
+        if reason:
+            response.message = reason
+            return response
+        response.success = True
+        waiting = "" if self._received else " (no /joint_states received yet)"
+        response.message = trigger_message(
+            f"recording {self._rec.name}{waiting}",
+            {"name": self._rec.name, "path": str(self._rec.final)})
+        return response
+
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self._rec is None:
+            response.success = False
+            last = self._last_result or {}
+            if last.get("error"):
+                response.message = trigger_message(
+                    f"not recording: {last['name']} was stopped by an error and is NOT saved: "
+                    f"{last['error']}", last)
+            else:
+                response.message = "not recording: nothing to stop (call ~/start first)"
+                if self._error:
+                    response.message += f"; last error: {self._error}"
+            return response
+        result = self._finish()
+        if isinstance(result, str):
+            response.success = False
+            response.message = result
+            return response
+        response.success = True
+        response.message = trigger_message(_headline("saved", result), result)
+        return response
+
+    def _on_discard(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self._rec is None:
+            response.success = False
+            response.message = "not recording: nothing to discard"
+            return response
+        result = self._abort()
+        response.success = True
+        response.message = trigger_message(_headline("discarded", result), result)
+        return response
+
+    def destroy_node(self) -> None:
+        """Save the open recording (as ``ros2 bag record`` does on Ctrl-C), then destroy."""
+        rec, self._rec = self._rec, None
+        if rec is not None:
+            try:
+                _close_bag(rec)
+                self.get_logger().info(_headline("saved at shutdown", rec.summary()))
+            except (ValueError, OSError) as err:
+                self.get_logger().error(
+                    f"saving {rec.name} at shutdown failed: {err}; the partial bag stays in "
+                    f"{rec.staged} and is recovered at the next start")
+        super().destroy_node()
+
+    # -- status --------------------------------------------------------------------------
+    def _state(self) -> str:
+        if self._rec is not None:
+            return "recording"
+        return "waiting_for_motion" if self._params.settings.segmentation == "auto" else "idle"
+
+    def status_dict(self) -> dict[str, Any]:
+        """Everything ~/status reports."""
+        return {
+            "state": self._state(),
+            "segmentation": self._params.settings.segmentation,
+            "demo_dir": str(self._demo_dir),
+            "current": self._rec.summary() if self._rec else None,
+            "last": self._last_result,
+            "saved": self._saved,
+            "discarded": self._discarded,
+            "blips": self._blips,
+            "received": self._received,
+            "rejected": sum(self._rejected.values()),
+            **self._rejected,
+            "nonfinite": self._nonfinite,
+            "stamp_jumps": self._stamp_jumps,
+            "joint_name_mismatch": (self._last_problem[1] if self._last_problem
+                                    and self._last_problem[0] == "mismatched" else None),
+            "last_rejected": (None if self._last_problem is None else
+                              {"kind": self._last_problem[0], "reason": self._last_problem[1]}),
+            "last_good_age": (None if self._last_good_ns is None else round(
+                (self.get_clock().now().nanoseconds - self._last_good_ns) * 1e-9, 3)),
+            "error": self._error,
+            "recovered": self._recovered,
+        }
+
+    def _publish_status(self) -> None:
+        self._status_pub.publish(String(data=json.dumps(self.status_dict(), default=str)))
+
+    def _diag_status(self):
+        st = self.status_dict()
+        values = {k: st[k] for k in ("state", "segmentation", "demo_dir", "saved", "discarded",
+                                     "blips", "received", "rejected", *REJECT_KINDS,
+                                     "nonfinite", "stamp_jumps")}
+        cur = st["current"] or {}
+        values.update({f"current_{k}": cur.get(k, "") for k in (
+            "name", "count", "duration", "drops", "rejected", "nonfinite", "stamp_jumps")})
+        if self._error:
+            return ERROR, self._error, values
+        problem = self._stream_problem()
+        if problem:
+            return WARN, f"/joint_states refused: {problem}", values
+        flagged = [f"{cur[k]} {label}" for k, label in (
+            ("drops", "messages missing (stamp gaps)"), ("rejected", "messages refused"),
+            ("nonfinite", "non-finite samples"), ("stamp_jumps", "stamp jumps")) if cur.get(k)]
+        if flagged:
+            return WARN, f"recording {cur['name']}: " + ", ".join(flagged), values
+        msg = f"recording {cur['name']}" if cur else st["state"]
+        return OK, msg, values
+
+
+def _close_bag(rec: _Recording) -> None:
+    """Write the counters into metadata.yaml, close the bag and move it into place."""
+    rec.writer.update_custom_data(rec.counters())
+    rec.writer.close()  # raises if the data file is gone or replaced: never "saved" then
+    demo_store.finalize(rec.staged, rec.final)
+
+
+def _headline(verb: str, r: dict[str, Any]) -> str:
+    extra = "".join(f", {r[k]} {label}" for k, label in (
+        ("rejected", "refused"), ("nonfinite", "non-finite"), ("stamp_jumps", "stamp jumps"))
+        if r.get(k))
+    return (f"{verb} {r['name']} ({r['duration']:.2f} s, {r['count']} messages, "
+            f"{r['drops']} drops{extra})")
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """``ros2 run gmmkvs_ros recorder``: record until SIGINT/SIGTERM (saving what is open)."""
+    return run_node(Recorder, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
