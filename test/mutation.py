@@ -34,9 +34,10 @@ TARGET = 0.90
 #: module -> (source file, mutant name patterns); class methods are named x<sep>Class<sep>method
 _S = "\u01c1"  # the separator mutmut puts between a class and its method names
 MODULES = {
-    "gate": ("gmmkvs_ros/robot/timing.py", [
-        f"gmmkvs_ros.robot.timing.x_{f}__mutmut_*" for f in (
-            "validate_joint_trajectory", "_motion_bounds", "_segment_bounds", "_cubic_coeffs",
+    "gate": ("gmmkvs_ros/robot/gate.py", [
+        f"gmmkvs_ros.robot.gate.x_{f}__mutmut_*" for f in (
+            "validate_joint_trajectory", "_well_formed", "_endpoint_reasons", "_motion_reasons",
+            "_motion_bounds", "_segment_bounds", "_cubic_coeffs",
             "_quintic_coeffs", "_polyval", "_max_abs_quadratic", "_sampled_max")]),
     "bag": ("gmmkvs_ros/data/bag.py", [
         f"gmmkvs_ros.data.bag.x{_S}_McapFile{_S}*",

@@ -349,7 +349,7 @@ def test_injected_violations_rejected_for_the_right_reason(wps, kind, where, joi
 @given(seed=st.integers(0, 10_000), quintic=st.booleans())
 def test_segment_bounds_enclose_dense_sampling(seed, quintic):
     """The gate's closed-form/enclosure bounds are never below a 1000-point dense sampling."""
-    from gmmkvs_ros.robot import timing as tm
+    from gmmkvs_ros.robot import gate as tm
 
     rng = np.random.default_rng(seed)
     S = 12

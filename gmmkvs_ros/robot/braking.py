@@ -5,7 +5,7 @@ measured joint positions ``q`` (6,) and velocities ``v`` (6,) into a one-point
 :class:`~gmmkvs_ros.robot.timing.JointTrajectory` that brings the arm to rest within the
 joint acceleration limits, along the direction it already moves (every joint keeps its
 direction and only slows down; an arm at rest is held where it is). It is not judged by
-the normal gate (:func:`~gmmkvs_ros.robot.timing.validate_joint_trajectory`): that gate
+the normal gate (:func:`~gmmkvs_ros.robot.gate.validate_joint_trajectory`): that gate
 rightly refuses plans that start near a limit or above the scaled velocity, which are the
 very states in which a stop matters most. :func:`check_braking` is the stop's own check.
 
@@ -37,14 +37,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gmmkvs_ros.robot.timing import (
-    JointLimits,
-    JointTrajectory,
-    _cubic_coeffs,
-    _polyval,
-    _quintic_coeffs,
-    _segment_bounds,
-)
+from gmmkvs_ros.robot.gate import _cubic_coeffs, _polyval, _quintic_coeffs, _segment_bounds
+from gmmkvs_ros.robot.timing import JointLimits, JointTrajectory
 
 __all__ = [
     "DURATION_MARGIN",

@@ -572,7 +572,7 @@ class WorkspaceGate:
         Parameters
         ----------
         traj : JointTrajectory
-            A trajectory that passed :func:`~gmmkvs_ros.robot.timing.validate_joint_trajectory`.
+            A trajectory that passed :func:`~gmmkvs_ros.robot.gate.validate_joint_trajectory`.
         current_positions, current_velocities : array_like (6,)
             Measured state (``kinematics.joint_names`` order).
         """

@@ -14,7 +14,7 @@ validated joint trajectory, in one of two learning spaces chosen by a parameter.
   generated from the measured joint state.
 
 Either way the joint path is time-parameterised by :func:`~gmmkvs_ros.robot.timing.time_parameterize`
-and must pass :func:`~gmmkvs_ros.robot.timing.validate_joint_trajectory` and the workspace and
+and must pass :func:`~gmmkvs_ros.robot.gate.validate_joint_trajectory` and the workspace and
 self-collision check (:class:`~gmmkvs_ros.robot.collision.WorkspaceGate`, on every sample of
 the interpolated motion); otherwise :class:`PlanningError` says why. A partial trajectory is never returned. No ROS here.
 """

@@ -43,7 +43,7 @@ Interfaces
 
 Nothing reaches the controller except through ``_send_to_controller``: a plan must carry
 the stop token it was started with (a ``~/stop`` since then cancels it) and pass
-:func:`gmmkvs_ros.robot.timing.validate_joint_trajectory` and the workspace and
+:func:`gmmkvs_ros.robot.gate.validate_joint_trajectory` and the workspace and
 self-collision check (:class:`gmmkvs_ros.robot.collision.WorkspaceGate`: keep-in box, table
 plane, link capsules, on every 200 Hz sample) against the newest measured state;
 a stop must pass :func:`gmmkvs_ros.robot.braking.check_braking`.
