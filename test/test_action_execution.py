@@ -386,35 +386,87 @@ def test_goal_tolerance_abort_after_goal_time_tolerance(nodes, probe, watch, mod
     assert done["final_joint_error_max"] > 0.01
 
 
-def test_stop_cancels_the_active_goal_and_the_arm_holds(nodes, probe, watch):
+def _start_slow_motion(probe, watch):
+    """A motion at 0.2 of the limits from READY; returns (goal id, index of the first moving state)."""
     _home(probe, watch)
     _set(probe, "generator", {"velocity_scaling": 0.2, "acceleration_scaling": 0.2})
+    resp = _generate(probe)
+    assert resp.success, resp.message
+    n_states = len(watch["states"])
+    watch["states"].wait_for(
+        lambda ms: len(ms) > n_states and np.max(np.abs(ms[-1].velocity)) > 0.02,
+        10.0, "the arm moving")
+    return _fields(resp)["execution"]["goal_id"], n_states
+
+
+def _stamp(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def test_stop_brakes_the_active_goal_to_rest_within_the_limits(nodes, probe, watch):
+    """~/stop sends the braking plan as a goal that preempts the motion (issue 15.1)."""
+    from gmmkvs_ros.robot.timing import load_joint_limits
+
+    limits = load_joint_limits()
+    n_ev, n_ex = len(watch["events"]), len(watch["execution"])
     try:
-        n_ev = len(watch["events"])
-        resp = _generate(probe)
-        assert resp.success, resp.message
-        gid = _fields(resp)["execution"]["goal_id"]
-        n_states = len(watch["states"])
-        watch["states"].wait_for(
-            lambda ms: len(ms) > n_states and np.max(np.abs(ms[-1].velocity)) > 0.02,
-            10.0, "the arm moving")
+        gid, _ = _start_slow_motion(probe, watch)
+        n_stop = len(watch["states"])
         stop = probe.trigger("/generator/stop", timeout=15.0)
     finally:
         _set(probe, "generator", {"velocity_scaling": 0.8, "acceleration_scaling": 0.8})
     assert stop.success, stop.message
-    assert "canceled goal" in stop.message and gid[:8] in stop.message
-    done = _wait_execution(watch, gid, ("succeeded", "aborted", "canceled"), 10.0)
-    assert done["state"] == "canceled", done
-    ev = _wait_event(watch, "goal_canceled", n_ev, 10.0)
-    n_after = len(watch["states"])
-    held = _held(watch, n_after)
-    np.testing.assert_allclose(held, ev["positions"], atol=1e-9)
-    assert not _events(watch, "finished", n_ev)  # the motion did not complete
-    # no hold trajectory was sent: cancel alone stopped it
-    assert len(_events(watch, "accepted", n_ev)) == 1
+    f = _fields(stop)
+    assert f["mode"] == "brake" and f["measured"] is True, f
+    assert "braking to rest" in stop.message and f"preempts goal {gid[:8]}" in stop.message
+    assert f["preempted"] == gid
+    brake = f["execution"]
+    assert brake["purpose"] == "stop" and brake["state"] == "executing" and brake["goal_id"] != gid
+    # (~/execution is latched with depth 1: the motion's "preempted" may be replaced by the
+    # braking goal's next record before the probe takes it; sim_arm's events keep both)
+    old = _wait_event(watch, "goal_aborted", n_ev, 10.0)
+    assert old["goal_id"] == gid and old["error_code"] == -1, old
+    assert old["error_string"] == "Current goal preempted by new incoming action."
+    done = _wait_execution(watch, brake["goal_id"], ("succeeded", "aborted", "canceled"),
+                           f["time_from_start"] + 10.0)
+    assert done["state"] == "succeeded" and done["purpose"] == "stop", done
+    # the arm decelerated: every joint kept its direction and slowed down within the limits
+    n_done = len(watch["states"])
+    held = _held(watch, n_done)
+    states = watch["states"].messages[n_stop - 1:n_done]
+    t = np.array([_stamp(m) for m in states])
+    v = np.array([m.velocity for m in states])
+    assert np.all(np.diff(t) > 0)
+    decel = np.abs(np.diff(v, axis=0)) / np.diff(t)[:, None]
+    amax = np.asarray(limits.acceleration)  # stop_acceleration_scaling 1.0
+    assert np.all(decel <= amax * 1.001 + 1e-6), (decel.max(axis=0), amax)
+    assert np.max(np.abs(v[-1])) == 0.0
+    # the braking motion: the last time_from_start seconds before the arm came to rest
+    # (sim_arm starts it from its state when the goal is accepted); within it no joint
+    # reverses or speeds up (never toward a limit faster than the arm already moved)
+    rest = int(np.argmax(np.all(v == 0.0, axis=1)))
+    window = (t >= t[rest] - f["time_from_start"] + 0.011) & (t <= t[rest])
+    vw = v[window]
+    assert len(vw) >= 10, len(vw)
+    # The plan starts from the measured state; the arm is a little further on (and, when
+    # accelerating, faster) when the goal arrives, so it passes the rest point slightly
+    # and comes back to it: that overshoot stays small.
+    qw = np.array([m.position for m in states])[window]
+    overshoot = np.max((qw - np.asarray(f["positions"])[None, :]) * np.sign(vw[0])[None, :], axis=0)
+    assert np.all(overshoot <= 0.005), ("overshoot beyond the rest point (rad)", overshoot)
+    assert np.all(np.abs(vw) <= np.abs(vw[0])[None, :] + 0.011 * amax), "a joint sped up"
+    # it came to rest where the plan said, and nothing moves it afterwards
+    np.testing.assert_allclose(held, f["positions"], atol=1e-6)
+    time.sleep(0.5)
+    np.testing.assert_array_equal(watch["states"].last().position, held)
+    accepted = _events(watch, "accepted", n_ev)
+    assert [e["source"] for e in accepted] == ["action", "action"]  # the motion, then the brake
+    assert len(_events(watch, "finished", n_ev)) == 1  # the braking motion only
+    assert "canceled" not in [e["state"] for e in _executions(watch, n_ex)]
+    assert not _events(watch, "goal_canceled", n_ev)
 
 
-def test_stop_while_generate_waits_for_the_result_answers_canceled(nodes, probe, watch):
+def test_stop_while_generate_waits_for_the_result_answers_preempted(nodes, probe, watch):
     import threading
 
     _home(probe, watch)
@@ -435,10 +487,77 @@ def test_stop_while_generate_waits_for_the_result_answers_canceled(nodes, probe,
         waiter.join(60.0)
         _set(probe, "generator", {"wait_for_result": False, "velocity_scaling": 0.8,
                                   "acceleration_scaling": 0.8})
-    assert stop.success and "canceled goal" in stop.message, stop.message
+    assert stop.success and "braking to rest" in stop.message, stop.message
     resp = answer["r"]
     assert not resp.success, resp.message
-    assert _fields(resp)["execution"]["state"] == "canceled" and "canceled" in resp.message
+    ex = _fields(resp)["execution"]
+    assert ex["state"] == "preempted" and ex["goal_id"] == _fields(stop)["preempted"], ex
+    assert "preempted" in resp.message
+
+
+def test_stop_cancels_when_no_measured_state_is_fresh(probe, domain, work, model, control_msgs_env):
+    """Joint states at 2 Hz, max_state_age 0.01 s at the stop: nothing measured to brake from,
+    so the goal is canceled (the controller holds) and the answer says so."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    states = probe.subscribe(JointState, "/slow/joint_states", 100)
+    execution = probe.subscribe(String, "/gen_slow/execution", latched)
+    events = probe.subscribe(String, "/sim_slow/events", 200)
+    sim = rg.NodeProcess("sim_arm", domain, log_dir=work / "logs_slow",
+                         params={"initial_positions": list(map(float, READY)), "publish_rate": 2.0,
+                                 "action_name": "/slow/follow_joint_trajectory"},
+                         ros_args=["-r", "__node:=sim_slow", "-r", "/joint_states:=/slow/joint_states",
+                                   "-r", f"{CONTROLLER}:=/slow/joint_trajectory"])
+    gen = _extra_generator(domain, work, model, "gen_slow", execution="action",
+                           action_name="/slow/follow_joint_trajectory", server_timeout=5.0,
+                           joint_states_topic="/slow/joint_states", max_state_age=0.9,
+                           velocity_scaling=0.2, acceleration_scaling=0.2)
+    try:
+        probe.client(Trigger, "/gen_slow/generate", timeout=30.0)
+        states.wait_for(2, timeout=15.0, what="/slow/joint_states")
+
+        def attempt():
+            r = probe.trigger("/gen_slow/generate", timeout=30.0)
+            return r if r.success or "received yet" not in r.message else None
+
+        resp = rg.wait_until(attempt, 30.0, "gen_slow generating", interval=0.05)
+        assert resp.success, resp.message
+        gid = _fields(resp)["execution"]["goal_id"]
+        n = len(states)
+        states.wait_for(lambda ms: len(ms) > n and np.max(np.abs(ms[-1].velocity)) > 0.02,
+                        15.0, "the slow arm moving")
+        for r in probe.set_parameters("gen_slow", {"max_state_age": 0.01}):
+            assert r.successful, r.reason
+        n = len(states)
+        states.wait_for(n + 1, 5.0, "a fresh slow state")  # the next one comes 0.5 s later
+        time.sleep(0.05)
+        n_ev = len(events)
+        stop = probe.trigger("/gen_slow/stop", timeout=15.0)
+        assert stop.success, stop.message
+        f = _fields(stop)
+        assert f["mode"] == "cancel", f
+        assert "no measured joint state to brake from" in stop.message
+        assert f"canceled goal {gid[:8]}" in stop.message
+        done = execution.wait_for(
+            lambda ms: next((json.loads(m.data) for m in reversed(ms)
+                             if json.loads(m.data)["goal_id"] == gid
+                             and json.loads(m.data)["state"] != "executing"), None),
+            10.0, "the slow goal's end")
+        assert done["state"] == "canceled", done
+        events.wait_for(lambda ms: any(json.loads(m.data).get("event") == "goal_canceled"
+                                       for m in ms[n_ev:]), 10.0, "sim_slow goal_canceled")
+        # no braking goal was sent: the cancel alone stopped it
+        assert not [m for m in events.messages[n_ev:] if json.loads(m.data).get("event") == "accepted"]
+        assert gen.alive()
+    finally:
+        gen.close()
+        sim.close()
 
 
 def test_second_generate_preempts_a_goal_still_settling(nodes, probe, watch, model):

@@ -17,7 +17,7 @@ executor use the action. :class:`ControllerExecution` is the client side for the
   as sent.
 
 Every goal's life goes to the latched ``~/execution`` topic (std_msgs/String, JSON with
-``goal_id``, ``state`` (executing, succeeded, aborted, canceled, preempted, sent),
+``goal_id``, ``purpose`` (motion, or stop for a ``~/stop`` braking goal), ``state`` (executing, succeeded, aborted, canceled, preempted, sent),
 ``error_code``, ``error_string``, ``reason``, ``duration``, ``final_joint_error``), to the
 log, and to /diagnostics (through :meth:`~ControllerExecution.diagnostic_values` and the
 ``on_outcome`` callback).
@@ -172,6 +172,7 @@ class Outcome:
     duration: float | None = None   # s from acceptance to the result
     final_joint_error: list[float] | None = None  # rad, desired - actual (last feedback)
     execution: str = "action"
+    purpose: str = "motion"         # motion (~/generate) | stop (a ~/stop braking plan)
     superseded: bool = False
     done: threading.Event = field(default_factory=threading.Event)
     cancel_requested: bool = False
@@ -180,6 +181,7 @@ class Outcome:
         err = self.final_joint_error
         return {
             "goal_id": self.goal_id, "state": self.state, "execution": self.execution,
+            "purpose": self.purpose,
             "error_code": self.error_code, "error_string": self.error_string,
             "reason": self.reason, "planned_duration": self.planned_duration,
             "duration": self.duration, "final_joint_error": err,
@@ -261,8 +263,12 @@ class ControllerExecution:
         return f"action {s.action_name}" if s.execution == "action" else f"topic {self._topic}"
 
     # -- sending ----------------------------------------------------------------------
-    def send(self, msg: JointTrajectoryMsg) -> Outcome:
+    def send(self, msg: JointTrajectoryMsg, purpose: str = "motion") -> Outcome:
         """Send ``msg`` (validated by the caller) and return once the controller has it.
+
+        ``purpose`` (``motion`` or ``stop``: a braking plan) goes into its ``~/execution``
+        record. A goal sent while another is active preempts it (JTC aborts the older one
+        as preempted), which is how a stop's braking goal replaces a running motion.
 
         Returns
         -------
@@ -278,7 +284,7 @@ class ControllerExecution:
         s = self.settings
         planned = seconds_from_duration(msg.points[-1].time_from_start) if msg.points else 0.0
         if s.execution == "topic":
-            return self._send_topic(msg, planned)
+            return self._send_topic(msg, planned, purpose)
         if not self._client.wait_for_server(timeout_sec=s.server_timeout):
             raise ExecutionError(
                 f"no FollowJointTrajectory server at {s.action_name} within server_timeout "
@@ -290,7 +296,7 @@ class ControllerExecution:
             if older is not None:
                 older.superseded = True  # its abort may arrive before our accept answer
         record = Outcome(goal_id="", state="sending", planned_duration=planned,
-                         sent_at=time.monotonic())
+                         sent_at=time.monotonic(), purpose=purpose)
         answered = threading.Event()
         abandoned = threading.Event()
 
@@ -334,12 +340,12 @@ class ControllerExecution:
             self._counts["sent"] += 1
         handle.get_result_async().add_done_callback(lambda f: self._on_result(record, f))
         self._node.get_logger().info(
-            f"goal {record.goal_id[:8]} accepted by {s.action_name}: {planned:.2f} s, "
+            f"goal {record.goal_id[:8]} ({purpose}) accepted by {s.action_name}: {planned:.2f} s, "
             f"{len(msg.points)} points")
         self._report(record)
         return record
 
-    def _send_topic(self, msg: JointTrajectoryMsg, planned: float) -> Outcome:
+    def _send_topic(self, msg: JointTrajectoryMsg, planned: float, purpose: str) -> Outcome:
         # like the action's server: up to server_timeout for the controller to be discovered
         deadline = time.monotonic() + self.settings.server_timeout
         while self._topic_pub.get_subscription_count() == 0:
@@ -351,7 +357,7 @@ class ControllerExecution:
             time.sleep(0.01)
         self._topic_pub.publish(msg)
         record = Outcome(goal_id="", state="sent", planned_duration=planned,
-                         sent_at=time.monotonic(), execution="topic",
+                         sent_at=time.monotonic(), execution="topic", purpose=purpose,
                          reason="published on the topic: the controller reports nothing back")
         record.done.set()
         with self._lock:

@@ -19,13 +19,16 @@ Interfaces
     planning refused. ``dry_run: true`` publishes only the preview. The response says the
     duration, the number of points and the predicted final distance to the target.
 ~/stop : std_srvs/Trigger
-    Invalidates every plan in progress. With a goal active (``execution: action``) it
-    cancels it: the controller then holds. Otherwise it sends the braking plan of
-    :func:`gmmkvs_ros.robot.braking.braking_plan` from the last good joint state (or, with
-    none, from the controller's setpoint of the last trajectory sent): one point where the
-    arm comes to rest within the acceleration limits, or a hold at rest. It is never
-    refused because the arm is near a limit or fast. Sent also in dry-run mode: stopping
-    never adds motion.
+    Invalidates every plan in progress and sends the braking plan of
+    :func:`gmmkvs_ros.robot.braking.braking_plan` from the state
+    :func:`gmmkvs_ros.robot.stopping.brake_source` picks (the last good joint state, or,
+    with none, the controller's setpoint of the last trajectory sent): one point where the
+    arm comes to rest within the acceleration limits, or a hold at rest. With a goal active
+    (``execution: action``) the braking goal preempts it (JTC replaces an active goal by a
+    newly accepted one; ``~/execution`` reports the old goal ``preempted`` and the braking
+    goal with ``purpose: stop``); with no fresh MEASURED state it cancels the goal instead
+    (the controller then holds) and says so. It is never refused because the arm is near a
+    limit or fast. Sent also in dry-run mode: stopping never adds motion.
 ~/planned_path : nav_msgs/Path, ~/planned_markers : visualization_msgs/MarkerArray
     Preview of the planned tool path (latched), for RViz and Foxglove.
 ``model_topic`` (default /learner/model) : std_msgs/String, latched
@@ -760,17 +763,17 @@ class GeneratorNode(Node):
                 raise CancelledByStop(
                     f"cancelled: ~/stop was called while this plan was computed (stop "
                     f"#{self._n_stops}); nothing was sent")
-            outcome = self._deliver(msg)
+            outcome = self._deliver(msg, "motion" if brake_from is None else "stop")
             self._commanded = (time.monotonic(), np.array(q, float), np.array(v, float), traj)
             return outcome
 
-    def _deliver(self, msg: JointTrajectoryMsg) -> Outcome:
-        """Put a checked trajectory on the controller's interface (action or topic).
-
-        Called only by :meth:`_send_to_controller`, under ``_send_lock``.
+    def _deliver(self, msg: JointTrajectoryMsg, purpose: str) -> Outcome:
+        """Put a checked trajectory (``purpose`` motion or stop) on the controller's
+        interface (action or topic). Called only by :meth:`_send_to_controller`, under
+        ``_send_lock``.
         """
         try:
-            return self._execution.send(msg)
+            return self._execution.send(msg, purpose=purpose)
         except ExecutionError as err:
             raise GenerationError(str(err)) from err
 
@@ -887,90 +890,54 @@ class GeneratorNode(Node):
         response.success = False
         response.message = trigger_message(f"not generated: {reason}", {"reason": reason})
 
-    def _brake_source(self) -> tuple[np.ndarray, np.ndarray, str] | None:
-        """(q (6,), v (6,), how) a stop brakes from, or None when nothing is known.
-
-        1. the last GOOD joint state if it is younger than ``max_state_age`` (whatever
-           came after it: a gripper's message, a malformed one), moved on by its age at its
-           velocity (the latency a real stream has); its velocity as published, else
-           estimated from positions, else the controller's setpoint velocity, else zero.
-           Also while two streams of the arm's joints are seen (the answer says so): the
-           setpoint of a trajectory sent long ago is no better a guess, and a stale stream
-           is rejected by its stamps before it can become the good state;
-        2. else the controller's setpoint from the last trajectory this node sent (a hold
-           at its last point once it has ended);
-        3. else None.
-        """
-        now = time.monotonic()
-        good = self._states.last_good()
-        commanded = self._commanded_now()
-        conflict = self._states.conflict(now)
-        warn = f"; WARNING: {conflict}" if conflict else ""
-        if good is not None and now - good.received <= self.config.max_state_age:
-            age = now - good.received
-            v, _, source = self._states.velocities_of(good)
-            if v is None:
-                if commanded is not None:
-                    v, source = commanded[1], f"{source}: the setpoint velocity of the last trajectory sent"
-                else:
-                    v, source = np.zeros_like(good.positions), (
-                        f"{source}, nothing sent by this node: velocity taken as zero")
-            return good.positions + v * age, v, (
-                f"the last good joint state ({age * 1e3:.0f} ms old, velocities {source}){warn}")
-        if commanded is not None:
-            what = ("none received" if good is None else
-                    f"the last good one is {now - good.received:.3f} s old")
-            return commanded[0], commanded[1], (
-                f"the controller's setpoint of the last trajectory sent (no usable joint state: {what})")
-        return None
-
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        """Invalidate every plan in progress and brake (or hold); see :mod:`core.braking`."""
-        from gmmkvs_ros.robot.braking import braking_plan
+        """Invalidate every plan in progress and brake (or hold, or cancel); see
+        :mod:`gmmkvs_ros.robot.stopping` and :mod:`gmmkvs_ros.robot.braking`."""
+        from gmmkvs_ros.robot.stopping import brake_source, stop_action
 
-        cfg = self.config
         with self._send_lock:  # no plan is sent between the token bump and the brake
             self._token += 1
             self._n_stops += 1
             token = self._token
-            if self._execution.active() is not None:
-                cancelled = self._cancel_motion()  # the controller holds (JTC's cancel)
-                if cancelled:
-                    return self._stop_answer(response, True, cancelled,
-                                             {"mode": "cancel", "cancelled": cancelled})
+            active = self._execution.active()
             source = None
             try:
-                source = self._brake_source()
-                if source is not None:
-                    q, v, how = source
-                    plan = braking_plan(q, v, self._limits,
-                                        acceleration_scaling=cfg.stop_acceleration_scaling,
-                                        min_duration=cfg.stop_duration)
-                    self._send_to_controller(plan.trajectory, token, brake_from=(q, v))
-            except Exception as err:  # a bug, or the interface failed: still try to cancel
-                cancelled = self._cancel_motion()
-                return self._stop_answer(response, False if not cancelled else True,
-                                         f"braking plan not sent ({err})"
-                                         + (f"; {cancelled}" if cancelled else
-                                            "; use the emergency stop if the arm moves"),
-                                         {"reason": str(err), "cancelled": cancelled})
-            if source is None:
-                cancelled = self._cancel_motion()
+                source = brake_source(self._states, self._commanded_now(), time.monotonic(),
+                                      self.config.max_state_age)
+            except Exception as err:  # a bug: still stop the controller by a cancel
+                self.get_logger().error(f"stop: no brake source ({type(err).__name__}: {err})")
+            if stop_action(active is not None, source) == "cancel":
+                cancelled = self._cancel_motion()  # the controller holds (JTC's cancel)
                 if cancelled:
-                    return self._stop_answer(response, True, f"no joint state to brake from: {cancelled}",
-                                             {"mode": "cancel", "cancelled": cancelled})
-                reason = (f"no usable {cfg.joint_states_topic} and no trajectory sent by this "
-                          "node: nothing to brake from and no goal to cancel; plans in progress are "
-                          "cancelled. Use the emergency stop if the arm moves")
-                return self._stop_answer(response, False, f"stop not sent: {reason}",
-                                         {"reason": reason, "mode": "none"})
-        what = ("holding the current position" if plan.mode == "hold"
-                else f"braking to rest over {plan.duration:.3f} s")
-        headline = f"{what} (from {how})" + (f"; WARNING: {'; '.join(plan.notes)}" if plan.notes else "")
-        fields = {"mode": plan.mode, "positions": plan.stop_positions.tolist(),
-                  "time_from_start": plan.duration, "from_positions": q.tolist(),
-                  "from_velocities": v.tolist(), "source": how, "notes": plan.notes,
-                  "peak_deceleration": plan.peak_deceleration.tolist()}
+                    why = ("no measured joint state to brake from" if source is None else
+                           f"no measured joint state to brake from ({source.how})")
+                    return self._stop_answer(response, True, f"{why}: {cancelled}",
+                                             {"mode": "cancel", "cancelled": cancelled,
+                                              "reason": why})
+            if source is None:
+                return self._stop_nothing(response)
+            return self._brake(response, source, token, active)
+
+    def _brake(self, response: Trigger.Response, source: Any, token: int,
+               active: Outcome | None) -> Trigger.Response:
+        """Send the braking plan from ``source`` (under ``_send_lock``); cancel when it fails."""
+        from gmmkvs_ros.robot.braking import braking_plan
+        from gmmkvs_ros.robot.stopping import stop_summary
+
+        cfg = self.config
+        q, v = source.positions, source.velocities
+        try:
+            plan = braking_plan(q, v, self._limits, acceleration_scaling=cfg.stop_acceleration_scaling,
+                                min_duration=cfg.stop_duration)
+            outcome = self._send_to_controller(plan.trajectory, token, brake_from=(q, v))
+        except Exception as err:  # a bug, or the interface failed: still try to cancel
+            cancelled = self._cancel_motion()
+            return self._stop_answer(response, bool(cancelled), f"braking plan not sent ({err})"
+                                     + (f"; {cancelled}" if cancelled else
+                                        "; use the emergency stop if the arm moves"),
+                                     {"reason": str(err), "cancelled": cancelled})
+        preempted = active.goal_id if active is not None and outcome.goal_id != active.goal_id else ""
+        headline, fields = stop_summary(plan, source, outcome.as_dict(), preempted)
         with self._lock:
             self._last = {"result": "stopped", "stop_mode": plan.mode}
         self.get_logger().info(f"stop: {headline}; rest at {np.round(plan.stop_positions, 4).tolist()}")
@@ -979,6 +946,18 @@ class GeneratorNode(Node):
         response.success = True
         response.message = trigger_message(headline, fields)
         return response
+
+    def _stop_nothing(self, response: Trigger.Response) -> Trigger.Response:
+        """A stop with no state to brake from: cancel whatever is active, or say it cannot."""
+        cancelled = self._cancel_motion()
+        if cancelled:
+            return self._stop_answer(response, True, f"no joint state to brake from: {cancelled}",
+                                     {"mode": "cancel", "cancelled": cancelled})
+        reason = (f"no usable {self.config.joint_states_topic} and no trajectory sent by this "
+                  "node: nothing to brake from and no goal to cancel; plans in progress are "
+                  "cancelled. Use the emergency stop if the arm moves")
+        return self._stop_answer(response, False, f"stop not sent: {reason}",
+                                 {"reason": reason, "mode": "none"})
 
     def _stop_answer(self, response: Trigger.Response, ok: bool, text: str,
                      fields: dict[str, Any]) -> Trigger.Response:
