@@ -300,3 +300,90 @@ def test_check_agrees_with_the_oracle_on_perturbed_plans(with_acc):
             seen[code] += 1
     # the cases cover every verdict
     assert compared > 60 and all(n > 0 for n in seen.values()), seen
+
+
+# ------------------------------------------------------------ mutation-found gaps (issue 15.6)
+def test_plan_reports_its_peak_deceleration_and_names_bad_inputs():
+    v = np.array([1.0, -0.5, 0.0, 0.2, 0.0, -2.0])
+    plan = braking_plan(READY, v, LIM)
+    np.testing.assert_allclose(plan.peak_deceleration, 1.5 * np.abs(v) / plan.duration, rtol=1e-12)
+    assert np.all(plan.peak_deceleration <= LIM.acceleration)
+    with pytest.raises(ValueError, match="q and v must have 6 values each"):
+        braking_plan(READY[:5], np.zeros(6), LIM)
+    with pytest.raises(ValueError, match="q and v must have 6 values each"):
+        braking_plan(READY, np.zeros(5), LIM)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="min_duration must be > 0 s"):
+            braking_plan(READY, v, LIM, min_duration=bad)
+
+
+def test_check_refuses_missing_or_misshapen_arrays_and_non_numbers():
+    v = np.array([1.0, 0, 0, 0, 0, 0])
+    good = braking_plan(READY, v, LIM).trajectory
+    names = tuple(LIM.joint_names)
+    cases = {
+        "shape: velocities missing": JointTrajectory(names, good.times, good.positions, None),
+        "shape: positions has shape": JointTrajectory(names, good.times, good.positions[:, :5],
+                                                      good.velocities, good.accelerations),
+        "shape: accelerations has shape": JointTrajectory(names, good.times, good.positions,
+                                                          good.velocities, np.zeros((2, 6))),
+        # a None among the values reads as NaN, not as a crash
+        "non_finite: NaN or inf in positions": JointTrajectory(
+            names, good.times, [[None] + list(good.positions[0, 1:])], good.velocities,
+            good.accelerations),
+    }
+    for want, traj in cases.items():
+        report = check_braking(traj, READY, v, LIM)
+        assert report.ok is False and report.reasons and report.reasons[0].startswith(want), (want, report)
+    # times given as a column are read as the flat list they are (decreasing: refused)
+    z = np.zeros((2, 6))
+    column = JointTrajectory(names, np.array([[0.5], [0.4]]), np.vstack([READY] * 2), z, z.copy())
+    assert check_braking(column, READY, np.zeros(6), LIM).reasons == [
+        "times: time_from_start must be finite, > 0 and increasing"]
+
+
+def test_check_finds_reversal_and_drift_in_the_first_segment_of_several():
+    """The later segments hold still: only the first one (from the state) misbehaves."""
+    names = tuple(LIM.joint_names)
+    v = np.array([0.5, 0, 0, 0, 0, 0])
+    behind = READY - np.r_[0.05, 0.0, 0.0, 0.0, 0.0, 0.0]  # behind the moving joint 0
+    drifted = READY + np.r_[0.0, 0.01, 0.0, 0.0, 0.0, 0.0]  # joint 1 is at rest in the state
+    z = np.zeros((2, 6))
+    for stop, code in ((behind, "reversal"), (drifted, "drift")):
+        target = stop if code == "reversal" else READY + 0.5 * v * 2.0 + (drifted - READY)
+        traj = JointTrajectory(names, np.array([2.0, 2.5]), np.vstack([target] * 2), z, None)
+        report = check_braking(traj, READY, v, LIM)
+        assert code in {r.split(":")[0] for r in report.reasons}, (code, report.reasons)
+
+
+def _cubic_speedup_stop(ratio_to_slack):
+    """A one-point cubic stop of joint 0 from v = 0.01 rad/s whose largest v * a is
+    ``ratio_to_slack`` x the check's rounding slack rel_tol (|v| + v_lim) a_max."""
+    from gmmkvs_ros.robot.gate import _cubic_coeffs, _polyval
+
+    v0, T = 0.01, 2.0
+    slack = 1e-6 * (v0 + LIM.velocity[0]) * LIM.acceleration[0]
+    tau = np.linspace(0.0, T, 201)[:, None]
+
+    def peak(extra):
+        p1 = np.array([[READY[0] + 0.5 * v0 * T + extra]])
+        c = _cubic_coeffs(np.array([[READY[0]]]), np.array([[v0]]), p1, np.zeros((1, 1)),
+                          np.array([T]))
+        return float(np.max(_polyval(c, tau, 1) * _polyval(c, tau, 2)))
+
+    lo, hi = 0.0, 0.01  # peak(extra) grows with the stop point moved on by extra
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if peak(mid) < ratio_to_slack * slack else (lo, mid)
+    q_stop = READY.copy()
+    q_stop[0] += 0.5 * v0 * T + lo
+    v = np.r_[v0, np.zeros(5)]
+    z = np.zeros((1, 6))
+    return JointTrajectory(tuple(LIM.joint_names), np.array([T]), q_stop[None], z, None), v
+
+
+@pytest.mark.parametrize("ratio, accepted", [(0.5, True), (2.0, False)])
+def test_speed_increase_is_judged_against_its_documented_rounding_slack(ratio, accepted):
+    traj, v = _cubic_speedup_stop(ratio)
+    report = check_braking(traj, READY, v, LIM)
+    assert ("speed_increase" not in {r.split(":")[0] for r in report.reasons}) is accepted, report

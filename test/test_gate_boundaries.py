@@ -355,3 +355,95 @@ def test_acceptance_is_exactly_ratio_at_most_one(seed, code, ratio, period, with
         assert rep.ok, (ratio, rep.reasons)
     else:
         assert not rep.ok and code in rep.codes, (ratio, rep.reasons)
+
+
+# ------------------------------------------------------------ mutation-found gaps (issue 15.6)
+def test_max_abs_quadratic_finds_the_interior_extremum():
+    from gmmkvs_ros.robot.gate import _max_abs_quadratic
+
+    rng = np.random.default_rng(3)
+    q0, q1, q2 = (rng.normal(0.0, 2.0, (8, 6)) for _ in range(3))
+    q1[0, 0], q2[0, 0], q0[0, 0] = -4.0, 2.0, 1.0  # minimum -1 at tau = 1, inside [0, 2]
+    h = np.full((8, 1), 2.0)
+    tau = np.linspace(0.0, 2.0, 20001)[:, None, None]
+    dense = np.abs(q0 + q1 * tau + q2 * tau * tau).max(axis=0)
+    got = _max_abs_quadratic(q0, q1, q2, h)
+    np.testing.assert_allclose(got, dense, rtol=1e-6, atol=1e-9)
+    assert got[0, 0] == pytest.approx(1.0)
+
+
+def test_min_limit_distance_is_per_joint():
+    """Asymmetric limits: the closest approach is joint 2's, 0.3 rad below its upper limit."""
+    lim = dataclasses.replace(LIM, lower=np.array([-3.0, -1.0, -2.0, -3.0, -3.0, -3.0]),
+                              upper=np.array([3.0, 1.0, 1.2, 3.0, 3.0, 3.0]))
+    q = np.array([0.0, 0.5, 0.9, -1.0, 2.0, 0.0])
+    z = np.zeros((2, 6))
+    hold = JointTrajectory(JOINT_NAMES, np.array([0.5, 1.0]), np.vstack([q, q]), z, z.copy())
+    rep = validate_joint_trajectory(hold, lim, q)
+    assert rep.ok, rep.reasons
+    assert rep.min_limit_distance == pytest.approx(0.3, abs=1e-12)
+    q2 = np.array([0.0, -0.9, 0.0, 0.0, 0.0, 0.0])  # now joint 1, 0.1 above its lower limit
+    hold2 = dataclasses.replace(hold, positions=np.vstack([q2, q2]))
+    rep2 = validate_joint_trajectory(hold2, lim, q2, position_margin=0.05)
+    assert rep2.min_limit_distance == pytest.approx(0.1, abs=1e-12)
+
+
+@pytest.mark.parametrize("with_acc", [False, True])
+@pytest.mark.parametrize("sign", SIDES)
+def test_position_limit_between_waypoints_inside_the_margin(sign, with_acc):
+    """Every waypoint is inside the margin; the interpolation between two of them is not."""
+    j = 2
+    edge = (LIM.upper[j] - LIM.position_margin) if sign > 0 else (LIM.lower[j] + LIM.position_margin)
+    q = READY.copy()
+    q[j] = edge - sign * 0.01
+    P = np.repeat(q[None], 3, 0)
+    V = np.zeros((3, 6))
+    V[1, j] = sign * 0.2  # passes the middle waypoint moving outwards: overshoots past it
+    A = np.zeros((3, 6)) if with_acc else None
+    tr = JointTrajectory(JOINT_NAMES, np.array([0.5, 1.0, 1.5]), P, V, A)
+    kw = dict(velocity_scaling=1.0, acceleration_scaling=1.0)
+    rep = validate_joint_trajectory(tr, LIM, q, **kw)
+    assert rep.codes == {"position_limit"}, rep.reasons  # overshoot 0.2 x 0.5 x 4/27 > 0.01
+    small = dataclasses.replace(tr, velocities=V / 4)    # 0.0037 rad: stays inside
+    assert validate_joint_trajectory(small, LIM, q, **kw).ok
+
+
+def test_ratios_are_nan_when_the_times_are_invalid():
+    import math
+
+    for times in ([0.0, 0.5], [0.5, 0.4]):
+        rep = validate_joint_trajectory(_hold(times, True), LIM, READY)
+        assert "times" in rep.codes
+        assert math.isnan(rep.max_velocity_ratio) and math.isnan(rep.max_acceleration_ratio)
+        assert math.isnan(rep.min_limit_distance)
+
+
+@pytest.mark.parametrize("code", ["velocity_limit", "acceleration_limit"])
+def test_the_reason_names_the_joint_over_its_own_limit(code):
+    """Joint 0 (smaller limits) is just over; joint 4 is far faster in rad/s but within its
+    larger limits: the reason names joint 0."""
+    delta = np.zeros(6)
+    delta[0], delta[4] = 0.6, 0.6 * 1.2
+    m = min_jerk_motion(READY, delta)
+    vpeak, apeak, _, _ = m.extremes()
+    velocity = code == "velocity_limit"
+    peak, limit = (vpeak, LIM.velocity) if velocity else (apeak, LIM.acceleration)
+    # joint 0 at 1.001 x its limit; joint 4 at 1.001 x 1.2 x limit_0 / limit_4 < 1
+    scale = peak[0] / limit[0] / 1.001
+    assert peak[4] / (limit[4] * scale) < 1.0 < peak[4] * limit[4] / (peak[0] * limit[0])
+    kw = {"velocity_scaling": 1.0, "acceleration_scaling": 1.0}
+    kw["velocity_scaling" if velocity else "acceleration_scaling"] = scale
+    rep = m.gate(**kw)
+    assert code in rep.codes
+    text = next(r for r in rep.reasons if r.startswith(code))
+    assert text.startswith(f"{code}: {JOINT_NAMES[0]} reaches"), text
+
+
+def test_none_values_read_as_non_finite_not_as_a_crash():
+    m = one_joint(0, +1, True, False)
+    pos = m.traj.positions.tolist()
+    pos[3][2] = None
+    rep = validate_joint_trajectory(dataclasses.replace(m.traj, positions=pos), LIM, m.q_now)
+    assert rep.codes == {"non_finite"}, rep.reasons
+    rep = validate_joint_trajectory(m.traj, LIM, [None] + list(m.q_now[1:]))
+    assert rep.codes == {"non_finite"}, rep.reasons
