@@ -53,7 +53,6 @@ a stop must pass :func:`gmmkvs_ros.robot.braking.check_braking`.
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
@@ -61,7 +60,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from nav_msgs.msg import Path as PathMsg
@@ -94,9 +93,9 @@ from gmmkvs_ros.robot.kinematics import (
     DEFAULT_TOOL_FRAME,
     JOINT_NAMES,
     KinematicsError,
-    RobotDescription,
     load_robot_description,
 )
+from gmmkvs_ros.app.skill_slot import MODEL_LOAD_WAIT, SkillSlot
 from gmmkvs_ros.robot.state_monitor import JointStateMonitor, MotionState, StateError
 from gmmkvs_ros.ros.nodes._common import (
     ERROR,
@@ -119,8 +118,6 @@ from gmmkvs_ros.ros.nodes._execution import (
 NODE_NAME = "generator"
 #: Largest number of poses in the ~/planned_path / ~/planned_markers preview.
 MAX_PREVIEW_POINTS = 200
-#: Seconds ~/generate waits for a model announced just before it to finish loading.
-MODEL_LOAD_WAIT = 15.0
 #: Latched URDF of the arm (robot_state_publisher), read with robot_description_source: topic.
 ROBOT_DESCRIPTION_TOPIC = "/robot_description"
 
@@ -321,20 +318,13 @@ class GeneratorNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._binding = ParameterBinding(self, PARAMS, GeneratorConfig, on_change=self._on_config)
         self.config: GeneratorConfig = self._binding.settings
-        from gmmkvs_ros.robot.timing import load_joint_limits
-
-        try:
-            self._limits = load_joint_limits(self.config.joint_limits_path or None)
+        try:  # the model, the robot description and its joint limits
+            self._slot = SkillSlot(self.config.joint_limits_path or None, self.get_logger())
         except (ValueError, OSError) as err:  # reported like a bad parameter: exit 2
             raise ParameterError(
                 f"node 'generator': joint_limits_path={self.config.joint_limits_path!r} cannot "
                 f"be used: {err}; point it at a joint limits YAML or leave it empty") from err
         self._lock = threading.Lock()
-        self._loaded = threading.Condition(self._lock)  # notified when a model load ends
-        self._loading = 0  # model loads in progress
-        self._skill: Any = None
-        self._model_info: dict[str, Any] = {"loaded": False}
-        self._model_error = ""
         self._states = JointStateMonitor(self.config.joint_states_topic, len(JOINT_NAMES),
                                          conflict_window=self.config.state_conflict_window)
         # Stop token: a plan takes it when it starts; ~/stop bumps it, so a plan computed
@@ -352,12 +342,9 @@ class GeneratorNode(Node):
         self._planned_with: dict[str, Any] = {}  # model info of the latest plan
         self._planned_skill: Any = None  # the skill of the latest plan (its workspace gate)
         self._warn_checks_off(self.config)
-        self._description: RobotDescription | None = None
-        self._description_error = ""
-        self._pending_model: tuple[Path, str, Mapping | None] | None = None
         if self.config.robot_description_source == "file":  # before any thread starts
             try:
-                self._set_description(load_robot_description(
+                self._slot.set_description(load_robot_description(
                     self.config.urdf_path or None, base_frame=self.config.base_frame,
                     tool_frame=self.config.tool_frame))
             except (KinematicsError, ValueError, OSError) as err:
@@ -386,12 +373,13 @@ class GeneratorNode(Node):
         self._model_group = MutuallyExclusiveCallbackGroup()
         self._start_state_listener()
         if self.config.robot_description_source == "topic":
-            self._description_error = (  # the name after remapping, as the user set it
+            self._slot.description_failed(  # the name after remapping, as the user set it
                 f"nothing received on {self.resolve_topic_name(ROBOT_DESCRIPTION_TOPIC)} yet")
             self.create_subscription(String, ROBOT_DESCRIPTION_TOPIC, self._on_robot_description,
                                      latched, callback_group=self._model_group)
-        self.create_subscription(String, self.config.model_topic, self._on_model_announcement,
-                                 latched, callback_group=self._model_group)
+        self.create_subscription(String, self.config.model_topic,
+                                 lambda msg: self._slot.announce(msg.data), latched,
+                                 callback_group=self._model_group)
         self.create_service(Trigger, "~/generate", self._on_generate,
                             callback_group=self._plan_group)
         self.create_service(Trigger, "~/stop", self._on_stop, callback_group=self._state_group)
@@ -399,7 +387,7 @@ class GeneratorNode(Node):
             self, self._status, period=self.config.diagnostics_period,
             hardware_id="gmmkvs_generator", callback_group=self._model_group)
         if os.path.isfile(self.config.model_file):
-            self._load_model(self.config.model_file, reason="start-up")
+            self._slot.load(self.config.model_file, reason="start-up")
         else:
             self.get_logger().info(
                 f"no model at {self.config.model_file} yet; waiting for {self.config.model_topic}")
@@ -416,7 +404,7 @@ class GeneratorNode(Node):
         self._warn_checks_off(cfg)
         self._states.conflict_window = cfg.state_conflict_window
         if cfg.model_path != old.model_path and os.path.isfile(cfg.model_file):
-            self._load_model(cfg.model_file, reason="model_path changed")
+            self._slot.load(cfg.model_file, reason="model_path changed")
 
     # -- inputs -----------------------------------------------------------------------
     def _start_state_listener(self) -> None:
@@ -483,98 +471,21 @@ class GeneratorNode(Node):
         self.destroy_timer(self._warmup_timer)
         import gmmkvs_ros.robot.skill  # noqa: F401
 
-    def _on_model_announcement(self, msg: String) -> None:
-        with self._lock:
-            self._loading += 1  # a ~/generate arriving now waits for this model
-        try:
-            try:
-                info = json.loads(msg.data)  # RecursionError: '[' * 100000 from anyone
-                if not isinstance(info, dict) or not isinstance(info.get("model_path"), str):
-                    raise TypeError("not a JSON object with a model_path string")
-                path = Path(os.path.expanduser(info["model_path"]))
-            except (ValueError, TypeError, RecursionError) as err:
-                self.get_logger().error(
-                    f"ignored model announcement without a model_path: {str(err)[:200]}")
-                return
-            self._load_model(path, reason="announcement", announcement=info)
-        finally:
-            with self._lock:
-                self._loading -= 1
-                self._loaded.notify_all()
-
-    def _set_description(self, desc: RobotDescription) -> None:
-        """Plan for this description from now on: its limits, then the model reloaded for it."""
-        from gmmkvs_ros.robot.timing import load_joint_limits
-
-        limits = load_joint_limits(self.config.joint_limits_path or None,
-                                   kinematics=desc.kinematics())
-        with self._lock:
-            if desc == self._description:  # the same URDF latched again
-                return
-            loaded = self._model_info.get("path") if self._model_info.get("loaded") else None
-            if self._description is not None and self._description != desc:
-                # the skill's kinematics are the old arm's: nothing plans with them again
-                self._skill, self._model_info = None, {"loaded": False}
-                self._model_error = "unloaded: the robot description changed"
-            self._description, self._limits, self._description_error = desc, limits, ""
-            pending, self._pending_model = self._pending_model, None
-            self._loading += 1  # a ~/generate arriving now waits for the model reload
-        self.get_logger().info(
-            f"robot description from {desc.source}: base {desc.base_frame}, flange {desc.tool_frame}")
-        try:
-            if pending is not None:
-                self._load_model(pending[0], reason=pending[1], announcement=pending[2])
-            elif loaded is not None:  # a new description: the model must fit it
-                self._load_model(Path(loaded), reason=f"robot description from {desc.source}")
-        finally:
-            with self._lock:
-                self._loading -= 1
-                self._loaded.notify_all()
-
     def _on_robot_description(self, msg: String) -> None:
         cfg = self.config
         try:
             desc = load_robot_description(msg.data, base_frame=cfg.base_frame,
                                           tool_frame=cfg.tool_frame,
                                           source=self.resolve_topic_name(ROBOT_DESCRIPTION_TOPIC))
-            self._set_description(desc)
+            self._slot.set_description(desc)
         except (KinematicsError, ValueError, OSError) as err:  # keep what was in use
-            with self._lock:
-                self._description_error = str(err)
+            self._slot.description_failed(str(err))
             self.get_logger().error(f"robot description not used: {err}")
 
-    def _load_model(self, path: Path, *, reason: str, announcement: Mapping | None = None) -> bool:
-        from gmmkvs_ros.robot.skill import MotionSkill
-
-        with self._lock:
-            desc = self._description
-            if desc is None:  # topic source: loaded once the description arrives
-                self._pending_model = (path, reason, announcement)
-        if desc is None:
-            self.get_logger().info(f"model {path} waits for the robot description")
-            return False
-        t0 = time.perf_counter()
-        try:
-            skill = MotionSkill.load(str(path), urdf=desc.urdf, base_frame=desc.base_frame,
-                                     tool_frame=desc.tool_frame)
-        except Exception as err:  # a bad file keeps the previous model in service
-            text = str(err) if isinstance(err, ValueError) else f"{type(err).__name__}: {err}"
-            with self._lock:
-                self._model_error = f"could not load {path}: {text}"
-            self.get_logger().error(f"model {path} not loaded ({reason}), previous kept: {text}")
-            return False
-        model = skill.model_
-        info = {"loaded": True, "path": str(path), "reason": reason,
-                "k": int(model.n_components_), "space": getattr(skill, "space", "?"),
-                "load_time": time.perf_counter() - t0}
-        if announcement and "sequence" in announcement:
-            info["sequence"] = announcement["sequence"]
-        with self._lock:
-            self._skill = skill
-            self._model_info = info
-            self._model_error = ""
-        self.get_logger().info(f"loaded model {path} (k={info['k']}, space {info['space']}; {reason})")
-        return True
+    @property
+    def _limits(self) -> Any:
+        """Joint limits of the arm in use (its URDF's, combined with joint_limits_path)."""
+        return self._slot.limits
 
     def _state_publishers(self) -> str:
         """Who publishes on the state topic (graph), for refusals and diagnostics."""
@@ -652,13 +563,8 @@ class GeneratorNode(Node):
         from gmmkvs_ros.robot.skill import PlanningError
 
         cfg = self.config
-        with self._lock:
-            # A model just announced is being loaded: plan with it, not with the old one.
-            self._loaded.wait_for(lambda: self._loading == 0, timeout=MODEL_LOAD_WAIT)
-            skill = self._skill
-            model_error = self._model_error
-            info = dict(self._model_info)
-            desc, desc_error = self._description, self._description_error
+        # A model just announced is being loaded: plan with it, not with the old one.
+        skill, info, model_error, desc, desc_error = self._slot.snapshot(wait=MODEL_LOAD_WAIT)
         if desc is None:
             raise GenerationError(
                 f"no robot description: {desc_error}; start the driver's robot_state_publisher "
@@ -973,10 +879,9 @@ class GeneratorNode(Node):
 
     # -- diagnostics ------------------------------------------------------------------
     def _status(self) -> tuple[int, str, dict[str, Any]]:
+        _, info, model_error, desc, desc_error = self._slot.snapshot()
         with self._lock:
-            info, model_error, last = dict(self._model_info), self._model_error, dict(self._last)
-            n_pub = self._n_published
-            desc, desc_error = self._description, self._description_error
+            last, n_pub = dict(self._last), self._n_published
         with self._send_lock:
             n_stops, n_cancelled = self._n_stops, self._n_cancelled
         now = time.monotonic()
