@@ -7,13 +7,27 @@ import pytest
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
 from gmmkvs_ros.learning.model import ModelFileError, TrajectoryModel
 from gmmkvs_ros.robot.skill import MotionSkill, PlanningError, SkillInputError
-from gmmkvs_ros.robot.timing import load_joint_limits, validate_joint_trajectory
+from gmmkvs_ros.robot.timing import load_joint_limits
 from gmmkvs_ros.data.paths import config_path
+from safety_oracle import check_trajectory, load_oracle_limits
 
 READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])
 PLACE = np.array([0.6, -0.1, 1.5, 0.2, 1.4, 0.3])
 KIN = ArmKinematics()
 LIM = load_joint_limits()
+ORACLE = load_oracle_limits()
+
+
+def _oracle(plan, q0, vs=0.3, as_=0.3):
+    """The independent oracle's verdict on a plan (plan() already ran the project's gate,
+    so re-running that gate here would check nothing). 0.3 / 0.3 and the 0.02 rad margin
+    are config/joint_limits.yaml's defaults, the ones plan() uses when given none."""
+    tr = plan.trajectory
+    verdict = check_trajectory(tr.joint_names, tr.times, tr.positions, tr.velocities,
+                               tr.accelerations, q0, ORACLE, velocity_scaling=vs,
+                               acceleration_scaling=as_, position_margin=0.02)
+    assert verdict.ok, verdict.violations
+    return verdict
 
 
 def min_jerk(q0, q1, duration=2.5, rate=50.0):
@@ -47,8 +61,7 @@ def test_cartesian_plan_is_validated_and_follows_the_learned_path(cart):
     plan = cart.plan(READY, velocity_scaling=0.5, acceleration_scaling=0.5)
     tr = plan.trajectory
     assert tr.joint_names == JOINT_NAMES
-    rep = validate_joint_trajectory(tr, LIM, READY, velocity_scaling=0.5, acceleration_scaling=0.5)
-    assert rep.ok, rep.reasons
+    _oracle(plan, READY, 0.5, 0.5)
     assert plan.validation.ok
     # ends at the learned target (tool position, metres)
     assert plan.final_distance < 1e-4
@@ -78,7 +91,7 @@ def test_joint_plan_reaches_target(joint):
     assert plan.final_distance < 1e-6
     np.testing.assert_allclose(plan.trajectory.positions[-1], joint.model_.target_, atol=1e-9)
     np.testing.assert_allclose(plan.trajectory.positions[0], q0)
-    assert validate_joint_trajectory(plan.trajectory, LIM, q0).ok
+    _oracle(plan, q0)
 
 
 @pytest.mark.parametrize("space", ["cartesian", "joint"])
@@ -92,8 +105,7 @@ def test_fast_demonstrations_still_give_a_valid_trajectory(space):
         pos.append(q + rng.normal(0.0, 2e-4, q.shape))
     skill = MotionSkill(space=space, n_components=2).fit(times, pos)
     plan = skill.plan(READY, velocity_scaling=0.5, acceleration_scaling=0.5)
-    assert validate_joint_trajectory(plan.trajectory, LIM, READY, velocity_scaling=0.5,
-                                     acceleration_scaling=0.5).ok
+    _oracle(plan, READY, 0.5, 0.5)
     assert plan.trajectory.duration > 0.5  # re-timed within the limits, not 80 ms
     steps = np.linalg.norm(np.diff(plan.tool_path if space == "cartesian" else plan.joint_path,
                                    axis=0), axis=1)
@@ -232,7 +244,7 @@ def test_sample_demonstrations_plan_from_every_start_in_reasonable_time():
     for d in demos_:
         q0 = d.positions[0]
         plan = skill.plan(q0)
-        assert validate_joint_trajectory(plan.trajectory, LIM, q0).ok
+        _oracle(plan, q0)
         length = np.linalg.norm(np.diff(plan.tool_path, axis=0), axis=1).sum()
         # ~0.8-1.6 m of tool path at the default 0.3 scalings: a few seconds, not tens
         assert plan.trajectory.duration < 8.0 * length + 2.0, (plan.trajectory.duration, length)
