@@ -58,6 +58,28 @@ MODULES = {
 }
 DETECTED = {"killed", "timeout", "segfault", "caught by type check"}
 
+#: Surviving mutants judged equivalent (no input can tell them from the original), with why.
+#: mutmut numbers mutants per function: a name holds while its function's text is unchanged.
+#: They still count as survivors in ``rate``; ``rate_eq`` leaves them out.
+EQUIVALENT = {
+    "gmmkvs_ros.robot.gate.x__segment_bounds__mutmut_106":
+        "jerk root r >= 0 instead of r > 0: at r = 0 the acceleration is 2 c2, already in A",
+    "gmmkvs_ros.robot.braking.x__segments__mutmut_13":
+        "np.asarray(velocities, None): check_braking already refused non-numbers (float "
+        "conversion, NaN check); ints give the same float coefficients",
+    "gmmkvs_ros.robot.braking.x__segments__mutmut_15":
+        "np.asarray(velocities) without dtype: as _segments__mutmut_13",
+    "gmmkvs_ros.robot.braking.x__segments__mutmut_59":
+        "np.zeros((2, nj)) as the start acceleration: broadcasts to two identical quintic "
+        "rows, so the same bounds",
+    "gmmkvs_ros.robot.braking.x_check_braking__mutmut_241":
+        "drifting = instead of |=: a joint that drifts in the first segment ends it away "
+        "from q, and the segments between points start there, so the last batch drifts too",
+    "gmmkvs_ros.robot.braking.x_commanded_state__mutmut_123":
+        "Pq[i + 1:i + 3]: broadcasting adds a second row; row 0, the one returned, is the "
+        "original segment",
+}
+
 
 def _status() -> dict:
     from mutmut.stats import status_by_exit_code
@@ -86,7 +108,8 @@ def report(names: list[str], only: set[str] | None = None) -> bool:
     if only is not None:
         status = {k: v for k, v in status.items() if k in only}
     ok = True
-    print(f"\n{'module':<10} {'mutants':>8} {'killed':>8} {'rate':>7}  target {TARGET:.0%}")
+    print(f"\n{'module':<10} {'mutants':>8} {'killed':>8} {'rate':>7} {'equiv':>6} {'rate_eq':>8}"
+          f"  target {TARGET:.0%} (on rate)")
     survivors = {}
     for name in names:
         _src, patterns = MODULES[name]
@@ -98,14 +121,18 @@ def report(names: list[str], only: set[str] | None = None) -> bool:
             continue
         killed = sum(v in DETECTED for v in checked.values())
         rate = killed / len(checked)
+        equiv = sum(k in EQUIVALENT and v not in DETECTED for k, v in checked.items())
+        rate_eq = killed / (len(checked) - equiv) if len(checked) > equiv else 1.0
         ok &= rate >= TARGET
-        print(f"{name:<10} {len(checked):>8} {killed:>8} {rate:>7.1%}  {'ok' if rate >= TARGET else 'BELOW'}")
+        print(f"{name:<10} {len(checked):>8} {killed:>8} {rate:>7.1%} {equiv:>6} {rate_eq:>8.1%}"
+              f"  {'ok' if rate >= TARGET else 'BELOW'}")
         survivors[name] = sorted((k, v) for k, v in checked.items() if v not in DETECTED)
     for name, rows in survivors.items():
         if rows:
             print(f"\nsurviving in {name} ({len(rows)}; `mutmut show NAME` for the diff):")
             for k, v in rows:
-                print(f"  {k}: {v}")
+                why = EQUIVALENT.get(k)
+                print(f"  {k}: {v}" + (f"  [equivalent: {why}]" if why else ""))
     return ok
 
 

@@ -474,6 +474,39 @@ def time_parameterize(
         Points every ``waypoint_period`` (after ``start_delay``), positions, velocities and
         accelerations (n, 6); final velocity and acceleration exactly zero.
     """
+    P, vmax, amax, period, smooth, delay, min_spacing = _timing_args(
+        path, limits, velocity_scaling, acceleration_scaling, waypoint_period, start_delay,
+        method, smoothing, min_spacing)
+    profiles = []
+    if approach_from is not None:
+        q_now = np.asarray(approach_from, dtype=float)
+        if q_now.shape != (P.shape[1],) or not np.all(np.isfinite(q_now)):
+            raise TimingError("approach_from must be 6 finite joint positions")
+        if np.max(np.abs(q_now - P[0])) > 1e-9:
+            profiles.append(_segment_profile(np.vstack([q_now, P[0]]), vmax, amax, method))
+    profiles.append(_segment_profile(P, vmax, amax, method, min_spacing))
+
+    # The profile is exact at the samples, but the controller's quintic between samples
+    # rounds off acceleration steps (up to ~1.3x at a bang-bang switch): measure the
+    # interpolated motion and slow the whole trajectory down uniformly until it fits.
+    stretch = 1.0
+    for _ in range(_MAX_STRETCH_ROUNDS):
+        traj = _assemble(profiles, period, stretch, delay, limits.joint_names, smooth)
+        vr, ar = _interpolated_peaks(traj, traj.positions[0], np.zeros(P.shape[1]), vmax, amax)
+        worst = max(vr, math.sqrt(max(ar, 0.0)))
+        if worst <= 1.0:
+            return traj
+        stretch *= worst * 1.01
+    raise TimingError(
+        "could not time the path within the limits (interpolated peaks still above the "
+        "limits after slowing down); the path is probably not smooth: resample it densely"
+    )
+
+
+def _timing_args(path, limits, velocity_scaling, acceleration_scaling, waypoint_period,
+                 start_delay, method, smoothing, min_spacing):
+    """Checked arguments of :func:`time_parameterize` (TimingError naming the bad one):
+    (path (m, 6), vmax (6,), amax (6,), period, smoothing, start delay, min_spacing)."""
     if method not in _METHODS:
         raise TimingError(f"method must be one of {_METHODS}, got {method!r}")
     P = np.asarray(path, dtype=float)
@@ -505,30 +538,7 @@ def time_parameterize(
     if not (math.isfinite(min_spacing) and min_spacing >= 0):
         raise TimingError(f"min_spacing must be >= 0 rad, got {min_spacing!r}")
     min_spacing = max(float(min_spacing), 1e-12)
-    profiles = []
-    if approach_from is not None:
-        q_now = np.asarray(approach_from, dtype=float)
-        if q_now.shape != (P.shape[1],) or not np.all(np.isfinite(q_now)):
-            raise TimingError("approach_from must be 6 finite joint positions")
-        if np.max(np.abs(q_now - P[0])) > 1e-9:
-            profiles.append(_segment_profile(np.vstack([q_now, P[0]]), vmax, amax, method))
-    profiles.append(_segment_profile(P, vmax, amax, method, min_spacing))
-
-    # The profile is exact at the samples, but the controller's quintic between samples
-    # rounds off acceleration steps (up to ~1.3x at a bang-bang switch): measure the
-    # interpolated motion and slow the whole trajectory down uniformly until it fits.
-    stretch = 1.0
-    for _ in range(_MAX_STRETCH_ROUNDS):
-        traj = _assemble(profiles, period, stretch, delay, limits.joint_names, smooth)
-        vr, ar = _interpolated_peaks(traj, traj.positions[0], np.zeros(P.shape[1]), vmax, amax)
-        worst = max(vr, math.sqrt(max(ar, 0.0)))
-        if worst <= 1.0:
-            return traj
-        stretch *= worst * 1.01
-    raise TimingError(
-        "could not time the path within the limits (interpolated peaks still above the "
-        "limits after slowing down); the path is probably not smooth: resample it densely"
-    )
+    return P, vmax, amax, period, smooth, delay, min_spacing
 
 
 _MAX_STRETCH_ROUNDS = 6

@@ -1,54 +1,28 @@
 """generator node: plans a joint trajectory with the learned skill and sends it to the controller.
 
-Interfaces
-----------
-~/generate : std_srvs/Trigger
-    Takes the newest good ``/joint_states`` (see :mod:`gmmkvs_ros.robot.state_monitor`:
-    refused when older than ``max_state_age`` by receive time or header stamp, when the
-    newest message with the arm's joints is malformed, when two streams of the arm's
-    joints are seen, or when the arm moves or its speed cannot be told), plans model ->
-    path -> IK -> timing -> validation from it and hands the trajectory to
-    :meth:`GeneratorNode._send_to_controller`, which re-checks everything against the
-    newest state and sends a trajectory_msgs/JointTrajectory (stamp 0, six joints,
-    velocities in every point, last point at rest) as a FollowJointTrajectory goal to
-    ``action_name`` (``execution: action``, the default) or on ``trajectory_topic``
-    (``execution: topic``); see :mod:`gmmkvs_ros.ros.nodes._execution`. It succeeds only once
-    the goal is accepted (or, with ``wait_for_result: true``, after the motion ended, with
-    its result); it fails with the reason when no server answers within
-    ``server_timeout``, the controller rejects the goal, the topic has no subscriber, or
-    planning refused. ``dry_run: true`` publishes only the preview. The response says the
-    duration, the number of points and the predicted final distance to the target.
-~/stop : std_srvs/Trigger
-    Invalidates every plan in progress and sends the braking plan of
-    :func:`gmmkvs_ros.robot.braking.braking_plan` from the state
-    :func:`gmmkvs_ros.robot.stopping.brake_source` picks (the last good joint state, or,
-    with none, the controller's setpoint of the last trajectory sent): one point where the
-    arm comes to rest within the acceleration limits, or a hold at rest. With a goal active
-    (``execution: action``) the braking goal preempts it (JTC replaces an active goal by a
-    newly accepted one; ``~/execution`` reports the old goal ``preempted`` and the braking
-    goal with ``purpose: stop``); with no fresh MEASURED state it cancels the goal instead
-    (the controller then holds) and says so. It is never refused because the arm is near a
-    limit or fast. Sent also in dry-run mode: stopping never adds motion.
-~/planned_path : nav_msgs/Path, ~/planned_markers : visualization_msgs/MarkerArray
-    Preview of the planned tool path (latched), for RViz and Foxglove.
-``model_topic`` (default /learner/model) : std_msgs/String, latched
-    Each announcement (JSON with ``model_path``) makes the generator load that model.
-~/execution : std_msgs/String, latched
-    JSON of each goal's state: executing, then succeeded, aborted (path or goal
-    tolerance), canceled or preempted by a newer goal, with error_code, error_string,
-    duration and the final joint error.
-/robot_description : std_msgs/String, latched (``robot_description_source: topic``)
-    The arm's URDF as the driver publishes it; planning waits for it, and a new one
-    reloads the model for it. ``file`` reads ``urdf_path`` (default the package's URDF).
-    Either is checked against the controller's six joints, ``base_frame`` and
-    ``tool_frame``; the preview is published in ``base_frame``.
-/diagnostics : diagnostic_msgs/DiagnosticArray
+The node is the ROS adapter; the logic is ROS-free: the model and robot description in
+:class:`gmmkvs_ros.app.skill_slot.SkillSlot`, planning and answers in
+:mod:`gmmkvs_ros.app.generation`, the stop in :mod:`gmmkvs_ros.robot.stopping` and
+:mod:`gmmkvs_ros.robot.braking`, the joint states in :mod:`gmmkvs_ros.robot.state_monitor`,
+execution (FollowJointTrajectory or the topic) in :mod:`gmmkvs_ros.ros.nodes._execution`.
+docs/nodes.md documents every interface and parameter.
 
-Nothing reaches the controller except through ``_send_to_controller``: a plan must carry
-the stop token it was started with (a ``~/stop`` since then cancels it) and pass
-:func:`gmmkvs_ros.robot.gate.validate_joint_trajectory` and the workspace and
-self-collision check (:class:`gmmkvs_ros.robot.collision.WorkspaceGate`: keep-in box, table
-plane, link capsules, on every 200 Hz sample) against the newest measured state;
+Interfaces: ``~/generate`` and ``~/stop`` (std_srvs/Trigger), ``~/planned_path`` and
+``~/planned_markers`` (preview, latched), ``~/execution`` (each goal's state, latched), the
+subscriptions ``joint_states_topic``, ``model_topic`` and ``/robot_description``
+(``robot_description_source: topic``), and /diagnostics.
+
+``~/generate`` plans from the newest good joint state (fresh, one stream, at rest) and
+succeeds once the goal is accepted (``wait_for_result: true``: once the motion ended).
+``~/stop`` invalidates every plan in progress and sends the braking plan from the state
+:func:`~gmmkvs_ros.robot.stopping.brake_source` picks; with a goal active the braking goal
+preempts it, and with no fresh measured state the goal is canceled instead. It is never
+refused because the arm is near a limit or fast, and is sent in dry-run mode too.
+
+Nothing reaches the controller except through ``GeneratorNode._send_to_controller``: a plan
+must carry the stop token it was started with (a ``~/stop`` since then cancels it) and pass
+:func:`gmmkvs_ros.robot.gate.validate_joint_trajectory` and the workspace and self-collision
+check (:class:`gmmkvs_ros.robot.collision.WorkspaceGate`) against the newest measured state;
 a stop must pass :func:`gmmkvs_ros.robot.braking.check_braking`.
 """
 from __future__ import annotations
@@ -95,6 +69,7 @@ from gmmkvs_ros.robot.kinematics import (
     KinematicsError,
     load_robot_description,
 )
+from gmmkvs_ros.app import generation
 from gmmkvs_ros.app.skill_slot import MODEL_LOAD_WAIT, SkillSlot
 from gmmkvs_ros.robot.state_monitor import JointStateMonitor, MotionState, StateError
 from gmmkvs_ros.ros.nodes._common import (
@@ -564,37 +539,21 @@ class GeneratorNode(Node):
 
         cfg = self.config
         # A model just announced is being loaded: plan with it, not with the old one.
-        skill, info, model_error, desc, desc_error = self._slot.snapshot(wait=MODEL_LOAD_WAIT)
-        if desc is None:
-            raise GenerationError(
-                f"no robot description: {desc_error}; start the driver's robot_state_publisher "
-                "or set robot_description_source: file")
-        if skill is None:
-            extra = f" ({model_error})" if model_error else ""
-            raise GenerationError(
-                f"no model loaded{extra}; train one (call /learner/train) or set model_path")
+        snap = self._slot.snapshot(wait=MODEL_LOAD_WAIT)
+        why = generation.refusal(snap)
+        if why:
+            raise GenerationError(why)
         q0, v0 = self.latest_state()
-        t0 = time.perf_counter()
         try:
-            plan = skill.plan(q0, velocity_scaling=cfg.velocity_scaling,
-                              acceleration_scaling=cfg.acceleration_scaling,
-                              waypoint_period=cfg.waypoint_period, current_velocities=v0,
-                              workspace=cfg.workspace_settings(),
-                              goal=list(cfg.goal_position) or None)
+            plan, tool_path, timings = generation.plan_motion(
+                snap.skill, q0, v0, velocity_scaling=cfg.velocity_scaling,
+                acceleration_scaling=cfg.acceleration_scaling, waypoint_period=cfg.waypoint_period,
+                workspace=cfg.workspace_settings(), goal=list(cfg.goal_position) or None)
         except PlanningError as err:
             raise GenerationError(f"planning failed: {err}") from err
-        t_plan = time.perf_counter() - t0
-        tool_path = plan.tool_path
-        if tool_path is None:  # joint-space skill: preview the tool through FK
-            from gmmkvs_ros.robot.kinematics import ArmKinematics
-
-            kin = getattr(skill, "kinematics_", None) or ArmKinematics(
-                tool_offset=tuple(getattr(skill, "tool_offset", (0.0, 0.0, 0.0))))
-            tool_path = kin.fk_positions(np.asarray(plan.trajectory.positions))
-        timings = {"plan": t_plan, **{k: float(v) for k, v in dict(plan.timings).items()}}
-        self._planned_with = info
-        self._planned_skill = skill
-        return plan, np.asarray(tool_path, dtype=float), timings
+        self._planned_with = snap.info
+        self._planned_skill = snap.skill
+        return plan, tool_path, timings
 
     def _publish_preview(self, tool_path: np.ndarray) -> None:
         # A display needs no more than a few hundred poses; keep both ends exact.
@@ -747,34 +706,15 @@ class GeneratorNode(Node):
         waited = outcome is not None and self._execution.settings.wait_for_result
         if waited:
             outcome = self._execution.wait_result(outcome)
-        times = np.asarray(traj.times)
-        fields = {
-            "duration": float(times[-1]),
-            "points": int(times.shape[0]),
-            "final_distance": float(plan.final_distance),
-            "final_distance_unit": "m" if self._planned_with.get("space") == "cartesian" else "rad",
-            "k": self._planned_with.get("k"),
-            "model_path": self._planned_with.get("path"),
-            "space": self._planned_with.get("space"),
-            "dry_run": bool(cfg.dry_run),
-            "published": not cfg.dry_run,
-            "workspace": {"box": plan.workspace.box, "box_source": plan.workspace.box_source,
-                          "samples": plan.workspace.samples, "notes": plan.workspace.notes},
-            "timings": timings,
-            "total_time": time.perf_counter() - t_start,
-            "execution": None if outcome is None else outcome.as_dict(),
-        }
+        fields = generation.summary(plan, self._planned_with, dry_run=cfg.dry_run, timings=timings,
+                                    total_time=time.perf_counter() - t_start,
+                                    execution=None if outcome is None else outcome.as_dict())
         with self._lock:
             self._last = {"result": "ok", **{k: fields[k] for k in ("duration", "points",
                                                                      "final_distance", "dry_run")}}
             if not cfg.dry_run:
                 self._n_published += 1
-        unit = fields["final_distance_unit"]
-        text = (
-            f"{'planned (dry run, not sent)' if cfg.dry_run else 'sent'} trajectory: "
-            f"{fields['duration']:.2f} s, {fields['points']} points, predicted final distance "
-            f"to target {fields['final_distance']:.4g} {unit}"
-            + ("" if outcome is None else f"; {headline(outcome)}"))
+        text = generation.headline(fields, "" if outcome is None else headline(outcome))
         # wait_for_result: the answer is the motion's result, not the acceptance
         response.success = not waited or outcome.state == "succeeded"
         if not response.success:
@@ -879,7 +819,8 @@ class GeneratorNode(Node):
 
     # -- diagnostics ------------------------------------------------------------------
     def _status(self) -> tuple[int, str, dict[str, Any]]:
-        _, info, model_error, desc, desc_error = self._slot.snapshot()
+        snap = self._slot.snapshot()
+        info, model_error, desc, desc_error = snap.info, snap.model_error, snap.description, snap.description_error
         with self._lock:
             last, n_pub = dict(self._last), self._n_published
         with self._send_lock:
@@ -909,20 +850,12 @@ class GeneratorNode(Node):
         values["robot_description"] = desc.source if desc is not None else "none"
         if desc_error:
             values["robot_description_error"] = desc_error
-        if desc is None:
-            return WARN, f"no robot description ({desc_error})", values
-        if conflict:
-            return ERROR, f"{self.config.joint_states_topic} is not one stream: {conflict}", values
-        if state_error:
-            return ERROR, f"latest {self.config.joint_states_topic} rejected: {state_error}", values
-        if not info.get("loaded"):
-            return WARN, "no model loaded", values
-        if age is None or age > self.config.max_state_age:
-            return WARN, "no fresh joint states", values
-        off = [n for n in ("check_workspace", "check_self_collision") if not getattr(self.config, n)]
-        if off:
-            return WARN, f"ready, but {' and '.join(off)} OFF", values
-        return OK, "ready" + (" (dry run)" if self.config.dry_run else ""), values
+        cfg = self.config
+        level, text = generation.health(
+            snap, conflict=conflict, state_error=state_error, state_age=age,
+            max_state_age=cfg.max_state_age, dry_run=cfg.dry_run, topic=cfg.joint_states_topic,
+            checks_off=[n for n in ("check_workspace", "check_self_collision") if not getattr(cfg, n)])
+        return {"ok": OK, "warn": WARN, "error": ERROR}[level], text, values
 
 
 def main(args: Sequence[str] | None = None) -> int:
