@@ -327,6 +327,21 @@ class GeneratorNode(Node):
                     f"node 'generator': {err}; set urdf_path, base_frame and tool_frame for "
                     "this arm, or robot_description_source: topic") from err
 
+        self._create_interfaces()
+        if os.path.isfile(self.config.model_file):
+            self._slot.load(self.config.model_file, reason="start-up")
+        else:
+            self.get_logger().info(
+                f"no model at {self.config.model_file} yet; waiting for {self.config.model_topic}")
+            # Import the planning stack now, not when the first announcement arrives.
+            self._warmup_timer = self.create_timer(0.01, self._warm_up,
+                                                   callback_group=self._model_group)
+        self.get_logger().info(
+            f"generator ready: trajectories to the {self._execution.target}"
+            f"{' (dry run)' if self.config.dry_run else ''}")
+
+    def _create_interfaces(self) -> None:
+        """Execution, publishers, subscriptions, services and diagnostics (from __init__)."""
         latched = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -361,17 +376,6 @@ class GeneratorNode(Node):
         self._diagnostics = DiagnosticsPublisher(
             self, self._status, period=self.config.diagnostics_period,
             hardware_id="gmmkvs_generator", callback_group=self._model_group)
-        if os.path.isfile(self.config.model_file):
-            self._slot.load(self.config.model_file, reason="start-up")
-        else:
-            self.get_logger().info(
-                f"no model at {self.config.model_file} yet; waiting for {self.config.model_topic}")
-            # Import the planning stack now, not when the first announcement arrives.
-            self._warmup_timer = self.create_timer(0.01, self._warm_up,
-                                                   callback_group=self._model_group)
-        self.get_logger().info(
-            f"generator ready: trajectories to the {self._execution.target}"
-            f"{' (dry run)' if self.config.dry_run else ''}")
 
     def _on_config(self, cfg: GeneratorConfig) -> None:
         old = self.config
