@@ -387,3 +387,29 @@ def test_speed_increase_is_judged_against_its_documented_rounding_slack(ratio, a
     traj, v = _cubic_speedup_stop(ratio)
     report = check_braking(traj, READY, v, LIM)
     assert ("speed_increase" not in {r.split(":")[0] for r in report.reasons}) is accepted, report
+
+
+@pytest.mark.parametrize("sign", [+1, -1])
+def test_notes_and_reasons_name_the_joint_side_and_numbers(sign):
+    q = READY.copy()
+    q[1] = sign * (LIM.upper[1] + 0.01) if sign > 0 else LIM.lower[1] - 0.01  # outside already
+    q[4] = (LIM.upper[4] - 0.1) if sign > 0 else (LIM.lower[4] + 0.1)
+    v = np.zeros(6)
+    v[4] = sign * 2.0  # rests 0.5 * 2 * T past 0.1 rad: beyond the limit
+    plan = braking_plan(q, v, LIM)
+    stop4 = q[4] + 0.5 * v[4] * plan.duration
+    side, lim = ("upper", LIM.upper[4]) if sign > 0 else ("lower", LIM.lower[4])
+    assert plan.notes == [
+        f"upperArm_joint starts outside its limits at {q[1]:.4f} rad ([{LIM.lower[1]}, {LIM.upper[1]}])",
+        f"wrist2_joint comes to rest at {stop4:.4f} rad, {abs(stop4 - lim):.4f} rad past its "
+        f"{side} limit {lim}: braking harder would exceed its acceleration limit; the driver's "
+        "limits and the emergency stop must catch it"]
+    half = plan.duration / 2  # the same profile in half the time: twice the deceleration
+    short = _one_point(q + 0.5 * v * half, half)
+    report = check_braking(short, q, v, LIM)
+    peak = 1.5 * 2.0 / half
+    acc = [r for r in report.reasons if r.startswith("acceleration_limit")]
+    assert acc and acc[0].startswith(f"acceleration_limit: wrist2_joint reaches {peak:.4g} rad/s^2 = "
+                                     f"{peak / LIM.acceleration[4]:.3f} x its limit "
+                                     f"{LIM.acceleration[4]:.4g} while braking"), acc
+    assert report.max_acceleration_ratio == pytest.approx(peak / LIM.acceleration[4], rel=1e-6)

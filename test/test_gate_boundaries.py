@@ -447,3 +447,56 @@ def test_none_values_read_as_non_finite_not_as_a_crash():
     assert rep.codes == {"non_finite"}, rep.reasons
     rep = validate_joint_trajectory(m.traj, LIM, [None] + list(m.q_now[1:]))
     assert rep.codes == {"non_finite"}, rep.reasons
+
+
+def test_reason_texts_name_the_joint_the_point_and_the_numbers():
+    """Users act on the text: each reason names what is wrong where, with its numbers."""
+    rep = validate_joint_trajectory(_hold([0.2, 0.4, 0.3, 0.5]), LIM, READY)
+    assert rep.reasons == ["times: time_from_start not strictly increasing at point 2"]
+    rep = validate_joint_trajectory(_hold([0.0, 0.5]), LIM, READY)
+    assert rep.reasons[0].startswith("times: first time_from_start is 0 s; it must be > 0")
+    q = READY.copy()
+    q[3] = LIM.lower[3] - 0.25  # wrist1 measured below its lower limit
+    rep = validate_joint_trajectory(_hold([0.5, 1.0]), LIM, q)
+    start = [r for r in rep.reasons if r.startswith("start: measured")]
+    assert start == [f"start: measured wrist1_joint = {q[3]:.4f} rad is outside its limits "
+                     f"[{LIM.lower[3]}, {LIM.upper[3]}]; move the arm back inside by hand first"]
+    q = READY.copy()
+    q[1] += 0.004
+    q[4] -= 0.03  # the largest deviation, on wrist2
+    rep = validate_joint_trajectory(_hold([0.5, 1.0]), LIM, q)
+    assert rep.reasons == [f"start: first point is 0.0300 rad from the measured wrist2_joint "
+                           f"(tolerance {LIM.start_tolerance}); plan from the measured state or "
+                           "add an approach segment"]
+    m = one_joint(0, +1, True, False)
+    V = m.traj.velocities.copy()
+    V[-1, 2] = -0.25
+    A = m.traj.accelerations.copy()
+    A[-1, 5] = 0.5
+    rep = dataclasses.replace(m, traj=dataclasses.replace(m.traj, velocities=V, accelerations=A)).gate()
+    assert "final_velocity: last point velocity 0.25 rad/s is not zero (the controller rejects " \
+           "it); end the trajectory at rest" in rep.reasons
+    assert "final_acceleration: last point acceleration 0.5 rad/s^2 is not zero; end the " \
+           "trajectory at rest" in rep.reasons
+    P = m.traj.positions.copy()
+    P[:, 0] += LIM.upper[0] - LIM.position_margin - P[-1, 0] + 0.125  # 0.125 rad past the margin
+    far = dataclasses.replace(m.traj, positions=P)
+    rep = validate_joint_trajectory(far, LIM, P[0], velocity_scaling=1.0, acceleration_scaling=1.0)
+    assert rep.reasons == [f"position_limit: the motion leaves [lower + {LIM.position_margin}, "
+                           f"upper - {LIM.position_margin}] by 0.125 rad; keep the path away "
+                           "from the joint limits"]
+    names = JOINT_NAMES[:5] + ("elbow",)
+    rep = validate_joint_trajectory(dataclasses.replace(m.traj, joint_names=names), LIM, m.q_now)
+    assert rep.reasons == [f"joint_names: {names} must name exactly the 6 joints {JOINT_NAMES}, "
+                           "each once (the controller refuses partial or unknown joints)"]
+    rep = validate_joint_trajectory(dataclasses.replace(m.traj, velocities=m.traj.velocities[:-1]),
+                                    LIM, m.q_now)
+    n = len(m.traj.times)
+    assert rep.reasons == [f"shape: velocities has shape ({n - 1}, 6), expected ({n}, 6)"]
+    t = m.traj.times.copy()
+    t[2] = np.nan
+    P = m.traj.positions.copy()
+    P[1, 1] = np.inf
+    bad = dataclasses.replace(m.traj, times=t, positions=P)
+    rep = validate_joint_trajectory(bad, LIM, m.q_now, current_velocities=np.r_[np.nan, np.zeros(5)])
+    assert rep.reasons == ["non_finite: NaN or inf in times, positions, current state"]
