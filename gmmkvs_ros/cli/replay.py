@@ -17,13 +17,14 @@ The process starts rclpy: run it with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
+
+from gmmkvs_ros.cli._common import positive_float
 
 NAME = "replay"
 HELP = ("Publish the recorded /joint_states of bags into the live ROS 2 graph at the "
@@ -39,30 +40,6 @@ class ReplayError(ValueError):
     """A bag cannot be replayed; the message names the bag and what to do."""
 
 
-def _positive(name: str):
-    def parse(value: str) -> float:
-        try:
-            v = float(value)
-        except ValueError:
-            v = math.nan
-        if not (math.isfinite(v) and v > 0):
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number > 0, got {value!r}")
-        return v
-    return parse
-
-
-def _non_negative(name: str):
-    def parse(value: str) -> float:
-        try:
-            v = float(value)
-        except ValueError:
-            v = math.nan
-        if not (math.isfinite(v) and v >= 0):
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number >= 0, got {value!r}")
-        return v
-    return parse
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``gmmkvs replay``."""
     parser.add_argument("bags", nargs="+", type=Path, metavar="BAG",
@@ -70,17 +47,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--topic", default="/joint_states", help="topic read from the bags")
     parser.add_argument("--publish-topic", default=None,
                         help="topic published to (default: the same as --topic)")
-    parser.add_argument("--rate", type=_positive("--rate"), default=1.0,
+    parser.add_argument("--rate", type=positive_float("--rate"), default=1.0,
                         help="playback speed factor (1 = recorded rate)")
-    parser.add_argument("--wait", type=_non_negative("--wait"), default=10.0,
+    parser.add_argument("--wait", type=positive_float("--wait", allow_zero=True), default=10.0,
                         help="seconds to wait for a subscriber before giving up (exit 3)")
     parser.add_argument("--subscribers", type=int, default=1,
                         help="number of subscribers to wait for")
-    parser.add_argument("--gap", type=_non_negative("--gap"), default=0.5,
+    parser.add_argument("--gap", type=positive_float("--gap", allow_zero=True), default=0.5,
                         help="seconds of silence between two bags")
     parser.add_argument("--restamp", action="store_true",
                         help="set header.stamp to the publication time (decode + re-encode)")
-    parser.add_argument("--ack-timeout", type=_non_negative("--ack-timeout"), default=10.0,
+    parser.add_argument("--ack-timeout", type=positive_float("--ack-timeout", allow_zero=True), default=10.0,
                         help="seconds to wait at the end for reliable subscribers to acknowledge "
                              "(0 = do not wait: the last messages may then be lost on exit)")
     parser.add_argument("--no-loopback-profile", action="store_true",
