@@ -266,9 +266,7 @@ class ControllerExecution:
     def send(self, msg: JointTrajectoryMsg, purpose: str = "motion") -> Outcome:
         """Send ``msg`` (validated by the caller) and return once the controller has it.
 
-        ``purpose`` (``motion`` or ``stop``: a braking plan) goes into its ``~/execution``
-        record. A goal sent while another is active preempts it (JTC aborts the older one
-        as preempted), which is how a stop's braking goal replaces a running motion.
+        ``purpose``: ``motion`` or ``stop`` (a braking plan, which preempts an active goal).
 
         Returns
         -------
