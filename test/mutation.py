@@ -64,6 +64,17 @@ DETECTED = {"killed", "timeout", "segfault", "caught by type check"}
 EQUIVALENT = {
     "gmmkvs_ros.robot.gate.x__segment_bounds__mutmut_106":
         "jerk root r >= 0 instead of r > 0: at r = 0 the acceleration is 2 c2, already in A",
+    "gmmkvs_ros.robot.gate.x__segment_bounds__mutmut_108":
+        "jerk root r <= h instead of r < h: at r = h the acceleration is the end value, "
+        "already in A",
+    "gmmkvs_ros.robot.braking.x__segments__mutmut_3":
+        "np.asarray(times, None): check_braking already checked the times as floats; ints "
+        "give the same float coefficients",
+    "gmmkvs_ros.robot.braking.x_commanded_state__mutmut_87":
+        "Vq[i:i + 2]: broadcasting adds a second row; row 0, the one returned, is the "
+        "original segment",
+    "gmmkvs_ros.robot.braking.x_commanded_state__mutmut_91":
+        "Pq[i + 1:i + 3]: as commanded_state__mutmut_87",
     "gmmkvs_ros.robot.braking.x__segments__mutmut_13":
         "np.asarray(velocities, None): check_braking already refused non-numbers (float "
         "conversion, NaN check); ints give the same float coefficients",

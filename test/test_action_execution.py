@@ -309,16 +309,18 @@ def test_goal_tolerance_abort_after_goal_time_tolerance(nodes, probe, watch, mod
 
 
 def _start_slow_motion(probe, watch):
-    """A motion at 0.2 of the limits from READY; returns (goal id, index of the first moving state)."""
+    """A motion at 0.2 of the limits from READY; returns (goal id, number of sim_arm events
+    before it was sent, after the jog home)."""
     _home(probe, watch)
     _set(probe, "generator", {"velocity_scaling": 0.2, "acceleration_scaling": 0.2})
+    n_ev = len(watch["events"])
     resp = _generate(probe)
     assert resp.success, resp.message
     n_states = len(watch["states"])
     watch["states"].wait_for(
         lambda ms: len(ms) > n_states and np.max(np.abs(ms[-1].velocity)) > 0.02,
         10.0, "the arm moving")
-    return _fields(resp)["execution"]["goal_id"], n_states
+    return _fields(resp)["execution"]["goal_id"], n_ev
 
 
 def _stamp(msg) -> float:
@@ -330,9 +332,9 @@ def test_stop_brakes_the_active_goal_to_rest_within_the_limits(nodes, probe, wat
     from gmmkvs_ros.robot.timing import load_joint_limits
 
     limits = load_joint_limits()
-    n_ev, n_ex = len(watch["events"]), len(watch["execution"])
+    n_ex = len(watch["execution"])
     try:
-        gid, _ = _start_slow_motion(probe, watch)
+        gid, n_ev = _start_slow_motion(probe, watch)
         n_stop = len(watch["states"])
         stop = probe.trigger("/generator/stop", timeout=15.0)
     finally:

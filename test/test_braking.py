@@ -413,3 +413,40 @@ def test_notes_and_reasons_name_the_joint_side_and_numbers(sign):
                                      f"{peak / LIM.acceleration[4]:.3f} x its limit "
                                      f"{LIM.acceleration[4]:.4g} while braking"), acc
     assert report.max_acceleration_ratio == pytest.approx(peak / LIM.acceleration[4], rel=1e-6)
+
+
+def test_final_acceleration_alone_is_not_at_rest():
+    v = np.array([1.0, 0, 0, 0, 0, 0])
+    good = braking_plan(READY, v, LIM)
+    a_end = np.zeros(6)
+    a_end[3] = 0.01
+    report = check_braking(_one_point(good.stop_positions, good.duration, a_end=a_end), READY, v, LIM)
+    assert "final_state" in {r.split(":")[0] for r in report.reasons}, report
+
+
+def test_a_still_joint_drifting_backwards_is_drift_not_reversal():
+    v = np.array([1.0, 0, 0, 0, 0, 0])
+    good = braking_plan(READY, v, LIM)
+    report = check_braking(_one_point(good.stop_positions - np.r_[0, 0.01, 0, 0, 0, 0], good.duration),
+                           READY, v, LIM)
+    codes = {r.split(":")[0] for r in report.reasons}
+    assert "drift" in codes and "reversal" not in codes, report
+
+
+def test_acceleration_exactly_at_the_limit_is_accepted():
+    v = np.array([0.0, 0, 2.0, 0, 0, 0])
+    T = 1.5 * 2.0 / LIM.acceleration[2]  # the quartic's peak 1.5 |v| / T is the limit
+    for scale, ok in ((1.0 + 1e-9, True), (1.0 / (1.0 + 3e-6), False)):
+        report = check_braking(_one_point(READY + 0.5 * v * T * scale, T * scale), READY, v, LIM)
+        assert report.ok is ok, (scale, report)
+
+
+def test_bad_state_and_times_are_reasons_not_crashes():
+    v = np.array([1.0, 0, 0, 0, 0, 0])
+    good = braking_plan(READY, v, LIM).trajectory
+    report = check_braking(good, READY[:5], v, LIM)
+    assert not report.ok and report.reasons[0].startswith("shape: q and v must have 6 values")
+    no_time = JointTrajectory(good.joint_names, [None], good.positions, good.velocities,
+                              good.accelerations)
+    assert check_braking(no_time, READY, v, LIM).reasons == [
+        "times: time_from_start must be finite, > 0 and increasing"]

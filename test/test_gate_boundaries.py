@@ -500,3 +500,49 @@ def test_reason_texts_name_the_joint_the_point_and_the_numbers():
     bad = dataclasses.replace(m.traj, times=t, positions=P)
     rep = validate_joint_trajectory(bad, LIM, m.q_now, current_velocities=np.r_[np.nan, np.zeros(5)])
     assert rep.reasons == ["non_finite: NaN or inf in times, positions, current state"]
+
+
+def test_repeated_time_later_on_is_named_at_its_point():
+    rep = validate_joint_trajectory(_hold([0.2, 0.4, 0.4, 0.5]), LIM, READY)
+    assert rep.reasons == ["times: time_from_start not strictly increasing at point 2"]
+
+
+@pytest.mark.parametrize("side", ["upper", "lower"])
+def test_measured_exactly_at_a_hard_limit_is_not_outside_it(side):
+    q = READY.copy()
+    q[2] = getattr(LIM, side)[2]
+    rep = validate_joint_trajectory(_hold([0.5, 1.0]), LIM, q, start_tolerance=5.0)
+    assert not [r for r in rep.reasons if r.startswith("start: measured")], rep.reasons
+
+
+def test_a_start_inside_the_margin_bounds_only_the_first_segment():
+    """The arm starts 5 mrad from the upper limit (inside the 20 mrad margin); the segments
+    after the first are held to the margin, not to where the arm started."""
+    j = 2
+    q = READY.copy()
+    q[j] = LIM.upper[j] - 0.005
+    P = np.repeat(q[None], 3, 0)
+    P[:, j] = q[j] - 0.009
+    V = np.zeros((3, 6))
+    V[1, j] = 0.1  # overshoots to ~6.6 mrad from the limit between the waypoints
+    tr = JointTrajectory(JOINT_NAMES, np.array([0.5, 1.0, 1.5]), P, V, None)
+    rep = validate_joint_trajectory(tr, LIM, q, velocity_scaling=1.0, acceleration_scaling=1.0)
+    text = next(r for r in rep.reasons if r.startswith("position_limit"))
+    excess = float(text.split(" by ")[1].split(" rad")[0])
+    # the waypoints are 6 mrad past the margin, the overshoot 13.4 mrad, the start 15 mrad
+    assert 0.012 < excess < 0.015, text
+
+
+def test_the_gate_divides_by_no_zero():
+    """A quartic segment (quintic term exactly 0) has a linear jerk: no warning, no NaN."""
+    import warnings
+
+    q = READY.copy()
+    P, V, A = q[None].copy(), np.zeros((1, 6)), np.zeros((1, 6))
+    P[0, 0] += 0.5  # from v = 1 over 1 s: c5 = (12 * 0.5 - 6 * 1) / 2 = 0 exactly
+    v_now = np.r_[1.0, np.zeros(5)]
+    tr = JointTrajectory(JOINT_NAMES, np.array([1.0]), P, V, A)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rep = validate_joint_trajectory(tr, LIM, q, current_velocities=v_now, start_tolerance=1.0)
+    assert rep.max_acceleration_ratio == pytest.approx(1.5 / (LIM.acceleration[0] * LIM.acceleration_scaling))
