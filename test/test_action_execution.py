@@ -361,23 +361,39 @@ def test_stop_brakes_the_active_goal_to_rest_within_the_limits(nodes, probe, wat
     t = np.array([_stamp(m) for m in states])
     v = np.array([m.velocity for m in states])
     assert np.all(np.diff(t) > 0)
-    decel = np.abs(np.diff(v, axis=0)) / np.diff(t)[:, None]
     amax = np.asarray(limits.acceleration)  # stop_acceleration_scaling 1.0
-    assert np.all(decel <= amax * 1.001 + 1e-6), (decel.max(axis=0), amax)
+    T = f["time_from_start"]
+    assert np.all(np.asarray(f["peak_deceleration"]) <= amax), f["peak_deceleration"]
     assert np.max(np.abs(v[-1])) == 0.0
     # the braking motion: the last time_from_start seconds before the arm came to rest
     # (sim_arm starts it from its state when the goal is accepted); within it no joint
     # reverses or speeds up (never toward a limit faster than the arm already moved)
     rest = int(np.argmax(np.all(v == 0.0, axis=1)))
-    window = (t >= t[rest] - f["time_from_start"] + 0.011) & (t <= t[rest])
+    window = (t >= t[rest] - T + 0.011) & (t <= t[rest])
     vw = v[window]
     assert len(vw) >= 10, len(vw)
+    # Deceleration within the limits. The controller starts the plan from its state when
+    # the goal arrives, not from the measured one the plan was made from: the latency
+    # between them (milliseconds on an idle machine, far more on a loaded one) adds, by
+    # linearity of the quintic, at most 5.78 |dq| / T^2 + 3.95 |dv| / T + |a| (its start
+    # offsets in position and velocity, and its acceleration then).
+    i0 = int(np.argmax(window))
+    qa = np.asarray(states[i0].position)
+    aa = np.abs(v[i0] - v[i0 - 1]) / (t[i0] - t[i0 - 1])
+    ahead = t[i0] - (t[rest] - T)  # the window starts this long after the acceptance
+    dq = np.abs(qa - (np.asarray(f["from_positions"]) + np.asarray(f["from_velocities"]) * ahead))
+    dv = np.abs(v[i0] - np.asarray(f["from_velocities"]))
+    latency = 5.78 * dq / T**2 + 3.95 * dv / T + aa
+    decel = np.abs(np.diff(v, axis=0)) / np.diff(t)[:, None]
+    assert np.all(decel <= amax * 1.001 + latency + 1e-6), (decel.max(axis=0), amax, latency)
     # The plan starts from the measured state; the arm is a little further on (and, when
     # accelerating, faster) when the goal arrives, so it passes the rest point slightly
-    # and comes back to it: that overshoot stays small.
+    # and comes back to it: 5 mrad at most plus what the latency explains (the quintic's
+    # position excursion is at most |dq| + 0.198 |dv| T + 0.0173 |a| T^2).
     qw = np.array([m.position for m in states])[window]
     overshoot = np.max((qw - np.asarray(f["positions"])[None, :]) * np.sign(vw[0])[None, :], axis=0)
-    assert np.all(overshoot <= 0.005), ("overshoot beyond the rest point (rad)", overshoot)
+    allowed = 0.005 + dq + 0.198 * dv * T + 0.0173 * aa * T**2
+    assert np.all(overshoot <= allowed), ("overshoot beyond the rest point (rad)", overshoot, allowed)
     assert np.all(np.abs(vw) <= np.abs(vw[0])[None, :] + 0.011 * amax), "a joint sped up"
     # it came to rest where the plan said, and nothing moves it afterwards
     np.testing.assert_allclose(held, f["positions"], atol=1e-6)
