@@ -94,6 +94,26 @@ def mcap_of(bag_dir: Path) -> Path:
     return files[0]
 
 
+def write_demo_folder(folder: Path, n: int, noise_seed: int, duration: float = 2.5) -> Path:
+    """``n`` good demonstrations ``folder/demo_{i}`` (100 Hz, 1e-4 rad encoder noise)."""
+    rng = np.random.default_rng(noise_seed)
+    for seed in range(n):
+        t, q = motion(seed=seed, duration=duration, rate=100.0)
+        write_joint_bag(folder / f"demo_{seed}", t, q + rng.normal(0.0, 1e-4, q.shape))
+    return folder
+
+
+def write_corrupt_bag(bag_dir: Path, seed: int = 99) -> Path:
+    """A bag whose MCAP bytes after the magic are scrambled: metadata fine, data unreadable."""
+    t, q = motion(seed=seed)
+    bag = write_joint_bag(bag_dir, t, q)
+    f = mcap_of(bag)
+    data = bytearray(f.read_bytes())
+    data[40:] = bytes((b * 7 + 3) % 256 for b in data[40:])
+    f.write_bytes(bytes(data))
+    return bag
+
+
 def tree_digest(root: Path) -> dict[str, str]:
     """sha256 of every file under root (relative path -> hex): 'nothing lost or changed'."""
     root = Path(root)

@@ -220,7 +220,8 @@ def test_atomic_write_does_not_replace_a_fifo_or_device(tmp_path):
 
 
 def test_learner_refuses_a_fifo_as_model_path(tmp_path):
-    from gmmkvs_ros.ros.nodes.learner import TrainingError, _save_atomically
+    from gmmkvs_ros.app.training import TrainingError
+    from gmmkvs_ros.app.training import install_model as _save_atomically
 
     fifo = tmp_path / "skill.npz"
     os.mkfifo(fifo)

@@ -58,7 +58,8 @@ def model(subset, tmp_path_factory):
 def test_train_prints_k_curve_timings_and_writes_plots(model):
     path, out, err = model
     assert path.is_file()
-    assert "chosen k = " in out and "<- chosen" in out and "timings: fit" in out
+    assert "chosen k = " in out and "<- chosen" in out
+    assert "timings: read" in out and ", fit " in out and ", save " in out
     assert "read 3/3" in err  # progress
     plots = path.with_name("skill_plots")
     assert (plots / "k_selection.png").stat().st_size > 1000

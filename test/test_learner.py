@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import rosgraph as rg
-from bad_bags import mcap_of, motion, write_joint_bag
+from bad_bags import write_corrupt_bag, write_demo_folder
 
 from gmmkvs_ros.ros.nodes.learner import LearnerConfig, LearnerConfigError, train
 
@@ -22,25 +22,12 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 @pytest.fixture(scope="module")
 def demo_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("learner_demos")
-    rng = np.random.default_rng(5)
-    for seed in range(5):
-        t, q = motion(seed=seed, duration=2.5, rate=100.0)
-        q = q + rng.normal(0.0, 1e-4, q.shape)  # encoder noise: real joint states are not exact
-        write_joint_bag(folder / f"demo_{seed}", t, q)
-    return folder
+    return write_demo_folder(tmp_path_factory.mktemp("learner_demos"), 5, noise_seed=5)
 
 
 @pytest.fixture(scope="module")
 def corrupt_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    folder = tmp_path_factory.mktemp("learner_corrupt")
-    t, q = motion(seed=77)
-    bag = write_joint_bag(folder / "corrupt", t, q)
-    f = mcap_of(bag)
-    data = bytearray(f.read_bytes())
-    data[40:] = bytes((b * 7 + 3) % 256 for b in data[40:])
-    f.write_bytes(bytes(data))
-    return bag
+    return write_corrupt_bag(tmp_path_factory.mktemp("learner_corrupt") / "corrupt", seed=77)
 
 
 # ----------------------------------------------------------------------------- no graph
@@ -72,7 +59,7 @@ def test_train_writes_model_and_plots_atomically(demo_dir, tmp_path):
     cfg = LearnerConfig(demo_dir=str(demo_dir), model_path=str(model), space="joint", k_max=8)
     skill, res = train(cfg)
     assert res.n_demos == 5
-    assert res.n_points == sum(len(t) for t in [np.asarray(d) for d in _times_of(cfg)])
+    assert res.n_points == sum(len(t) for t in _times_of(cfg))
     assert 1 <= res.k <= 8 and res.method == "kvs"
     assert res.training_time > 0
     loaded = MotionSkill.load(str(model))
@@ -82,15 +69,17 @@ def test_train_writes_model_and_plots_atomically(demo_dir, tmp_path):
     # nothing but the model and the plots is left behind (no temporary files)
     assert sorted(p.name for p in model.parent.iterdir()) == sorted(
         ["skill.json"] + [Path(p).name for p in res.plots])
-    summary = json.loads(json.dumps(res.summary()))  # JSON-serialisable
+    summary = json.loads(json.dumps(res.to_dict()))  # JSON-serialisable
     assert summary["model_path"] == str(model) and summary["k"] == res.k
 
 
 def _times_of(cfg: LearnerConfig) -> list[np.ndarray]:
-    from gmmkvs_ros.ros.nodes.learner import load_training_demos
+    from gmmkvs_ros.data.demos import load_training_set
 
-    demos, _, _ = load_training_demos(cfg)
-    return [d.times for d in demos]
+    tc = cfg.training_config()
+    loaded = load_training_set(tc.paths, topic=tc.topic, rate=tc.rate,
+                               motion_threshold=tc.motion_threshold)
+    return [d.times for d in loaded.demos]
 
 
 def test_fixed_k_and_cartesian_space(demo_dir, tmp_path):

@@ -84,3 +84,41 @@ def plot_paths_3d(path: Path, demos: Sequence[np.ndarray], generated: dict[str, 
     save_figure(fig, path)
     plt.close(fig)
     return path
+
+
+def plot_training(skill: Any, demos: Sequence[Any], folder: Path) -> list[Path]:
+    """The plots of one training: the k-selection curve and the model's reproductions.
+
+    Parameters
+    ----------
+    skill : MotionSkill
+        Fitted.
+    demos : sequence of Demonstration
+        The preprocessed training demonstrations, positions (n_i, 6) rad.
+    folder : Path
+        Output folder (created).
+
+    Returns
+    -------
+    list of Path
+        ``k_selection.png`` (when k was selected) and ``reproductions_3d.png``: the
+        demonstrations and a rollout from each one's start, tool paths in mm (cartesian)
+        or the first three joints in rad (joint space).
+    """
+    model = skill.model_
+    out = []
+    if model.selection_ is not None:
+        out.append(plot_selection(model.selection_, folder / "k_selection.png"))
+    if skill.space == "cartesian":
+        paths = [skill.kinematics_.fk_positions(d.positions) for d in demos]
+        scale, unit, labels = 1000.0, "mm", ("x", "y", "z")
+    else:
+        paths = [np.asarray(d.positions) for d in demos]
+        scale, unit, labels = 1.0, "rad", ("shoulder", "upperArm", "foreArm")
+    # every mode rolls out to the goal from the demonstration's first point
+    repro = [model.generate(p[0], dt=0.01, max_duration=60.0)[:, :3] * scale for p in paths]
+    out.append(plot_paths_3d(
+        folder / "reproductions_3d.png", [p[:, :3] * scale for p in paths], {"model": repro},
+        f"demonstrations and reproductions from their starts (k = {model.n_components_})",
+        unit=unit, target=np.asarray(model.target_[:3]) * scale, axis_labels=labels))
+    return out

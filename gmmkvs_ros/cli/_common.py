@@ -12,7 +12,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 
@@ -122,46 +122,13 @@ def check_output_path(path: Path) -> str | None:
     return None
 
 
-def read_and_preprocess(paths: Sequence[Path], args: Any, progress: Progress):
-    """Read every bag under ``paths`` and preprocess it (core.demos.load_training_set).
-
-    Unusable bags found inside a folder are skipped with a warning naming them; a bag
-    given by its own path must be usable (DemoError propagates).
-
-    Returns
-    -------
-    bags, raws, demos, reports, skipped
-        ``skipped`` lists ``{"path", "reason"}`` per bag left out.
-    """
-    import warnings
-
-    from gmmkvs_ros.data.demos import DemoWarning, load_training_set
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", DemoWarning)
-        loaded = load_training_set(
-            paths, skip="found", topic=args.topic, use_header_stamp=not args.receive_time,
-            motion_threshold=args.motion_threshold,
-            rate=args.rate if args.rate > 0 else None,
-            smoothing_window=args.smoothing if args.smoothing > 0 else None,
-        )
-    for w in caught:  # partly read bags, skipped bags: one plain line each
-        print(f"warning: {w.message}", file=sys.stderr)
-    n = len(loaded.bags)
-    for i, (b, raw, demo, rep) in enumerate(zip(loaded.bags, loaded.raws, loaded.demos,
-                                                loaded.reports), 1):
-        fixed = rep["nonfinite"]["repaired"] + rep["nonfinite"]["dropped"]
-        progress(f"read {i}/{n} {b}: {raw.n_samples} joint states "
-                 f"({raw.duration:.2f} s, {raw.stats['rate_hz']:.0f} Hz), trimmed "
-                 f"{rep['trim']['removed_start_s']:.2f} s + {rep['trim']['removed_end_s']:.2f} s, "
-                 f"{demo.n_samples} samples kept"
-                 + (f", {fixed} non-finite samples repaired or dropped" if fixed else ""))
-    if not loaded.demos:
-        from gmmkvs_ros.data.demos import DemoError
-
-        raise DemoError("no usable demonstration: " + "; ".join(
-            f"{s['path']}: {s['reason']}" for s in loaded.skipped))
-    return loaded.bags, loaded.raws, loaded.demos, loaded.reports, loaded.skipped
+def demo_settings(args: Any) -> dict[str, Any]:
+    """The reading and preprocessing options as :class:`~gmmkvs_ros.app.training.TrainingConfig`
+    fields (``--rate 0`` / ``--smoothing 0``: None, i.e. keep the samples / no smoothing)."""
+    return {"topic": args.topic, "use_header_stamp": not args.receive_time,
+            "motion_threshold": args.motion_threshold,
+            "rate": args.rate if args.rate > 0 else None,
+            "smoothing_window": args.smoothing if args.smoothing > 0 else None}
 
 
 def add_demo_options(parser: argparse.ArgumentParser) -> None:

@@ -3,22 +3,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from gmmkvs_ros.app.plots import plot_paths_3d, plot_selection
 from gmmkvs_ros.cli._common import (
     Progress,
     add_demo_options,
     check_output_path,
+    demo_settings,
     fail,
     float_list,
     k_choice,
     positive_float,
     positive_int,
-    read_and_preprocess,
     theta_value,
 )
 
@@ -62,8 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gmmkvs_ros.data.demos import DemoError
-    from gmmkvs_ros.robot.skill import MotionSkill
+    from gmmkvs_ros.app.training import TrainingConfig, TrainingError, install_model, train_skill
 
     progress = Progress(args.quiet)
     problem = check_output_path(args.output)
@@ -73,23 +70,17 @@ def run(args: argparse.Namespace) -> int:
         tool_offset = float_list(args.tool_offset, 3, "--tool-offset")
     except ValueError as err:
         return fail(NAME, str(err), 2)
-    missing = [str(p) for p in args.inputs if not p.exists()]
-    if missing:
-        return fail(NAME, f"no such bag or folder: {', '.join(missing)}")
+    config = TrainingConfig(
+        sources=tuple(str(p) for p in args.inputs), space=args.space, n_components=args.k,
+        k_max=args.k_max, theta=args.theta, mode=args.mode, stabilize=not args.no_stabilize,
+        random_state=args.random_state, reg_covar=args.reg_covar,
+        tool_offset=tuple(tool_offset), **demo_settings(args),
+        plot_dir=None if args.no_plots else str(
+            args.plots or args.output.with_name(args.output.stem + "_plots")))
     try:
-        bags, raws, demos, reports, skipped = read_and_preprocess(args.inputs, args, progress)
-    except DemoError as err:
+        skill, report = train_skill(config, progress)
+    except TrainingError as err:
         return fail(NAME, str(err))
-    n_points = sum(d.n_samples for d in demos)
-    progress(f"fitting a {args.space}-space {args.mode}-mode model on {len(demos)} demonstrations, "
-             f"{n_points} points, k = {args.k} (k_max {args.k_max})")
-    skill = MotionSkill(space=args.space, n_components=args.k, k_max=args.k_max,
-                        theta=args.theta, stabilize=not args.no_stabilize,
-                        random_state=args.random_state, tool_offset=tool_offset, mode=args.mode,
-                        model_params={} if args.reg_covar is None else {"reg_covar": args.reg_covar})
-    t0 = time.perf_counter()
-    try:
-        skill.fit([d.times for d in demos], [d.positions for d in demos])
     except ValueError as err:  # SkillInputError, ModelInputError, SelectionInputError
         msg = str(err)
         if "k_max" in msg or "k-max" in msg:
@@ -97,92 +88,16 @@ def run(args: argparse.Namespace) -> int:
         if "reg_covar" in msg:
             msg += "; e.g. --reg-covar 1e-4"
         return fail(NAME, msg)
-    t_fit = time.perf_counter() - t0
-    model = skill.model_
+    for note in report.warnings:  # partly read bags, skipped bags: one plain line each
+        print(f"warning: {note}", file=sys.stderr)
     t0 = time.perf_counter()
     try:
-        skill.save(args.output)
-    except (OSError, ValueError) as err:
-        return fail(NAME, f"cannot write {args.output}: {err}")
-    t_save = time.perf_counter() - t0
-
-    sel = model.selection_
-    summary = {
-        "model": str(args.output),
-        "space": args.space,
-        "mode": args.mode,
-        "demonstrations": [str(b) for b in bags],
-        "skipped": skipped,
-        "points": n_points,
-        "k": int(model.n_components_),
-        "k_method": args.k if isinstance(args.k, str) else "fixed",
-        "theta": None if sel is None else sel.theta,
-        "curve": None if sel is None else {
-            "ks": [int(k) for k in sel.ks],
-            "scores": [float(s) for s in (sel.log_scores if sel.log_scores is not None else sel.scores)],
-            "score": "log S_MP" if sel.method == "kvs" else ("total SSE" if sel.method == "elbow" else "BIC"),
-            "sse_total": [float(s) for s in sel.sse_total],
-        },
-        "target": [float(x) for x in model.target_],
-        "converged": bool(model.converged_),
-        "timings_s": {"fit": round(t_fit, 4), "save": round(t_save, 4),
-                      "total": round(time.perf_counter() - progress.t0, 4)},
-        "preprocessing": [{k: r[k] for k in ("source", "input_samples", "output_samples", "trim")}
-                          for r in reports],
-        "plots": [],
-    }
-    if not args.no_plots:
-        folder = args.plots or args.output.with_name(args.output.stem + "_plots")
-        try:
-            summary["plots"] = [str(p) for p in _plots(skill, demos, folder)]
-        except (OSError, ValueError) as err:
-            return fail(NAME, f"model written to {args.output}, but the plots failed: {err}")
-        progress(f"plots in {folder}")
-    if args.json:
-        print(json.dumps(summary, indent=1))
-    else:
-        _print_summary(summary)
+        report.model_path = str(install_model(skill, args.output))
+    except (TrainingError, ValueError) as err:
+        return fail(NAME, str(err))
+    report.timings["save"] = time.perf_counter() - t0
+    if report.plot_error:
+        return fail(NAME, f"model written to {args.output}, but the plots failed: "
+                          f"{report.plot_error}")
+    print(json.dumps(report.to_dict(), indent=1) if args.json else report.text())
     return 0
-
-
-def _print_summary(s: dict) -> None:
-    print(f"model: {s['model']} ({s['space']} space, {s['mode']} mode, "
-          f"{len(s['demonstrations'])} demonstrations, "
-          f"{s['points']} points)")
-    if s["curve"]:
-        c = s["curve"]
-        theta = f", theta = {s['theta']:.4g}" if s["theta"] is not None else ""
-        print(f"chosen k = {s['k']} by {s['k_method']}{theta}")
-        print(f"   k  {c['score']:>14}  {'total SSE':>12}")
-        for k, sc, sse in zip(c["ks"], c["scores"], c["sse_total"]):
-            mark = "  <- chosen" if k == s["k"] else ""
-            print(f"  {k:2d}  {sc:14.6g}  {sse:12.6g}{mark}")
-    else:
-        print(f"k = {s['k']} (fixed)")
-    print("timings: " + ", ".join(f"{k} {v:.3f} s" for k, v in s["timings_s"].items()))
-    for p in s["plots"]:
-        print(f"plot: {p}")
-
-
-def _plots(skill, demos, folder: Path) -> list[Path]:
-    model = skill.model_
-    out = []
-    if model.selection_ is not None:
-        out.append(plot_selection(model.selection_, folder / "k_selection.png"))
-    if skill.space == "cartesian":
-        kin = skill.kinematics_
-        paths = [kin.fk_positions(d.positions) for d in demos]
-        scale, unit, labels = 1000.0, "mm", ("x", "y", "z")
-    else:
-        paths = [d.positions[:, :3] for d in demos]
-        scale, unit, labels = 1.0, "rad", ("shoulder", "upperArm", "foreArm")
-    repro = []
-    for d, p in zip(demos, paths):
-        x0 = kin.fk_positions(d.positions[:1])[0] if skill.space == "cartesian" else d.positions[0]
-        roll = model.generate(x0, dt=0.01, max_duration=60.0)  # every mode, to the goal
-        repro.append(roll[:, :3] * scale)
-    out.append(plot_paths_3d(
-        folder / "reproductions_3d.png", [p * scale for p in paths], {"model": repro},
-        f"demonstrations and reproductions from their starts (k = {model.n_components_})",
-        unit=unit, target=np.asarray(model.target_[:3]) * scale, axis_labels=labels))
-    return out

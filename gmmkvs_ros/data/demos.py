@@ -31,6 +31,7 @@ from gmmkvs_ros.data.bag import (
     jazzy_typestore,
 )
 from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.data.fileio import jsonable
 
 __all__ = [
     "DemoError",
@@ -149,20 +150,8 @@ class Demonstration:
             "start": [round(float(x), 6) for x in self.positions[0]] if self.n_samples else None,
             "end": [round(float(x), 6) for x in self.positions[-1]] if self.n_samples else None,
             "has_velocities": self.velocities is not None,
-            "stats": _jsonable(self.stats),
+            "stats": jsonable(self.stats),
         }
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 # ---------------------------------------------------------------------------------------
@@ -634,6 +623,8 @@ class TrainingSet:
         One :func:`preprocess` report per demonstration.
     skipped : list of dict
         ``{"path": str, "reason": str}`` per bag left out, in path order.
+    unfinished : list of str
+        Recordings under hidden folders (the recorder's ``.partial/``) that were not read.
     """
 
     bags: list[Path] = field(default_factory=list)
@@ -641,9 +632,44 @@ class TrainingSet:
     demos: list[Demonstration] = field(default_factory=list)
     reports: list[dict[str, Any]] = field(default_factory=list)
     skipped: list[dict[str, str]] = field(default_factory=list)
+    unfinished: list[str] = field(default_factory=list)
 
 
 _READ_KEYS = ("topic", "joint_names", "use_header_stamp", "min_samples")
+
+
+def unfinished_recordings(root: Path) -> list[Path]:
+    """Folders under hidden folders of ``root`` holding bag data, sorted.
+
+    The recorder stages a recording in ``.partial/`` until it is closed; what is still
+    there is a recording in progress or one a crash interrupted (``gmmkvs recover``).
+    """
+    out = []
+    for dirpath, _dirs, files in os.walk(root):
+        here = Path(dirpath)
+        rel = here.relative_to(root).parts
+        if any(part.startswith(".") for part in rel) and any(
+                f.endswith((".mcap", ".db3")) for f in files):
+            out.append(here)
+    return sorted(out)
+
+
+def _training_bags(p: Path, out: TrainingSet) -> list[Path]:
+    """:func:`find_bags` of ``p``; unfinished recordings under a folder are noted in ``out``."""
+    staged = unfinished_recordings(p) if p.is_dir() and not _is_bag_dir(p) else []
+    out.unfinished.extend(str(s) for s in staged)
+    if staged:
+        warnings.warn(f"left out {len(staged)} unfinished recording(s) under hidden folders of "
+                      f"{p}: {', '.join(str(s) for s in staged)}; `gmmkvs recover {p}` repairs "
+                      "crashed ones", DemoWarning, stacklevel=3)
+    try:
+        return find_bags(p)
+    except DemoError:
+        if not staged:
+            raise
+        raise DemoError(f"{p}: found 0 demonstrations ({len(staged)} unfinished recording(s) "
+                        f"under hidden folders skipped; `gmmkvs recover {p}` repairs crashed "
+                        "ones); record demonstrations first") from None
 
 
 def load_training_set(
@@ -689,11 +715,11 @@ def load_training_set(
     if isinstance(paths, (str, os.PathLike)):
         paths = [paths]
     bags: list[tuple[Path, bool]] = []
+    out = TrainingSet()
     for p in paths:
-        for b in find_bags(p):
+        for b in _training_bags(Path(p), out):
             if all(b != seen for seen, _ in bags):
                 bags.append((b, Path(p) != b))
-    out = TrainingSet()
     for b, found in bags:
         try:
             raw = read_demonstration(b, keep_nonfinite=True, **read_kw)

@@ -4,18 +4,25 @@ Every writer of the project goes through here: the data is written to a temporar
 the destination folder (same file system, so ``os.replace`` is atomic), flushed and
 optionally fsynced, then renamed over the destination. On any error the temporary file is
 removed and the destination is untouched.
+
+:func:`jsonable` is the one conversion of results (numpy values, paths, NaN) to data
+``json.dumps`` writes as strict JSON.
 """
 from __future__ import annotations
 
 import errno
+import math
 import os
 import stat
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "fsync_dir", "read_regular_file"]
+import numpy as np
+
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "fsync_dir", "jsonable",
+           "read_regular_file"]
 
 
 @contextmanager
@@ -132,3 +139,20 @@ def read_regular_file(path: str | os.PathLike, max_bytes: int) -> bytes:
     if len(data) > st.st_size:  # grew while being read: not the file that was checked
         raise OSError(errno.EAGAIN, "grew while being read (still being written?)", os.fspath(path))
     return data
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` with numpy values as Python ones, paths as text and NaN/inf as None."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if obj is None or isinstance(obj, (str, int, float, bool)):
+        return obj
+    return str(obj)

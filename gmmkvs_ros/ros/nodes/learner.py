@@ -13,8 +13,11 @@ Interfaces
 /diagnostics : diagnostic_msgs/DiagnosticArray
     State (idle / training / last result) once per ``diagnostics_period``.
 
-Training runs in its own callback group on a MultiThreadedExecutor, so parameter
-services and diagnostics keep answering while a model is being fitted.
+The pipeline is :func:`gmmkvs_ros.app.training.train_skill` (the one ``gmmkvs train``
+uses). It runs in a worker process at lower priority (``train_in_worker``), waited for in
+its own callback group on a MultiThreadedExecutor, so parameter services and diagnostics
+keep answering and a recorder on the same machine keeps its CPU while a model is fitted;
+a second ~/train waits for the first. A training over ``train_timeout`` is stopped.
 """
 from __future__ import annotations
 
@@ -24,19 +27,19 @@ import os
 import sys
 import threading
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from gmmkvs_ros.app.training import TrainingConfig, TrainingError, TrainingReport, jsonable
+from gmmkvs_ros.app.worker import Worker, WorkerCrashed, WorkerTimeout
 from gmmkvs_ros.ros.conversions import trigger_message
-from gmmkvs_ros.data.fileio import atomic_path
 from gmmkvs_ros.ros.nodes._common import (
     OK,
     WARN,
@@ -53,10 +56,6 @@ K_METHODS = ("kvs", "elbow", "bic", "fixed")
 
 class LearnerConfigError(ValueError):
     """A learner parameter has a value the learner cannot work with."""
-
-
-class TrainingError(ValueError):
-    """Training failed for a reason the user can act on (bad or missing demonstrations...)."""
 
 
 # --------------------------------------------------------------------------------------
@@ -110,6 +109,11 @@ class LearnerConfig:
         Hz of the common resampling grid; 0 keeps the recorded samples.
     smoothing_window : float
         Seconds of the Savitzky-Golay smoothing window; 0 means no smoothing.
+    train_in_worker : bool
+        Train in a worker process at lower priority (:class:`gmmkvs_ros.app.worker.Worker`);
+        False trains in the node's own thread.
+    train_timeout : float
+        Seconds after which a training in the worker is stopped and fails.
     diagnostics_period : float
         Seconds between /diagnostics messages.
     """
@@ -134,6 +138,8 @@ class LearnerConfig:
     motion_threshold: float = 0.01
     resample_rate: float = 100.0
     smoothing_window: float = 0.0
+    train_in_worker: bool = True
+    train_timeout: float = 600.0
     diagnostics_period: float = 1.0
 
     def validate(self) -> "LearnerConfig":
@@ -175,6 +181,8 @@ class LearnerConfig:
             errors.append(f"resample_rate={self.resample_rate} must be in [0, 10000] Hz (0: keep)")
         if not (math.isfinite(self.smoothing_window) and 0.0 <= self.smoothing_window <= 10.0):
             errors.append(f"smoothing_window={self.smoothing_window} must be in [0, 10] s (0: none)")
+        if not (math.isfinite(self.train_timeout) and 1.0 <= self.train_timeout <= 86400.0):
+            errors.append(f"train_timeout={self.train_timeout} must be in [1, 86400] s")
         if not (math.isfinite(self.diagnostics_period) and 0.05 <= self.diagnostics_period <= 60):
             errors.append(f"diagnostics_period={self.diagnostics_period} must be in [0.05, 60] s")
         if errors:
@@ -203,6 +211,20 @@ class LearnerConfig:
     def n_components_arg(self) -> str | int:
         return int(self.n_components) if self.k_method == "fixed" else self.k_method
 
+    def training_config(self) -> TrainingConfig:
+        """The :class:`~gmmkvs_ros.app.training.TrainingConfig` of these parameters."""
+        return TrainingConfig(
+            sources=tuple(self.sources()), space=self.space,
+            n_components=self.n_components_arg(), k_max=int(self.k_max),
+            theta=resolve_theta(self.theta), stabilize=bool(self.stabilize),
+            random_state=int(self.random_state), reg_covar=float(self.reg_covar),
+            tool_offset=tuple(float(v) for v in self.tool_offset), topic=self.topic,
+            use_header_stamp=bool(self.use_header_stamp),
+            motion_threshold=float(self.motion_threshold),
+            rate=self.resample_rate or None, smoothing_window=self.smoothing_window or None,
+            min_demos=int(self.min_demos),
+            plot_dir=str(self.plot_folder) if self.write_plots else None)
+
 
 def resolve_theta(value: Any) -> str | float:
     """θ as the core takes it: "auto" or a positive finite float.
@@ -230,350 +252,39 @@ def resolve_theta(value: Any) -> str | float:
     return value
 
 
-# --------------------------------------------------------------------------------------
-# Training (ROS-free)
-# --------------------------------------------------------------------------------------
-@dataclass
-class TrainResult:
-    """What one training produced."""
+def train(cfg: LearnerConfig) -> tuple[Any, TrainingReport]:
+    """Train in this process as configured and install the model at ``cfg.model_path``.
 
-    model_path: Path
-    k: int
-    method: str
-    theta: float | None
-    space: str
-    n_demos: int
-    n_points: int
-    training_time: float
-    timings: dict[str, float]
-    plots: list[str] = field(default_factory=list)
-    sources: list[str] = field(default_factory=list)
-    preprocess_reports: list[dict] = field(default_factory=list)
-    skipped: list[dict] = field(default_factory=list)  # unusable bags left out: path, reason
-    repaired_samples: int = 0  # non-finite joint states interpolated by preprocessing
-
-    def summary(self) -> dict[str, Any]:
-        """JSON-serialisable summary (the ~/model announcement)."""
-        out = asdict(self)
-        out["model_path"] = str(self.model_path)
-        out.pop("preprocess_reports")
-        return out
-
-    def message(self) -> str:
-        theta = "auto" if self.theta is None else f"{self.theta:.4g}"
-        text = (
-            f"trained k={self.k} (method {self.method}, theta {theta}, space {self.space}) "
-            f"from {self.n_demos} demonstrations, {self.n_points} points in "
-            f"{self.training_time:.2f} s; model {self.model_path}"
-        )
-        if self.repaired_samples:
-            text += f"; repaired {self.repaired_samples} non-finite samples"
-        if self.skipped:
-            text += (f"; skipped {len(self.skipped)} unusable bag(s): "
-                     + "; ".join(f"{s['path']} ({s['reason']})" for s in self.skipped))
-        return text
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating,)):
-        return float(obj)
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if obj is None or isinstance(obj, (str, int, float, bool)):
-        return obj
-    return str(obj)
-
-
-def _hidden(path: Path, root: Path) -> bool:
-    rel = path.relative_to(root).parts if path != root else ()
-    return any(part.startswith(".") for part in rel)
-
-
-def _hidden_bag_dirs(root: Path) -> list[str]:
-    """Folders under hidden folders of ``root`` holding bag data (unfinished recordings)."""
-    out = []
-    for dirpath, _dirs, files in os.walk(root):
-        here = Path(dirpath)
-        if _hidden(here, root) and any(f.endswith((".mcap", ".db3")) for f in files):
-            out.append(str(here))
-    return sorted(out)
-
-
-def load_training_demos(cfg: LearnerConfig, skipped_out: list | None = None
-                        ) -> tuple[list, list[dict], list[str]]:
-    """Read and preprocess the demonstrations the config points at.
-
-    Unusable bags found in ``demo_dir`` (or in a folder of ``bag_paths``) are skipped
-    (:func:`gmmkvs_ros.data.demos.load_training_set`) and appended to ``skipped_out``
-    as ``{"path", "reason"}``; a bag listed in ``bag_paths`` itself must be usable.
-
-    Returns
-    -------
-    demos : list of Demonstration
-        Preprocessed demonstrations (times (n_i,), positions (n_i, 6)).
-    reports : list of dict
-        One preprocessing report per demonstration.
-    sources : list of str
-        The file each demonstration came from.
-    """
-    from gmmkvs_ros.data.demos import DemoError, find_bags, load_training_set
-
-    paths = cfg.sources()
-    missing = [p for p in paths if not os.path.exists(p)]
-    if missing:
-        raise TrainingError(
-            f"demonstration path(s) not found: {', '.join(missing)}; record demonstrations "
-            "first or fix demo_dir / bag_paths"
-        )
-    skipped: list[str] = []
-    if not cfg.bag_list:
-        # demo_dir: leave out bags under hidden folders, i.e. the recorder's staging area
-        # (.partial/) holding a recording in progress or one a crash interrupted.
-        root = Path(paths[0])
-        try:
-            found = find_bags(root)
-        except DemoError:
-            found = []
-        bags = [str(b) for b in found if not _hidden(b, root)]
-        skipped = _hidden_bag_dirs(root)
-        if not bags:
-            raise TrainingError(
-                f"found 0 demonstrations in {root}"
-                + (f" ({len(skipped)} unfinished recording(s) under hidden folders skipped; "
-                   f"`gmmkvs recover {root}` repairs crashed ones)" if skipped else "")
-                + "; record demonstrations first"
-            )
-        paths = bags
-    loaded = load_training_set(
-        paths, skip="found" if cfg.bag_list else "all",
-        topic=cfg.topic, use_header_stamp=cfg.use_header_stamp,
-        motion_threshold=cfg.motion_threshold,
-        rate=cfg.resample_rate if cfg.resample_rate > 0 else None,
-        smoothing_window=cfg.smoothing_window if cfg.smoothing_window > 0 else None,
-    )
-    if skipped_out is not None:
-        skipped_out.extend(loaded.skipped)
-    if len(loaded.demos) < cfg.min_demos:
-        why = "".join(f"; skipped {s['path']}: {s['reason']}" for s in loaded.skipped)
-        raise TrainingError(
-            f"found {len(loaded.demos)} usable demonstration(s) in {', '.join(cfg.sources())}, "
-            f"need at least {cfg.min_demos}; record more or lower min_demos{why}"
-        )
-    reports = [_jsonable(r) for r in loaded.reports]
-    sources = [str(getattr(d, "source", None) or "") for d in loaded.raws]
-    return loaded.demos, reports, sources
-
-
-def train(cfg: LearnerConfig) -> tuple[Any, TrainResult]:
-    """Train a MotionSkill as configured and write it atomically to ``cfg.model_path``.
-
-    The model is first written to a temporary file in the same folder, loaded back
-    (so a file that cannot be read is never installed) and then renamed over the old
-    one: a failure at any step leaves the previous model byte-identical.
-
-    Returns
-    -------
-    skill : MotionSkill
-        The fitted skill.
-    result : TrainResult
-        Counts, k, timings and written files.
+    :func:`gmmkvs_ros.app.training.train_skill` then
+    :func:`~gmmkvs_ros.app.training.install_model` (written beside the old file, read back,
+    renamed: a failure at any step leaves the previous model byte-identical). The node
+    runs the same two steps in its worker process (``train_in_worker``).
 
     Raises
     ------
     TrainingError, ValueError
         With the reason (bad demonstrations, k-selection failure, unwritable path...).
     """
-    from gmmkvs_ros.robot.skill import MotionSkill
+    from gmmkvs_ros.app.training import install_model, train_skill
 
-    cfg.validate()
-    t0 = time.perf_counter()
-    skipped: list[dict] = []
-    demos, reports, sources = load_training_demos(cfg, skipped)
-    t_read = time.perf_counter()
-    times = [np.asarray(d.times, dtype=float) for d in demos]
-    positions = [np.asarray(d.positions, dtype=float) for d in demos]
-    skill = MotionSkill(
-        space=cfg.space,
-        n_components=cfg.n_components_arg(),
-        k_max=int(cfg.k_max),
-        theta=resolve_theta(cfg.theta),
-        stabilize=bool(cfg.stabilize),
-        random_state=int(cfg.random_state),
-        tool_offset=tuple(float(v) for v in cfg.tool_offset),
-        model_params={"reg_covar": float(cfg.reg_covar)},
-    )
-    skill.fit(times, positions)
-    t_fit = time.perf_counter()
-    model = skill.model_
-    selection = getattr(model, "selection_", None)
-    method = selection.method if selection is not None else "fixed"
-    theta = getattr(selection, "theta", None) if selection is not None else None
-    _save_atomically(skill, cfg.model_file)
-    t_save = time.perf_counter()
-    result = TrainResult(
-        model_path=cfg.model_file,
-        k=int(model.n_components_),
-        method=str(method),
-        theta=None if theta is None else float(theta),
-        space=cfg.space,
-        n_demos=len(demos),
-        n_points=int(sum(len(t) for t in times)),
-        training_time=t_save - t0,
-        timings={"read": t_read - t0, "fit": t_fit - t_read, "save": t_save - t_fit},
-        sources=sources,
-        preprocess_reports=reports,
-        skipped=skipped,
-        repaired_samples=sum(int((r.get("nonfinite") or {}).get("repaired", 0)) for r in reports),
-    )
-    if cfg.write_plots:
-        t_p = time.perf_counter()
-        try:
-            result.plots = write_plots(skill, demos, cfg.plot_folder)
-        except Exception as err:  # plots are a convenience: never fail a good model on them
-            result.plots = [f"plotting failed: {err}"]
-        result.timings["plots"] = time.perf_counter() - t_p
-    return skill, result
-
-
-def _save_atomically(skill: Any, path: Path) -> None:
-    """Write the skill next to ``path`` under a temporary name, check it loads, rename.
-
-    Raises
-    ------
-    TrainingError
-        ``path`` cannot be written (a directory, below a file, no permission, disk
-        full...): the message names the path, the reason and the fix.
-    """
-    from gmmkvs_ros.robot.skill import MotionSkill
-
-    try:
-        with atomic_path(path, suffix=f".tmp{path.suffix}") as tmp:
-            skill.save(tmp)
-            MotionSkill.load(tmp)  # never install a file that does not read back
-    except OSError as err:
-        raise _unwritable(path, err) from err
-
-
-def _unwritable(path: Path, err: OSError) -> TrainingError:
-    """The error of a model file that cannot be written: what is wrong and what to do."""
-    if path.is_dir():
-        reason = "it is a directory"
-    else:
-        blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
-        if blocking is not None:
-            reason = f"{blocking} is a file, not a folder"
-        else:
-            reason = err.strerror or str(err)
-    return TrainingError(f"cannot write the model to {path}: {reason}; "
-                         "set model_path to a writable file path")
-
-
-def _savefig_atomically(fig: Any, path: Path) -> None:
-    with atomic_path(path, suffix=".tmp.png", fsync=False) as tmp:
-        fig.savefig(tmp, dpi=90)
-
-
-def write_plots(skill: Any, demos: Sequence[Any], folder: Path) -> list[str]:
-    """Write the k-selection curve and the demonstrations with the learned rollout as PNGs.
-
-    Parameters
-    ----------
-    skill : MotionSkill
-        Fitted skill.
-    demos : sequence of Demonstration
-        The (preprocessed) training demonstrations, positions (n_i, 6).
-    folder : Path
-        Output folder (created).
-
-    Returns
-    -------
-    list of str
-        Paths of the files written.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    folder.mkdir(parents=True, exist_ok=True)
-    written: list[str] = []
-    model = skill.model_
-    sel = getattr(model, "selection_", None)
-    if sel is not None:
-        fig, ax1 = plt.subplots(figsize=(6, 4))
-        ks = np.asarray(sel.ks)
-        ax1.plot(ks, np.asarray(sel.sse_total), "o-", color="tab:blue", label="SSE")
-        ax1.set_xlabel("k")
-        ax1.set_ylabel("total SSE", color="tab:blue")
-        ax2 = ax1.twinx()
-        scores = np.asarray(sel.scores, dtype=float)
-        ax2.plot(ks, scores, "s--", color="tab:red", label=f"{sel.method} score")
-        if np.all(np.isfinite(scores)) and np.all(scores > 0):
-            ax2.set_yscale("log")  # S_MP spans orders of magnitude
-        ax2.set_ylabel(f"{sel.method} criterion", color="tab:red")
-        ax1.axvline(sel.k, color="k", lw=0.8)
-        ax1.set_title(f"k selection ({sel.method}): k = {sel.k}")
-        fig.tight_layout()
-        out = folder / "k_selection.png"
-        _savefig_atomically(fig, out)
-        plt.close(fig)
-        written.append(str(out))
-
-    # Training-space view: tool paths (cartesian) or the first three joints (joint space).
-    fig = plt.figure(figsize=(6, 5))
-    ax = fig.add_subplot(projection="3d")
-    first_rollout = True
-    for demo in demos:
-        q = np.asarray(demo.positions, dtype=float)
-        pts = _training_space(skill, q)
-        ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color="0.6", lw=1)
-        try:
-            x0 = pts[0]
-            dt = float(np.median(np.diff(demo.times))) if len(demo.times) > 1 else 0.01
-            roll = np.asarray(model.generate(x0, dt=max(dt, 0.005)))  # every mode
-            ax.plot(roll[:, 0], roll[:, 1], roll[:, 2], color="tab:red", lw=1.5,
-                    label="generated" if first_rollout else None)
-            first_rollout = False
-        except Exception:  # a rollout failing is shown by its absence, not fatal to a plot
-            pass
-    target = np.asarray(getattr(model, "target_", np.zeros(3)))
-    ax.scatter(*target[:3], color="k", marker="*", s=80, label="target")
-    unit = "m" if getattr(skill, "space", "cartesian") == "cartesian" else "rad"
-    ax.set_xlabel(f"x [{unit}]" if unit == "m" else "q1 [rad]")
-    ax.set_ylabel(f"y [{unit}]" if unit == "m" else "q2 [rad]")
-    ax.set_zlabel(f"z [{unit}]" if unit == "m" else "q3 [rad]")
-    ax.set_title(f"demonstrations (grey) and model rollouts, k = {model.n_components_}")
-    ax.legend(loc="upper left", fontsize=8)
-    out = folder / "model_rollouts.png"
-    _savefig_atomically(fig, out)
-    plt.close(fig)
-    written.append(str(out))
-    return written
-
-
-def _training_space(skill: Any, q: np.ndarray) -> np.ndarray:
-    """Points (n, >=3) in the skill's learning space for joint positions q (n, 6)."""
-    if getattr(skill, "space", "cartesian") == "cartesian":
-        kin = getattr(skill, "kinematics_", None) or getattr(skill, "kinematics", None)
-        if kin is None:
-            from gmmkvs_ros.robot.kinematics import ArmKinematics
-
-            kin = ArmKinematics(tool_offset=tuple(getattr(skill, "tool_offset", (0, 0, 0))))
-        return np.asarray(kin.fk_positions(q))
-    return q
+    skill, report = train_skill(cfg.validate().training_config())
+    install_model(skill, cfg.model_file, report)
+    return skill, report
 
 
 # --------------------------------------------------------------------------------------
 # ROS node
 # --------------------------------------------------------------------------------------
+def _reason(err: BaseException, cfg: LearnerConfig) -> str:
+    """What a failed training answers: the message of errors users act on, else the type too."""
+    if isinstance(err, WorkerTimeout):
+        return (f"training took longer than train_timeout={cfg.train_timeout:g} s and was "
+                "stopped; raise train_timeout or lower k_max")
+    if isinstance(err, WorkerCrashed):
+        return f"{err}; the next ~/train starts a new worker"
+    return str(err) if isinstance(err, (ValueError, TrainingError)) else f"{type(err).__name__}: {err}"
+
+
 def _theta_check(value: str) -> str | None:
     try:
         resolve_theta(value)
@@ -619,6 +330,10 @@ PARAMS: tuple[ParamSpec, ...] = (
               min=0.0, max=10000.0),
     ParamSpec("smoothing_window", 0.0, "Seconds of Savitzky-Golay smoothing (0: none)",
               min=0.0, max=10.0),
+    ParamSpec("train_in_worker", True,
+              "Train in a worker process at lower priority (false: in the node's own thread)"),
+    ParamSpec("train_timeout", 600.0, "Seconds after which a training is stopped and fails",
+              min=1.0, max=86400.0),
     ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
               min=0.05, max=60.0, read_only=True),
 )
@@ -666,6 +381,9 @@ class LearnerNode(Node):
         self._state = "idle"
         self._last: dict[str, Any] = {"result": "no training yet"}
         self._sequence = 0
+        # Training runs in a worker process at lower priority with one BLAS thread, so a
+        # fit does not starve the recorder (or this node's executor) of CPU.
+        self._worker = Worker(nice=10, blas_threads=1)
 
         latched = QoSProfile(
             depth=1,
@@ -693,18 +411,26 @@ class LearnerNode(Node):
         )
 
     def _warm_up(self) -> None:
+        from gmmkvs_ros.app.training import import_stack
+
         self._warmup_timer.cancel()
         self.destroy_timer(self._warmup_timer)
         t0 = time.perf_counter()
-        import gmmkvs_ros.data.demos  # noqa: F401
-        import gmmkvs_ros.robot.skill  # noqa: F401
+        try:
+            if self.config.train_in_worker:
+                self._worker.warm_up(import_stack, timeout=self.config.train_timeout)
+            else:
+                import_stack()
+        except Exception as err:  # the first ~/train retries and reports it
+            self.get_logger().warning(f"training stack warm-up failed: {err}")
+            return
+        self.get_logger().debug(f"training stack imported in {time.perf_counter() - t0:.2f} s"
+                                + (f" (worker pid {self._worker.pid})"
+                                   if self.config.train_in_worker else ""))
 
-        if self.config.write_plots:
-            import matplotlib
-
-            matplotlib.use("Agg")
-            import matplotlib.pyplot  # noqa: F401
-        self.get_logger().debug(f"training stack imported in {time.perf_counter() - t0:.2f} s")
+    def destroy_node(self) -> None:
+        self._worker.close()
+        super().destroy_node()
 
     def _on_config(self, cfg: LearnerConfig) -> None:
         self.config = cfg  # a change during a training applies to the next one
@@ -716,9 +442,15 @@ class LearnerNode(Node):
             self._state = "training"
         self.get_logger().info(f"training from {', '.join(cfg.sources())}")
         try:
-            _, result = train(cfg)
+            if cfg.train_in_worker:
+                from gmmkvs_ros.app.training import train_and_install
+
+                result = self._worker.call(train_and_install, cfg.training_config(),
+                                           str(cfg.model_file), timeout=cfg.train_timeout)
+            else:
+                _, result = train(cfg)
         except Exception as err:  # never let a training error kill the node
-            reason = str(err) if isinstance(err, ValueError) else f"{type(err).__name__}: {err}"
+            reason = _reason(err, cfg)
             with self._lock:
                 self._state = "idle"
                 self._last = {"result": "failed", "reason": reason}
@@ -730,7 +462,7 @@ class LearnerNode(Node):
             return response
         for skipped in result.skipped:
             self.get_logger().warning(f"skipped unusable bag {skipped['path']}: {skipped['reason']}")
-        summary = result.summary()
+        summary = result.to_dict()
         with self._lock:
             self._state = "idle"
             self._sequence += 1
@@ -738,12 +470,12 @@ class LearnerNode(Node):
         self._announce(summary)
         self.get_logger().info(result.message())
         response.success = True
-        response.message = trigger_message(result.message(), _jsonable(summary))
+        response.message = trigger_message(result.message(), jsonable(summary))
         return response
 
     def _announce(self, summary: Mapping[str, Any]) -> None:
         payload = {"sequence": self._sequence, "stamp": time.time(), **summary}
-        self._model_pub.publish(String(data=json.dumps(_jsonable(payload))))
+        self._model_pub.publish(String(data=json.dumps(jsonable(payload))))
 
     def _announce_existing(self) -> None:
         """Announce a model already on disk so generators started later find it too."""
