@@ -21,6 +21,12 @@ Targets: 0 lost everywhere; RSS growth of the recorder over the three demonstrat
 
 Run: ``.venv/bin/python bench/reliability.py [--long]``  (the long form takes ~13 minutes
 and is NOT part of ``make bench``).
+
+``--only train`` runs just the two ~/train-during-a-stream figures; ``--train-modes
+worker,thread`` measures them for each way the learner trains (its ``train_in_worker``
+parameter: a lower-priority worker process, the default, or the node's own thread), one
+fresh learner per mode, in one session; figures of a mode other than ``worker`` get the
+suffix ``_<mode>``.
 """
 
 from __future__ import annotations
@@ -126,6 +132,71 @@ def generate_load(clients, n_back_to_back: int, n_concurrent: int) -> dict:
             "concurrent_s": conc_lat, "concurrent_failures": conc_fail}
 
 
+def _recorder_figures(c, rec, demo_dir: str, L: bool) -> list[dict]:
+    """The 1 kHz flood and the 500 Hz soak of the recorder alone."""
+    results: list[dict] = []
+    d = 60.0 if L else 10.0
+    r = flood(c, rec, demo_dir, 1000.0, d)
+    log(f"1 kHz flood {d:.0f} s: published {r['published']} recorded {r['recorded']}")
+    results.append(make_result(
+        "reliability_flood_1khz_lost", "messages", [r["lost"] if r["lost"] is not None else np.nan],
+        description=f"recorder fed /joint_states at 1 kHz for {d:.0f} s: published - recorded",
+        targets=[Target("value", "==", 0.0, "0 lost")], extra=r))
+
+    per = 200.0 if L else 6.0
+    s = soak(c, rec, demo_dir, 500.0, per)
+    results.append(make_result(
+        "reliability_soak_500hz_rss_growth", "MiB", [s["growth_mib"]],
+        description=f"recorder RSS growth over 3 demonstrations of {per:.0f} s at 500 Hz "
+                    "(after a warm-up demo)",
+        targets=[Target("value", "<", 5.0, "MiB"), Target("lost_total", "==", 0.0, "0 lost")],
+        extra={**s, "lost_total": s["lost_total"]}))
+    return results
+
+
+def _train_figures(c, rec, demo_dir: str, fd: float, trainings: int, suffix: str,
+                   mode: str) -> list[dict]:
+    """~/train during a 1 kHz and a 200 Hz /joint_states stream: messages lost by the recorder."""
+    results = []
+    # 1 kHz, then the driver's real rate (200 Hz): shows whether a loss is rate-bound.
+    for name, rate in (("flood", 1000.0), ("200hz", 200.0)):
+        tr = train_during_flood(c, rec, demo_dir, rate, fd, trainings)
+        ok = sum(1 for t in tr["trainings"] if t["success"])
+        log(f"~/train ({mode}) during {rate:.0f} Hz: published {tr['published']} recorded "
+            f"{tr['recorded']} lost {tr['lost']}; trainings ok {ok}/{len(tr['trainings'])}")
+        results.append(make_result(
+            f"reliability_train_during_{name}_lost{suffix}", "messages",
+            [tr["lost"] if tr["lost"] is not None else np.nan],
+            description=f"~/train on the learner (training in the {mode}) while the recorder "
+                        f"records {rate:.0f} Hz for {fd:.0f} s",
+            targets=[Target("value", "==", 0.0, "0 lost"),
+                     Target("trainings_ok", "==", float(len(tr["trainings"])),
+                            "every training succeeds")],
+            extra={**tr, "trainings_ok": ok, "train_mode": mode}))
+    return results
+
+
+def _start_learner(mode: str, work: str):
+    from _graph import NodeProcess
+
+    return NodeProcess("learner", {"demo_dir": sample_demo_dir(),
+                                   "model_path": os.path.join(work, f"learned_{mode}.json"),
+                                   "write_plots": False, "train_in_worker": mode == "worker"},
+                       DOMAIN, work).start()
+
+
+def _restart_learner(procs: dict, learner, mode: str, work: str, client):
+    """A fresh learner training in ``mode`` (the previous one stopped), its ~/train up."""
+    if learner is not None:
+        learner.stop()
+    learner = procs["learner"] = _start_learner(mode, work)
+    if not client.wait_for_service("/learner/train", timeout=60):
+        raise RuntimeError(f"learner ({mode}) ~/train not available after 60 s; log: "
+                           f"{learner.log_tail(600)}")
+    time.sleep(1.0)  # the worker's warm-up (imports) is not part of the figure
+    return learner
+
+
 def run(args) -> list[dict]:
     from _graph import Collector, GraphClient, JointStatePublisher, NodeProcess
     from _data import train_sample_model
@@ -139,9 +210,7 @@ def run(args) -> list[dict]:
 
     rec = NodeProcess("recorder", {"demo_dir": demo_dir, "segmentation": "manual",
                                    "recover_on_start": False}, DOMAIN, work).start()
-    learner = NodeProcess("learner", {"demo_dir": sample_demo_dir(),
-                                      "model_path": os.path.join(work, "learned.json"),
-                                      "write_plots": False}, DOMAIN, work).start()
+    learner = _start_learner(args.train_modes[0], work)
     gen = NodeProcess("generator", {"model_path": model_path, "model_topic": "/bench_rel/none",
                                     "waypoint_period": 0.01, "execution": "topic"},
                       DOMAIN, work).start()
@@ -159,43 +228,16 @@ def run(args) -> list[dict]:
             log(f"{svc} available after {time.perf_counter() - t_w:.1f} s")
         c = clients[0]
 
-        d = 60.0 if L else 10.0
-        r = flood(c, rec, demo_dir, 1000.0, d)
-        log(f"1 kHz flood {d:.0f} s: published {r['published']} recorded {r['recorded']}")
-        results.append(make_result(
-            "reliability_flood_1khz_lost", "messages", [r["lost"] if r["lost"] is not None else np.nan],
-            description=f"recorder fed /joint_states at 1 kHz for {d:.0f} s: published - recorded",
-            targets=[Target("value", "==", 0.0, "0 lost")], extra=r))
-
-        per = 200.0 if L else 6.0
-        s = soak(c, rec, demo_dir, 500.0, per)
-        results.append(make_result(
-            "reliability_soak_500hz_rss_growth", "MiB", [s["growth_mib"]],
-            description=f"recorder RSS growth over 3 demonstrations of {per:.0f} s at 500 Hz "
-                        "(after a warm-up demo)",
-            targets=[Target("value", "<", 5.0, "MiB"), Target("lost_total", "==", 0.0, "0 lost")],
-            extra={**s, "lost_total": s["lost_total"]}))
-
+        if args.only != "train":
+            results += _recorder_figures(c, rec, demo_dir, L)
         fd = 30.0 if L else 8.0
-        tr = train_during_flood(c, rec, demo_dir, 1000.0, fd, 3 if L else 1)
-        ok_trainings = sum(1 for t in tr["trainings"] if t["success"])
-        results.append(make_result(
-            "reliability_train_during_flood_lost", "messages",
-            [tr["lost"] if tr["lost"] is not None else np.nan],
-            description=f"~/train on the learner while the recorder records 1 kHz for {fd:.0f} s",
-            targets=[Target("value", "==", 0.0, "0 lost"),
-                     Target("trainings_ok", "==", float(len(tr["trainings"])), "every training succeeds")],
-            extra={**tr, "trainings_ok": ok_trainings}))
-
-        # The same at the driver's real rate (200 Hz): shows whether a loss above is rate-bound.
-        tr2 = train_during_flood(c, rec, demo_dir, 200.0, fd, 3 if L else 1)
-        results.append(make_result(
-            "reliability_train_during_200hz_lost", "messages",
-            [tr2["lost"] if tr2["lost"] is not None else np.nan],
-            description=f"~/train on the learner while the recorder records 200 Hz for {fd:.0f} s",
-            targets=[Target("value", "==", 0.0, "0 lost"),
-                     Target("trainings_ok", "==", float(len(tr2["trainings"])), "every training succeeds")],
-            extra={**tr2, "trainings_ok": sum(1 for t in tr2["trainings"] if t["success"])}))
+        for i, mode in enumerate(args.train_modes):
+            if i:
+                learner = _restart_learner(procs, learner, mode, work, c)
+            results += _train_figures(c, rec, demo_dir, fd, 3 if L else 1,
+                                      "" if mode == "worker" else f"_{mode}", mode)
+        if args.only == "train":
+            return results
 
         # Generator load: a fixed measured state at 200 Hz, as the driver publishes.
         js = JointStatePublisher(c, 200.0, q_start)
@@ -240,9 +282,23 @@ def run(args) -> list[dict]:
     return results
 
 
+def _modes(text: str) -> list[str]:
+    import argparse
+
+    modes = [m.strip() for m in text.split(",") if m.strip()]
+    if not modes or any(m not in ("worker", "thread") for m in modes):
+        raise argparse.ArgumentTypeError(f"--train-modes takes worker and/or thread, got {text!r}")
+    return modes
+
+
 def main(argv: list[str] | None = None) -> int:
     p = base_parser(__doc__.splitlines()[0])
     p.add_argument("--long", action="store_true", help="the full-length soaks of issue 7 item 4 (~13 min)")
+    p.add_argument("--only", choices=("all", "train"), default="all",
+                   help="train: only the ~/train-during-a-stream figures (default all)")
+    p.add_argument("--train-modes", type=_modes, default=["worker"], metavar="MODE[,MODE]",
+                   help="how the learner trains for those figures: worker (default), thread, "
+                        "or both in one session, e.g. thread,worker")
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     try:

@@ -417,7 +417,7 @@ def test_recovered_bag_whose_name_is_taken_is_renamed_consistently(tmp_path):
 
 
 def test_late_then_catching_up_stamps_are_gaps_not_drops(tmp_path):
-    from gmmkvs_ros.ros.nodes.recorder import _Recording
+    from gmmkvs_ros.data.recording import Recording as _Recording
 
     class W:  # stands in for the bag writer: only the statistics are under test
         def write_raw(self, *a):

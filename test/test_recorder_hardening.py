@@ -331,7 +331,7 @@ def test_joint_name_check_is_linear_and_its_message_short():
 
 
 def test_stamp_clock_flags_jumps_once_and_follows_a_clock_reset():
-    from gmmkvs_ros.ros.nodes.recorder import _StampClock
+    from gmmkvs_ros.data.recording import StampClock as _StampClock
 
     clock = _StampClock(tolerance=1.0)
     out = [clock(100.0 + 0.005 * k, 5.0 + 0.005 * k) for k in range(10)]

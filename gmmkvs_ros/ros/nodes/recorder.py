@@ -24,10 +24,7 @@
 from __future__ import annotations
 
 import json
-import math
-import shutil
 import sys
-from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -42,7 +39,17 @@ from std_srvs.srv import Trigger
 
 from gmmkvs_ros.data import demo_store
 from gmmkvs_ros.ros.conversions import joint_name_mismatch, trigger_message
-from gmmkvs_ros.data.bag import BagError, Rosbag2McapWriter, default_qos_profile
+from gmmkvs_ros.data.bag import BagError, default_qos_profile
+from gmmkvs_ros.data.recording import (
+    REJECT_KINDS,
+    Recording,
+    StampClock,
+    close_recording,
+    discard_recording,
+    headline,
+    open_recording,
+)
+from gmmkvs_ros.data.segmentation import DISCARD, FINISH, MotionSegmenter, SegmentationSettings
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES
 from gmmkvs_ros.ros.nodes._common import (
     ERROR,
@@ -56,8 +63,6 @@ from gmmkvs_ros.ros.nodes._common import (
 )
 
 __all__ = ["Recorder", "RecorderSettings", "main"]
-
-MSGTYPE = "sensor_msgs/msg/JointState"
 
 
 def _names_check(v: Sequence[str]) -> str | None:
@@ -140,170 +145,10 @@ class RecorderSettings:
     recover_on_start: bool
     status_period: float
 
-
-#: Kinds of refused messages, in the order reports list them.
-REJECT_KINDS = ("oversize", "undecodable", "mismatched", "malformed")
-
-
-class _StampClock:
-    """Header stamps checked against the receive clock: the time axis of segmentation.
-
-    A stamp is trusted when it does not go backwards and has not advanced more than
-    the receive clock plus ``tolerance`` since the last trusted stamp (stamps may lag:
-    a backlog delivered after a stall arrives in a burst). Otherwise it is a *jump*:
-    counted, and the time advances by the receive interval instead. A stream whose
-    stamps stepped and then go on consistently from the new value (a clock reset) is
-    followed from the second message on, so one bad stamp counts one jump.
-    """
-
-    def __init__(self, tolerance: float) -> None:
-        self.tolerance = tolerance
-        self._anchor: tuple[float, float, float] | None = None     # (stamp, recv, t) trusted
-        self._candidate: tuple[float, float, float] | None = None  # after a jump
-        self._last: tuple[float, float] | None = None               # (recv, t) of the last message
-
-    def _fits(self, ref: tuple[float, float, float], stamp: float, recv: float) -> bool:
-        ds, dr = stamp - ref[0], recv - ref[1]
-        return 0.0 <= ds <= dr + self.tolerance
-
-    def __call__(self, stamp: float, recv: float) -> tuple[float, bool]:
-        """Time (s) of a message stamped ``stamp`` received at ``recv``, and whether it jumped."""
-        jumped = False
-        if self._anchor is None:
-            t = stamp
-            self._anchor = (stamp, recv, t)
-        elif self._fits(self._anchor, stamp, recv):
-            t = self._anchor[2] + (stamp - self._anchor[0])
-            self._anchor, self._candidate = (stamp, recv, t), None
-        elif self._candidate is not None and self._fits(self._candidate, stamp, recv):
-            t = self._candidate[2] + (stamp - self._candidate[0])
-            self._anchor, self._candidate = (stamp, recv, t), None
-        else:
-            last_recv, last_t = self._last
-            t = last_t + max(0.0, recv - last_recv)
-            self._candidate = (stamp, recv, t)
-            jumped = True
-        self._last = (recv, t)
-        return t, jumped
-
-
-class _Recording:
-    """One bag being written plus the statistics the response reports.
-
-    Durations and the drop/gap statistics use the checked time axis of
-    :class:`_StampClock` (``t``); ``receive_duration`` is what ``max_duration`` limits.
-    """
-
-    def __init__(self, name: str, staged: Path, final: Path, writer: Rosbag2McapWriter,
-                 topic: str, gap_factor: float, how: str) -> None:
-        self.name, self.staged, self.final, self.writer, self.topic = name, staged, final, writer, topic
-        self.gap_factor = gap_factor
-        self.how = how
-        self.count = 0
-        self.rejected = dict.fromkeys(REJECT_KINDS, 0)
-        self.nonfinite = 0
-        self.stamp_jumps = 0
-        self.first_recv: int | None = None
-        self.last_recv: int | None = None
-        self.first_t: float | None = None
-        self.last_t: float | None = None
-        self.periods: list[float] = []  # first few stamp periods: nominal rate estimate
-        self.period: float | None = None
-        self.slots = 0      # nominal periods spanned, each interval rounded on its own
-        self.intervals = 0  # intervals measured (count - 1 once the period is known)
-        self.gaps = 0
-        self.max_gap = 0.0
-        self.backwards = 0
-
-    def add(self, data: bytes, recv_ns: int, stamp_s: float, t: float | None = None, *,
-            nonfinite: bool = False, jumped: bool = False) -> None:
-        """Write one message (raw CDR) and update the statistics.
-
-        ``t`` is the message's time on the checked axis (default: its stamp, or the
-        receive time when unstamped); ``nonfinite`` / ``jumped`` flag a message with
-        NaN/inf positions or a stamp jump (written all the same: a bag is a record).
-        """
-        stamp_ns = int(round(stamp_s * 1e9)) if stamp_s > 0 else recv_ns
-        self.writer.write_raw(self.topic, data, recv_ns, stamp_ns)
-        self.count += 1
-        self.nonfinite += bool(nonfinite)
-        self.stamp_jumps += bool(jumped)
-        self.first_recv = recv_ns if self.first_recv is None else self.first_recv
-        self.last_recv = recv_ns
-        if t is None:
-            t = stamp_s if stamp_s > 0 else recv_ns * 1e-9
-        if self.last_t is not None:
-            dt = t - self.last_t
-            if dt <= 0:
-                self.backwards += 1
-            else:
-                self.max_gap = max(self.max_gap, dt)
-                if self.period is None:
-                    self.periods.append(dt)
-                    if len(self.periods) >= 20:
-                        self.period = float(np.median(self.periods))
-                        for p in self.periods:
-                            self._gap(p)
-                        self.periods = []
-                else:
-                    self._gap(dt)
-        else:
-            self.first_t = t
-        self.last_t = max(t, self.last_t or t)
-
-    def _gap(self, dt: float) -> None:
-        self.intervals += 1
-        self.slots += int(round(dt / self.period))
-        if dt > self.gap_factor * self.period:
-            self.gaps += 1
-
     @property
-    def drops(self) -> int:
-        """Messages missing: nominal periods spanned minus the intervals received.
-
-        Each interval is rounded to whole periods on its own, so a small error of the
-        period estimate does not add up over a long recording, and a publisher that
-        sends late and then catches up (1.8 + 0.2 periods) loses nothing.
-        """
-        return max(0, self.slots - self.intervals)
-
-    @property
-    def duration(self) -> float:
-        """s from the first to the last message on the checked time axis."""
-        return 0.0 if self.first_t is None else float(self.last_t - self.first_t)
-
-    @property
-    def receive_duration(self) -> float:
-        """s from the first to the last message by the recorder's clock."""
-        return 0.0 if self.first_recv is None else (self.last_recv - self.first_recv) * 1e-9
-
-    def counters(self) -> dict[str, str]:
-        """What was refused or flagged, as metadata.yaml ``custom_data`` strings."""
-        out = {"rejected_messages": str(sum(self.rejected.values()))}
-        out.update({f"rejected_{k}": str(v) for k, v in self.rejected.items()})
-        out["nonfinite_messages"] = str(self.nonfinite)
-        out["stamp_jumps"] = str(self.stamp_jumps)
-        return out
-
-    def summary(self) -> dict[str, Any]:
-        period = self.period or (float(np.median(self.periods)) if self.periods else None)
-        return {
-            "name": self.name,
-            "path": str(self.final),
-            "duration": round(self.duration, 6),
-            "count": self.count,
-            "drops": self.drops,
-            "gaps": self.gaps,
-            "max_gap": round(self.max_gap, 6),
-            "rate": round(1.0 / period, 3) if period else None,
-            "out_of_order": self.backwards,
-            "rejected": sum(self.rejected.values()),
-            "rejected_by_kind": dict(self.rejected),
-            "nonfinite": self.nonfinite,
-            "stamp_jumps": self.stamp_jumps,
-            "receive_duration": round(self.receive_duration, 6),
-            "started_by": self.how,
-        }
+    def segmentation_settings(self) -> SegmentationSettings:
+        return SegmentationSettings(self.speed_threshold, self.still_time, self.min_duration,
+                                    self.pre_roll)
 
 
 class Recorder(Node):
@@ -315,12 +160,8 @@ class Recorder(Node):
         s = self._params.settings
         self._demo_dir = Path(s.demo_dir).expanduser().resolve()
         self._names = tuple(s.joint_names)
-        self._rec: _Recording | None = None
-        self._pre: deque[tuple[bytes, int, float, float, bool, bool]] = deque()
-        self._auto_blocked = False
-        self._prev: tuple[float, np.ndarray] | None = None
-        self._last_motion: float | None = None
-        self._motion_start: float | None = None
+        self._rec: Recording | None = None
+        self._seg = MotionSegmenter()
         # joint-name check cached per name list (the verdict depends on the names only);
         # everything else about a message is checked on every message
         self._names_key: tuple[str, ...] | None = None
@@ -332,7 +173,7 @@ class Recorder(Node):
         self._rejected = dict.fromkeys(REJECT_KINDS, 0)
         self._nonfinite = 0
         self._stamp_jumps = 0
-        self._stamps = _StampClock(s.stamp_tolerance)
+        self._stamps = StampClock(s.stamp_tolerance)
         self._received = 0
         self._saved = 0
         self._discarded = 0
@@ -436,9 +277,11 @@ class Recorder(Node):
                 f"/joint_states: header stamp {stamp:.6f} s jumped (backwards or more than "
                 f"stamp_tolerance {s.stamp_tolerance:g} s ahead of the receive clock); "
                 "counted, timed by receive time", throttle_duration_sec=5.0)
-        speed = self._speed(msg, q, t, nonfinite)
+        velocity = (np.asarray(msg.velocity, float)[self._names_index]
+                    if len(msg.velocity) == len(names) else None)
+        speed = self._seg.speed(q, velocity, t)
         if s.segmentation == "auto":
-            self._auto(data, recv_ns, stamp, t, speed, s, nonfinite, jumped)
+            self._auto((data, recv_ns, stamp, t, nonfinite, jumped), speed, s)
         elif self._rec is not None:
             self._write(data, recv_ns, stamp, t, nonfinite, jumped)
         # the limit follows the receive clock: a stamp, however wrong, cannot end a recording
@@ -468,57 +311,34 @@ class Recorder(Node):
             return None  # good messages are arriving too (e.g. a gripper's own states interleaved)
         return self._last_problem[1]
 
-    def _speed(self, msg: JointState, q: np.ndarray, t: float, nonfinite: bool) -> float:
-        speed = math.nan
-        if len(msg.velocity) == len(msg.name):
-            v = np.asarray(msg.velocity, float)[self._names_index]
-            if np.all(np.isfinite(v)):
-                speed = float(np.max(np.abs(v)))
-        if math.isnan(speed) and not nonfinite and self._prev is not None and t > self._prev[0]:
-            speed = float(np.max(np.abs(q - self._prev[1]))) / (t - self._prev[0])
-        if not nonfinite:
-            self._prev = (t, q)
-        return 0.0 if math.isnan(speed) else speed
-
-    def _auto(self, data: bytes, recv_ns: int, stamp: float, t: float, speed: float,
-              s: RecorderSettings, nonfinite: bool, jumped: bool) -> None:
-        moving = speed > s.speed_threshold
+    def _auto(self, item: tuple[bytes, int, float, float, bool, bool], speed: float,
+              s: RecorderSettings) -> None:
+        """Auto segmentation (data.segmentation): open, write, save or discard as it answers."""
+        t = item[3]
         if self._rec is None:
-            self._pre.append((data, recv_ns, stamp, t, nonfinite, jumped))
-            while self._pre and t - self._pre[0][3] > s.pre_roll:
-                self._pre.popleft()
-            if not moving:
-                self._auto_blocked = False
+            pre = self._seg.waiting(item, t, speed, s.segmentation_settings)
+            if pre is None:
                 return
-            if self._auto_blocked:
-                return  # opening failed during this motion: retry when the arm was still
             if self._begin("auto") is not None:
-                self._auto_blocked = True
-                self._pre.clear()
+                self._seg.open_failed()
                 return
-            self._motion_start = t
-            self._last_motion = t
-            for data_i, recv_i, stamp_i, t_i, bad_i, jump_i in self._pre:
-                self._write(data_i, recv_i, stamp_i, t_i, bad_i, jump_i)
+            for queued in pre:
+                self._write(*queued)
                 if self._rec is None:
                     break
-            self._pre.clear()
             return
-        self._write(data, recv_ns, stamp, t, nonfinite, jumped)
+        self._write(*item)
         if self._rec is None:
             return
-        if moving:
-            self._last_motion = t
-            return
-        if self._last_motion is not None and t - self._last_motion >= s.still_time:
-            motion = self._last_motion - (self._motion_start or self._last_motion)
-            if self._rec.how == "auto" and motion < s.min_duration:
-                self._blips += 1
-                self.get_logger().info(f"motion of {motion:.3f} s < min_duration {s.min_duration:g} s: "
-                                       "discarded as a blip")
-                self._abort()
-            else:
-                self._finish()
+        verdict = self._seg.recording(t, speed, s.segmentation_settings,
+                                      auto_started=self._rec.how == "auto")
+        if verdict == DISCARD:
+            self._blips += 1
+            self.get_logger().info(f"motion of {self._seg.motion_duration:.3f} s < min_duration "
+                                   f"{s.min_duration:g} s: discarded as a blip")
+            self._abort()
+        elif verdict == FINISH:
+            self._finish()
 
     def _write(self, data: bytes, recv_ns: int, stamp: float, t: float, nonfinite: bool,
                jumped: bool) -> None:
@@ -540,7 +360,7 @@ class Recorder(Node):
         """A write error (disk full, bag directory removed, file replaced): stop, say what is left."""
         rec = self._rec
         self._rec = None
-        self._last_motion = self._motion_start = None
+        self._seg.reset()
         try:
             rec.writer.check_on_disk()
             on_disk = True
@@ -566,28 +386,16 @@ class Recorder(Node):
         s = self._params.settings
         name = s.demo_name or demo_store.next_demo_name(self._demo_dir, s.name_prefix)
         try:
-            final = demo_store.resolve_demo_path(self._demo_dir, name)
-            if final.exists():
-                raise demo_store.DemoPathError(
-                    f"{final} exists already; set demo_name to a new name (bags are never overwritten)")
-            staged = demo_store.staging_path(self._demo_dir, name)
-            if staged.exists():
-                raise demo_store.DemoPathError(
-                    f"{staged} exists (a partial bag): restart the recorder or run `gmmkvs recover "
-                    f"{self._demo_dir}`, or choose another demo_name")
-            staged.parent.mkdir(parents=True, exist_ok=True)
-            writer = Rosbag2McapWriter(staged, chunk_size=s.chunk_size,
-                                       max_chunk_duration=s.flush_period, fsync=s.fsync,
-                                       custom_data={"recorded_by": "gmmkvs_ros recorder",
-                                                    "started_by": how})
-            writer.add_topic(s.joint_states_topic, MSGTYPE, [self._offered_qos(s)])
+            rec = open_recording(self._demo_dir, name, s.joint_states_topic, self._offered_qos(s),
+                                 how=how, gap_factor=s.gap_factor, chunk_size=s.chunk_size,
+                                 flush_period=s.flush_period, fsync=s.fsync)
         except (ValueError, OSError) as err:  # DemoPathError and BagError are ValueErrors
             reason = f"cannot start recording {name!r} under {self._demo_dir}: {err}"
             self._error = reason
             self.get_logger().error(reason)
             return reason
         self._error = None
-        self._rec = _Recording(name, staged, final, writer, s.joint_states_topic, s.gap_factor, how)
+        self._rec = rec
         if s.demo_name:
             from rclpy.parameter import Parameter
 
@@ -612,9 +420,9 @@ class Recorder(Node):
         """Close and move the current bag into place; returns its summary or a failure reason."""
         rec = self._rec
         self._rec = None
-        self._last_motion = self._motion_start = None
+        self._seg.reset()
         try:
-            _close_bag(rec)
+            close_recording(rec)
         except (ValueError, OSError) as err:
             if not rec.writer.data_path.is_file():
                 left = "; none of its data is on disk"
@@ -632,19 +440,15 @@ class Recorder(Node):
         if self._rejected["mismatched"]:
             result["mismatched_total"] = self._rejected["mismatched"]
         self._last_result = result
-        self.get_logger().info(_headline("saved", result))
+        self.get_logger().info(headline("saved", result))
         self._publish_status()
         return result
 
     def _abort(self) -> dict[str, Any]:
         rec = self._rec
         self._rec = None
-        self._last_motion = self._motion_start = None
-        try:
-            rec.writer.abort()
-        finally:
-            shutil.rmtree(rec.staged, ignore_errors=True)
-            demo_store._prune_empty(rec.staged.parent, self._demo_dir / demo_store.STAGING)
+        self._seg.reset()
+        discard_recording(rec, self._demo_dir)
         self._discarded += 1
         result = {**rec.summary(), "saved": False, "discarded": True}
         self._last_result = result
@@ -699,7 +503,7 @@ class Recorder(Node):
             response.message = result
             return response
         response.success = True
-        response.message = trigger_message(_headline("saved", result), result)
+        response.message = trigger_message(headline("saved", result), result)
         return response
 
     def _on_discard(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -709,7 +513,7 @@ class Recorder(Node):
             return response
         result = self._abort()
         response.success = True
-        response.message = trigger_message(_headline("discarded", result), result)
+        response.message = trigger_message(headline("discarded", result), result)
         return response
 
     def destroy_node(self) -> None:
@@ -717,8 +521,8 @@ class Recorder(Node):
         rec, self._rec = self._rec, None
         if rec is not None:
             try:
-                _close_bag(rec)
-                self.get_logger().info(_headline("saved at shutdown", rec.summary()))
+                close_recording(rec)
+                self.get_logger().info(headline("saved at shutdown", rec.summary()))
             except (ValueError, OSError) as err:
                 self.get_logger().error(
                     f"saving {rec.name} at shutdown failed: {err}; the partial bag stays in "
@@ -780,21 +584,6 @@ class Recorder(Node):
             return WARN, f"recording {cur['name']}: " + ", ".join(flagged), values
         msg = f"recording {cur['name']}" if cur else st["state"]
         return OK, msg, values
-
-
-def _close_bag(rec: _Recording) -> None:
-    """Write the counters into metadata.yaml, close the bag and move it into place."""
-    rec.writer.update_custom_data(rec.counters())
-    rec.writer.close()  # raises if the data file is gone or replaced: never "saved" then
-    demo_store.finalize(rec.staged, rec.final)
-
-
-def _headline(verb: str, r: dict[str, Any]) -> str:
-    extra = "".join(f", {r[k]} {label}" for k, label in (
-        ("rejected", "refused"), ("nonfinite", "non-finite"), ("stamp_jumps", "stamp jumps"))
-        if r.get(k))
-    return (f"{verb} {r['name']} ({r['duration']:.2f} s, {r['count']} messages, "
-            f"{r['drops']} drops{extra})")
 
 
 def main(args: Sequence[str] | None = None) -> int:
