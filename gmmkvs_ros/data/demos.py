@@ -29,13 +29,12 @@ from gmmkvs_ros.data.arm import JOINT_NAMES
 from gmmkvs_ros.data.bag import (
     BagError,
     Rosbag2McapWriter,
-    _scan_mcap,
     bag_data_files,
     default_qos_profile,
     jazzy_typestore,
 )
 from gmmkvs_ros.data.demonstration import JOINT_STATE_TYPE, DemoError, Demonstration, DemoWarning
-from gmmkvs_ros.data.joint_states import _assemble, _mcap_files, _read_anyreader, _read_mcap_scan, _ReadFailed
+from gmmkvs_ros.data.joint_states import _assemble, _read_messages
 from gmmkvs_ros.data.preprocess import preprocess, repair_nonfinite
 
 __all__ = [
@@ -168,33 +167,8 @@ def read_demonstration(
         raise DemoError(f"{p}: no such bag; check the path")
     if p.is_file() and p.suffix not in _BAG_SUFFIXES:
         raise DemoError(f"{p}: not a bag file (expected a rosbag2 directory, .mcap, .db3 or .bag)")
-    partial = p.is_dir() and not (p / "metadata.yaml").exists()
-    notes: list[str] = []
     tally: dict[str, int] = {}
-    # rosbags does not check MCAP CRCs: scan (CRC-validated) first, so that a damaged
-    # chunk is reported as damage instead of being decoded into garbage.
-    scans = {f: _scan_mcap(f) for f in _mcap_files(p)}
-    damaged = [f for f, s in scans.items() if not s.complete or s.error]
-    try:
-        if partial:
-            raise _ReadFailed("no metadata.yaml (the recorder was interrupted)")
-        if damaged:
-            raise _ReadFailed(f"{damaged[0].name}: {scans[damaged[0]].error or 'no footer'}")
-        items, topics, notes = _read_anyreader(p, topic, tally)
-    except _ReadFailed as err:
-        if not scans:
-            raise DemoError(
-                f"{p}: cannot be read ({err}); the file is corrupt or not a bag"
-            ) from None
-        tally.clear()
-        items, topics, notes = _read_mcap_scan(p, topic, tally, scans)
-        if partial:
-            notes.insert(0, f"{p} has no metadata.yaml: read its MCAP data directly")
-        if not items and not topics:
-            raise DemoError(
-                f"{p}: corrupt or truncated and nothing on it is readable ({err}); "
-                "the demonstration must be recorded again"
-            ) from None
+    items, topics, notes = _read_messages(p, topic, tally)
     if topic not in topics:
         raise DemoError(
             f"{p}: no topic {topic!r}; topics in the bag: {topics or 'none'}; pass the joint "

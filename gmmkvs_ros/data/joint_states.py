@@ -166,22 +166,11 @@ def _largest_step_back(t_ns: Sequence[int]) -> int:
     return int(np.max(np.maximum.accumulate(t) - t))
 
 
-def _assemble(
-    path: Path,
-    items: list[tuple[int, Any]],
-    names: tuple[str, ...],
-    use_header_stamp: bool,
-    min_samples: int,
-    notes: list[str],
-    keep_nonfinite: bool = False,
-) -> Demonstration:
-    n_msgs = len(items)
+def _collect(path: Path, items: list[tuple[int, Any]], names: tuple[str, ...]) -> dict[str, Any]:
+    """Rows of the messages carrying every joint of ``names``, in that column order."""
     order_cache: dict[tuple[str, ...], np.ndarray | None] = {}
-    stamps: list[int] = []
-    logs: list[int] = []
-    pos_rows: list[np.ndarray] = []
-    vel_rows: list[np.ndarray | None] = []
-    partial = malformed = 0
+    out: dict[str, Any] = {"stamps": [], "logs": [], "pos": [], "vel": [], "partial": 0,
+                           "malformed": 0}
     seen_names: set[str] = set()
     for log_ns, msg in items:
         key = tuple(msg.name)
@@ -192,64 +181,88 @@ def _assemble(
             idx = np.array([where[n] for n in names]) if all(n in where for n in names) else None
             order_cache[key] = idx
         if idx is None:
-            partial += 1
+            out["partial"] += 1
             continue
         pos = np.asarray(msg.position, dtype=float)
         if pos.shape[0] != len(key):
-            malformed += 1
+            out["malformed"] += 1
             continue
         vel = np.asarray(msg.velocity, dtype=float)
-        pos_rows.append(pos[idx])
-        vel_rows.append(vel[idx] if vel.shape[0] == len(key) else None)
-        stamps.append(_stamp_ns(msg))
-        logs.append(log_ns)
-    if not pos_rows:
+        out["pos"].append(pos[idx])
+        out["vel"].append(vel[idx] if vel.shape[0] == len(key) else None)
+        out["stamps"].append(_stamp_ns(msg))
+        out["logs"].append(log_ns)
+    if not out["pos"]:
         missing = [n for n in names if n not in seen_names]
         raise DemoError(
             f"{path}: joint states lack joints {missing} (found {sorted(seen_names)}); "
             "pass the arm's joint names (joint_names=...) or record the arm's /joint_states"
         )
-    if malformed:
-        notes.append(f"{malformed} messages had positions not matching their names; skipped")
-    time_source = "header"
+    return out
+
+
+def _time_source(stamps: list[int], logs: list[int], use_header_stamp: bool,
+                 notes: list[str]) -> str:
+    """"header" or "receive": which clock times the samples (the reason goes to ``notes``)."""
     back = _largest_step_back(stamps)
     if not use_header_stamp:
-        time_source = "receive"
-    elif all(s == 0 for s in stamps):
-        time_source = "receive"
+        return "receive"
+    if all(s == 0 for s in stamps):
         notes.append("header stamps are all zero: timed by receive time instead")
-    elif back > STAMP_STEP_BACK_TOLERANCE_NS and _largest_step_back(logs) == 0:
+        return "receive"
+    if back > STAMP_STEP_BACK_TOLERANCE_NS and _largest_step_back(logs) == 0:
         # The publisher's clock stepped back (NTP, a restarted driver): sorting by stamp
         # would interleave the motion after the step with the motion before it.
-        time_source = "receive"
         notes.append(f"header stamps step back by {back / 1e9:.3f} s: timed by receive "
                      "time instead")
-    t_ns = np.asarray(stamps if time_source == "header" else logs, dtype=np.int64)
-    q = np.vstack(pos_rows)
-    v = np.vstack(vel_rows) if all(r is not None for r in vel_rows) else None  # type: ignore[arg-type]
+        return "receive"
+    return "header"
+
+
+def _check_finite(path: Path, t_ns: np.ndarray, q: np.ndarray, keep_nonfinite: bool,
+                  notes: list[str]) -> np.ndarray:
+    """Rows (n,) holding NaN/inf positions: noted if kept, else DemoError."""
+    bad = ~np.isfinite(q).all(axis=1)
+    if not bad.any():
+        return bad
+    first = int(np.argmax(bad))
+    where = (f"{int(bad.sum())} of {q.shape[0]} joint states hold NaN or inf positions "
+             f"(first at {(t_ns[first] - t_ns[0]) / 1e9:.3f} s)")
+    if not keep_nonfinite:
+        raise DemoError(f"{path}: {where}; the encoder stream is broken: record the "
+                        "demonstration again")
+    notes.append(f"{where}: kept for preprocessing")
+    return bad
+
+
+def _assemble(
+    path: Path,
+    items: list[tuple[int, Any]],
+    names: tuple[str, ...],
+    use_header_stamp: bool,
+    min_samples: int,
+    notes: list[str],
+    keep_nonfinite: bool = False,
+) -> Demonstration:
+    """The demonstration of ``items`` ((log_ns, JointState) pairs), sorted and de-duplicated."""
+    rows = _collect(path, items, names)
+    if rows["malformed"]:
+        notes.append(f"{rows['malformed']} messages had positions not matching their names; "
+                     "skipped")
+    time_source = _time_source(rows["stamps"], rows["logs"], use_header_stamp, notes)
+    t_ns = np.asarray(rows["stamps"] if time_source == "header" else rows["logs"], dtype=np.int64)
+    q = np.vstack(rows["pos"])
+    v = np.vstack(rows["vel"]) if all(r is not None for r in rows["vel"]) else None
 
     out_of_order = int(np.sum(np.diff(t_ns) < 0)) if t_ns.size > 1 else 0
     order = np.argsort(t_ns, kind="stable")
+    keep = np.ones(t_ns.size, dtype=bool)
+    keep[1:] = np.diff(t_ns[order]) > 0  # equal stamps: keep the first
+    order = order[keep]
     t_ns, q = t_ns[order], q[order]
     v = v[order] if v is not None else None
-    keep = np.ones(t_ns.size, dtype=bool)
-    keep[1:] = np.diff(t_ns) > 0  # equal stamps: keep the first
-    duplicates = int(np.sum(~keep))
-    t_ns, q = t_ns[keep], q[keep]
-    v = v[keep] if v is not None else None
 
-    bad = ~np.isfinite(q).all(axis=1)
-    if bad.any() and keep_nonfinite:
-        first = int(np.argmax(bad))
-        notes.append(f"{int(bad.sum())} of {q.shape[0]} joint states hold NaN or inf positions "
-                     f"(first at {(t_ns[first] - t_ns[0]) / 1e9:.3f} s): kept for preprocessing")
-    elif bad.any():
-        first = int(np.argmax(bad))
-        raise DemoError(
-            f"{path}: {int(bad.sum())} of {q.shape[0]} joint states hold NaN or inf positions "
-            f"(first at {(t_ns[first] - t_ns[0]) / 1e9:.3f} s); the encoder stream is broken: "
-            "record the demonstration again"
-        )
+    bad = _check_finite(path, t_ns, q, keep_nonfinite, notes)
     if v is not None and not np.isfinite(v).all():
         v = None
         notes.append("velocities contain NaN/inf: velocities dropped, positions kept")
@@ -260,11 +273,11 @@ def _assemble(
         )
     dt = np.diff(t_ns) / 1e9
     stats = {
-        "messages": n_msgs,
+        "messages": len(items),
         "samples": int(q.shape[0]),
-        "skipped_missing_joints": partial,
-        "skipped_malformed": malformed,
-        "duplicates": duplicates,
+        "skipped_missing_joints": rows["partial"],
+        "skipped_malformed": rows["malformed"],
+        "duplicates": int(np.sum(~keep)),
         "out_of_order": out_of_order,
         "time_source": time_source,
         "nonfinite_samples": int(bad.sum()),
@@ -273,12 +286,40 @@ def _assemble(
         "max_gap_s": float(dt.max()),
         "warnings": list(notes),
     }
-    return Demonstration(
-        times=(t_ns - t_ns[0]) / 1e9,
-        joint_names=names,
-        positions=q,
-        velocities=v,
-        source=str(path),
-        stats=stats,
-        stamps_ns=t_ns,
-    )
+    return Demonstration(times=(t_ns - t_ns[0]) / 1e9, joint_names=names, positions=q,
+                         velocities=v, source=str(path), stats=stats, stamps_ns=t_ns)
+
+
+def _read_messages(p: Path, topic: str, tally: dict[str, int]
+                   ) -> tuple[list[tuple[int, Any]], list[str], list[str]]:
+    """(log_ns, msg) on ``topic``, the bag's topics and notes: rosbags, or the MCAP scan.
+
+    rosbags does not check MCAP CRCs: the files are scanned (CRC-validated) first, so that
+    a damaged chunk is reported as damage instead of being decoded into garbage; a bag
+    without metadata.yaml or with damage is read from the scan, up to the damage.
+    """
+    partial = p.is_dir() and not (p / "metadata.yaml").exists()
+    notes: list[str] = []
+    scans = {f: _scan_mcap(f) for f in _mcap_files(p)}
+    damaged = [f for f, s in scans.items() if not s.complete or s.error]
+    try:
+        if partial:
+            raise _ReadFailed("no metadata.yaml (the recorder was interrupted)")
+        if damaged:
+            raise _ReadFailed(f"{damaged[0].name}: {scans[damaged[0]].error or 'no footer'}")
+        items, topics, notes = _read_anyreader(p, topic, tally)
+    except _ReadFailed as err:
+        if not scans:
+            raise DemoError(
+                f"{p}: cannot be read ({err}); the file is corrupt or not a bag"
+            ) from None
+        tally.clear()
+        items, topics, notes = _read_mcap_scan(p, topic, tally, scans)
+        if partial:
+            notes.insert(0, f"{p} has no metadata.yaml: read its MCAP data directly")
+        if not items and not topics:
+            raise DemoError(
+                f"{p}: corrupt or truncated and nothing on it is readable ({err}); "
+                "the demonstration must be recorded again"
+            ) from None
+    return items, topics, notes
