@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from gmmkvs_ros import cli
+from gmmkvs_ros.experiments import sim_report
 from gmmkvs_ros.experiments import simulation as sim
 
 QUICK_METHODS = ("DMP", "GMM", "GMM-KVS", "GMM-KVS-unstab", "GMM-KVS-phase")
@@ -119,7 +120,7 @@ def test_seed_study_reruns_the_same_experiment(quick_run, tmp_path):
     assert run["k"]["GMM-KVS"]["system1"] == first["systems"]["system1"]["methods"]["GMM-KVS"]["k"]
     assert run["overall"]["GMM-KVS"] == first["summary"]["GMM-KVS"]["all"]["overall"]
     (tmp_path / "table.md").write_text("# t\n")
-    sim.write_seed_study(study, tmp_path)
+    sim_report.write_seed_study(study, tmp_path)
     assert json.loads((tmp_path / "seeds.json").read_text())["seeds"] == [0]
     assert "## Seed study" in (tmp_path / "table.md").read_text()
 

@@ -51,13 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gmmkvs_ros.experiments.simulation import (
-        SimulationConfig,
-        run_simulation,
-        seed_study,
-        write_outputs,
-        write_seed_study,
-    )
+    from gmmkvs_ros.experiments.sim_report import write_outputs, write_seed_study
+    from gmmkvs_ros.experiments.simulation import SimulationConfig, run_simulation, seed_study
 
     t0 = time.perf_counter()
 

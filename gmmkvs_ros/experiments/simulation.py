@@ -14,19 +14,15 @@ Everything is seeded; all wall-clock figures live under the single top-level key
 """
 from __future__ import annotations
 
-import json
 import math
-import os
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
 from gmmkvs_ros.experiments import systems as S
 from gmmkvs_ros.experiments.baselines import DMPBaseline
-from gmmkvs_ros.data.fileio import atomic_write_bytes
 
 __all__ = [
     "METHODS",
@@ -35,13 +31,9 @@ __all__ = [
     "SimulationConfig",
     "ExperimentError",
     "run_simulation",
-    "write_outputs",
-    "table_markdown",
     "mean_ci95",
     "strip_wall_times",
     "seed_study",
-    "seeds_markdown",
-    "write_seed_study",
     "RESULTS_FORMAT",
 ]
 
@@ -270,6 +262,117 @@ def run_simulation(
         return _run(cfg, progress, keep_trajectories)
 
 
+def _fit_method(name: str, cfg: SimulationConfig, sysm: Any, times, positions,
+                say: Callable[[str], None]) -> tuple[Any, dict[str, Any]]:
+    """One method fitted to one system's demonstrations: (model, what results.json says)."""
+    if METHODS[name] is None:
+        model = DMPBaseline(n_weights_per_dim=cfg.dmp_n_weights, teacher=cfg.dmp_teacher
+                            ).fit(times, positions)
+        say(f"[{sysm.name}] {name}: {len(positions)} DMPs learned (teacher={cfg.dmp_teacher})")
+        return model, {"kind": "dmp", "library": "movement_primitives.dmp.DMP",
+                       "n_weights_per_dim": cfg.dmp_n_weights, "teacher": cfg.dmp_teacher,
+                       "start_velocity": "teacher", "k": None}
+    m = _fit_gmm(METHODS[name], cfg, sysm.name, times, positions)
+    say(f"[{sysm.name}] {name}: k = {int(m.n_components_)}")
+    return m, {
+        "kind": "gmm",
+        "n_components": METHODS[name]["n_components"],
+        "stabilize": METHODS[name]["stabilize"],
+        "rule": METHODS[name].get("rule", "default"),
+        "post_hoc": name not in PROTOCOL_METHODS,
+        "k": int(m.n_components_),
+        "selection": _selection_dict(getattr(m, "selection_", None)),
+        "target": [float(v) for v in np.asarray(m.target_).reshape(-1)],
+    }
+
+
+def _generate(name: str, model: Any, x0: np.ndarray, sysm: Any,
+              n_pts: int) -> tuple[np.ndarray | None, dict[str, Any]]:
+    """One method's reproduction from ``x0``, n_pts rows (None if it diverged), and notes."""
+    if METHODS[name] is None:
+        y = model.rollout(x0, sysm.dt, n_pts - 1, goal=np.zeros(2))
+        return y, {"teacher_demo": model.teacher_index(x0)}
+    if METHODS[name].get("mode") == "phase":
+        raw = model.generate(x0, sysm.dt)  # exactly to the learned target
+        return _hold_to_length(raw, n_pts), {"rollout_rows": int(raw.shape[0])}
+    try:
+        # tol=0: run every step, so the rollout has the true time stamps
+        raw = model.rollout(x0, sysm.dt, n_steps=n_pts - 1, tol=0.0)
+    except ValueError as err:  # ModelInputError: the rollout diverged
+        return None, {"rollout_error": str(err)}
+    return _hold_to_length(raw, n_pts), {"rollout_rows": int(np.asarray(raw).shape[0])}
+
+
+def _test_starts(sysm: Any, cfg: SimulationConfig) -> list[dict[str, Any]]:
+    starts_all = S.test_starts(sysm)
+    if cfg.starts_per_side is None:
+        return starts_all
+    n = int(cfg.starts_per_side)
+    return ([s for s in starts_all if s["where"] == "inside"][:n]
+            + [s for s in starts_all if s["where"] == "outside"][:n])
+
+
+def _run_start(st: dict[str, Any], sysm: Any, cfg: SimulationConfig, models: dict[str, Any],
+               w: dict[str, float], trajs: dict[str, np.ndarray] | None) -> dict[str, Any]:
+    """Every method from one test start, scored against the true system's trajectory."""
+    x0, t_eval = st["start"], sysm.sample_times
+    t0 = time.perf_counter()
+    y_true = S.simulate(sysm, x0, t_eval)
+    w[f"truth/{st['number']}"] = time.perf_counter() - t0
+    if trajs is not None:
+        trajs[f"{sysm.name}/start{st['number']}/true"] = y_true
+    errors: dict[str, Any] = {}
+    for name in cfg.methods:
+        t0 = time.perf_counter()
+        y, extra = _generate(name, models[name], x0, sysm, t_eval.size)
+        w[f"generate/{st['number']}/{name}"] = time.perf_counter() - t0
+        errors[name] = {**_score(y_true, y), **extra}
+        if trajs is not None and y is not None:
+            trajs[f"{sysm.name}/start{st['number']}/{name}"] = y
+    return {"number": int(st["number"]), "system": sysm.name, "where": st["where"],
+            "start": [float(v) for v in x0], "errors": errors}
+
+
+def _run_system(key: Any, cfg: SimulationConfig, say: Callable[[str], None],
+                trajs: dict[str, np.ndarray] | None) -> tuple[dict[str, Any], dict[str, float]]:
+    """One system: demonstrations, every method fitted and run from every test start."""
+    sysm = S.get_system(key)
+    w: dict[str, float] = {}
+    t0 = time.perf_counter()
+    times, positions = S.demonstrations(sysm)
+    lo, hi = S.collection_box(sysm)
+    w["demonstrations"] = time.perf_counter() - t0
+    if trajs is not None:
+        for i, p in enumerate(positions):
+            trajs[f"{sysm.name}/demo{i}"] = p
+    say(f"[{sysm.name}] {len(positions)} demonstrations, "
+        f"{sum(len(p) for p in positions)} points learned from")
+    models: dict[str, Any] = {}
+    method_info: dict[str, Any] = {}
+    for name in cfg.methods:
+        t0 = time.perf_counter()
+        models[name], method_info[name] = _fit_method(name, cfg, sysm, times, positions, say)
+        w[f"fit/{name}"] = time.perf_counter() - t0
+    start_rows = []
+    for st in _test_starts(sysm, cfg):
+        row = _run_start(st, sysm, cfg, models, w, trajs)
+        start_rows.append(row)
+        errors = row["errors"]
+        say(f"[{sysm.name}] start {st['number']:2d} ({st['where']}): " + ", ".join(
+            f"{name} {errors[name]['overall']:.4f}" if errors[name]["overall"] is not None
+            else f"{name} nan" for name in cfg.methods))
+    return {
+        "system": sysm.to_dict(),
+        "collection_box": {"lo": lo.tolist(), "hi": hi.tolist()},
+        "n_demonstrations": len(positions),
+        "n_learned_points": int(sum(len(p) for p in positions)),
+        "methods": method_info,
+        "paper_k_kvs": PAPER_K_KVS[sysm.name],
+        "starts": start_rows,
+        "summary": _summarise(start_rows, cfg.methods),
+    }, w
+
+
 def _run(
     cfg: SimulationConfig,
     progress: Callable[[str], None] | None,
@@ -280,120 +383,12 @@ def _run(
     wall: dict[str, Any] = {}
     trajs: dict[str, np.ndarray] = {}
     sys_out: dict[str, Any] = {}
-    per_start_rows: list[dict[str, Any]] = []
-
     for key in cfg.systems:
-        sysm = S.get_system(key)
-        w: dict[str, float] = {}
-        t0 = time.perf_counter()
-        times, positions = S.demonstrations(sysm)
-        lo, hi = S.collection_box(sysm)
-        w["demonstrations"] = time.perf_counter() - t0
-        if keep_trajectories:
-            for i, p in enumerate(positions):
-                trajs[f"{sysm.name}/demo{i}"] = p
-        say(f"[{sysm.name}] {len(positions)} demonstrations, "
-            f"{sum(len(p) for p in positions)} points learned from")
-
-        models: dict[str, Any] = {}
-        method_info: dict[str, Any] = {}
-        for name in cfg.methods:
-            t0 = time.perf_counter()
-            if METHODS[name] is None:
-                models[name] = DMPBaseline(
-                    n_weights_per_dim=cfg.dmp_n_weights, teacher=cfg.dmp_teacher
-                ).fit(times, positions)
-                method_info[name] = {
-                    "kind": "dmp",
-                    "library": "movement_primitives.dmp.DMP",
-                    "n_weights_per_dim": cfg.dmp_n_weights,
-                    "teacher": cfg.dmp_teacher,
-                    "start_velocity": "teacher",
-                    "k": None,
-                }
-                say(f"[{sysm.name}] {name}: {len(positions)} DMPs learned "
-                    f"(teacher={cfg.dmp_teacher})")
-            else:
-                m = _fit_gmm(METHODS[name], cfg, sysm.name, times, positions)
-                models[name] = m
-                method_info[name] = {
-                    "kind": "gmm",
-                    "n_components": METHODS[name]["n_components"],
-                    "stabilize": METHODS[name]["stabilize"],
-                    "rule": METHODS[name].get("rule", "default"),
-                    "post_hoc": name not in PROTOCOL_METHODS,
-                    "k": int(m.n_components_),
-                    "selection": _selection_dict(getattr(m, "selection_", None)),
-                    "target": [float(v) for v in np.asarray(m.target_).reshape(-1)],
-                }
-                say(f"[{sysm.name}] {name}: k = {int(m.n_components_)}")
-            w[f"fit/{name}"] = time.perf_counter() - t0
-
-        starts_all = S.test_starts(sysm)
-        if cfg.starts_per_side is not None:
-            n = int(cfg.starts_per_side)
-            inside = [s for s in starts_all if s["where"] == "inside"][:n]
-            outside = [s for s in starts_all if s["where"] == "outside"][:n]
-            starts_all = inside + outside
-        t_eval = sysm.sample_times
-        n_pts = t_eval.size
-        start_rows = []
-        for st in starts_all:
-            x0 = st["start"]
-            t0 = time.perf_counter()
-            y_true = S.simulate(sysm, x0, t_eval)
-            w[f"truth/{st['number']}"] = time.perf_counter() - t0
-            if keep_trajectories:
-                trajs[f"{sysm.name}/start{st['number']}/true"] = y_true
-            errors: dict[str, Any] = {}
-            for name in cfg.methods:
-                t0 = time.perf_counter()
-                if METHODS[name] is None:
-                    y = models[name].rollout(x0, sysm.dt, n_pts - 1, goal=np.zeros(2))
-                    extra = {"teacher_demo": models[name].teacher_index(x0)}
-                elif METHODS[name].get("mode") == "phase":
-                    raw = models[name].generate(x0, sysm.dt)  # exactly to the learned target
-                    extra = {"rollout_rows": int(raw.shape[0])}
-                    y = _hold_to_length(raw, n_pts)
-                else:
-                    try:
-                        # tol=0: run every step, so the rollout has the true time stamps
-                        raw = models[name].rollout(x0, sysm.dt, n_steps=n_pts - 1, tol=0.0)
-                    except ValueError as err:  # ModelInputError: the rollout diverged
-                        raw, extra = None, {"rollout_error": str(err)}
-                        y = None
-                    else:
-                        extra = {"rollout_rows": int(np.asarray(raw).shape[0])}
-                        y = _hold_to_length(raw, n_pts)
-                w[f"generate/{st['number']}/{name}"] = time.perf_counter() - t0
-                errors[name] = {**_score(y_true, y), **extra}
-                if keep_trajectories and y is not None:
-                    trajs[f"{sysm.name}/start{st['number']}/{name}"] = y
-            row = {
-                "number": int(st["number"]),
-                "system": sysm.name,
-                "where": st["where"],
-                "start": [float(v) for v in x0],
-                "errors": errors,
-            }
-            start_rows.append(row)
-            per_start_rows.append(row)
-            say(f"[{sysm.name}] start {st['number']:2d} ({st['where']}): " + ", ".join(
-                f"{name} {errors[name]['overall']:.4f}" if errors[name]["overall"] is not None
-                else f"{name} nan" for name in cfg.methods))
-
-        sys_out[sysm.name] = {
-            "system": sysm.to_dict(),
-            "collection_box": {"lo": lo.tolist(), "hi": hi.tolist()},
-            "n_demonstrations": len(positions),
-            "n_learned_points": int(sum(len(p) for p in positions)),
-            "methods": method_info,
-            "paper_k_kvs": PAPER_K_KVS[sysm.name],
-            "starts": start_rows,
-            "summary": _summarise(start_rows, cfg.methods),
-        }
-        wall[sysm.name] = w
-
+        out, w = _run_system(key, cfg, say, trajs if keep_trajectories else None)
+        name = out["system"]["name"]
+        sys_out[name] = out
+        wall[name] = w
+    per_start_rows = [row for so in sys_out.values() for row in so["starts"]]
     summary = _summarise(per_start_rows, cfg.methods)
     results: dict[str, Any] = {
         "format": RESULTS_FORMAT,
@@ -519,198 +514,3 @@ def seed_study(
         {"min": min(imps), "max": max(imps), "mean": float(np.mean(imps))},
         "wall_time_s": time.perf_counter() - t0,
     }
-
-
-def seeds_markdown(study: dict[str, Any]) -> str:
-    """Markdown table of a :func:`seed_study`."""
-    runs = study["runs"]
-    if not runs:
-        return ""
-    methods = list(runs[0]["overall"])
-    # k columns only where the method has its own k rule (unstab = KVS, paper-k is fixed)
-    kmethods = [m for m in runs[0]["k"]
-                if not m.endswith("-unstab") and METHODS[m]["n_components"] != "paper"]
-    lines = ["## Seed study (random_state of k-means / EM; overall = (MAE + RMSE) / 2)", "",
-             "| seed | " + " | ".join(f"k {_label(m)}" for m in kmethods) + " | "
-             + " | ".join(_label(m) for m in methods) + " | KVS vs GMM |",
-             "|---|" + "---|" * (len(kmethods) + len(methods) + 1)]
-    for r in runs:
-        ks = [",".join(str(v) for v in r["k"][m].values()) for m in kmethods]
-        ov = [_fmt(r["overall"][m]) for m in methods]
-        lines.append(f"| {r['random_state']} | " + " | ".join(ks) + " | " + " | ".join(ov)
-                     + f" | {_pct(r['improvement_kvs_vs_gmm'])} |")
-    return "\n".join(lines) + "\n"
-
-
-# ----------------------------------------------------------------------------- outputs
-
-
-def _fmt(x: float | None, nd: int = 4) -> str:
-    return "n/a" if x is None else f"{x:.{nd}f}"
-
-
-def _fmt_ci(ci: Sequence[float] | None, nd: int = 4) -> str:
-    return "n/a" if ci is None else f"[{ci[0]:.{nd}f}, {ci[1]:.{nd}f}]"
-
-
-def _pct(x: float | None) -> str:
-    return "n/a" if x is None else f"{100.0 * x:+.1f} %"
-
-
-def _label(method: str) -> str:
-    return method if method in PROTOCOL_METHODS else f"{method} *"
-
-
-def table_markdown(results: dict[str, Any]) -> str:
-    """Our Table 1 next to the paper's, CIs, relative improvements, k per system."""
-    summ = results["summary"]
-    methods = results["config"]["methods"]
-    n_starts = max((summ[m]["all"]["n_starts"] for m in methods), default=0)
-    lines = [
-        "# Table 1 reproduced (simulation experiment)",
-        "",
-        f"Protocol: {results['protocol']}; systems {results['config']['systems']}, "
-        f"{n_starts} test starts; generated by `gmmkvs reproduce`.",
-        "",
-        "## Table 1: ours next to the paper's",
-        "",
-        "| method | avg MAE (ours) | avg MAE (paper) | avg RMSE (ours) | avg RMSE (paper) "
-        "| overall (ours) | overall (paper) |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for m in methods:
-        a = summ[m]["all"]
-        p = PAPER_TABLE1.get(m, {})
-        m = _label(m)
-        if a.get("diverged"):
-            lines.append(f"| {m} | diverged | {_fmt(p.get('mae'))} | diverged | "
-                         f"{_fmt(p.get('rmse'))} | diverged | {_fmt(p.get('overall'))} |")
-            continue
-        lines.append(
-            f"| {m} | {_fmt(a['mae_mean'])} | {_fmt(p.get('mae'))} | {_fmt(a['rmse_mean'])} | "
-            f"{_fmt(p.get('rmse'))} | {_fmt(a['overall'])} | {_fmt(p.get('overall'))} |"
-        )
-    lines += [
-        "",
-        "## 95 % confidence intervals of the mean (t-distribution over the starts)",
-        "",
-        "| method | MAE CI (ours) | MAE CI (paper) | RMSE CI (ours) | RMSE CI (paper) |",
-        "|---|---|---|---|---|",
-    ]
-    for m in methods:
-        a = summ[m]["all"]
-        p = PAPER_CI95.get(m, {})
-        m = _label(m)
-        if a.get("diverged"):
-            lines.append(f"| {m} | diverged | {_fmt_ci(p.get('mae'))} | diverged | "
-                         f"{_fmt_ci(p.get('rmse'))} |")
-            continue
-        lines.append(
-            f"| {m} | {_fmt_ci(a['mae_ci95'])} | {_fmt_ci(p.get('mae'))} | "
-            f"{_fmt_ci(a['rmse_ci95'])} | {_fmt_ci(p.get('rmse'))} |"
-        )
-    if any(m not in PROTOCOL_METHODS for m in methods):
-        lines += ["", "\\* analysis variant added after the first full run (not part of the "
-                  "protocol fixed beforehand): GMM-KVS-slope = the literal Algorithm 1 slope "
-                  "rule on S_MP; GMM-paper-k = the paper's k (7, 6, 6)."]
-    imp = results["relative_improvement"]
-    lines += ["", "## Relative improvement of GMM-KVS ((other - KVS) / other)", "",
-              "| versus | MAE | RMSE | overall | paper (overall) |", "|---|---|---|---|---|"]
-    paper_imp = {
-        "GMM": _rel(PAPER_TABLE1["GMM"]["overall"], PAPER_TABLE1["GMM-KVS"]["overall"]),
-        "DMP": _rel(PAPER_TABLE1["DMP"]["overall"], PAPER_TABLE1["GMM-KVS"]["overall"]),
-    }
-    for key, v in imp.items():
-        ref = key.split("_vs_", 1)[1]
-        lines.append(f"| {ref} | {_pct(v['mae'])} | {_pct(v['rmse'])} | {_pct(v['overall'])} | "
-                     f"{_pct(paper_imp.get(ref))} |")
-    claims = results["claims"]
-    lines += [
-        "",
-        f"Paper's claim, GMM-KVS overall >= 15 % below GMM: "
-        f"**{ {True: 'holds', False: 'does not hold', None: 'n/a'}[claims['kvs_at_least_15pct_below_gmm']] }**"
-        f"; GMM-KVS below DMP: "
-        f"**{ {True: 'holds', False: 'does not hold', None: 'n/a'}[claims['kvs_below_dmp']] }**.",
-        "",
-        "## k chosen per system",
-        "",
-        "| system | " + " | ".join(_label(m) for m in methods if METHODS[m] is not None)
-        + " | paper (KVS) |",
-        "|---|" + "---|" * (sum(METHODS[m] is not None for m in methods) + 1),
-    ]
-    for name, so in results["systems"].items():
-        ks = [str(so["methods"][m]["k"]) for m in methods if METHODS[m] is not None]
-        lines.append(f"| {name} | " + " | ".join(ks) + f" | {so['paper_k_kvs']} |")
-    lines += ["", "## Inside vs outside the collection region (overall = (MAE + RMSE) / 2)", "",
-              "| method | inside | outside | final distance to origin, mean (max) |",
-              "|---|---|---|---|"]
-    for m in methods:
-        s = summ[m]
-        ins, outs, al = s["inside"], s["outside"], s["all"]
-        fd = "diverged" if al.get("diverged") else \
-            f"{_fmt(al['final_distance_mean'], 5)} ({_fmt(al['final_distance_max'], 5)})"
-        lines.append(
-            f"| {_label(m)} | {'diverged' if ins.get('diverged') else _fmt(ins['overall'])} | "
-            f"{'diverged' if outs.get('diverged') else _fmt(outs['overall'])} | {fd} |"
-        )
-    lines += ["", "## Per start (overall = (MAE + RMSE) / 2)", "",
-              "| no. | system | where | " + " | ".join(_label(m) for m in methods) + " |",
-              "|---|---|---|" + "---|" * len(methods)]
-    for so in results["systems"].values():
-        for r in so["starts"]:
-            cells = [_fmt(r["errors"][m]["overall"]) for m in methods]
-            lines.append(f"| {r['number']} | {r['system']} | {r['where']} | "
-                         + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def write_outputs(
-    results: dict[str, Any],
-    trajectories: dict[str, np.ndarray],
-    out_dir: str | os.PathLike,
-    figures: bool = True,
-    progress: Callable[[str], None] | None = None,
-) -> list[Path]:
-    """Write results.json, table.md, trajectories.npz and (optionally) the figures.
-
-    Returns
-    -------
-    list of Path
-        The files written.
-    """
-    say = progress or (lambda msg: None)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    p = out / "results.json"
-    atomic_write_bytes(p, (json.dumps(results, indent=1, sort_keys=True) + "\n").encode())
-    written.append(p)
-    p = out / "table.md"
-    atomic_write_bytes(p, table_markdown(results).encode())
-    written.append(p)
-    if trajectories:
-        import io
-
-        buf = io.BytesIO()
-        np.savez_compressed(buf, **{k.replace("/", "__"): v for k, v in trajectories.items()})
-        p = out / "trajectories.npz"
-        atomic_write_bytes(p, buf.getvalue())
-        written.append(p)
-    if figures and trajectories:
-        from gmmkvs_ros.experiments import figures as _figures
-
-        for path in _figures.make_all(results, trajectories, out):
-            written.append(path)
-            say(f"wrote {path}")
-    return written
-
-
-def write_seed_study(study: dict[str, Any], out_dir: str | os.PathLike) -> list[Path]:
-    """Write DIR/seeds.json and append the seed table to DIR/table.md (atomically)."""
-    out = Path(out_dir)
-    p_json = out / "seeds.json"
-    atomic_write_bytes(p_json, (json.dumps(study, indent=1, sort_keys=True) + "\n").encode())
-    p_md = out / "table.md"
-    old = p_md.read_text() if p_md.exists() else ""
-    atomic_write_bytes(p_md, (old + "\n" + seeds_markdown(study)).encode())
-    return [p_json]
