@@ -156,6 +156,135 @@ def _selection(sel: Any) -> dict[str, Any] | None:
     }
 
 
+def _prepare(demos: Sequence[Any], cfg: ArmConfig):
+    """Names, times (n_i,), tool paths (n_i, 3) m and reports of the preprocessed demos."""
+    from gmmkvs_ros.data.preprocess import preprocess
+    from gmmkvs_ros.robot.kinematics import ArmKinematics
+
+    kin = ArmKinematics()
+    names, times, tool, reports = [], [], [], []
+    for d in demos:
+        clean, rep = preprocess(d, motion_threshold=cfg.motion_threshold, rate=cfg.rate)
+        names.append(Path(d.source).name if d.source else f"demo_{len(names) + 1}")
+        times.append(clean.times)
+        tool.append(kin.fk_positions(clean.positions))
+        reports.append({"name": names[-1], "samples": clean.n_samples,
+                        "duration_s": float(clean.times[-1]),
+                        "trimmed_s": [rep["trim"]["removed_start_s"], rep["trim"]["removed_end_s"]]})
+    return names, times, tool, reports
+
+
+def _fit_gmm(method: str, X, T, cfg: ArmConfig):
+    from gmmkvs_ros.learning.model import TrajectoryModel
+
+    return TrajectoryModel(n_components="elbow" if method == "GMM" else "kvs",
+                           k_max=cfg.k_max, theta=cfg.theta, stabilize=True,
+                           mode="phase" if method == PHASE_METHOD else "state",
+                           random_state=cfg.random_state).fit(X, T)
+
+
+def _reproduce(m: str, X, T, y: np.ndarray, dt: float, cfg: ArmConfig, teacher_names):
+    """Method ``m`` learned from (T, X), run from y[0]: (Y (N, 3), the full rollout, notes)."""
+    N = y.shape[0]
+    if m == "DMP":
+        from gmmkvs_ros.experiments.baselines import DMPBaseline
+
+        dmp = DMPBaseline(n_weights_per_dim=cfg.dmp_weights).fit(T, X)
+        Y = dmp.rollout(y[0], dt, N - 1)
+        # the DMP reaches its goal at the teacher's duration: Y is the whole rollout
+        return Y, Y, {"teacher": teacher_names[dmp.teacher_index(y[0])]}
+    mod = _fit_gmm(m, X, T, cfg)
+    extra = {"k": int(mod.n_components_), "selection": _selection(mod.selection_)}
+    if m == PHASE_METHOD:
+        full = mod.generate(y[0], dt)  # exactly to the goal at the demonstrated pace
+        return _hold(full, N), full, extra
+    Y = _hold(mod.rollout(y[0], dt, n_steps=N - 1), N)
+    # post-hoc path comparison: the whole rollout, up to 60 s or the target
+    full = mod.rollout(y[0], dt, n_steps=int(round(POSTHOC_MAX_S / dt)))
+    return Y, full, extra
+
+
+def _scores(y: np.ndarray, Y: np.ndarray, full: np.ndarray, dt: float) -> dict[str, Any]:
+    """Errors of Y against y in time, and of the full rollout's path (mm)."""
+    from gmmkvs_ros.experiments.metrics import evaluate, peak_error
+
+    N = y.shape[0]
+    e = evaluate(y, Y)
+    ep = evaluate(arc_length_resample(y, N), arc_length_resample(full, N))
+    return {"mae_mm": e["mae"] * 1000.0, "rmse_mm": e["rmse"] * 1000.0,
+            "overall_mm": e["overall"] * 1000.0,
+            "final_distance_mm": e["final_distance"] * 1000.0,
+            "posthoc_path": {"mae_mm": ep["mae"] * 1000.0, "rmse_mm": ep["rmse"] * 1000.0,
+                             "overall_mm": ep["overall"] * 1000.0,
+                             "duration_s": (len(full) - 1) * dt,
+                             "final_distance_mm": float(np.linalg.norm(full[-1] - y[-1])) * 1000.0,
+                             "lift_error_mm": peak_error(y, full) * 1000.0}}
+
+
+def _summaries(rows: list[dict[str, Any]], methods: Sequence[str]):
+    """Per method: the averages of Table 2, and of the post-hoc path comparison."""
+    summary: dict[str, Any] = {}
+    posthoc: dict[str, Any] = {}
+    for m in methods:
+        r = [x for x in rows if x["method"] == m]
+        mae = float(np.mean([x["mae_mm"] for x in r]))
+        rmse = float(np.mean([x["rmse_mm"] for x in r]))
+        summary[m] = {"avg_mae_mm": mae, "avg_rmse_mm": rmse, "overall_mm": 0.5 * (mae + rmse)}
+        pm = float(np.mean([x["posthoc_path"]["mae_mm"] for x in r]))
+        pr = float(np.mean([x["posthoc_path"]["rmse_mm"] for x in r]))
+        posthoc[m] = {"avg_mae_mm": pm, "avg_rmse_mm": pr, "overall_mm": 0.5 * (pm + pr),
+                      "avg_floor_shift_mm": float(np.mean([x["floor_shift_mm"] for x in r])),
+                      "avg_floor_fade_mm": float(np.mean([x["floor_fade_mm"] for x in r])),
+                      "avg_lift_error_mm": float(np.mean([x["posthoc_path"]["lift_error_mm"] for x in r]))}
+    return summary, posthoc
+
+
+def _improvements(summary: dict[str, Any]) -> dict[str, Any]:
+    improvement = {}
+    if "GMM-KVS" in summary:
+        kv = summary["GMM-KVS"]["overall_mm"]
+        for base in ("GMM", "DMP"):
+            if base in summary:
+                ours = (summary[base]["overall_mm"] - kv) / summary[base]["overall_mm"]
+                paper = (PAPER_TABLE2[base]["overall"] - PAPER_TABLE2["GMM-KVS"]["overall"]) / \
+                    PAPER_TABLE2[base]["overall"]
+                improvement[f"GMM-KVS vs {base}"] = {"ours": ours, "paper": paper}
+    if PHASE_METHOD in summary and "GMM-KVS" in summary:
+        ph, st = summary[PHASE_METHOD]["overall_mm"], summary["GMM-KVS"]["overall_mm"]
+        improvement[f"{PHASE_METHOD} vs GMM-KVS"] = {"ours": (st - ph) / st, "paper": None}
+    return improvement
+
+
+def _held_out(j: int, ti: int, names, tool, LX, LT, cfg: ArmConfig, trajs, say) -> list[dict]:
+    """Test ``j``: every method learned from the other demonstrations, run from ti's start."""
+    from gmmkvs_ros.experiments.metrics import nearest_demo_floor
+
+    dt = 1.0 / cfg.rate
+    train = [i for i in range(len(tool)) if i != ti]
+    X, T = [LX[i] for i in train], [LT[i] for i in train]
+    y = tool[ti]
+    N = y.shape[0]
+    others = [tool[i] for i in train]
+    floors = {"floor_shift_mm": nearest_demo_floor(y, others, N)[0] * 1000.0,
+              "floor_fade_mm": nearest_demo_floor(y, others, N, adapt="fade")[0] * 1000.0}
+    trajs[f"test{j}/reference"] = y * 1000.0
+    rows = []
+    for m in cfg.methods:
+        t0 = time.perf_counter()
+        Y, full, extra = _reproduce(m, X, T, y, dt, cfg, [names[i] for i in train])
+        wall = time.perf_counter() - t0
+        if not np.all(np.isfinite(Y)):
+            raise ArmExperimentError(f"{m} diverged from the start of {names[ti]}")
+        row = {"test": j, "demonstration": names[ti], "method": m, "n_points": int(N),
+               **_scores(y, Y, full, dt), **floors, "wall_time_s": round(wall, 4), **extra}
+        rows.append(row)
+        trajs[f"test{j}/{m}"] = Y * 1000.0
+        trajs[f"test{j}/{m}/full"] = full * 1000.0
+        say(f"start {j} ({names[ti]}), {m}: MAE {row['mae_mm']:.3f} mm, RMSE "
+            f"{row['rmse_mm']:.3f} mm" + (f", k = {extra['k']}" if "k" in extra else ""))
+    return rows
+
+
 def run_arm_experiment(
     demos: Sequence[Any],
     cfg: ArmConfig | None = None,
@@ -179,12 +308,6 @@ def run_arm_experiment(
         ``demo/<name>`` (n_i, 3) tool paths in mm; ``test<j>/<method>`` generated (N, 3) mm;
         ``test<j>/reference`` (N, 3) mm.
     """
-    from gmmkvs_ros.experiments.baselines import DMPBaseline
-    from gmmkvs_ros.data.demos import preprocess
-    from gmmkvs_ros.robot.kinematics import ArmKinematics
-    from gmmkvs_ros.experiments.metrics import evaluate, nearest_demo_floor, peak_error
-    from gmmkvs_ros.learning.model import TrajectoryModel
-
     cfg = (cfg or ArmConfig()).validate()
     say = progress or (lambda msg: None)
     t_start = time.perf_counter()
@@ -195,110 +318,22 @@ def run_arm_experiment(
     bad = [i for i in tests if not 0 <= i < n]
     if bad or len(set(tests)) != len(tests):
         raise ArmExperimentError(f"test indices {list(tests)} must be distinct and in 0..{n - 1}")
-    kin = ArmKinematics()
-    names, times, tool, reports = [], [], [], []
-    for d in demos:
-        clean, rep = preprocess(d, motion_threshold=cfg.motion_threshold, rate=cfg.rate)
-        names.append(Path(d.source).name if d.source else f"demo_{len(names) + 1}")
-        times.append(clean.times)
-        tool.append(kin.fk_positions(clean.positions))
-        reports.append({"name": names[-1], "samples": clean.n_samples,
-                        "duration_s": float(clean.times[-1]),
-                        "trimmed_s": [rep["trim"]["removed_start_s"], rep["trim"]["removed_end_s"]]})
+    names, times, tool, reports = _prepare(demos, cfg)
     learn = [_learn_idx(len(t), cfg.learn_every) for t in times]
     LT = [t[i] for t, i in zip(times, learn)]
     LX = [x[i] for x, i in zip(tool, learn)]
-    dt = 1.0 / cfg.rate
     say(f"{n} demonstrations preprocessed ({sum(len(i) for i in learn)} learning points); "
         f"tests: {[names[i] for i in tests]}")
-
-    def fit_gmm(method: str, X, T):
-        return TrajectoryModel(n_components="elbow" if method == "GMM" else "kvs",
-                               k_max=cfg.k_max, theta=cfg.theta, stabilize=True,
-                               mode="phase" if method == PHASE_METHOD else "state",
-                               random_state=cfg.random_state).fit(X, T)
-
     # Fig 13: both k rules on all demonstrations
     curves = {}
     for m in [m for m in ("GMM", "GMM-KVS", PHASE_METHOD) if m in cfg.methods]:
-        mod = fit_gmm(m, LX, LT)
+        mod = _fit_gmm(m, LX, LT, cfg)
         curves[m] = _selection(mod.selection_)
         say(f"all demonstrations: {m} chooses k = {mod.n_components_}")
-
-    rows: list[dict[str, Any]] = []
     trajs: dict[str, np.ndarray] = {f"demo/{nm}": x * 1000.0 for nm, x in zip(names, tool)}
-    for j, ti in enumerate(tests, 1):
-        train = [i for i in range(n) if i != ti]
-        X, T = [LX[i] for i in train], [LT[i] for i in train]
-        y = tool[ti]
-        N = y.shape[0]
-        others = [tool[i] for i in train]
-        floors = {"floor_shift_mm": nearest_demo_floor(y, others, N)[0] * 1000.0,
-                  "floor_fade_mm": nearest_demo_floor(y, others, N, adapt="fade")[0] * 1000.0}
-        trajs[f"test{j}/reference"] = y * 1000.0
-        for m in cfg.methods:
-            t0 = time.perf_counter()
-            if m == "DMP":
-                dmp = DMPBaseline(n_weights_per_dim=cfg.dmp_weights).fit(T, X)
-                Y = dmp.rollout(y[0], dt, N - 1)
-                full = Y  # the DMP reaches its goal at the teacher's duration
-                extra = {"teacher": names[train[dmp.teacher_index(y[0])]]}
-            elif m == PHASE_METHOD:
-                mod = fit_gmm(m, X, T)
-                full = mod.generate(y[0], dt)  # exactly to the goal at the demonstrated pace
-                Y = _hold(full, N)
-                extra = {"k": int(mod.n_components_), "selection": _selection(mod.selection_)}
-            else:
-                mod = fit_gmm(m, X, T)
-                Y = _hold(mod.rollout(y[0], dt, n_steps=N - 1), N)
-                # post-hoc path comparison: the whole rollout, up to 60 s or the target
-                full = mod.rollout(y[0], dt, n_steps=int(round(POSTHOC_MAX_S / dt)))
-                extra = {"k": int(mod.n_components_), "selection": _selection(mod.selection_)}
-            wall = time.perf_counter() - t0
-            if not np.all(np.isfinite(Y)):
-                raise ArmExperimentError(f"{m} diverged from the start of {names[ti]}")
-            e = evaluate(y, Y)
-            ep = evaluate(arc_length_resample(y, N), arc_length_resample(full, N))
-            row = {"test": j, "demonstration": names[ti], "method": m, "n_points": int(N),
-                   "mae_mm": e["mae"] * 1000.0, "rmse_mm": e["rmse"] * 1000.0,
-                   "overall_mm": e["overall"] * 1000.0,
-                   "final_distance_mm": e["final_distance"] * 1000.0,
-                   "posthoc_path": {"mae_mm": ep["mae"] * 1000.0, "rmse_mm": ep["rmse"] * 1000.0,
-                                    "overall_mm": ep["overall"] * 1000.0,
-                                    "duration_s": (len(full) - 1) * dt,
-                                    "final_distance_mm": float(np.linalg.norm(full[-1] - y[-1])) * 1000.0,
-                                    "lift_error_mm": peak_error(y, full) * 1000.0},
-                   **floors, "wall_time_s": round(wall, 4), **extra}
-            rows.append(row)
-            trajs[f"test{j}/{m}"] = Y * 1000.0
-            trajs[f"test{j}/{m}/full"] = full * 1000.0
-            say(f"start {j} ({names[ti]}), {m}: MAE {row['mae_mm']:.3f} mm, RMSE "
-                f"{row['rmse_mm']:.3f} mm" + (f", k = {extra['k']}" if "k" in extra else ""))
-    summary: dict[str, Any] = {}
-    posthoc: dict[str, Any] = {}
-    for m in cfg.methods:
-        r = [x for x in rows if x["method"] == m]
-        mae = float(np.mean([x["mae_mm"] for x in r]))
-        rmse = float(np.mean([x["rmse_mm"] for x in r]))
-        summary[m] = {"avg_mae_mm": mae, "avg_rmse_mm": rmse, "overall_mm": 0.5 * (mae + rmse)}
-        pm = float(np.mean([x["posthoc_path"]["mae_mm"] for x in r]))
-        pr = float(np.mean([x["posthoc_path"]["rmse_mm"] for x in r]))
-        posthoc[m] = {"avg_mae_mm": pm, "avg_rmse_mm": pr, "overall_mm": 0.5 * (pm + pr),
-                      "avg_floor_shift_mm": float(np.mean([x["floor_shift_mm"] for x in r])),
-                      "avg_floor_fade_mm": float(np.mean([x["floor_fade_mm"] for x in r])),
-                      "avg_lift_error_mm": float(np.mean([x["posthoc_path"]["lift_error_mm"] for x in r]))}
-    improvement = {}
-    if "GMM-KVS" in summary:
-        kv = summary["GMM-KVS"]["overall_mm"]
-        for base in ("GMM", "DMP"):
-            if base in summary:
-                ours = (summary[base]["overall_mm"] - kv) / summary[base]["overall_mm"]
-                paper = (PAPER_TABLE2[base]["overall"] - PAPER_TABLE2["GMM-KVS"]["overall"]) / \
-                    PAPER_TABLE2[base]["overall"]
-                improvement[f"GMM-KVS vs {base}"] = {"ours": ours, "paper": paper}
-    if PHASE_METHOD in summary and "GMM-KVS" in summary:
-        ph, st = summary[PHASE_METHOD]["overall_mm"], summary["GMM-KVS"]["overall_mm"]
-        improvement[f"{PHASE_METHOD} vs GMM-KVS"] = {"ours": (st - ph) / st, "paper": None}
+    rows = [row for j, ti in enumerate(tests, 1)
+            for row in _held_out(j, ti, names, tool, LX, LT, cfg, trajs, say)]
+    summary, posthoc = _summaries(rows, cfg.methods)
     results = {
         "experiment": "arm (paper section 4.2, Table 2)",
         "protocol": "docs/demos.md",
@@ -307,7 +342,7 @@ def run_arm_experiment(
         "tests": [names[i] for i in tests],
         "rows": rows,
         "summary": summary,
-        "improvement": improvement,
+        "improvement": _improvements(summary),
         "posthoc_path_summary": posthoc,
         "posthoc_note": POSTHOC_NOTE,
         "paper_table2": PAPER_TABLE2,
