@@ -72,6 +72,8 @@ learner:
     motion_threshold: 0.01           # rad; idle start/end samples within this are trimmed
     resample_rate: 100.0             # Hz common grid (0 = keep the recorded samples)
     smoothing_window: 0.0            # s of Savitzky-Golay smoothing (0 = none)
+    train_in_worker: true            # train in a worker process at lower priority (false: in the node)
+    train_timeout: 600.0             # s; a longer training is stopped and fails
     diagnostics_period: 1.0          # s
 
 generator:
