@@ -63,7 +63,7 @@ def test_fixed_k_reports_no_curve(demo_dir):
 
 
 @pytest.mark.parametrize("sources,pattern", [
-    (("{root}/nope",), "no such bag or folder.*nope"),
+    (("{root}/nope",), "not found.*nope"),
     (("{root}/demo_corrupt",), "demo_corrupt"),  # named itself: must be usable
     (("{only_partial}",), "found 0 demonstrations.*1 unfinished.*gmmkvs recover"),
     ((), "no demonstrations given"),
@@ -158,6 +158,18 @@ def test_worker_returns_results_and_reraises_errors(worker):
     assert worker.call(_sleep, 0.01) == 0.01  # still serving after an error
 
 
+def _unpicklable_result():
+    return lambda: None
+
+
+def test_worker_reports_what_cannot_cross_the_process_boundary(worker):
+    with pytest.raises(RuntimeError, match="not transferable"):
+        worker.call(_unpicklable_result)
+    with pytest.raises(Exception, match="pickle|Can't|lambda"):
+        worker.call(lambda: None)  # refused before anything is sent
+    assert worker.call(_sleep, 0.0) == 0.0  # the same worker serves on
+
+
 def test_worker_timeout_stops_the_job_and_a_new_worker_serves_next(worker):
     pid = worker.call(os.getpid)
     with pytest.raises(WorkerTimeout, match="did not finish within 0.5 s"):
@@ -183,6 +195,6 @@ def test_training_runs_in_the_worker(demo_dir, worker, tmp_path):
                                                         k_max=4), str(model))
     assert rep.model_path == str(model) and rep.timings["save"] > 0
     assert MotionSkill.load(model).model_.n_components_ == rep.k
-    with pytest.raises(TrainingError, match="no such bag"):
+    with pytest.raises(TrainingError, match="not found"):
         worker.call(train_and_install, TrainingConfig(sources=(str(tmp_path / "x"),)), str(model))
     shutil.rmtree(tmp_path / "x", ignore_errors=True)

@@ -218,7 +218,7 @@ def _read(config: TrainingConfig, progress: Callable[[str], None]):
         raise TrainingError("no demonstrations given; pass bags or a folder of bags")
     missing = [p for p in paths if not os.path.exists(p)]
     if missing:
-        raise TrainingError(f"no such bag or folder: {', '.join(missing)}; record "
+        raise TrainingError(f"bag or folder not found: {', '.join(missing)}; record "
                             "demonstrations first or fix the path")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DemoWarning)

@@ -148,25 +148,28 @@ class Worker:
             self._ensure_started()
             conn = self._conn  # close() from another thread must not swap it mid-job
             try:
-                conn.send((fn, args))
+                conn.send((fn, args))  # a job that does not pickle raises here, sent nothing
                 done = conn.poll(timeout)
-                if done:
-                    ok, value = conn.recv()
-            except (EOFError, OSError) as err:
-                proc = self._proc
-                if proc is not None:
-                    proc.join(1.0)  # reap it, for its exit code
-                code = proc.exitcode if proc is not None else None
-                self._stop_process()
-                raise WorkerCrashed(f"the worker process died during the job (exit code "
-                                    f"{code}): {type(err).__name__}") from None
+                reply = conn.recv() if done else None
+            except (EOFError, OSError) as err:  # the pipe broke: the worker died
+                raise self._crashed(err) from None
             if not done:
                 self._stop_process()
                 raise WorkerTimeout(f"the job did not finish within {timeout:g} s and was "
                                     "stopped")
+        ok, value = reply
         if ok:
             return value
         raise value
+
+    def _crashed(self, err: BaseException) -> WorkerCrashed:
+        proc = self._proc
+        if proc is not None:
+            proc.join(1.0)  # reap it, for its exit code
+        code = proc.exitcode if proc is not None else None
+        self._stop_process()
+        return WorkerCrashed(f"the worker process died during the job (exit code {code}): "
+                             f"{type(err).__name__}")
 
     def warm_up(self, fn: Callable[[], Any] = _noop, timeout: float | None = None) -> None:
         """Start the worker and run ``fn`` there (e.g. imports), so the first job is fast."""

@@ -429,7 +429,9 @@ class LearnerNode(Node):
                                    if self.config.train_in_worker else ""))
 
     def destroy_node(self) -> None:
-        self._worker.close()
+        worker = getattr(self, "_worker", None)  # absent if a parameter was refused
+        if worker is not None:
+            worker.close()
         super().destroy_node()
 
     def _on_config(self, cfg: LearnerConfig) -> None:
