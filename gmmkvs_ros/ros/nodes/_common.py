@@ -8,7 +8,8 @@ table :class:`ParameterBinding`
 * validates the start-up values and raises :class:`ParameterError` (a ``ValueError``)
   naming every bad parameter and the accepted values, before the node creates any
   publisher or subscription,
-* reads the values into the node's frozen settings dataclass, and
+* reads the values into the node's frozen settings dataclass (made from the same table by
+  :func:`settings_from`, so no default is written twice), and
 * rejects bad ``ros2 param set`` calls with the same messages, then hands the node a
   fresh settings object through ``on_change``.
 
@@ -48,6 +49,7 @@ __all__ = [
     "ParamSpec",
     "ParameterError",
     "ParameterBinding",
+    "settings_from",
     "DiagnosticsPublisher",
     "OK",
     "WARN",
@@ -220,6 +222,51 @@ class ParamSpec:
         if self.check is not None:
             return self.check(value)
         return None
+
+
+#: Python type of each kind's value in a settings object (lists become tuples: frozen).
+_PY_TYPES: dict[str, Any] = {
+    "bool": bool, "int": int, "float": float, "str": str,
+    "float_list": tuple[float, ...], "int_list": tuple[int, ...],
+    "str_list": tuple[str, ...], "bool_list": tuple[bool, ...],
+}
+
+
+def settings_from(specs: Iterable[ParamSpec]) -> Callable[[type[S]], type[S]]:
+    """Class decorator: a frozen dataclass with one field per :class:`ParamSpec` of ``specs``.
+
+    Each field has the parameter's name, its kind's Python type and its default (lists
+    as tuples), so a node's settings class repeats nothing of its parameter table; the
+    decorated class body holds only docstring, properties and methods.
+
+    Parameters
+    ----------
+    specs : iterable of ParamSpec
+        The node's parameter table (its order is the fields' order).
+
+    Returns
+    -------
+    callable
+        ``decorator(cls) -> cls`` turned into ``dataclass(frozen=True)``; the table is kept
+        as ``cls.PARAM_SPECS``.
+    """
+    table = tuple(specs)
+
+    def decorate(cls: type[S]) -> type[S]:
+        own = dict(cls.__dict__.get("__annotations__", {}))
+        clash = [s.name for s in table if s.name in own or s.name in cls.__dict__]
+        if clash:
+            raise TypeError(f"{cls.__name__} defines {clash} itself; they come from the ParamSpec table")
+        annotations = {}
+        for spec in table:
+            annotations[spec.name] = _PY_TYPES[spec.resolved_kind()]
+            default = spec.default
+            setattr(cls, spec.name, tuple(default) if isinstance(default, list) else default)
+        cls.__annotations__ = {**annotations, **own}
+        cls.PARAM_SPECS = table  # type: ignore[attr-defined]
+        return dataclass(frozen=True)(cls)
+
+    return decorate
 
 
 def positive(name: str) -> Callable[[Any], str | None]:

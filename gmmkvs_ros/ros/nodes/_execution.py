@@ -42,7 +42,7 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 
 from gmmkvs_ros.ros.conversions import duration_from_seconds, seconds_from_duration, uuid_text
-from gmmkvs_ros.ros.nodes._common import ParameterBinding, ParameterError, ParamSpec
+from gmmkvs_ros.ros.nodes._common import ParameterBinding, ParameterError, ParamSpec, settings_from
 
 __all__ = ["EXECUTION_PARAMS", "ControllerExecution", "ExecutionError", "ExecutionSettings",
            "Outcome", "classify_result", "headline", "import_follow_joint_trajectory", "make_goal"]
@@ -59,19 +59,6 @@ _INVALID_GOAL, _PATH_TOLERANCE, _GOAL_TOLERANCE = -1, -4, -5
 
 class ExecutionError(RuntimeError):
     """A trajectory did not reach the controller (no server, rejected, no subscriber)."""
-
-
-@dataclass(frozen=True)
-class ExecutionSettings:
-    """Validated execution parameters (see :data:`EXECUTION_PARAMS`)."""
-
-    execution: str = "action"
-    action_name: str = DEFAULT_ACTION
-    server_timeout: float = 2.0
-    goal_time_tolerance: float = 0.5
-    path_tolerance: float = 0.1
-    goal_tolerance: float = 0.01
-    wait_for_result: bool = False
 
 
 def _tolerance_check(name: str):
@@ -107,6 +94,11 @@ EXECUTION_PARAMS: tuple[ParamSpec, ...] = (
               "true: ~/generate answers after the motion ends, with its result; false: once "
               "the goal is accepted"),
 )
+
+
+@settings_from(EXECUTION_PARAMS)
+class ExecutionSettings:
+    """Validated execution parameters (fields and defaults: :data:`EXECUTION_PARAMS`)."""
 
 
 def import_follow_joint_trajectory() -> tuple[Any, str]:

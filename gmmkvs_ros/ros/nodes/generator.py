@@ -56,7 +56,6 @@ import os
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -103,7 +102,9 @@ from gmmkvs_ros.ros.nodes._common import (
     ParameterBinding,
     ParameterError,
     ParamSpec,
+    positive,
     run_node,
+    settings_from,
 )
 from gmmkvs_ros.ros.nodes._execution import (
     EXECUTION_PARAMS,
@@ -128,64 +129,6 @@ class GenerationError(ValueError):
 
 class CancelledByStop(GenerationError):
     """A ``~/stop`` came while the plan was being computed: it is never sent."""
-
-
-@dataclass(frozen=True)
-class GeneratorConfig:
-    """Validated generator parameters (see :data:`PARAMS` for their meaning)."""
-
-    model_path: str = "~/gmmkvs_models/skill.json"
-    model_topic: str = "/learner/model"
-    joint_states_topic: str = "/joint_states"
-    trajectory_topic: str = "/joint_trajectory_controller/joint_trajectory"
-    robot_description_source: str = "file"
-    urdf_path: str = ""
-    base_frame: str = DEFAULT_BASE_FRAME
-    tool_frame: str = DEFAULT_TOOL_FRAME
-    joint_limits_path: str = ""
-    max_state_age: float = 0.5
-    max_start_speed: float = 0.01
-    dry_run: bool = False
-    velocity_scaling: float = 0.5
-    acceleration_scaling: float = 0.5
-    waypoint_period: float = 0.01
-    stop_duration: float = 0.2
-    stop_acceleration_scaling: float = 1.0
-    state_conflict_window: float = 10.0
-    diagnostics_period: float = 1.0
-    goal_position: tuple = ()
-    check_workspace: bool = True
-    check_self_collision: bool = True
-    workspace_box: tuple = ()
-    workspace_margin: float = 0.10
-    default_workspace_box: tuple = (-1.0, -1.0, -1.0, 1.0, 1.0, 1.25)
-    table_height: float = 0.0
-    table_margin: float = 0.03
-    self_collision_margin: float = 0.005
-    collision_sample_rate: float = 200.0
-    collision_urdf: str = ""
-
-    @property
-    def model_file(self) -> Path:
-        return Path(os.path.expanduser(self.model_path))
-
-    def workspace_settings(self) -> Any:
-        """The :class:`~gmmkvs_ros.robot.collision.WorkspaceSettings` of these parameters."""
-        from gmmkvs_ros.robot.collision import WorkspaceSettings
-
-        return WorkspaceSettings(
-            check_workspace=self.check_workspace, check_self_collision=self.check_self_collision,
-            workspace_box=tuple(self.workspace_box) or None,
-            workspace_margin=self.workspace_margin,
-            default_workspace_box=tuple(self.default_workspace_box),
-            table_height=self.table_height, table_margin=self.table_margin,
-            self_collision_margin=self.self_collision_margin,
-            sample_rate=self.collision_sample_rate,
-            collision_urdf=os.path.expanduser(self.collision_urdf) or None)
-
-
-def _positive(name: str):
-    return lambda v: None if v > 0 else f"{name}={v!r} must be greater than 0"
 
 
 #: Coarse reach check of goal_position (m from the base origin); the plan checks the goal
@@ -251,12 +194,12 @@ PARAMS: tuple[ParamSpec, ...] = (
               min=0.001, max=10.0),
     ParamSpec("max_start_speed", 0.01,
               "rad/s; a plan starts only when every measured joint speed is below this",
-              min=0.0, max=1.0, check=_positive("max_start_speed")),
+              min=0.0, max=1.0, check=positive("max_start_speed")),
     ParamSpec("dry_run", False, "Plan and publish the preview only; nothing to the controller"),
     ParamSpec("velocity_scaling", 0.5, "Fraction of the joint velocity limits, in (0, 1]",
-              min=0.0, max=1.0, check=_positive("velocity_scaling")),
+              min=0.0, max=1.0, check=positive("velocity_scaling")),
     ParamSpec("acceleration_scaling", 0.5, "Fraction of the joint acceleration limits, in (0, 1]",
-              min=0.0, max=1.0, check=_positive("acceleration_scaling")),
+              min=0.0, max=1.0, check=positive("acceleration_scaling")),
     ParamSpec("waypoint_period", 0.01, "Seconds between trajectory points sent to the controller",
               min=0.001, max=1.0),
     ParamSpec("stop_duration", 0.2,
@@ -264,7 +207,7 @@ PARAMS: tuple[ParamSpec, ...] = (
               min=0.01, max=5.0),
     ParamSpec("stop_acceleration_scaling", 1.0,
               "Fraction of the joint acceleration limits ~/stop may brake with, in (0, 1]",
-              min=0.0, max=1.0, check=_positive("stop_acceleration_scaling")),
+              min=0.0, max=1.0, check=positive("stop_acceleration_scaling")),
     ParamSpec("state_conflict_window", 10.0,
               "Seconds ~/generate is refused after two streams of the arm's joints were seen "
               "(stamps or sequence numbers going back)", min=0.0, max=3600.0),
@@ -298,6 +241,29 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("collision_urdf", "", "URDF whose <collision> cylinders are the link capsules, "
               "attached to the arm by joint name (empty: the package's config/aubo_c5.urdf)"),
 )
+
+
+@settings_from(PARAMS)
+class GeneratorConfig:
+    """Validated generator parameters (fields, defaults and meaning: :data:`PARAMS`)."""
+
+    @property
+    def model_file(self) -> Path:
+        return Path(os.path.expanduser(self.model_path))
+
+    def workspace_settings(self) -> Any:
+        """The :class:`~gmmkvs_ros.robot.collision.WorkspaceSettings` of these parameters."""
+        from gmmkvs_ros.robot.collision import WorkspaceSettings
+
+        return WorkspaceSettings(
+            check_workspace=self.check_workspace, check_self_collision=self.check_self_collision,
+            workspace_box=tuple(self.workspace_box) or None,
+            workspace_margin=self.workspace_margin,
+            default_workspace_box=tuple(self.default_workspace_box),
+            table_height=self.table_height, table_margin=self.table_margin,
+            self_collision_margin=self.self_collision_margin,
+            sample_rate=self.collision_sample_rate,
+            collision_urdf=os.path.expanduser(self.collision_urdf) or None)
 
 
 class GeneratorNode(Node):

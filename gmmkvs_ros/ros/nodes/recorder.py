@@ -28,7 +28,6 @@ import math
 import shutil
 import sys
 from collections import deque
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -53,6 +52,7 @@ from gmmkvs_ros.ros.nodes._common import (
     ParamSpec,
     positive,
     run_node,
+    settings_from,
 )
 
 __all__ = ["Recorder", "RecorderSettings", "main"]
@@ -114,31 +114,9 @@ SPECS = (
 )
 
 
-@dataclass(frozen=True)
+@settings_from(SPECS)
 class RecorderSettings:
-    """Validated parameters of :class:`Recorder`."""
-
-    joint_states_topic: str
-    qos_reliability: str
-    qos_depth: int
-    joint_names: tuple[str, ...]
-    demo_dir: str
-    demo_name: str
-    name_prefix: str
-    segmentation: str
-    speed_threshold: float
-    still_time: float
-    min_duration: float
-    pre_roll: float
-    max_duration: float
-    gap_factor: float
-    max_message_bytes: int
-    stamp_tolerance: float
-    chunk_size: int
-    flush_period: float
-    fsync: bool
-    recover_on_start: bool
-    status_period: float
+    """Validated parameters of :class:`Recorder` (fields and defaults: :data:`SPECS`)."""
 
 
 #: Kinds of refused messages, in the order reports list them.

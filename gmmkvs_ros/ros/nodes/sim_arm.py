@@ -74,7 +74,15 @@ from gmmkvs_ros.ros.conversions import (
     uuid_text,
 )
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES
-from gmmkvs_ros.ros.nodes._common import OK, WARN, DiagnosticsPublisher, ParameterBinding, ParamSpec, run_node
+from gmmkvs_ros.ros.nodes._common import (
+    OK,
+    WARN,
+    DiagnosticsPublisher,
+    ParameterBinding,
+    ParamSpec,
+    run_node,
+    settings_from,
+)
 from gmmkvs_ros.ros.nodes._execution import import_follow_joint_trajectory
 
 __all__ = ["READY_POSE", "SimArm", "Spline", "check_trajectory_msg", "goal_tolerances", "main"]
@@ -157,30 +165,9 @@ SPECS = (
 )
 
 
-@dataclass(frozen=True)
+@settings_from(SPECS)
 class SimArmSettings:
-    """Validated parameters of :class:`SimArm`."""
-
-    joint_names: tuple[str, ...]
-    initial_positions: tuple[float, ...]
-    publish_rate: float
-    joint_states_topic: str
-    trajectory_topic: str
-    action_name: str
-    path_tolerance: float
-    goal_tolerance: float
-    stopped_velocity_tolerance: float
-    goal_time: float
-    fault_stalled_joint: str
-    fault_stall_after: float
-    fault_lagging_joint: str
-    fault_lag: float
-    check_limits: bool
-    hand_guided_bag: str
-    hand_guided_speed: float
-    hand_guided_approach_time: float
-    hand_guided_hold_before: float
-    hand_guided_hold_after: float
+    """Validated parameters of :class:`SimArm` (fields and defaults: :data:`SPECS`)."""
 
 
 class Spline:
