@@ -51,7 +51,7 @@ MODULES = {
         "gmmkvs_ros.learning.model.x__is_int__mutmut_*"]),
     "kselect": ("gmmkvs_ros/learning/kselect.py", [
         f"gmmkvs_ros.learning.kselect.x_{f}__mutmut_*" for f in (
-            "select_k", "_select", "_validate_X", "_validate_theta", "_choice", "standardize",
+            "select_k", "_select", "_validate_X", "standardize",
             "kvs_choose", "smp_log", "_kmeans_path")]),
     "braking": ("gmmkvs_ros/robot/braking.py", ["gmmkvs_ros.robot.braking.*"]),
 }

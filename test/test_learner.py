@@ -280,7 +280,7 @@ def test_bad_parameter_rejected_at_start_up(domain, work):
     finally:
         proc.close()
     assert rc == 2, out
-    assert "theta" in out and "positive" in out, out
+    assert "theta=-1.0 is not valid" in out and "> 0" in out, out
 
 
 @pytest.mark.ends_module_nodes

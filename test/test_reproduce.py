@@ -107,7 +107,7 @@ def test_bad_configuration_is_rejected(capsys, tmp_path):
         sim.SimulationConfig(starts_per_side=5).validate()
     with pytest.raises(SystemExit):
         cli.main(["reproduce", "--out", str(tmp_path), "--theta", "-1"])
-    assert "theta must be" in capsys.readouterr().err
+    assert "theta=-1.0 is not valid" in capsys.readouterr().err
 
 
 def test_seed_study_reruns_the_same_experiment(quick_run, tmp_path):

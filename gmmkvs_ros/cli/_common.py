@@ -16,49 +16,22 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-
-K_METHODS = ("kvs", "elbow", "bic")
-
-
-def k_choice(value: str) -> str | int:
-    """``--k``: kvs, elbow, bic or a positive integer."""
-    v = value.strip().lower()
-    if v in K_METHODS:
-        return v
-    try:
-        k = int(v)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--k must be one of {', '.join(K_METHODS)} or a number of components >= 1, "
-            f"got {value!r}") from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"--k must be >= 1 components, got {k}")
-    return k
+from gmmkvs_ros.learning.params import TRAJECTORY_MODEL_CONSTRAINTS, cli_type
 
 
-def theta_value(value: str) -> str | float:
-    """``--theta``: auto or a finite number > 0."""
-    if value.strip().lower() == "auto":
-        return "auto"
-    try:
-        v = float(value)
-    except ValueError:
-        v = float("nan")
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"--theta must be 'auto' or a finite number > 0, got {value!r}")
-    return v
+def model_arg(name: str) -> Callable[[str], Any]:
+    """argparse ``type=`` of TrajectoryModel's hyperparameter ``name``.
+
+    Parsed and checked against :data:`~gmmkvs_ros.learning.params.TRAJECTORY_MODEL_CONSTRAINTS`,
+    the table the estimator and the learner node use: same bounds, same error text.
+    """
+    return cli_type(TRAJECTORY_MODEL_CONSTRAINTS, name, argparse.ArgumentTypeError)
 
 
-def positive_int(name: str) -> Callable[[str], int]:
-    def parse(value: str) -> int:
-        try:
-            v = int(value)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer >= 1, got {value!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer >= 1, got {v}")
-        return v
-    return parse
+#: ``--k``: kvs, elbow, bic or a number of components.
+k_choice = model_arg("n_components")
+#: ``--theta``: auto or a finite number > 0.
+theta_value = model_arg("theta")
 
 
 def positive_float(name: str, allow_zero: bool = False) -> Callable[[str], float]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gmmkvs_ros.cli._common import Progress, fail, positive_int, theta_value
+from gmmkvs_ros.cli._common import Progress, fail, model_arg, theta_value
 
 NAME = "evaluate"
 HELP = ("The paper's arm experiment (Table 2): DMP, GMM (elbow k) and GMM-KVS (state mode) "
@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--methods", nargs="+", choices=("DMP", "GMM", "GMM-KVS", "GMM-KVS-phase"),
                         default=["DMP", "GMM", "GMM-KVS", "GMM-KVS-phase"],
                         help="methods (default all four; GMM-KVS-phase is the product's default)")
-    parser.add_argument("--k-max", type=positive_int("--k-max"), default=15, help="protocol: 15")
+    parser.add_argument("--k-max", type=model_arg("k_max"), default=15, help="protocol: 15")
     parser.add_argument("--theta", type=theta_value, default="auto", help="protocol: auto")
     parser.add_argument("--topic", default="/joint_states", help="JointState topic")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")

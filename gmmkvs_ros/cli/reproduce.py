@@ -14,19 +14,8 @@ HELP = ("reproduce the paper's simulation experiment (DMP vs GMM vs GMM-KVS on i
         "2-D systems): results.json, table.md and Figs 4-10 in --out DIR")
 
 
-def _theta(value: str):
-    if value == "auto":
-        return value
-    try:
-        v = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"theta must be 'auto' or a number > 0, got {value!r}")
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"theta must be 'auto' or a number > 0, got {value!r}")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from gmmkvs_ros.cli._common import model_arg, theta_value
     from gmmkvs_ros.experiments.simulation import METHODS
 
     parser.add_argument("--out", required=True, metavar="DIR",
@@ -38,11 +27,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true",
                         help="one start inside and one outside per system instead of three each")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    parser.add_argument("--k-max", type=int, default=15,
+    parser.add_argument("--k-max", type=model_arg("k_max"), default=15,
                         help="largest k tried by the k rules (protocol: 15)")
-    parser.add_argument("--theta", type=_theta, default="auto",
+    parser.add_argument("--theta", type=theta_value, default="auto",
                         help="KVS scaling weight: 'auto' (protocol) or a number > 0")
-    parser.add_argument("--random-state", type=int, default=0,
+    parser.add_argument("--random-state", type=model_arg("random_state"), default=0,
                         help="seed of k-means / EM (protocol: 0)")
     parser.add_argument("--seeds", nargs="+", type=int, metavar="S",
                         help="also rerun with these seeds (robustness study): DIR/seeds.json "

@@ -16,8 +16,7 @@ from gmmkvs_ros.cli._common import (
     fail,
     float_list,
     k_choice,
-    positive_float,
-    positive_int,
+    model_arg,
     read_and_preprocess,
     theta_value,
 )
@@ -36,14 +35,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="learn tool positions (cartesian, default) or the six joints")
     parser.add_argument("--k", type=k_choice, default="kvs", metavar="kvs|elbow|bic|N",
                         help="how k is chosen, or k itself (default kvs)")
-    parser.add_argument("--k-max", type=positive_int("--k-max"), default=15,
+    parser.add_argument("--k-max", type=model_arg("k_max"), default=15,
                         help="largest k tried (default 15)")
     parser.add_argument("--theta", type=theta_value, default="auto",
                         help="KVS scaling weight: 'auto' or a number > 0 (default auto)")
     parser.add_argument("--tool-offset", default="0,0,0", metavar="X,Y,Z",
                         help="tool point in the flange frame, m (default 0,0,0)")
-    parser.add_argument("--random-state", type=int, default=0, help="seed of k-means/EM (default 0)")
-    parser.add_argument("--reg-covar", type=positive_float("--reg-covar"), default=None,
+    parser.add_argument("--random-state", type=model_arg("random_state"), default=0, help="seed of k-means/EM (default 0)")
+    parser.add_argument("--reg-covar", type=model_arg("reg_covar"), default=None,
                         help="added to covariance diagonals in the standardised space "
                              "(default: TrajectoryModel's); raise it if EM reports a "
                              "non positive-definite covariance")

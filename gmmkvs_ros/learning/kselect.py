@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-import numbers
 import warnings
 from typing import Any, Sequence
 
@@ -29,6 +28,8 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import GaussianMixture
 from sklearn.utils import check_random_state
 from threadpoolctl import threadpool_limits
+
+from gmmkvs_ros.learning.params import K_METHODS, SELECT_K_CONSTRAINTS, validate_params
 
 __all__ = [
     "KSelection",
@@ -46,9 +47,9 @@ __all__ = [
     "DEFAULT_THETA_DIVISOR",
 ]
 
-METHODS = ("kvs", "elbow", "bic")
-RULES = ("min", "slope")
-SCALES = ("standard", "none")
+METHODS = K_METHODS
+RULES = SELECT_K_CONSTRAINTS["rule"][0].options
+SCALES = SELECT_K_CONSTRAINTS["scale"][0].options
 #: theta = SSE(k=1) / DEFAULT_THETA_DIVISOR when theta="auto" (see docs/kselect.md).
 DEFAULT_THETA_DIVISOR = 10.0
 
@@ -282,9 +283,7 @@ def _validate_X(X: Any, k_max: Any) -> tuple[np.ndarray, int]:
         raise SelectionInputError(
             f"X contains NaN or inf in {bad} row(s); remove or interpolate them first"
         )
-    if isinstance(k_max, bool) or not isinstance(k_max, numbers.Integral) or k_max < 1:
-        raise SelectionInputError(f"k_max must be an integer >= 1, got {k_max!r}")
-    k_max = int(k_max)
+    k_max = int(k_max)  # an integer in range: select_k checked it against the table
     n_distinct = np.unique(X, axis=0).shape[0]
     if k_max > n_distinct:
         raise SelectionInputError(
@@ -292,30 +291,6 @@ def _validate_X(X: Any, k_max: Any) -> tuple[np.ndarray, int]:
             f"lower k_max to at most {n_distinct} or provide more distinct data"
         )
     return X, k_max
-
-
-def _validate_theta(theta: Any) -> float | str:
-    if isinstance(theta, str):
-        if theta != "auto":
-            raise SelectionInputError(f"theta must be 'auto' or a positive number, got {theta!r}")
-        return theta
-    if isinstance(theta, bool) or not isinstance(theta, numbers.Real):
-        raise SelectionInputError(f"theta must be 'auto' or a positive number, got {theta!r}")
-    theta = float(theta)
-    if not (math.isfinite(theta) and theta > 0.0):
-        raise SelectionInputError(
-            f"theta must be a finite number > 0, got {theta!r}; use theta='auto' for the "
-            "scale-invariant default"
-        )
-    return theta
-
-
-def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> str:
-    if value not in allowed:
-        raise SelectionInputError(
-            f"unknown {name} {value!r}; choose one of {', '.join(map(repr, allowed))}"
-        )
-    return value
 
 
 def _kmeans_path(Xs: np.ndarray, k_max: int, random_state, n_init: int, max_iter: int):
@@ -429,16 +404,12 @@ def select_k(
     SelectionInputError
         For bad X, k_max, theta, method, rule or scale (a ValueError subclass).
     """
-    method = _choice("method", method, METHODS)
-    rule = _choice("rule", rule, RULES)
-    scale = _choice("scale", scale, SCALES)
+    validate_params(SELECT_K_CONSTRAINTS, {
+        "method": method, "rule": rule, "scale": scale, "k_max": k_max, "theta": theta,
+        "n_init": n_init, "theta_divisor": theta_divisor, "random_state": random_state,
+        "max_iter": max_iter, "reg_covar": reg_covar}, SelectionInputError)
     X, k_max = _validate_X(X, k_max)
-    theta = _validate_theta(theta)
-    if isinstance(n_init, bool) or not isinstance(n_init, numbers.Integral) or n_init < 1:
-        raise SelectionInputError(f"n_init must be an integer >= 1, got {n_init!r}")
-    if not (isinstance(theta_divisor, numbers.Real) and math.isfinite(theta_divisor)
-            and theta_divisor > 0):
-        raise SelectionInputError(f"theta_divisor must be a finite number > 0, got {theta_divisor!r}")
+    theta = theta if theta == "auto" else float(theta)
     uses_slope = method == "elbow" or (method == "kvs" and rule == "slope")
     if uses_slope and k_max < 3:
         raise SelectionInputError(

@@ -61,6 +61,11 @@ from gmmkvs_ros.learning.kselect import (
     select_k,
     standardize,
 )
+from gmmkvs_ros.learning.params import (
+    TRAJECTORY_MODEL_CONSTRAINTS,
+    constraint_message,
+    validate_params,
+)
 from gmmkvs_ros.learning.stability import Stabilizer, StabilityError, compile_rollout, fit_stabilizer
 
 __all__ = [
@@ -83,9 +88,6 @@ FILE_VERSION = 2
 _READABLE_VERSIONS = (1, 2)
 #: rollout(n_steps=None) stops after this many steps at the latest.
 DEFAULT_MAX_STEPS = 100_000
-_MODES = ("state", "time", "phase")
-_BLENDS = ("minjerk", "linear")
-_START_PHASES = ("nearest", "zero")
 # start_phase="nearest": phases searched (grid points over [0, max fraction]); a start
 # nearest the last 10 % still gets that last 10 % of the motion.
 _NEAREST_GRID = 181
@@ -96,7 +98,6 @@ _NEAREST_MAX_FRACTION = 0.9
 PHASE_THETA_DIVISOR = 100.0
 #: generate() in state mode gives up after max_duration = this x duration_ by default.
 STATE_HORIZON_FACTOR = 10.0
-_K_METHODS = ("kvs", "elbow", "bic")
 #: Limits on a model file a reader accepts (a real model is a few kB to a few MB): the
 #: file itself, its number of npz entries and their decompressed total. A zip bomb or a
 #: planted file is refused before it can exhaust memory or stall a node.
@@ -179,7 +180,8 @@ def blend_profile(u: np.ndarray, kind: str = "minjerk") -> np.ndarray:
         return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
     if kind == "linear":
         return u
-    raise ModelInputError(f"offset_blend={kind!r} is not valid; use one of {_BLENDS}")
+    raise ModelInputError(constraint_message("offset_blend", kind,
+                                             TRAJECTORY_MODEL_CONSTRAINTS["offset_blend"]))
 
 
 # --------------------------------------------------------------------------- model
@@ -314,6 +316,9 @@ class TrajectoryModel:
         self.offset_blend = offset_blend
         self.start_phase = start_phase
 
+    #: Accepted hyperparameter values (the one table the CLI and the learner node share).
+    _parameter_constraints = TRAJECTORY_MODEL_CONSTRAINTS
+
     _PARAMS = ("n_components", "k_max", "theta", "mode", "stabilize", "reg_covar",
                "random_state", "rule", "scale", "n_init", "velocity_window",
                "velocity_polyorder", "max_iter", "theta_divisor", "offset_blend",
@@ -329,48 +334,7 @@ class TrajectoryModel:
 
     # ------------------------------------------------------------------ validation
     def _validate_params(self) -> None:
-        nc = self.n_components
-        if isinstance(nc, str):
-            if nc not in _K_METHODS:
-                raise ModelInputError(
-                    f"n_components={nc!r} is not valid; use one of 'kvs', 'elbow', 'bic' or "
-                    "a positive integer"
-                )
-        elif not _is_int(nc) or nc < 1:
-            raise ModelInputError(
-                f"n_components must be 'kvs', 'elbow', 'bic' or an integer >= 1, got {nc!r}"
-            )
-        if not _is_int(self.k_max) or self.k_max < 1:
-            raise ModelInputError(f"k_max must be an integer >= 1, got {self.k_max!r}")
-        if self.mode not in _MODES:
-            raise ModelInputError(
-                f"mode={self.mode!r} is not valid; use 'phase', 'state' or 'time'")
-        td = self.theta_divisor
-        if td is not None and (isinstance(td, bool) or not isinstance(td, numbers.Real)
-                               or not (math.isfinite(td) and td > 0)):
-            raise ModelInputError(f"theta_divisor must be None or a finite number > 0, got {td!r}")
-        if self.start_phase not in _START_PHASES:
-            raise ModelInputError(
-                f"start_phase={self.start_phase!r} is not valid; use one of {_START_PHASES}")
-        if self.offset_blend not in _BLENDS:
-            raise ModelInputError(
-                f"offset_blend={self.offset_blend!r} is not valid; use one of {_BLENDS}")
-        if not isinstance(self.stabilize, (bool, np.bool_)):
-            raise ModelInputError(f"stabilize must be True or False, got {self.stabilize!r}")
-        r = self.reg_covar
-        if isinstance(r, bool) or not isinstance(r, numbers.Real) or not (math.isfinite(r) and r >= 0):
-            raise ModelInputError(f"reg_covar must be a finite number >= 0, got {r!r}")
-        if not _is_int(self.n_init) or self.n_init < 1:
-            raise ModelInputError(f"n_init must be an integer >= 1, got {self.n_init!r}")
-        if not _is_int(self.max_iter) or self.max_iter < 1:
-            raise ModelInputError(f"max_iter must be an integer >= 1, got {self.max_iter!r}")
-        w = self.velocity_window
-        if isinstance(w, bool) or not isinstance(w, numbers.Real) or not (math.isfinite(w) and w > 0):
-            raise ModelInputError(f"velocity_window must be a number of seconds > 0, got {w!r}")
-        if not _is_int(self.velocity_polyorder) or not 1 <= self.velocity_polyorder <= 5:
-            raise ModelInputError(
-                f"velocity_polyorder must be an integer in 1..5, got {self.velocity_polyorder!r}"
-            )
+        validate_params(self._parameter_constraints, self.get_params(), ModelInputError)
 
     @staticmethod
     def _validate_data(positions: Any, times: Any) -> tuple[list[np.ndarray], list[np.ndarray]]:

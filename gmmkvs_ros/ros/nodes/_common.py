@@ -45,11 +45,14 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, Si
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from gmmkvs_ros.learning.params import check_param, describe, parse_text
+
 __all__ = [
     "ParamSpec",
     "ParameterError",
     "ParameterBinding",
     "settings_from",
+    "check_settings",
     "DiagnosticsPublisher",
     "OK",
     "WARN",
@@ -118,6 +121,12 @@ class ParamSpec:
     check : callable, optional
         ``check(value) -> str | None``; a returned string is the reason the value is
         rejected (for constraints ranges cannot express, e.g. strictly positive).
+    table : mapping, optional
+        A :mod:`gmmkvs_ros.learning.params` constraint table holding ``name`` (e.g.
+        ``TRAJECTORY_MODEL_CONSTRAINTS``): the value (text parsed as the CLI parses it)
+        is checked against it with its error text, and its interval is the advertised
+        range text (``additional_constraints``). Give no ``min``/``max`` then: the table is
+        the one declaration.
     """
 
     name: str
@@ -130,6 +139,11 @@ class ParamSpec:
     length: int | None = None
     read_only: bool = False
     check: Callable[[Any], str | None] | None = None
+    table: Mapping[str, Sequence[Any]] | None = None
+
+    def __post_init__(self) -> None:
+        if self.table is not None and (self.min is not None or self.max is not None):
+            raise ValueError(f"parameter {self.name!r}: bounds come from its table; drop min/max")
 
     def resolved_kind(self) -> str:
         """The parameter's kind (explicit, or inferred from the default)."""
@@ -170,16 +184,22 @@ class ParamSpec:
             read_only=self.read_only,
         )
         notes = []
-        if kind == "int" and (self.min is not None or self.max is not None):
-            lo = int(self.min) if self.min is not None else -(2**63)
-            hi = int(self.max) if self.max is not None else 2**63 - 1
+        vmin, vmax = self.min, self.max
+        if kind == "int" and (vmin is not None or vmax is not None):
+            lo = int(vmin) if vmin is not None else -(2**63)
+            hi = int(vmax) if vmax is not None else 2**63 - 1
             desc.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=1)]
-        elif kind == "float" and (self.min is not None or self.max is not None):
-            lo = float(self.min) if self.min is not None else -sys.float_info.max
-            hi = float(self.max) if self.max is not None else sys.float_info.max
+        elif kind == "float" and (vmin is not None or vmax is not None):
+            lo = float(vmin) if vmin is not None else -sys.float_info.max
+            hi = float(vmax) if vmax is not None else sys.float_info.max
             desc.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
-        elif kind.endswith("_list") and (self.min is not None or self.max is not None):
-            notes.append(f"each element in [{self.min}, {self.max}]")
+        elif kind.endswith("_list") and (vmin is not None or vmax is not None):
+            notes.append(f"each element in [{vmin}, {vmax}]")
+        if self.table is not None:
+            # The accepted values as text, no integer/floating_point_range: rclpy would
+            # reject an out-of-range set with its own message before the table's check,
+            # and the estimator, the CLI and the node must say the same thing.
+            notes.append(describe(self.table[self.name]))
         if self.choices:
             notes.append("one of: " + ", ".join(self.choices))
         if self.length is not None:
@@ -190,6 +210,8 @@ class ParamSpec:
     def validate(self, value: Any) -> str | None:
         """Return why ``value`` is not acceptable, or None if it is."""
         kind = self.resolved_kind()
+        if kind == "str" and not isinstance(value, str):
+            return f"{self.name}={value!r} must be text"
         texts = [value] if kind == "str" else (list(value) if kind == "str_list" else [])
         for i, text in enumerate(texts):
             where = self.name if kind == "str" else f"{self.name}[{i}]"
@@ -201,7 +223,7 @@ class ParamSpec:
         if kind.endswith("_list") and len(value) > MAX_LIST_LENGTH:
             return f"{self.name} has {len(value)} elements; at most {MAX_LIST_LENGTH} are accepted"
         if kind in ("int", "float"):
-            if kind == "float" and not math.isfinite(value):
+            if kind == "float" and self.table is None and not math.isfinite(value):
                 return f"{self.name}={value!r} is not a finite number"
             if self.min is not None and value < self.min:
                 return f"{self.name}={value!r} is below the minimum {self.min}"
@@ -219,6 +241,11 @@ class ParamSpec:
                     return f"{self.name}[{i}]={v!r} is above the maximum {self.max}"
         if self.choices is not None and value not in self.choices:
             return f"{self.name}={value!r} is not allowed; use one of: {', '.join(self.choices)}"
+        if self.table is not None:
+            parsed = parse_text(self.table, self.name, value) if kind == "str" else value
+            reason = check_param(self.table, self.name, parsed)
+            if reason:
+                return reason
         if self.check is not None:
             return self.check(value)
         return None
@@ -267,6 +294,23 @@ def settings_from(specs: Iterable[ParamSpec]) -> Callable[[type[S]], type[S]]:
         return dataclass(frozen=True)(cls)
 
     return decorate
+
+
+def check_settings(settings: Any) -> list[str]:
+    """Why each field of a :func:`settings_from` object is unacceptable (empty: all fine).
+
+    For settings built without a node (tests, the ROS-free training path): the same
+    per-parameter checks and texts as ``ros2 param set`` gets.
+    """
+    problems = []
+    for spec in type(settings).PARAM_SPECS:
+        value = getattr(settings, spec.name)
+        if spec.resolved_kind().endswith("_list"):
+            value = list(value)
+        reason = spec.validate(value)
+        if reason:
+            problems.append(reason)
+    return problems
 
 
 def positive(name: str) -> Callable[[Any], str | None]:

@@ -37,18 +37,24 @@ from std_srvs.srv import Trigger
 
 from gmmkvs_ros.ros.conversions import trigger_message
 from gmmkvs_ros.data.fileio import atomic_path
+from gmmkvs_ros.learning.params import K_METHODS as MODEL_K_METHODS
+from gmmkvs_ros.learning.params import TRAJECTORY_MODEL_CONSTRAINTS, coerce
 from gmmkvs_ros.ros.nodes._common import (
     OK,
     WARN,
     DiagnosticsPublisher,
     ParameterBinding,
     ParamSpec,
+    check_settings,
     run_node,
+    settings_from,
 )
 
 NODE_NAME = "learner"
 SPACES = ("cartesian", "joint")
-K_METHODS = ("kvs", "elbow", "bic", "fixed")
+#: The model's k selection methods, and "fixed" (use n_components).
+K_METHODS = (*MODEL_K_METHODS, "fixed")
+_MODEL = TRAJECTORY_MODEL_CONSTRAINTS
 
 
 class LearnerConfigError(ValueError):
@@ -62,121 +68,62 @@ class TrainingError(ValueError):
 # --------------------------------------------------------------------------------------
 # Configuration (ROS-free, so it is tested without a graph)
 # --------------------------------------------------------------------------------------
-@dataclass(frozen=True)
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("demo_dir", "~/gmmkvs_demos",
+              "Folder of demonstration bags (searched recursively); used when bag_paths is empty"),
+    ParamSpec("bag_paths", (), "Bags or folders to train from instead of demo_dir", kind="str_list"),
+    ParamSpec("topic", "/joint_states", "sensor_msgs/JointState topic inside the bags",
+              check=lambda v: None if v.startswith("/") else
+              f"topic={v!r} must be an absolute topic name like /joint_states"),
+    ParamSpec("space", "cartesian", "Learning space: cartesian (tool position + IK) or joint",
+              choices=SPACES),
+    ParamSpec("k_method", "kvs",
+              "k selection: kvs (the paper's S_MP), elbow, bic, or fixed (uses n_components)",
+              choices=K_METHODS),
+    ParamSpec("n_components", 7, "Number of mixture components when k_method is fixed",
+              table=_MODEL),
+    ParamSpec("k_max", 15, "Largest k tried by the selection (k = 1..k_max)", table=_MODEL),
+    ParamSpec("theta", "auto",
+              "theta of the S_MP criterion: 'auto' or a positive number written as text, e.g. '0.5'",
+              table=_MODEL),
+    ParamSpec("stabilize", True, "Guarantee that rollouts converge to the target"),
+    ParamSpec("random_state", 0, "Seed of k-means and EM", table=_MODEL),
+    ParamSpec("reg_covar", 1e-6,
+              "Regularisation added to the covariance diagonals in EM (raise if EM fails)",
+              table=_MODEL),
+    ParamSpec("tool_offset", (0.0, 0.0, 0.0), "Tool point in the flange frame [x, y, z], metres",
+              kind="float_list", length=3, min=-1.0, max=1.0),
+    ParamSpec("model_path", "~/gmmkvs_models/skill.json",
+              "Model file written atomically after each successful training",
+              check=lambda v: None if v.strip() else "model_path is empty; set it to the model file to write"),
+    ParamSpec("plot_dir", "", "Folder of the PNG plots (empty: the model's folder)"),
+    ParamSpec("write_plots", True, "Write PNG plots (k-selection curve, rollouts) after training"),
+    ParamSpec("min_demos", 1, "Fewest demonstrations a training accepts", min=1, max=10000),
+    ParamSpec("use_header_stamp", True,
+              "Use JointState header stamps rather than bag receive times"),
+    ParamSpec("motion_threshold", 0.01,
+              "rad; idle start/end samples closer than this to the end poses are trimmed",
+              min=1e-6, max=0.5),
+    ParamSpec("resample_rate", 100.0, "Hz of the common resampling grid (0: keep the samples)",
+              min=0.0, max=10000.0),
+    ParamSpec("smoothing_window", 0.0, "Seconds of Savitzky-Golay smoothing (0: none)",
+              min=0.0, max=10.0),
+    ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
+              min=0.05, max=60.0, read_only=True),
+)
+
+
+@settings_from(PARAMS)
 class LearnerConfig:
-    """Validated learner parameters.
-
-    Attributes
-    ----------
-    demo_dir : str
-        Folder searched (recursively, by ``core.demos.load_training_set``) for demonstration bags.
-    bag_paths : tuple of str
-        When not empty, exactly these bags/folders are used instead of ``demo_dir``
-        (empty strings are ignored).
-    topic : str
-        Topic holding sensor_msgs/JointState in the bags.
-    space : {"cartesian", "joint"}
-        Learning space of the skill.
-    k_method : {"kvs", "elbow", "bic", "fixed"}
-        How the number of mixture components is chosen; "fixed" uses ``n_components``.
-    n_components : int
-        Number of components when ``k_method == "fixed"``.
-    k_max : int
-        Largest k considered by the selection methods.
-    theta : "auto" or float
-        θ of the paper's S_MP criterion ("auto" lets the core resolve it).
-    stabilize : bool
-        Enforce convergence of rollouts to the target.
-    random_state : int
-        Seed of k-means / EM.
-    reg_covar : float
-        Added to the covariance diagonals in EM (raise it when EM reports a singular
-        covariance, e.g. for noise-free synthetic demonstrations).
-    tool_offset : tuple of 3 float
-        Tool point in the flange frame, metres.
-    model_path : str
-        Where the model file is written (atomically).
-    plot_dir : str
-        Folder of the PNG plots; empty means the model's folder.
-    write_plots : bool
-        Write the PNG plots after each training.
-    min_demos : int
-        Fewer usable demonstrations than this fail the training.
-    use_header_stamp : bool
-        Prefer JointState header stamps over bag receive times.
-    motion_threshold : float
-        rad; idle samples at the start and end closer than this to the end poses are trimmed.
-    resample_rate : float
-        Hz of the common resampling grid; 0 keeps the recorded samples.
-    smoothing_window : float
-        Seconds of the Savitzky-Golay smoothing window; 0 means no smoothing.
-    diagnostics_period : float
-        Seconds between /diagnostics messages.
+    """Learner parameters (fields, defaults and meaning: :data:`PARAMS`; k_max, n_components,
+    theta, reg_covar and random_state are checked against TrajectoryModel's constraint table).
     """
-
-    demo_dir: str = "~/gmmkvs_demos"
-    bag_paths: tuple[str, ...] = ()
-    topic: str = "/joint_states"
-    space: str = "cartesian"
-    k_method: str = "kvs"
-    n_components: int = 7
-    k_max: int = 15
-    theta: Any = "auto"
-    stabilize: bool = True
-    random_state: int = 0
-    reg_covar: float = 1e-6
-    tool_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    model_path: str = "~/gmmkvs_models/skill.json"
-    plot_dir: str = ""
-    write_plots: bool = True
-    min_demos: int = 1
-    use_header_stamp: bool = True
-    motion_threshold: float = 0.01
-    resample_rate: float = 100.0
-    smoothing_window: float = 0.0
-    diagnostics_period: float = 1.0
 
     def validate(self) -> "LearnerConfig":
         """Return self if every field is usable, else raise :class:`LearnerConfigError`."""
-        errors: list[str] = []
-        if self.space not in SPACES:
-            errors.append(f"space={self.space!r} is not one of {', '.join(SPACES)}")
-        if self.k_method not in K_METHODS:
-            errors.append(f"k_method={self.k_method!r} is not one of {', '.join(K_METHODS)}")
-        if not 1 <= int(self.k_max) <= 50:
-            errors.append(f"k_max={self.k_max} must be in 1..50")
-        if not 1 <= int(self.n_components) <= 50:
-            errors.append(f"n_components={self.n_components} must be in 1..50")
-        try:
-            resolve_theta(self.theta)
-        except LearnerConfigError as err:
-            errors.append(str(err))
-        if not (math.isfinite(self.reg_covar) and 0.0 < self.reg_covar <= 1.0):
-            errors.append(f"reg_covar={self.reg_covar} must be in (0, 1]")
-        if self.random_state < 0:
-            errors.append(f"random_state={self.random_state} must be >= 0")
-        if len(self.tool_offset) != 3 or not all(
-            math.isfinite(v) and abs(v) <= 1.0 for v in self.tool_offset
-        ):
-            errors.append(
-                f"tool_offset={list(self.tool_offset)} must be 3 finite numbers within 1 m"
-            )
-        if not self.model_path.strip():
-            errors.append("model_path is empty; set it to the model file to write")
+        errors = check_settings(self)
         if not self.bag_list and not self.demo_dir.strip():
             errors.append("demo_dir is empty and no bag_paths are given; set one of them")
-        if self.min_demos < 1:
-            errors.append(f"min_demos={self.min_demos} must be >= 1")
-        if not self.topic.startswith("/"):
-            errors.append(f"topic={self.topic!r} must be an absolute topic name like /joint_states")
-        if not (math.isfinite(self.motion_threshold) and 0.0 < self.motion_threshold <= 0.5):
-            errors.append(f"motion_threshold={self.motion_threshold} must be in (0, 0.5] rad")
-        if not (math.isfinite(self.resample_rate) and 0.0 <= self.resample_rate <= 10000.0):
-            errors.append(f"resample_rate={self.resample_rate} must be in [0, 10000] Hz (0: keep)")
-        if not (math.isfinite(self.smoothing_window) and 0.0 <= self.smoothing_window <= 10.0):
-            errors.append(f"smoothing_window={self.smoothing_window} must be in [0, 10] s (0: none)")
-        if not (math.isfinite(self.diagnostics_period) and 0.05 <= self.diagnostics_period <= 60):
-            errors.append(f"diagnostics_period={self.diagnostics_period} must be in [0.05, 60] s")
         if errors:
             raise LearnerConfigError("invalid learner parameters: " + "; ".join(errors))
         return self
@@ -205,29 +152,34 @@ class LearnerConfig:
 
 
 def resolve_theta(value: Any) -> str | float:
-    """θ as the core takes it: "auto" or a positive finite float.
+    """θ as the core takes it: "auto" or a positive finite float (text parsed as the CLI does).
 
     Raises
     ------
     LearnerConfigError
         For 0, negative, NaN/inf or text that is neither "auto" nor a number.
     """
-    if isinstance(value, str):
-        text = value.strip().lower()
-        if text == "auto":
-            return "auto"
-        try:
-            value = float(text)
-        except ValueError:
-            raise LearnerConfigError(
-                f"theta={value!r} is neither 'auto' nor a number; use 'auto' or a positive value"
-            ) from None
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise LearnerConfigError(f"theta={value!r} must be 'auto' or a positive number")
-    value = float(value)
-    if not math.isfinite(value) or value <= 0.0:
-        raise LearnerConfigError(f"theta={value} must be 'auto' or a positive finite number")
-    return value
+    theta = coerce(_MODEL, "theta", value, LearnerConfigError)
+    return theta if theta == "auto" else float(theta)
+
+
+def _cross_check(values: Mapping[str, Any]) -> str | None:
+    try:
+        config_from_values(values)
+    except LearnerConfigError as err:
+        return str(err)
+    return None
+
+
+def config_from_values(values: Mapping[str, Any]) -> LearnerConfig:
+    """Build and validate a :class:`LearnerConfig` from parameter values (name -> value)."""
+    names = {f.name for f in fields(LearnerConfig)}
+    kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in values.items() if k in names}
+    try:
+        cfg = LearnerConfig(**kwargs)
+    except TypeError as err:
+        raise LearnerConfigError(f"invalid learner parameters: {err}") from err
+    return cfg.validate()
 
 
 # --------------------------------------------------------------------------------------
@@ -574,75 +526,6 @@ def _training_space(skill: Any, q: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 # ROS node
 # --------------------------------------------------------------------------------------
-def _theta_check(value: str) -> str | None:
-    try:
-        resolve_theta(value)
-    except LearnerConfigError as err:
-        return str(err)
-    return None
-
-
-PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("demo_dir", "~/gmmkvs_demos",
-              "Folder of demonstration bags (searched recursively); used when bag_paths is empty"),
-    ParamSpec("bag_paths", (), "Bags or folders to train from instead of demo_dir", kind="str_list"),
-    ParamSpec("topic", "/joint_states", "sensor_msgs/JointState topic inside the bags"),
-    ParamSpec("space", "cartesian", "Learning space: cartesian (tool position + IK) or joint",
-              choices=SPACES),
-    ParamSpec("k_method", "kvs",
-              "k selection: kvs (the paper's S_MP), elbow, bic, or fixed (uses n_components)",
-              choices=K_METHODS),
-    ParamSpec("n_components", 7, "Number of mixture components when k_method is fixed",
-              min=1, max=50),
-    ParamSpec("k_max", 15, "Largest k tried by the selection (k = 1..k_max)", min=1, max=50),
-    ParamSpec("theta", "auto",
-              "theta of the S_MP criterion: 'auto' or a positive number written as text, e.g. '0.5'",
-              check=_theta_check),
-    ParamSpec("stabilize", True, "Guarantee that rollouts converge to the target"),
-    ParamSpec("random_state", 0, "Seed of k-means and EM", min=0, max=2**31 - 1),
-    ParamSpec("reg_covar", 1e-6,
-              "Regularisation added to the covariance diagonals in EM (raise if EM fails)",
-              min=1e-12, max=1.0),
-    ParamSpec("tool_offset", (0.0, 0.0, 0.0), "Tool point in the flange frame [x, y, z], metres",
-              kind="float_list", length=3, min=-1.0, max=1.0),
-    ParamSpec("model_path", "~/gmmkvs_models/skill.json",
-              "Model file written atomically after each successful training"),
-    ParamSpec("plot_dir", "", "Folder of the PNG plots (empty: the model's folder)"),
-    ParamSpec("write_plots", True, "Write PNG plots (k-selection curve, rollouts) after training"),
-    ParamSpec("min_demos", 1, "Fewest demonstrations a training accepts", min=1, max=10000),
-    ParamSpec("use_header_stamp", True,
-              "Use JointState header stamps rather than bag receive times"),
-    ParamSpec("motion_threshold", 0.01,
-              "rad; idle start/end samples closer than this to the end poses are trimmed",
-              min=1e-6, max=0.5),
-    ParamSpec("resample_rate", 100.0, "Hz of the common resampling grid (0: keep the samples)",
-              min=0.0, max=10000.0),
-    ParamSpec("smoothing_window", 0.0, "Seconds of Savitzky-Golay smoothing (0: none)",
-              min=0.0, max=10.0),
-    ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
-              min=0.05, max=60.0, read_only=True),
-)
-
-
-def _cross_check(values: Mapping[str, Any]) -> str | None:
-    try:
-        config_from_values(values)
-    except LearnerConfigError as err:
-        return str(err)
-    return None
-
-
-def config_from_values(values: Mapping[str, Any]) -> LearnerConfig:
-    """Build and validate a :class:`LearnerConfig` from parameter values (name -> value)."""
-    names = {f.name for f in fields(LearnerConfig)}
-    kwargs = {k: (tuple(v) if isinstance(v, list) else v) for k, v in values.items() if k in names}
-    try:
-        cfg = LearnerConfig(**kwargs)
-    except TypeError as err:
-        raise LearnerConfigError(f"invalid learner parameters: {err}") from err
-    return cfg.validate()
-
-
 class LearnerNode(Node):
     """Trains the motion skill on ``~/train`` and announces it on ``~/model``.
 
