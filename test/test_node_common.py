@@ -114,3 +114,44 @@ def test_runtime_sets_validated_then_applied(make):
     assert ok.successful
     assert binding.settings.lo == 2.0 and binding.settings.hi == 3.0
     assert changes and changes[-1] is binding.settings
+
+
+def test_settings_class_generated_from_the_table():
+    from dataclasses import FrozenInstanceError, fields
+
+    from gmmkvs_ros.ros.nodes._common import check_settings, settings_from
+
+    @settings_from(SPECS)
+    class Generated:
+        """Only methods here: fields and defaults come from SPECS."""
+
+        def span(self):
+            return self.hi - self.lo
+
+    assert [f.name for f in fields(Generated)] == [s.name for s in SPECS]
+    g = Generated()
+    assert g.rate == 200.0 and g.pose == (0.0,) * 6 and g.names == () and g.span() == 0.9
+    with pytest.raises(FrozenInstanceError):
+        g.rate = 1.0
+    assert Generated.PARAM_SPECS == SPECS
+    assert check_settings(g) == []
+    assert check_settings(Generated(rate=0.5, mode="x")) == [
+        "rate=0.5 is below the minimum 1.0",
+        "mode='x' is not allowed; use one of: manual, auto"]
+    with pytest.raises(TypeError, match="rate"):
+        settings_from(SPECS)(type("Twice", (), {"__annotations__": {"rate": float}}))
+
+
+def test_table_backed_spec_uses_the_constraint_table():
+    from gmmkvs_ros.learning.params import TRAJECTORY_MODEL_CONSTRAINTS as T
+
+    k = ParamSpec("k_max", 15, "k", table=T)
+    theta = ParamSpec("theta", "auto", "t", table=T)
+    assert "an integer in [1, 50]" in k.descriptor().additional_constraints
+    assert not k.descriptor().integer_range  # rclpy's own range text would come first
+    assert k.validate(0) == "k_max=0 is not valid; it must be an integer in [1, 50]"
+    assert theta.validate("0.5") is None and theta.validate(" AUTO ") is None
+    assert theta.validate("-1") == ("theta=-1.0 is not valid; it must be 'auto' or a finite "
+                                    "number > 0")
+    with pytest.raises(ValueError, match="bounds come from its table"):
+        ParamSpec("k_max", 15, "k", table=T, max=9)

@@ -21,6 +21,8 @@ import numbers
 from dataclasses import dataclass
 from typing import Any, Mapping, Sequence
 
+import numpy as np
+
 __all__ = [
     "Interval",
     "Options",
@@ -118,7 +120,7 @@ class Boolean(Constraint):
     """True or False (numpy bools included)."""
 
     def is_satisfied_by(self, value: Any) -> bool:
-        return isinstance(value, bool) or type(value).__name__ == "bool_"
+        return isinstance(value, (bool, np.bool_))
 
     def __str__(self) -> str:
         return "True or False"
