@@ -26,6 +26,8 @@ ALLOWED = {
     "ros": {"data", "learning", "robot", "app"},
     "cli": {"data", "learning", "robot", "app", "experiments", "ros", "core"},
 }
+#: gmmkvs_ros/errors.py, the error hierarchy's bases: it imports nothing, every layer raises them.
+ALLOWED = {"errors": set(), **{layer: deps | {"errors"} for layer, deps in ALLOWED.items()}}
 #: third-party roots only the ROS adapter layer (and the CLI that drives the graph) may import.
 #: ament_index_python is not among them: it is a pure-Python file lookup (data/paths.py uses
 #: it, optionally, to find the installed share folder).
@@ -79,7 +81,7 @@ SOURCES = sorted(PACKAGE.rglob("*.py"))
 
 def test_every_module_belongs_to_a_layer():
     stray = [str(p.relative_to(PACKAGE)) for p in SOURCES
-             if p.parent == PACKAGE and p.name != "__init__.py"]
+             if p.parent == PACKAGE and p.name != "__init__.py" and p.stem not in ALLOWED]
     assert not stray, f"modules outside the layers (put them in one of {sorted(ALLOWED)}): {stray}"
 
 

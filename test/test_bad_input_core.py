@@ -1,7 +1,8 @@
 """Bad-input matrix, ROS-free surfaces (issue 7 item 1): bags, demonstrations, k selection,
 model files.
 
-Each case asserts: the exception is a ValueError subclass of the module's own error type,
+Each case asserts: the exception is the module's own error type (a GmmkvsError: a ValueError
+for bad input, an OSError for an unreadable bag or model file),
 its message names the problem (and the file where there is one), and nothing on disk was
 changed (sha256 of every file before/after). Bags are written with rosbags' writer
 (test/bad_bags.py), not with the project's, so the reader meets foreign files.
@@ -29,6 +30,7 @@ from bad_bags import (
     write_joint_bag,
     write_string_bag,
 )
+from gmmkvs_ros.errors import GmmkvsError
 from gmmkvs_ros.data import demos as demos_mod
 from gmmkvs_ros.learning import kselect
 from gmmkvs_ros.learning import model as model_mod
@@ -154,7 +156,7 @@ def test_bad_bag_is_refused_clearly(case, tmp_path):
     build, pattern, stage = BAG_CASES[case]
     path = build(tmp_path)
     before = tree_digest(tmp_path)
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(GmmkvsError) as info:
         _read_and_prepare(path)
     err = info.value
     msg = str(err)
@@ -405,7 +407,7 @@ def test_bad_model_file(case, saved_model, tmp_path):
     bad = tmp_path / "model.json"
     bad.write_bytes(make(good))
     digest = file_digest(bad)
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(GmmkvsError) as info:
         model_mod.TrajectoryModel.load(bad)
     assert isinstance(info.value, model_mod.ModelFileError), f"{type(info.value).__name__}: {info.value}"
     msg = str(info.value)
@@ -422,7 +424,7 @@ def test_model_file_crafted_to_run_code_does_not(kind, suffix, saved_model, tmp_
     sentinel = tmp_path / "PWNED"
     bad = tmp_path / f"model{suffix}"
     bad.write_bytes(_crafted(kind, good, tmp_path, sentinel))
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(GmmkvsError) as info:
         model_mod.TrajectoryModel.load(bad)
     assert isinstance(info.value, model_mod.ModelFileError), f"{type(info.value).__name__}: {info.value}"
     assert not sentinel.exists(), "loading a model file executed code"
@@ -507,7 +509,7 @@ def test_skill_file_for_another_arm_is_refused(case, saved_skill, tmp_path):
     fn, pattern = SKILL_CASES[case]
     bad = tmp_path / "skill.npz"
     bad.write_bytes(_edit_skill_meta(good, fn))
-    with pytest.raises(ValueError) as info:
+    with pytest.raises(GmmkvsError) as info:
         skill_mod.MotionSkill.load(bad)
     assert isinstance(info.value, model_mod.ModelFileError), f"{type(info.value).__name__}: {info.value}"
     assert re.search(pattern, str(info.value), re.I) and bad.name in str(info.value), str(info.value)

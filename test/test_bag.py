@@ -150,7 +150,7 @@ def test_refuses_existing_bag_and_bad_input(tmp_path):
             w.add_topic("/x", "nope_msgs/msg/Nothing")
         with pytest.raises(BagWriteError, match="absolute"):
             w.add_topic("x", JS)
-    assert isinstance(BagWriteError("x"), ValueError)
+    assert isinstance(BagWriteError("x"), OSError) and not isinstance(BagWriteError("x"), ValueError)
 
 
 _CHILD = textwrap.dedent(

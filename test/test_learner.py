@@ -15,6 +15,7 @@ import pytest
 import rosgraph as rg
 from bad_bags import mcap_of, motion, write_joint_bag
 
+from gmmkvs_ros.errors import GmmkvsError
 from gmmkvs_ros.ros.nodes.learner import LearnerConfig, LearnerConfigError, train
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -127,7 +128,7 @@ def test_failed_training_keeps_previous_model(demo_dir, corrupt_bag, tmp_path):
     train(LearnerConfig(**base))
     before = model.read_bytes()
     for bad in ([str(corrupt_bag)], [str(tmp_path / "does_not_exist")]):
-        with pytest.raises(ValueError):
+        with pytest.raises(GmmkvsError):
             train(LearnerConfig(**base, bag_paths=tuple(bad)))
         assert model.read_bytes() == before
         assert sorted(p.name for p in tmp_path.iterdir()) == ["skill.json"]

@@ -190,7 +190,7 @@ def test_bad_files_raise_model_file_error(tmp_path, fitted):
         with pytest.raises(ModelFileError) as info:
             TrajectoryModel.load(bad)
         assert str(bad) in str(info.value), name
-        assert isinstance(info.value, ValueError)
+        assert isinstance(info.value, OSError) and not isinstance(info.value, ValueError)
 
 
 def test_crafted_pickle_is_never_executed(tmp_path):

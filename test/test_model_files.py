@@ -143,7 +143,7 @@ def test_bad_model_file_refused_for_its_reason(saved, tmp_path, case, kind):
     with pytest.raises(ModelFileError, match=match) as info:
         TrajectoryModel.load(bad)
     assert str(info.value).startswith(f"{bad}: "), info.value
-    assert isinstance(info.value, ValueError)
+    assert isinstance(info.value, OSError) and not isinstance(info.value, ValueError)
 
 
 @pytest.mark.parametrize("kind", KINDS)

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
+from gmmkvs_ros.errors import CliError
 
 NAME = "demo"
 HELP = (
@@ -44,7 +45,7 @@ _SERVICES = ("/sim_arm/hand_guide", "/recorder/start", "/recorder/stop", "/learn
              "/generator/generate", "/generator/stop")
 
 
-class DemoFailed(RuntimeError):
+class DemoFailed(CliError, RuntimeError):
     """A step of the demo failed; the message says which and why."""
 
 

@@ -5,6 +5,7 @@ import argparse
 from pathlib import Path
 
 from gmmkvs_ros.cli._common import Progress, fail, model_arg, theta_value
+from gmmkvs_ros.errors import GmmkvsError
 
 NAME = "evaluate"
 HELP = ("The paper's arm experiment (Table 2): DMP, GMM (elbow k) and GMM-KVS (state mode) "
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         written = write_outputs(results, trajs, args.out, figures=not args.no_figures)
     except (DemoError, ArmExperimentError) as err:
         return fail(NAME, str(err))
-    except ValueError as err:  # model / selection input errors
+    except (GmmkvsError, ValueError) as err:  # package errors (before OSError: BagError is one)
         return fail(NAME, str(err))
     except OSError as err:
         return fail(NAME, f"cannot write {args.out}: {err}")

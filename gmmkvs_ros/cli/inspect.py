@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from gmmkvs_ros.cli._common import fail
+from gmmkvs_ros.errors import GmmkvsError
 
 NAME = "inspect"
 HELP = "Summarize a bag, a folder of bags or a model file (topics, joint-state demonstration, k, ...)."
@@ -171,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
     for p in args.paths:
         try:
             out.extend(inspect_path(p, args.topic))
-        except ValueError as err:
+        except (GmmkvsError, ValueError) as err:  # ModelFileError / BagError are OSErrors
             return fail(NAME, str(err))
     if args.json:
         print(json.dumps(out, indent=1, default=str))

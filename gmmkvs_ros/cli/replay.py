@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Iterator
 
 from gmmkvs_ros.cli._common import positive_float
+from gmmkvs_ros.errors import CliError
 
 NAME = "replay"
 HELP = ("Publish the recorded /joint_states of bags into the live ROS 2 graph at the "
@@ -36,7 +37,7 @@ EXIT_NO_SUBSCRIBER = 3
 EXIT_INTERRUPTED = 130
 
 
-class ReplayError(ValueError):
+class ReplayError(CliError, ValueError):
     """A bag cannot be replayed; the message names the bag and what to do."""
 
 

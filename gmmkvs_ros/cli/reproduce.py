@@ -9,6 +9,8 @@ import argparse
 import sys
 import time
 
+from gmmkvs_ros.errors import GmmkvsError
+
 NAME = "reproduce"
 HELP = ("reproduce the paper's simulation experiment (DMP vs GMM vs GMM-KVS on its three "
         "2-D systems): results.json, table.md and Figs 4-10 in --out DIR")
@@ -70,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         if args.seeds:
             study = seed_study(cfg, args.seeds, progress=progress)
             written += write_seed_study(study, args.out)
-    except ValueError as err:
+    except (GmmkvsError, ValueError) as err:
         print(f"gmmkvs reproduce: {err}", file=sys.stderr)
         return 2
     summ = results["summary"]

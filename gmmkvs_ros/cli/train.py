@@ -20,6 +20,7 @@ from gmmkvs_ros.cli._common import (
     read_and_preprocess,
     theta_value,
 )
+from gmmkvs_ros.errors import GmmkvsError
 
 NAME = "train"
 HELP = ("Learn a motion (GMM with k chosen by KVS, elbow or BIC; GMR) from demonstration "
@@ -89,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         skill.fit([d.times for d in demos], [d.positions for d in demos])
-    except ValueError as err:  # SkillInputError, ModelInputError, SelectionInputError
+    except (GmmkvsError, ValueError) as err:  # SkillInputError, ModelInputError, SelectionInputError
         msg = str(err)
         if "k_max" in msg or "k-max" in msg:
             msg += f" (--k-max {args.k_max})"

@@ -41,6 +41,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from gmmkvs_ros.data.fileio import atomic_write_text
+from gmmkvs_ros.errors import DataError, StorageError
 
 __all__ = [
     "BagError",
@@ -71,7 +72,7 @@ _INFINITE = {"sec": 9223372036, "nsec": 854775807}
 _TYPESTORE = None
 
 
-class BagError(ValueError):
+class BagError(DataError, StorageError):
     """A bag cannot be written, read or recovered; the message names the path and the fix."""
 
 

@@ -21,6 +21,7 @@ from typing import Any
 
 from gmmkvs_ros.data.bag import BagError, RecoveryReport, find_partial_bags, recover_bag
 from gmmkvs_ros.data.fileio import fsync_dir
+from gmmkvs_ros.errors import DataError
 
 __all__ = [
     "STAGING",
@@ -42,7 +43,7 @@ _NAME_PART = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 _PREFIX = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
 
 
-class DemoPathError(ValueError):
+class DemoPathError(DataError, ValueError):
     """A demonstration name or path would leave ``demo_dir`` or is not a valid name."""
 
 

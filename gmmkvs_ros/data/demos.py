@@ -31,6 +31,7 @@ from gmmkvs_ros.data.bag import (
     jazzy_typestore,
 )
 from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.errors import DataError
 
 __all__ = [
     "DemoError",
@@ -51,7 +52,7 @@ JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 _BAG_SUFFIXES = (".mcap", ".db3", ".bag")
 
 
-class DemoError(ValueError):
+class DemoError(DataError, ValueError):
     """A demonstration file cannot be used; the message names the file and the fix."""
 
 

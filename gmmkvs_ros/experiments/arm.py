@@ -25,6 +25,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from gmmkvs_ros.data.fileio import atomic_write_bytes
+from gmmkvs_ros.errors import ExperimentsError
 
 __all__ = [
     "ArmConfig",
@@ -59,7 +60,7 @@ POSTHOC_NOTE = (
 )
 
 
-class ArmExperimentError(ValueError):
+class ArmExperimentError(ExperimentsError, ValueError):
     """The experiment cannot run on these inputs; the message says what to change."""
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+from gmmkvs_ros.errors import ExperimentsError
 
 __all__ = ["DMPBaseline", "DMPBaselineError"]
 
@@ -31,7 +32,7 @@ _TEACHERS = ("nearest", "mean")
 _START_VELOCITIES = ("teacher", "zero")
 
 
-class DMPBaselineError(ValueError):
+class DMPBaselineError(ExperimentsError, ValueError):
     """Bad demonstrations, options or queries for :class:`DMPBaseline`."""
 
 

@@ -31,6 +31,7 @@ import math
 from typing import Any, Sequence
 
 import numpy as np
+from gmmkvs_ros.errors import ExperimentsError
 
 __all__ = [
     "MetricsError", "point_errors", "mae", "rmse", "final_distance", "evaluate",
@@ -42,7 +43,7 @@ __all__ = [
 DEFAULT_SHAPE_POINTS = 200
 
 
-class MetricsError(ValueError):
+class MetricsError(ExperimentsError, ValueError):
     """Inputs that cannot be compared point by point."""
 
 

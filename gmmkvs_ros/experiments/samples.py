@@ -40,6 +40,7 @@ import numpy as np
 
 from gmmkvs_ros.data.demos import Demonstration, write_demonstration
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.errors import ExperimentsError
 
 __all__ = [
     "DEFAULT_SEED",
@@ -72,7 +73,7 @@ MIN_MANIPULABILITY = 0.03
 ENCODER_STEP = 2 * math.pi / 2**20
 
 
-class SampleError(ValueError):
+class SampleError(ExperimentsError, ValueError):
     """The sample design cannot be realised (IK failure, limit, singularity)."""
 
 

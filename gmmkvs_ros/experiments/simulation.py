@@ -27,6 +27,7 @@ import numpy as np
 from gmmkvs_ros.experiments import systems as S
 from gmmkvs_ros.experiments.baselines import DMPBaseline
 from gmmkvs_ros.data.fileio import atomic_write_bytes
+from gmmkvs_ros.errors import ExperimentsError
 
 __all__ = [
     "METHODS",
@@ -84,7 +85,7 @@ PAPER_CI95 = {
 PAPER_K_KVS = {"system1": 7, "system2": 6, "system3": 6}
 
 
-class ExperimentError(ValueError):
+class ExperimentError(ExperimentsError, ValueError):
     """Bad experiment configuration (unknown method/system, empty start list, ...)."""
 
 

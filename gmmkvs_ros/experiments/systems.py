@@ -18,6 +18,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 from scipy.integrate import solve_ivp
+from gmmkvs_ros.errors import ExperimentsError
 
 __all__ = [
     "BenchmarkSystem",
@@ -40,7 +41,7 @@ RTOL = 1e-10
 ATOL = 1e-12
 
 
-class BenchmarkSystemError(ValueError):
+class BenchmarkSystemError(ExperimentsError, ValueError):
     """A benchmark system was asked for with an unknown name or bad arguments."""
 
 

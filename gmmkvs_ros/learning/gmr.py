@@ -20,13 +20,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 from scipy.linalg import solve_triangular
+from gmmkvs_ros.errors import LearningError
 
 __all__ = ["GMR", "GMRError"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
 
-class GMRError(ValueError):
+class GMRError(LearningError, ValueError):
     """A mixture that cannot be conditioned (bad shapes, not positive definite)."""
 
 

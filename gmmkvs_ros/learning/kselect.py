@@ -30,6 +30,7 @@ from sklearn.utils import check_random_state
 from threadpoolctl import threadpool_limits
 
 from gmmkvs_ros.learning.params import K_METHODS, SELECT_K_CONSTRAINTS, validate_params
+from gmmkvs_ros.errors import LearningError
 
 __all__ = [
     "KSelection",
@@ -54,7 +55,7 @@ SCALES = SELECT_K_CONSTRAINTS["scale"][0].options
 DEFAULT_THETA_DIVISOR = 10.0
 
 
-class SelectionInputError(ValueError):
+class SelectionInputError(LearningError, ValueError):
     """Bad input to :func:`select_k`; the message names the problem and the fix."""
 
 

@@ -67,6 +67,7 @@ from gmmkvs_ros.learning.params import (
     validate_params,
 )
 from gmmkvs_ros.learning.stability import Stabilizer, StabilityError, compile_rollout, fit_stabilizer
+from gmmkvs_ros.errors import LearningError, StorageError
 
 __all__ = [
     "TrajectoryModel",
@@ -108,7 +109,7 @@ MAX_UNCOMPRESSED_BYTES = 256 << 20
 _SCALAR_LIMIT = 600
 
 
-class ModelInputError(ValueError):
+class ModelInputError(LearningError, ValueError):
     """Bad hyperparameter or data given to TrajectoryModel; the message says the fix."""
 
 
@@ -116,7 +117,7 @@ class NotFittedError(ModelInputError):
     """The model was used before fit() or load()."""
 
 
-class ModelFileError(ValueError):
+class ModelFileError(LearningError, StorageError):
     """A model file that cannot be read: missing, corrupt, wrong format or version."""
 
 

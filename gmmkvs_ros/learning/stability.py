@@ -28,6 +28,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 from scipy.optimize import minimize
+from gmmkvs_ros.errors import LearningError
 
 __all__ = ["Stabilizer", "fit_stabilizer", "StabilityError", "compile_rollout", "MAX_SUBSTEPS"]
 
@@ -35,7 +36,7 @@ __all__ = ["Stabilizer", "fit_stabilizer", "StabilityError", "compile_rollout", 
 MAX_SUBSTEPS = 10000
 
 
-class StabilityError(ValueError):
+class StabilityError(LearningError, ValueError):
     """Stabiliser parameters are invalid (not positive definite, not finite...)."""
 
 

@@ -44,6 +44,7 @@ import pinocchio as pin
 
 from gmmkvs_ros.robot.kinematics import TOOL_FRAME, ArmKinematics
 from gmmkvs_ros.robot.timing import JointTrajectory, sample_trajectory
+from gmmkvs_ros.errors import RobotError
 
 __all__ = [
     "CollisionModelError",
@@ -62,11 +63,11 @@ _CONTACT_SAMPLES = 256
 _FACES = ("x_min", "y_min", "z_min", "x_max", "y_max", "z_max")
 
 
-class WorkspaceError(ValueError):
+class WorkspaceError(RobotError, ValueError):
     """Bad workspace or collision settings (the message names the setting and the fix)."""
 
 
-class CollisionModelError(ValueError):
+class CollisionModelError(RobotError, ValueError):
     """The URDF's collision geometry cannot be used by the gate (the message says why)."""
 
 

@@ -27,6 +27,7 @@ from scipy.linalg.lapack import dgetrf as _dgetrf
 from scipy.linalg.lapack import dposv as _dposv
 
 from gmmkvs_ros.data.arm import JOINT_NAMES  # noqa: F401  (part of this module's API)
+from gmmkvs_ros.errors import RobotError
 
 __all__ = [
     "DEFAULT_BASE_FRAME",
@@ -59,7 +60,7 @@ REFERENCE_Q = np.array([
 ])
 
 
-class KinematicsError(ValueError):
+class KinematicsError(RobotError, ValueError):
     """A URDF, frame or argument problem the caller can fix (the message says how)."""
 
 

@@ -57,6 +57,7 @@ from gmmkvs_ros.robot.timing import (
     time_parameterize,
     validate_joint_trajectory,
 )
+from gmmkvs_ros.errors import RobotError
 
 __all__ = ["MotionSkill", "Plan", "PlanningError", "SkillInputError", "SKILL_FORMAT"]
 
@@ -73,11 +74,11 @@ _MODES = ("phase", "state")
 _ORIENTATIONS = ("demonstrated", "start")
 
 
-class PlanningError(ValueError):
+class PlanningError(RobotError, ValueError):
     """No safe trajectory from this start; the message gives the reason (nothing is sent)."""
 
 
-class SkillInputError(ValueError):
+class SkillInputError(RobotError, ValueError):
     """Bad hyperparameter or demonstrations given to MotionSkill; the message says the fix."""
 
 

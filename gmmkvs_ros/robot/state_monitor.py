@@ -25,11 +25,12 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from gmmkvs_ros.errors import RobotError
 
 __all__ = ["StateError", "StateSample", "JointStateMonitor", "MotionState"]
 
 
-class StateError(ValueError):
+class StateError(RobotError, ValueError):
     """No joint state a plan may start from; the message says why and what to do."""
 
 

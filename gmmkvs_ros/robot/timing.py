@@ -30,6 +30,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.errors import RobotError
 
 __all__ = [
     "JointLimits",
@@ -45,7 +46,7 @@ __all__ = [
 _METHODS = ("spline", "toppra")
 
 
-class TimingError(ValueError):
+class TimingError(RobotError, ValueError):
     """Bad input to time parameterisation or limit loading (the message says what to fix)."""
 
 

@@ -28,6 +28,7 @@ from trajectory_msgs.msg import JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
 from gmmkvs_ros.robot.kinematics import DEFAULT_BASE_FRAME, JOINT_NAMES
+from gmmkvs_ros.errors import RosError
 
 __all__ = [
     "JOINT_NAMES",
@@ -51,7 +52,7 @@ __all__ = [
 _NS = 1_000_000_000
 
 
-class JointNameError(ValueError):
+class JointNameError(RosError, ValueError):
     """A message's joint names do not match the arm's (missing, unknown or repeated)."""
 
 

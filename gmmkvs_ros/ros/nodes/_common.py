@@ -46,6 +46,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from gmmkvs_ros.learning.params import check_param, describe, parse_text
+from gmmkvs_ros.errors import RosError
 
 __all__ = [
     "ParamSpec",
@@ -86,7 +87,7 @@ MAX_STRING_LENGTH = 4096
 MAX_LIST_LENGTH = 4096
 
 
-class ParameterError(ValueError):
+class ParameterError(RosError, ValueError):
     """A node parameter has a value the node cannot work with.
 
     The message names each offending parameter, the value given and what is accepted,

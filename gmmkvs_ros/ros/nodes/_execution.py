@@ -43,6 +43,7 @@ from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 
 from gmmkvs_ros.ros.conversions import duration_from_seconds, seconds_from_duration, uuid_text
 from gmmkvs_ros.ros.nodes._common import ParameterBinding, ParameterError, ParamSpec, settings_from
+from gmmkvs_ros.errors import RosError
 
 __all__ = ["EXECUTION_PARAMS", "ControllerExecution", "ExecutionError", "ExecutionSettings",
            "Outcome", "classify_result", "headline", "import_follow_joint_trajectory", "make_goal"]
@@ -57,7 +58,7 @@ _SUCCEEDED, _CANCELED, _ABORTED = (GoalStatus.STATUS_SUCCEEDED, GoalStatus.STATU
 _INVALID_GOAL, _PATH_TOLERANCE, _GOAL_TOLERANCE = -1, -4, -5
 
 
-class ExecutionError(RuntimeError):
+class ExecutionError(RosError, RuntimeError):
     """A trajectory did not reach the controller (no server, rejected, no subscriber)."""
 
 

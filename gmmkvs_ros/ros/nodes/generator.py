@@ -113,6 +113,7 @@ from gmmkvs_ros.ros.nodes._execution import (
     Outcome,
     headline,
 )
+from gmmkvs_ros.errors import RosError
 
 NODE_NAME = "generator"
 #: Largest number of poses in the ~/planned_path / ~/planned_markers preview.
@@ -123,7 +124,7 @@ MODEL_LOAD_WAIT = 15.0
 ROBOT_DESCRIPTION_TOPIC = "/robot_description"
 
 
-class GenerationError(ValueError):
+class GenerationError(RosError, ValueError):
     """A trajectory was not generated; the message says why and what to do."""
 
 

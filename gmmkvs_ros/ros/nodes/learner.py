@@ -49,6 +49,7 @@ from gmmkvs_ros.ros.nodes._common import (
     run_node,
     settings_from,
 )
+from gmmkvs_ros.errors import RosError, StorageError
 
 NODE_NAME = "learner"
 SPACES = ("cartesian", "joint")
@@ -57,11 +58,11 @@ K_METHODS = (*MODEL_K_METHODS, "fixed")
 _MODEL = TRAJECTORY_MODEL_CONSTRAINTS
 
 
-class LearnerConfigError(ValueError):
+class LearnerConfigError(RosError, ValueError):
     """A learner parameter has a value the learner cannot work with."""
 
 
-class TrainingError(ValueError):
+class TrainingError(RosError, ValueError):
     """Training failed for a reason the user can act on (bad or missing demonstrations...)."""
 
 
@@ -410,6 +411,8 @@ def _save_atomically(skill: Any, path: Path) -> None:
         with atomic_path(path, suffix=f".tmp{path.suffix}") as tmp:
             skill.save(tmp)
             MotionSkill.load(tmp)  # never install a file that does not read back
+    except StorageError:
+        raise  # ModelFileError: the file written does not read back; its message says why
     except OSError as err:
         raise _unwritable(path, err) from err
 

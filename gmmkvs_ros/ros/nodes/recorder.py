@@ -559,7 +559,7 @@ class Recorder(Node):
                                        custom_data={"recorded_by": "gmmkvs_ros recorder",
                                                     "started_by": how})
             writer.add_topic(s.joint_states_topic, MSGTYPE, [self._offered_qos(s)])
-        except (ValueError, OSError) as err:  # DemoPathError and BagError are ValueErrors
+        except (ValueError, OSError) as err:  # DemoPathError: ValueError; BagError: OSError
             reason = f"cannot start recording {name!r} under {self._demo_dir}: {err}"
             self._error = reason
             self.get_logger().error(reason)
