@@ -18,6 +18,7 @@ from gmmkvs_ros.learning.kselect import SelectionInputError, select_k
 from gmmkvs_ros.learning.model import ModelInputError, TrajectoryModel
 from gmmkvs_ros.learning.params import (
     SELECT_K_CONSTRAINTS,
+    TRAINING_CONSTRAINTS,
     TRAJECTORY_MODEL_CONSTRAINTS,
     Boolean,
     Interval,
@@ -46,7 +47,16 @@ CASES = [
     ("reg_covar", NAN, "--reg-covar", "nan", "reg_covar", NAN),
     ("random_state", -1, "--random-state", "-1", "random_state", -1),
 ]
+# The training's preprocessing (no estimator: the CLI, LearnerConfig and the node share it).
+TRAINING_CASES = [
+    ("motion_threshold", 0.0, "--motion-threshold", "0", "motion_threshold", 0.0),
+    ("motion_threshold", 0.6, "--motion-threshold", "0.6", "motion_threshold", 0.6),
+    ("resample_rate", -1.0, "--rate", "-1", "resample_rate", -1.0),
+    ("smoothing_window", 11.0, "--smoothing", "11", "smoothing_window", 11.0),
+]
 IDS = [f"{c[0]}={c[1]!r}" for c in CASES]
+ALL_CASES = CASES + TRAINING_CASES
+ALL_IDS = [f"{c[0]}={c[1]!r}" for c in ALL_CASES]
 # Accepted at every front end (the bounds themselves, text as the CLI and node take it).
 GOOD = [
     ("k_max", 50, "--k-max", "50", "k_max", 50),
@@ -58,7 +68,7 @@ GOOD = [
 
 
 def _expected(name, value):
-    return constraint_message(name, value, TABLE[name])
+    return constraint_message(name, value, {**TRAINING_CONSTRAINTS, **TABLE}[name])
 
 
 @pytest.fixture(scope="module")
@@ -141,6 +151,16 @@ def test_text_parsing_and_descriptions():
     assert not Interval("real", 0, None).is_satisfied_by(math.inf)
 
 
+@pytest.mark.parametrize("case", ALL_CASES, ids=ALL_IDS)
+def test_learner_config_refuses(case):
+    from gmmkvs_ros.ros.nodes.learner import LearnerConfig, LearnerConfigError
+
+    name, value, _, _, param, node_value = case
+    with pytest.raises(LearnerConfigError) as err:
+        LearnerConfig(**{param: node_value}).validate()
+    assert _expected(name, value) in str(err.value)
+
+
 # --------------------------------------------------------------------------- CLI side
 def _cli(argv, capsys):
     from gmmkvs_ros import cli
@@ -152,7 +172,7 @@ def _cli(argv, capsys):
     return rc, capsys.readouterr().err
 
 
-@pytest.mark.parametrize("case", CASES, ids=IDS)
+@pytest.mark.parametrize("case", ALL_CASES, ids=ALL_IDS)
 def test_cli_refuses(case, capsys, tmp_path):
     name, value, flag, text = case[:4]
     rc, err = _cli(["train", tmp_path / "demos", "-o", tmp_path / "m.npz", f"{flag}={text}"],
@@ -201,7 +221,7 @@ def learner(domain, probe, tmp_path_factory):
     proc.close()
 
 
-@pytest.mark.parametrize("case", CASES, ids=IDS)
+@pytest.mark.parametrize("case", ALL_CASES, ids=ALL_IDS)
 def test_node_parameter_set_refused(case, learner, probe):
     name, value, _, _, param, node_value = case
     before = probe.get_parameters("learner", [param])[param]

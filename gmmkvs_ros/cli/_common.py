@@ -16,7 +16,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from gmmkvs_ros.learning.params import TRAJECTORY_MODEL_CONSTRAINTS, cli_type
+from gmmkvs_ros.learning.params import TRAINING_CONSTRAINTS, TRAJECTORY_MODEL_CONSTRAINTS, cli_type
 
 
 def model_arg(name: str) -> Callable[[str], Any]:
@@ -26,6 +26,11 @@ def model_arg(name: str) -> Callable[[str], Any]:
     the table the estimator and the learner node use: same bounds, same error text.
     """
     return cli_type(TRAJECTORY_MODEL_CONSTRAINTS, name, argparse.ArgumentTypeError)
+
+
+def _training_arg(name: str) -> Callable[[str], Any]:
+    """argparse ``type=`` of preprocessing option ``name`` (TRAINING_CONSTRAINTS, as the learner)."""
+    return cli_type(TRAINING_CONSTRAINTS, name, argparse.ArgumentTypeError)
 
 
 #: ``--k``: kvs, elbow, bic or a number of components.
@@ -143,9 +148,9 @@ def add_demo_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--topic", default="/joint_states", help="JointState topic (default /joint_states)")
     g.add_argument("--receive-time", action="store_true",
                    help="time samples by receive time instead of header.stamp")
-    g.add_argument("--motion-threshold", type=positive_float("--motion-threshold"), default=0.01,
+    g.add_argument("--motion-threshold", type=_training_arg("motion_threshold"), default=0.01,
                    help="rad; idle start/end closer than this to the end poses is trimmed (default 0.01)")
-    g.add_argument("--rate", type=positive_float("--rate", allow_zero=True), default=100.0,
+    g.add_argument("--rate", type=_training_arg("resample_rate"), default=100.0,
                    help="resample to this rate in Hz, 0 keeps the samples (default 100)")
-    g.add_argument("--smoothing", type=positive_float("--smoothing", allow_zero=True), default=0.0,
+    g.add_argument("--smoothing", type=_training_arg("smoothing_window"), default=0.0,
                    help="Savitzky-Golay smoothing window in s, 0 for none (default 0)")

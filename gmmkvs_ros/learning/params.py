@@ -31,6 +31,7 @@ __all__ = [
     "K_METHODS",
     "SELECT_K_CONSTRAINTS",
     "TRAJECTORY_MODEL_CONSTRAINTS",
+    "TRAINING_CONSTRAINTS",
     "describe",
     "constraint_message",
     "check_param",
@@ -191,6 +192,15 @@ TRAJECTORY_MODEL_CONSTRAINTS: dict[str, list[Constraint]] = {
     "theta_divisor": [NoneValue(), *_POSITIVE_REAL],
     "offset_blend": [Options(("minjerk", "linear"))],
     "start_phase": [Options(("nearest", "zero"))],
+}
+
+
+#: Accepted values of the demonstration preprocessing a training applies before the fit
+#: (``gmmkvs train``'s --motion-threshold / --rate / --smoothing, the learner's parameters).
+TRAINING_CONSTRAINTS: dict[str, list[Constraint]] = {
+    "motion_threshold": [Interval("real", 0.0, 0.5, closed="right")],   # rad
+    "resample_rate": [Interval("real", 0.0, 10000.0)],                   # Hz, 0: keep the samples
+    "smoothing_window": [Interval("real", 0.0, 10.0)],                   # s, 0: no smoothing
 }
 
 

@@ -38,7 +38,7 @@ from std_srvs.srv import Trigger
 from gmmkvs_ros.ros.conversions import trigger_message
 from gmmkvs_ros.data.fileio import atomic_path
 from gmmkvs_ros.learning.params import K_METHODS as MODEL_K_METHODS
-from gmmkvs_ros.learning.params import TRAJECTORY_MODEL_CONSTRAINTS, coerce
+from gmmkvs_ros.learning.params import TRAINING_CONSTRAINTS, TRAJECTORY_MODEL_CONSTRAINTS, coerce
 from gmmkvs_ros.ros.nodes._common import (
     OK,
     WARN,
@@ -104,11 +104,11 @@ PARAMS: tuple[ParamSpec, ...] = (
               "Use JointState header stamps rather than bag receive times"),
     ParamSpec("motion_threshold", 0.01,
               "rad; idle start/end samples closer than this to the end poses are trimmed",
-              min=1e-6, max=0.5),
+              table=TRAINING_CONSTRAINTS),
     ParamSpec("resample_rate", 100.0, "Hz of the common resampling grid (0: keep the samples)",
-              min=0.0, max=10000.0),
+              table=TRAINING_CONSTRAINTS),
     ParamSpec("smoothing_window", 0.0, "Seconds of Savitzky-Golay smoothing (0: none)",
-              min=0.0, max=10.0),
+              table=TRAINING_CONSTRAINTS),
     ParamSpec("diagnostics_period", 1.0, "Seconds between /diagnostics messages",
               min=0.05, max=60.0, read_only=True),
 )
