@@ -1,4 +1,4 @@
-"""ros/nodes/_common.py: parameter table -> descriptors, validation at start-up and on set.
+"""ros/params.py (re-exported by ros/nodes/_common.py): parameter table -> descriptors, validation at start-up and on set.
 
 In-process nodes in a private Context (no graph traffic is needed: parameters are set
 through the node's own API, which runs the same callbacks as a remote `ros2 param set`).
