@@ -257,3 +257,14 @@ def test_node_refuses_bad_start_up_values_with_the_table_text(tmp_path):
     finally:
         for proc in procs.values():
             proc.close()
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c[0] in ("k_max", "theta", "random_state")],
+                         ids=lambda c: f"{c[0]}={c[1]!r}")
+def test_arm_experiment_config_uses_the_table(case):
+    from gmmkvs_ros.experiments.arm import ArmConfig, ArmExperimentError
+
+    name, value = case[:2]
+    with pytest.raises(ArmExperimentError) as err:
+        ArmConfig(**{name: value}).validate()
+    assert str(err.value) == _expected(name, value)

@@ -26,6 +26,7 @@ import numpy as np
 
 from gmmkvs_ros.data.fileio import atomic_write_bytes
 from gmmkvs_ros.errors import ExperimentsError
+from gmmkvs_ros.learning.params import TRAJECTORY_MODEL_CONSTRAINTS, validate_params
 
 __all__ = [
     "ArmConfig",
@@ -104,11 +105,8 @@ class ArmConfig:
         unknown = [m for m in self.methods if m not in METHODS]
         if unknown or not self.methods:
             raise ArmExperimentError(f"methods must be among {METHODS}, got {self.methods}")
-        if int(self.k_max) != self.k_max or self.k_max < 1:
-            raise ArmExperimentError(f"k_max must be an integer >= 1, got {self.k_max}")
-        if self.theta != "auto" and not (isinstance(self.theta, (int, float))
-                                         and math.isfinite(self.theta) and self.theta > 0):
-            raise ArmExperimentError(f"theta must be 'auto' or a number > 0, got {self.theta!r}")
+        validate_params(TRAJECTORY_MODEL_CONSTRAINTS, {"k_max": self.k_max, "theta": self.theta,
+                        "random_state": self.random_state}, ArmExperimentError)
         return self
 
     def to_dict(self) -> dict[str, Any]:
