@@ -1,4 +1,4 @@
-"""Tests of gmmkvs_ros.learning.gmr: conditioning, fast single-point paths, agreement with gmr."""
+"""Tests of gmmkvs_ros.learning.gmr: conditioning, the one-point path, agreement with gmr."""
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -28,7 +28,7 @@ def test_single_gaussian_is_its_linear_regression(seed, d_in, d_out):
 
 
 @pytest.mark.parametrize("k,d_in,d_out", [(7, 2, 2), (5, 3, 3), (4, 1, 6), (3, 6, 6)])
-def test_batch_numpy_and_scalar_paths_agree(k, d_in, d_out):
+def test_batch_and_one_point_paths_agree(k, d_in, d_out):
     rng = np.random.default_rng(k * 10 + d_in)
     w, mu, cov = random_mixture(rng, k, d_in + d_out)
     g = GMR(w, mu, cov, range(d_in), range(d_in, d_in + d_out))
@@ -38,13 +38,10 @@ def test_batch_numpy_and_scalar_paths_agree(k, d_in, d_out):
     dens = sum(wj * multivariate_normal(mu[j, :d_in], cov[j][:d_in, :d_in]).pdf(X)
                for j, wj in enumerate(w))
     assert np.allclose(mm, np.log(dens), rtol=1e-9)
-    f = g.scalar_field()
     for x, y, m in zip(X, Y, mm):
         y1, m1 = g.predict_one(x)
-        y2, m2 = f(x.tolist())
         assert np.allclose(y1, y, rtol=1e-9, atol=1e-12)
-        assert np.allclose(y2, y, rtol=1e-9, atol=1e-12)
-        assert m1 == pytest.approx(m, rel=1e-9) and m2 == pytest.approx(m, rel=1e-9)
+        assert m1 == pytest.approx(m, rel=1e-9)
 
 
 def test_far_query_does_not_overflow():
@@ -53,7 +50,7 @@ def test_far_query_does_not_overflow():
     g = GMR(w, mu, cov, [0, 1], [2, 3])
     X = np.array([[1e6, -1e6], [1e3, 5e2]])
     assert np.all(np.isfinite(g.predict(X)))
-    assert np.all(np.isfinite(g.scalar_field()([1e6, -1e6])[0]))
+    assert np.all(np.isfinite(g.predict_one(np.array([1e6, -1e6]))[0]))
 
 
 def test_matches_gmr_library():

@@ -7,7 +7,8 @@ from hypothesis import given, settings, strategies as st
 from scipy.integrate import solve_ivp
 
 from gmmkvs_ros.learning.model import TrajectoryModel
-from gmmkvs_ros.learning.stability import Stabilizer, StabilityError, compile_rollout
+from gmmkvs_ros.learning.rollout import compiled_rollout, list_stabilized_step, numpy_rollout, variants
+from gmmkvs_ros.learning.stability import Stabilizer, StabilityError
 
 
 def system3(t, x):
@@ -110,10 +111,14 @@ def test_far_from_data_the_field_is_the_linear_system(model2d):
     assert np.allclose(model.predict_velocity(X), -S.kappa * (X - S.target), rtol=1e-12)
 
 
-def test_scalar_step_matches_vectorised_field(model2d):
+def test_list_step_matches_vectorised_field(model2d):
     model, P = model2d
     S = model.stabilizer_
-    step = S.scalar_step(model.gmr_.scalar_field())
+    def field(x):
+        y, lp = model.gmr_.predict_one(np.asarray(x))
+        return y.tolist(), lp
+
+    step = list_stabilized_step(S, field)
     X = _starts(P, 20, seed=2)
     h = 1e-7
     F = model.predict_velocity(X)
@@ -146,7 +151,7 @@ def test_guarantee_holds_for_any_field(seed, gamma, push, swirl, bias, dt):
         e = np.asarray(x) - target
         return (push * e + swirl * R @ e + bias).tolist(), float(-0.5 * e @ e)
 
-    step = S.scalar_step(field)
+    step = list_stabilized_step(S, field)
     x = (target + rng.normal(scale=10.0, size=d)).tolist()
     for _ in range(30):
         v0 = _V(S, x)[0]
@@ -180,37 +185,32 @@ def test_invalid_stabilizer(change, match):
 
 @pytest.mark.parametrize("which", ["model2d", "model3d"])
 @pytest.mark.parametrize("stabilize", [True, False])
-def test_compiled_rollout_equals_reference_step(which, stabilize, request):
-    """The generated straight-line loop computes what the list-based reference does."""
+def test_every_rollout_variant_equals_the_numpy_reference_on_fitted_models(which, stabilize, request):
+    """150 steps from inside and far outside the data: each registered variant follows the
+    numpy reference (test_rollout.py checks random mixtures)."""
     model, P = request.getfixturevalue(which)
     S = model.stabilizer_ if stabilize else None
-    field = model.gmr_.scalar_field()
-    step = S.scalar_step(field) if S else None
+    ref_fn = numpy_rollout(model.gmr_, S, model.target_)
     for x0 in _starts(P, 8, seed=5)[:6]:
-        fast = np.asarray(compile_rollout(model.gmr_, S, model.target_)(x0.tolist(), 0.05, 150, 0.0))
-        ref = [x0.tolist()]
-        for _ in range(150):
-            if step:
-                ref.append(step(ref[-1], 0.05))
-            else:
-                f, _ = field(ref[-1])
-                ref.append([a + 0.05 * b for a, b in zip(ref[-1], f)])
-        ref = np.asarray(ref)
+        ref = np.asarray(ref_fn(x0.tolist(), 0.05, 150, 0.0))
         if not stabilize and not np.all(np.isfinite(ref)):
             continue
         scale = 1.0 + np.abs(ref).max()
-        assert np.allclose(fast, ref, rtol=0, atol=1e-9 * scale)
+        for v in variants():
+            fast = np.asarray(v.build(model.gmr_, S, model.target_)(x0.tolist(), 0.05, 150, 0.0))
+            assert fast.shape == ref.shape, v.name
+            assert np.allclose(fast, ref, rtol=0, atol=max(v.rel_tol, 1e-12) * scale), v.name
 
 
 def test_compiled_rollout_survives_overflow(model2d):
     model, _ = model2d
-    out = compile_rollout(model.gmr_, None, model.target_)([1e300, -1e300], 1.0, 5, 1e-6)
+    out = compiled_rollout(model.gmr_, None, model.target_)([1e300, -1e300], 1.0, 5, 1e-6)
     assert len(out) == 6  # no OverflowError; the model turns non-finite rows into an error
 
 
-def test_large_model_numpy_path_matches_compiled_loop():
-    """Above the straight-line size limit rollouts go through numpy GMR + the list-based
-    stabiliser; both paths integrate the same field."""
+def test_large_model_one_point_path_matches_the_reference():
+    """Above the straight-line size limit rollouts go through numpy one-point GMR + the
+    list-based stabiliser; it integrates the reference's field."""
     rng = np.random.default_rng(6)
     a = -1.0 * np.eye(6)
     a[0, 1], a[1, 0] = 1.5, -1.5
@@ -222,10 +222,10 @@ def test_large_model_numpy_path_matches_compiled_loop():
                            rtol=1e-8).y.T)
     P = [p - p[-1] for p in P]
     model = TrajectoryModel(n_components=10, random_state=0).fit(P, [t] * 5)
-    assert model._compiled is None  # 10 * 6 * 12 multiply-adds: numpy path
-    fast = compile_rollout(model.gmr_, model.stabilizer_, model.target_)
+    assert model._rollout_variant == "one_point"  # 10 * 6 * 12 multiply-adds
+    ref_fn = numpy_rollout(model.gmr_, model.stabilizer_, model.target_)
     for x0 in (P[0][0], P[3][10], np.full(6, 30.0)):
         r = model.rollout(x0, dt=0.02, tol=1e-3, max_steps=5000)
         assert np.linalg.norm(r[-1] - model.target_) <= 1e-3
-        ref = np.asarray(fast(list(x0), 0.02, len(r) - 1, 0.0))
+        ref = np.asarray(ref_fn(list(x0), 0.02, len(r) - 1, 0.0))
         assert np.allclose(r, ref, rtol=0, atol=1e-8 * (1 + np.abs(ref).max()))

@@ -9,14 +9,15 @@ conditional mean
 
 ``GMR`` factors Sigma_j[in, in] = L_j L_j^T once and keeps U_j = L_j^-1, so the
 Mahalanobis distance of a query is |U_j x - U_j mu_j|^2: one stacked matrix-vector
-product per query, no solves. Two single-point paths exist: numpy for large mixtures
-and a pure-Python one (:meth:`GMR.scalar_field`) that avoids numpy's per-call overhead
-for the small mixtures rollouts use (k * d of a few tens).
+product per query, no solves. :meth:`GMR.predict` is the reference (batch) form;
+:meth:`GMR.predict_one` saves numpy's batch overhead for one point, and
+:mod:`gmmkvs_ros.learning.rollout` generates straight-line source from ``U``, ``Umu``,
+``A``, ``b`` and ``log_norm`` for rollouts of small mixtures.
 """
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 from scipy.linalg import solve_triangular
@@ -162,98 +163,3 @@ class GMR:
         tot = h.sum()
         y = h @ v[kd:].reshape(self.k, self.d_out) / tot
         return y, float(top + math.log(tot))
-
-    # ------------------------------------------------------------------ codegen
-    def source_lines(self, inputs: Sequence[str], outputs: Sequence[str], log_density: str) -> list[str]:
-        """Straight-line Python computing one query from local float variables.
-
-        Used by :func:`gmmkvs_ros.learning.stability.compile_rollout` to build a rollout
-        loop without per-step function calls, lists or numpy dispatch. Only floats
-        formatted with ``repr`` (exact round trip) and fixed variable names enter the
-        source, so no data can inject code. U_j is lower triangular, so only its
-        non-zero entries are emitted.
-
-        Parameters
-        ----------
-        inputs : sequence of d_in variable names holding x
-        outputs : sequence of d_out variable names to assign E[z_out | x] to
-        log_density : variable name to assign log p(x) to
-
-        Returns
-        -------
-        list of str
-            Lines without indentation.
-        """
-        def num(v: float) -> str:
-            return f"({float(v)!r})"
-
-        lines = []
-        k, di, do = self.k, self.d_in, self.d_out
-        for j in range(k):
-            terms = []
-            for r in range(di):
-                lin = " + ".join(f"{num(self.U[j, r, c])} * {inputs[c]}" for c in range(r + 1))
-                lines.append(f"_z{r} = {lin} - {num(self.Umu[j, r])}")
-                terms.append(f"_z{r} * _z{r}")
-            lines.append(f"_l{j} = {num(self.log_norm[j])} - 0.5 * ({' + '.join(terms)})")
-        ls = ", ".join(f"_l{j}" for j in range(k))
-        lines.append(f"_best = max({ls})" if k > 1 else "_best = _l0")
-        for j in range(k):
-            lines.append(f"_h{j} = _exp(_l{j} - _best)")
-        lines.append("_s = " + " + ".join(f"_h{j}" for j in range(k)))
-        for i in range(do):
-            parts = []
-            for j in range(k):
-                lin = " + ".join(f"{num(self.A[j, i, c])} * {inputs[c]}" for c in range(di))
-                parts.append(f"_h{j} * ({lin} + {num(self.b[j, i])})")
-            lines.append(f"{outputs[i]} = ({' + '.join(parts)}) / _s")
-        lines.append(f"{log_density} = _best + _log(_s)")
-        return lines
-
-    # ------------------------------------------------------------------ scalar
-    def scalar_field(self) -> Callable[[Sequence[float]], tuple[list[float], float]]:
-        """A pure-Python single-point query ``f(x) -> (y, log_density)``.
-
-        Uses only floats and lists: for k * d_in * (d_in + d_out) up to a few hundred
-        multiply-adds it beats numpy's per-call overhead by about 3x. Gives the same
-        numbers as :meth:`predict` up to rounding (tested to 1e-9 relative).
-        """
-        k, di, do = self.k, self.d_in, self.d_out
-        rows = self._M.tolist()
-        off = self._off.tolist()
-        c = self.log_norm.tolist()
-        urows = [rows[j * di:(j + 1) * di] for j in range(k)]
-        uoff = [off[j * di:(j + 1) * di] for j in range(k)]
-        arows = [rows[k * di + j * do:k * di + (j + 1) * do] for j in range(k)]
-        aoff = [off[k * di + j * do:k * di + (j + 1) * do] for j in range(k)]
-        exp, log = math.exp, math.log
-        comps = list(zip(c, urows, uoff, arows, aoff))
-
-        def field(x: Sequence[float]) -> tuple[list[float], float]:
-            logits = []
-            best = -math.inf
-            for cj, ur, uo, _, _ in comps:
-                m = 0.0
-                for r, o in zip(ur, uo):
-                    s = o
-                    for a, xi in zip(r, x):
-                        s += a * xi
-                    m += s * s
-                lg = cj - 0.5 * m
-                logits.append(lg)
-                if lg > best:
-                    best = lg
-            y = [0.0] * do
-            tot = 0.0
-            for lg, (_, _, _, ar, ao) in zip(logits, comps):
-                h = exp(lg - best)
-                tot += h
-                for i in range(do):
-                    s = ao[i]
-                    for a, xi in zip(ar[i], x):
-                        s += a * xi
-                    y[i] += h * s
-            inv = 1.0 / tot
-            return [v * inv for v in y], best + log(tot)
-
-        return field

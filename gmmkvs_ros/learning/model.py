@@ -61,7 +61,8 @@ from gmmkvs_ros.learning.kselect import (
     select_k,
     standardize,
 )
-from gmmkvs_ros.learning.stability import Stabilizer, StabilityError, compile_rollout, fit_stabilizer
+from gmmkvs_ros.learning.rollout import build_rollout
+from gmmkvs_ros.learning.stability import Stabilizer, StabilityError, fit_stabilizer
 
 __all__ = [
     "TrajectoryModel",
@@ -103,8 +104,6 @@ _K_METHODS = ("kvs", "elbow", "bic")
 MAX_FILE_BYTES = 64 << 20
 MAX_ENTRIES = 64
 MAX_UNCOMPRESSED_BYTES = 256 << 20
-# Use the pure-Python single-point GMR below this many multiply-adds per query.
-_SCALAR_LIMIT = 600
 
 
 class ModelInputError(ValueError):
@@ -559,28 +558,18 @@ class TrajectoryModel:
         return self
 
     def _build(self) -> None:
-        """Precompute GMR (and its fast single-point forms) from the learned mixture."""
+        """Precompute GMR and (state mode) the rollout from the learned mixture."""
         d = self.n_features_in_
         if self.mode == "state":
             ii, oo = range(d), range(d, 2 * d)
         else:
             ii, oo = [0], range(1, d + 1)
         self.gmr_ = GMR(self.weights_, self.means_, self.covariances_, list(ii), list(oo))
-        g = self.gmr_
-        if g.k * g.d_in * (g.d_in + g.d_out) <= _SCALAR_LIMIT:
-            self._field = g.scalar_field()
-        else:
-            def field(x, _p=g.predict_one, _a=np.asarray):
-                y, m = _p(_a(x, float))
-                return y.tolist(), m
-            self._field = field
         self._phase_grid = None  # start_phase="nearest" search grid, filled on first use
-        self._stab_step = (self.stabilizer_.scalar_step(self._field)
-                           if self.stabilizer_ is not None else None)
-        # Straight-line rollout loop for small models (docs: stability.compile_rollout).
-        self._compiled = None
-        if (self.mode == "state" and g.k * g.d_in * (g.d_in + g.d_out) <= _SCALAR_LIMIT):
-            self._compiled = compile_rollout(g, self.stabilizer_, self.target_)
+        # the fastest registered rollout variant for this mixture (learning/rollout.py)
+        self._rollout_variant, self._rollout_fn = (
+            build_rollout(self.gmr_, self.stabilizer_, self.target_) if self.mode == "state"
+            else (None, None))
 
     # ------------------------------------------------------------------ prediction
     def _as_points(self, X: Any, name: str, width: int) -> np.ndarray:
@@ -688,26 +677,8 @@ class TrajectoryModel:
             raise ModelInputError(f"n_steps must be an integer >= 0 or None, got {n_steps!r}")
         if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not (tol >= 0 and math.isfinite(tol)):
             raise ModelInputError(f"tol must be a finite number >= 0, got {tol!r}")
-        dt = float(dt)
-        if self._compiled is not None:
-            traj = np.asarray(self._compiled(x[0].tolist(), dt, int(n_steps), float(tol) ** 2), float)
-            return self._check_finite(traj)
-        cur = x[0].tolist()
-        tgt = self.target_.tolist()
-        tol2 = float(tol) ** 2
-        out = [cur]
-        rng = range(d)
-        step, field = self._stab_step, self._field
-        for _ in range(int(n_steps)):
-            if step is not None:
-                cur = step(cur, dt)
-            else:
-                f, _m = field(cur)
-                cur = [cur[i] + dt * f[i] for i in rng]
-            out.append(cur)
-            if tol2 > 0 and sum((cur[i] - tgt[i]) ** 2 for i in rng) <= tol2:
-                break
-        return self._check_finite(np.asarray(out, float))
+        traj = self._rollout_fn(x[0].tolist(), float(dt), int(n_steps), float(tol) ** 2)
+        return self._check_finite(np.asarray(traj, float))
 
     def generate(
         self,

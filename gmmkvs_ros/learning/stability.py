@@ -15,7 +15,8 @@ The learned field f(x) (GMR of xdot given x) is wrapped in three steps:
    the inequality is added (the closed-form solution of the one-constraint QP).
    Elsewhere the field is left exactly as learned.
 3. *Discrete safety*: rollouts take Euler sub-steps no longer than the one that keeps
-   V(x + h f) <= (1 - h gamma / 2) V(x), so the discrete rollout inherits the decay.
+   V(x + h f) <= (1 - h gamma / 2) V(x), so the discrete rollout inherits the decay
+   (:meth:`Stabilizer.max_step`; the rollout loops are in :mod:`gmmkvs_ros.learning.rollout`).
 
 P is fitted to the demonstrations (fewest, smallest violations of dV/dt < 0), gamma
 and kappa are read off the demonstrations' own decay rates.
@@ -24,12 +25,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 from scipy.optimize import minimize
 
-__all__ = ["Stabilizer", "fit_stabilizer", "StabilityError", "compile_rollout", "MAX_SUBSTEPS"]
+__all__ = ["Stabilizer", "fit_stabilizer", "StabilityError", "MAX_SUBSTEPS"]
 
 #: Sub-steps per output step at most (the bound of docs/stability.md is far lower).
 MAX_SUBSTEPS = 10000
@@ -37,14 +38,6 @@ MAX_SUBSTEPS = 10000
 
 class StabilityError(ValueError):
     """Stabiliser parameters are invalid (not positive definite, not finite...)."""
-
-
-def _smoothstep(u: float) -> float:
-    if u <= 0.0:
-        return 0.0
-    if u >= 1.0:
-        return 1.0
-    return u * u * (3.0 - 2.0 * u)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,74 +140,31 @@ class Stabilizer:
             a = a * w * w * (3.0 - 2.0 * w)
         return a
 
-    # ---------------------------------------------------------------- scalar form
-    def scalar_step(
-        self, field: Callable[[Sequence[float]], tuple[list[float], float]]
-    ) -> Callable[[list[float], float], list[float]]:
-        """Pure-Python stabilised Euler advance ``step(x, dt) -> x_next``.
+    def max_step(self, X: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """Longest Euler sub-step that keeps the discrete decay (docs/stability.md).
 
-        ``field(x) -> (f, log_density)`` is the learned velocity. The step is split
-        into sub-steps h with V(x + h f) <= (1 - h gamma / 2) V(x) each
-        (docs/stability.md), so V(step(x, dt)) <= V(x) exp(-gamma dt / 2).
+        With g = 2 P e and the stabilised velocity f, V(x + h f) = V + h g.f + h^2 f^T P f;
+        h <= -g.f / (2 f^T P f) keeps V(x + h f) <= V + h g.f / 2 <= (1 - h gamma / 2) V,
+        and h <= 1 / gamma keeps the factor positive.
+
+        Parameters
+        ----------
+        X : ndarray, shape (m, d)
+        F : ndarray, shape (m, d)
+            Stabilised velocities at X (:meth:`apply`).
+
+        Returns
+        -------
+        ndarray, shape (m,)
+            Sub-step bound in seconds (``1 / gamma`` where V does not bound it).
         """
-        t = self.target.tolist()
-        P = self.P.tolist()
-        d = len(t)
-        gamma, kappa = float(self.gamma), float(self.kappa)
-        lp_in, lp_out, r_t = float(self.logp_in), float(self.logp_out), float(self.r_target)
-        span = lp_in - lp_out
-        half_rt = 0.5 * r_t
-        rng = range(d)
-        rows = list(zip(P, rng))
-        sqrt = math.sqrt
-        max_sub = MAX_SUBSTEPS
-
-        def step(x, dt):
-            remaining = dt
-            n = 0
-            while remaining > 0.0:
-                f, lp = field(x)
-                e = [xi - ti for xi, ti in zip(x, t)]
-                pe = [sum([a * b for a, b in zip(row, e)]) for row, _ in rows]
-                V = sum([a * b for a, b in zip(e, pe)])
-                # blend weight (1 inside the data, 0 far away and at the target)
-                if lp >= lp_in:
-                    alpha = 1.0
-                else:
-                    alpha = _smoothstep((lp - lp_out) / span)
-                if r_t > 0.0:
-                    rv = sqrt(V) if V > 0.0 else 0.0
-                    if rv < r_t:
-                        alpha *= _smoothstep((rv - half_rt) / half_rt)
-                if alpha < 1.0:
-                    b = (1.0 - alpha) * kappa
-                    f = [alpha * fi - b * ei for fi, ei in zip(f, e)]
-                # CLF correction: dV/dt = 2 pe.f must be <= -gamma V
-                gf = 2.0 * sum([a * b for a, b in zip(pe, f)])
-                viol = gf + gamma * V
-                if viol > 0.0:
-                    pp = sum([a * a for a in pe])
-                    if pp > 0.0:
-                        c = viol / (2.0 * pp)
-                        f = [fi - c * pi for fi, pi in zip(f, pe)]
-                        gf = -gamma * V
-                h = remaining
-                if gf < 0.0:
-                    fpf = sum([fi * sum([a * b for a, b in zip(row, f)]) for fi, (row, _) in zip(f, rows)])
-                    if fpf > 0.0:
-                        h_safe = -gf / (2.0 * fpf)  # keeps V(x + h f) <= V + h gf / 2
-                        if h_safe < h:
-                            h = h_safe
-                if gamma * h > 1.0:
-                    h = 1.0 / gamma
-                x = [xi + h * fi for xi, fi in zip(x, f)]
-                remaining -= h
-                n += 1
-                if V == 0.0 or n >= max_sub:
-                    break
-            return x
-
-        return step
+        E = np.asarray(X, float) - self.target
+        gf = 2.0 * np.einsum("ij,ij->i", E @ self.P, F)
+        fpf = np.einsum("ij,ij->i", F @ self.P, F)
+        h = np.full(gf.shape, 1.0 / self.gamma)
+        mask = (gf < 0.0) & (fpf > 0.0)
+        h[mask] = np.minimum(h[mask], -gf[mask] / (2.0 * fpf[mask]))
+        return h
 
 
 def fit_stabilizer(
@@ -334,102 +284,3 @@ def _fit_P(E: np.ndarray, F: np.ndarray, margin: float = 0.05) -> np.ndarray:
     w = np.maximum(w, 1e-2 * w.max())  # keep P well conditioned: V must bound |e|^2
     P = (Q * w) @ Q.T
     return 0.5 * (P + P.T)
-
-
-def compile_rollout(gmr, stabilizer: Stabilizer | None, target: np.ndarray) -> Callable:
-    """Build ``rollout(x0: list, dt, n_steps, tol2) -> list of tuples`` as straight-line
-    Python for this model (no per-step calls, lists or numpy dispatch).
-
-    The generated loop computes exactly what :meth:`Stabilizer.scalar_step` (or a plain
-    Euler step when ``stabilizer`` is None) does with the GMR of ``gmr``; only the order
-    of floating-point additions differs (tested to agree to 1e-12). Every number enters
-    the source through ``repr(float)``, so the source cannot contain anything but
-    arithmetic on the model's own constants.
-
-    Parameters
-    ----------
-    gmr : gmmkvs_ros.learning.gmr.GMR
-        Conditional of velocity (d_out = d) given position (d_in = d).
-    stabilizer : Stabilizer or None
-    target : ndarray, shape (d,)
-        Point the ``tol2`` stop test measures against.
-    """
-    d = gmr.d_in
-    if gmr.d_out != d:
-        raise StabilityError("compile_rollout needs a field with d_out == d_in")
-
-    def num(v: float) -> str:
-        return f"({float(v)!r})"
-
-    xs = [f"x{i}" for i in range(d)]
-    fs = [f"f{i}" for i in range(d)]
-    tgt = [num(v) for v in np.asarray(target, float)]
-    body = gmr.source_lines(xs, fs, "lp")
-    if stabilizer is not None:
-        S = stabilizer
-        P = S.P
-        span = S.logp_in - S.logp_out
-        body += [f"e{i} = x{i} - {num(S.target[i])}" for i in range(d)]
-        body += [f"pe{i} = " + " + ".join(f"{num(P[i, j])} * e{j}" for j in range(d))
-                 for i in range(d)]
-        body.append("V = " + " + ".join(f"e{i} * pe{i}" for i in range(d)))
-        body += [
-            f"if lp >= {num(S.logp_in)}:",
-            "    alpha = 1.0",
-            "else:",
-            f"    u = (lp - {num(S.logp_out)}) / {num(span)}",
-            "    alpha = 0.0 if u <= 0.0 else (1.0 if u >= 1.0 else u * u * (3.0 - 2.0 * u))",
-        ]
-        if S.r_target > 0:
-            body += [
-                f"if V < {num(S.r_target ** 2)}:",
-                f"    u = ((_sqrt(V) if V > 0.0 else 0.0) - {num(0.5 * S.r_target)}) / {num(0.5 * S.r_target)}",
-                "    alpha *= 0.0 if u <= 0.0 else u * u * (3.0 - 2.0 * u)",
-            ]
-        body += ["if alpha < 1.0:", f"    b = (1.0 - alpha) * {num(S.kappa)}"]
-        body += [f"    f{i} = alpha * f{i} - b * e{i}" for i in range(d)]
-        body.append("gf = 2.0 * (" + " + ".join(f"pe{i} * f{i}" for i in range(d)) + ")")
-        body += [
-            f"viol = gf + {num(S.gamma)} * V",
-            "if viol > 0.0:",
-            "    pp = " + " + ".join(f"pe{i} * pe{i}" for i in range(d)),
-            "    if pp > 0.0:",
-            "        c = viol / (2.0 * pp)",
-        ]
-        body += [f"        f{i} = f{i} - c * pe{i}" for i in range(d)]
-        body += [f"        gf = -{num(S.gamma)} * V", "h = remaining", "if gf < 0.0:"]
-        body.append("    fpf = " + " + ".join(
-            f"f{i} * ({' + '.join(f'{num(P[i, j])} * f{j}' for j in range(d))})" for i in range(d)))
-        body += [
-            "    if fpf > 0.0:",
-            "        hs = -gf / (2.0 * fpf)",
-            "        if hs < h:",
-            "            h = hs",
-            f"if {num(S.gamma)} * h > 1.0:",
-            f"    h = {num(1.0 / S.gamma)}",
-        ]
-        body += [f"x{i} = x{i} + h * f{i}" for i in range(d)]
-        body += ["remaining -= h", "nsub += 1", f"if V == 0.0 or nsub >= {MAX_SUBSTEPS}:", "    break"]
-        inner = ["remaining = dt", "nsub = 0", "while remaining > 0.0:"] + ["    " + ln for ln in body]
-    else:
-        inner = body + [f"x{i} = x{i} + dt * f{i}" for i in range(d)]
-    tup = "(" + ", ".join(xs) + ",)"
-    # products, not ** (float ** raises OverflowError where * gives inf)
-    dist = " + ".join(f"(x{i} - {tgt[i]}) * (x{i} - {tgt[i]})" for i in range(d))
-    src = [
-        "def _rollout(x, dt, n_steps, tol2):",
-        f"    {', '.join(xs)}, = x",
-        f"    out = [{tup}]",
-        "    append = out.append",
-        "    for _ in range(n_steps):",
-    ]
-    src += ["        " + ln for ln in inner]
-    src += [
-        f"        append({tup})",
-        f"        if tol2 > 0.0 and {dist} <= tol2:",
-        "            break",
-        "    return out",
-    ]
-    namespace = {"_exp": math.exp, "_log": math.log, "_sqrt": math.sqrt, "__builtins__": {"max": max, "range": range}}
-    exec(compile("\n".join(src), "<gmmkvs_ros rollout>", "exec"), namespace)  # noqa: S102
-    return namespace["_rollout"]
