@@ -559,13 +559,26 @@ def _spd_inverse(cov: np.ndarray, reg_covar: float) -> np.ndarray:
     return 0.5 * (prec + prec.T)
 
 
-def _gmm_from_kmeans(Xs, labels, centers, reg_covar, random_state, max_iter=100) -> GaussianMixture:
-    w, m, prec = kmeans_init_params(Xs, labels, centers, reg_covar)
-    gm = GaussianMixture(
-        n_components=centers.shape[0], covariance_type="full", reg_covar=reg_covar,
-        weights_init=w, means_init=m, precisions_init=prec, random_state=random_state,
-        max_iter=max_iter,
+def initialised_mixture(weights: np.ndarray, means: np.ndarray, precisions: np.ndarray,
+                        reg_covar: float, random_state, max_iter: int) -> GaussianMixture:
+    """An unfitted full-covariance ``GaussianMixture`` whose EM starts at the given parameters.
+
+    ``init_params="random_from_data"``: scikit-learn computes initial responsibilities
+    before it applies ``weights_init`` / ``means_init`` / ``precisions_init``, and with all
+    three given it discards them. Its default ("kmeans") runs one full k-means per fit for
+    nothing; "random_from_data" only draws k row indices. The EM run, and so every fitted
+    parameter, is the same bit for bit (test_bic_search.py).
+    """
+    return GaussianMixture(
+        n_components=means.shape[0], covariance_type="full", reg_covar=reg_covar,
+        weights_init=weights, means_init=means, precisions_init=precisions,
+        random_state=random_state, max_iter=max_iter, init_params="random_from_data",
     )
+
+
+def _gmm_from_kmeans(Xs, labels, centers, reg_covar, random_state, max_iter=100) -> GaussianMixture:
+    gm = initialised_mixture(*kmeans_init_params(Xs, labels, centers, reg_covar),
+                             reg_covar, random_state, max_iter)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
         gm.fit(Xs)

@@ -48,7 +48,6 @@ import numpy as np
 from scipy.signal import savgol_filter
 from sklearn.cluster import KMeans
 from sklearn.exceptions import ConvergenceWarning
-from sklearn.mixture import GaussianMixture
 
 from gmmkvs_ros.data.fileio import atomic_path, read_regular_file
 from gmmkvs_ros.learning.gmr import GMR, GMRError
@@ -56,6 +55,7 @@ from gmmkvs_ros.learning.kselect import (
     DEFAULT_THETA_DIVISOR,
     KSelection,
     SelectionInputError,
+    initialised_mixture,
     kmeans_init_params,
     limit_threads,
     select_k,
@@ -519,12 +519,8 @@ class TrajectoryModel:
         except SelectionInputError as err:
             raise ModelInputError(str(err)) from err
 
-        w0, m0, prec0 = kmeans_init_params(Zs, labels, centers, self.reg_covar)
-        gm = GaussianMixture(
-            n_components=k, covariance_type="full", reg_covar=self.reg_covar,
-            weights_init=w0, means_init=m0, precisions_init=prec0,
-            random_state=self.random_state, max_iter=self.max_iter,
-        )
+        gm = initialised_mixture(*kmeans_init_params(Zs, labels, centers, self.reg_covar),
+                                 self.reg_covar, self.random_state, self.max_iter)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", ConvergenceWarning)
             try:
