@@ -3,7 +3,7 @@
 Data: the reproduction protocol's demonstrations of the paper's three systems
 (gmmkvs_ros.experiments.systems.demonstrations, the points learned from), turned into the
 [x, xdot] rows TrajectoryModel(mode="state") clusters, velocities by
-gmmkvs_ros.learning.model.estimate_velocity. Nothing here looks at trajectory errors.
+gmmkvs_ros.learning.features.estimate_velocity. Nothing here looks at trajectory errors.
 
 Run: .venv/bin/python docs/kselect_sensitivity.py   (prints JSON and markdown tables)
 """
@@ -16,7 +16,7 @@ import numpy as np
 
 from gmmkvs_ros.experiments import systems
 from gmmkvs_ros.learning.kselect import kvs_choose, select_k
-from gmmkvs_ros.learning.model import estimate_velocity
+from gmmkvs_ros.learning.features import estimate_velocity
 
 DIVISORS = [1, 2, 3, 5, 8, 10, 15, 20, 50, 100]
 SEEDS = list(range(10))

@@ -25,7 +25,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from gmmkvs_ros.learning import kselect  # noqa: E402
 from gmmkvs_ros.experiments import systems  # noqa: E402
-from gmmkvs_ros.learning.model import estimate_velocity  # noqa: E402
+from gmmkvs_ros.learning.features import estimate_velocity  # noqa: E402
 
 K_MAX = 15
 

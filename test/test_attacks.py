@@ -87,7 +87,7 @@ def test_model_file_that_is_a_fifo_is_refused_without_blocking(tmp_path):
     os.mkfifo(fifo)
     code = textwrap.dedent(f"""
         from gmmkvs_ros.robot.skill import MotionSkill
-        from gmmkvs_ros.learning.model import ModelFileError
+        from gmmkvs_ros.learning.errors import ModelFileError
         try:
             MotionSkill.load({str(fifo)!r})
         except ModelFileError as err:
@@ -104,7 +104,7 @@ def test_model_file_that_is_a_fifo_is_refused_without_blocking(tmp_path):
 def test_zip_bomb_model_is_refused_before_decompression(good_model, tmp_path):
     """A 300 MB entry of zeros compresses to ~0.3 MB; main decompressed all of it (a 2 GB
     variant took 2 GB of memory and 8 s of the generator's model callback group)."""
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
 
     bomb = tmp_path / "bomb.npz"
     bomb.write_bytes(good_model.read_bytes())
@@ -132,7 +132,7 @@ def test_zip_bomb_model_is_refused_before_decompression(good_model, tmp_path):
 
 def test_npy_header_claiming_a_huge_array_is_a_model_file_error(good_model, tmp_path):
     """Main raised MemoryError (not ModelFileError) from a 100-byte entry claiming 745 GiB."""
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
 
     path = tmp_path / "huge_header.npz"
     path.write_bytes(good_model.read_bytes())
@@ -146,7 +146,7 @@ def test_npy_header_claiming_a_huge_array_is_a_model_file_error(good_model, tmp_
 
 
 def test_model_with_thousands_of_entries_is_refused(good_model, tmp_path):
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
 
     arrays = _arrays(good_model)
     arrays.update({f"x{i}": np.zeros(1) for i in range(200)})
@@ -155,7 +155,7 @@ def test_model_with_thousands_of_entries_is_refused(good_model, tmp_path):
 
 
 def test_non_symmetric_covariance_is_refused(good_model, tmp_path):
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
 
     arrays = _arrays(good_model)
     cov = arrays["covariances"].copy()
@@ -170,7 +170,7 @@ def test_non_symmetric_covariance_is_refused(good_model, tmp_path):
                          ids=["nan", "scaled", "reflection"])
 def test_held_orientation_must_be_a_rotation(good_model, tmp_path, held):
     """Main loaded these; planning then failed with 'SVD did not converge' (NaN) or IK."""
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
 
     arrays = _with_skill_meta(_arrays(good_model), held_orientation=held)
     with pytest.raises(ModelFileError, match="rotation|NaN"):
@@ -180,7 +180,7 @@ def test_held_orientation_must_be_a_rotation(good_model, tmp_path, held):
 def test_rollout_bound_is_limited(good_model, tmp_path):
     """max_duration 1e7 s at rollout_dt 1 ms: main loaded it, and with a model that never
     reaches its target ~/generate rolled out 10^10 steps (memory +50 MB/s, no answer)."""
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
     from gmmkvs_ros.robot.skill import MotionSkill, SkillInputError
 
     arrays = _with_skill_meta(_arrays(good_model), max_duration=1e7, rollout_dt=1e-3)
@@ -193,7 +193,7 @@ def test_rollout_bound_is_limited(good_model, tmp_path):
 
 def test_model_for_another_arm_is_refused(good_model, tmp_path):
     """Held up on main too: other joint names, or another URDF, are refused at load."""
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
 
     other = _with_skill_meta(_arrays(good_model), joint_names=[f"joint_{i}" for i in range(1, 7)])
     with pytest.raises(ModelFileError, match="joints"):

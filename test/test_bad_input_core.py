@@ -32,6 +32,7 @@ from bad_bags import (
 from gmmkvs_ros.data import demos as demos_mod
 from gmmkvs_ros.learning import kselect
 from gmmkvs_ros.learning import model as model_mod
+from gmmkvs_ros.learning.errors import ModelFileError
 from gmmkvs_ros.robot import skill as skill_mod
 
 # ----------------------------------------------------------------------------- bags
@@ -407,7 +408,7 @@ def test_bad_model_file(case, saved_model, tmp_path):
     digest = file_digest(bad)
     with pytest.raises(ValueError) as info:
         model_mod.TrajectoryModel.load(bad)
-    assert isinstance(info.value, model_mod.ModelFileError), f"{type(info.value).__name__}: {info.value}"
+    assert isinstance(info.value, ModelFileError), f"{type(info.value).__name__}: {info.value}"
     msg = str(info.value)
     assert re.search(pattern, msg, re.IGNORECASE), msg
     assert bad.name in msg, f"message does not name the file: {msg}"
@@ -424,7 +425,7 @@ def test_model_file_crafted_to_run_code_does_not(kind, suffix, saved_model, tmp_
     bad.write_bytes(_crafted(kind, good, tmp_path, sentinel))
     with pytest.raises(ValueError) as info:
         model_mod.TrajectoryModel.load(bad)
-    assert isinstance(info.value, model_mod.ModelFileError), f"{type(info.value).__name__}: {info.value}"
+    assert isinstance(info.value, ModelFileError), f"{type(info.value).__name__}: {info.value}"
     assert not sentinel.exists(), "loading a model file executed code"
 
 
@@ -509,7 +510,7 @@ def test_skill_file_for_another_arm_is_refused(case, saved_skill, tmp_path):
     bad.write_bytes(_edit_skill_meta(good, fn))
     with pytest.raises(ValueError) as info:
         skill_mod.MotionSkill.load(bad)
-    assert isinstance(info.value, model_mod.ModelFileError), f"{type(info.value).__name__}: {info.value}"
+    assert isinstance(info.value, ModelFileError), f"{type(info.value).__name__}: {info.value}"
     assert re.search(pattern, str(info.value), re.I) and bad.name in str(info.value), str(info.value)
     assert file_digest(path) == hashlib.sha256(good).hexdigest()
 
@@ -521,12 +522,12 @@ def test_skill_loaded_for_a_different_urdf_is_refused(saved_skill):
     path, _ = saved_skill
     urdf = config_path("aubo_c5.urdf").read_text().replace('xyz="0.408 0 0"', 'xyz="0.425 0 0"')
     assert 'xyz="0.425 0 0"' in urdf
-    with pytest.raises(model_mod.ModelFileError, match=r"URDF"):
+    with pytest.raises(ModelFileError, match=r"URDF"):
         skill_mod.MotionSkill.load(path, urdf=urdf)
     assert skill_mod.MotionSkill.load(path).space == "cartesian"  # control: the right arm loads
 
 
 def test_plain_model_file_is_not_a_skill(saved_model):
     path, _ = saved_model
-    with pytest.raises(model_mod.ModelFileError, match=r"MotionSkill"):
+    with pytest.raises(ModelFileError, match=r"MotionSkill"):
         skill_mod.MotionSkill.load(path)

@@ -9,13 +9,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from gmmkvs_ros.learning.kselect import KSelection
-from gmmkvs_ros.learning.model import (
-    ModelFileError,
-    ModelInputError,
-    NotFittedError,
-    TrajectoryModel,
-    estimate_velocity,
-)
+from gmmkvs_ros.learning.errors import ModelFileError, ModelInputError, NotFittedError
+from gmmkvs_ros.learning.features import estimate_velocity
+from gmmkvs_ros.learning.model import TrajectoryModel
 
 
 def system1(t, x):
@@ -302,7 +298,8 @@ def test_spd_inverse_matches_inv_when_well_conditioned():
 
 
 # ----------------------------------------------------------------- generate / phase mode
-from gmmkvs_ros.learning.model import FILE_VERSION, blend_profile  # noqa: E402
+from gmmkvs_ros.learning.generation import blend_profile  # noqa: E402
+from gmmkvs_ros.learning.model_file import FILE_VERSION  # noqa: E402
 
 
 def _curved_demos(n=5, seed=0):

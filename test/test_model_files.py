@@ -14,7 +14,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from gmmkvs_ros.learning.model import FILE_VERSION, ModelFileError, TrajectoryModel
+from gmmkvs_ros.learning.errors import ModelFileError
+from gmmkvs_ros.learning.model import TrajectoryModel
+from gmmkvs_ros.learning.model_file import FILE_VERSION
 from test_model import demos
 
 KINDS = ["state-stabilized", "state-unstabilized", "time"]

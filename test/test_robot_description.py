@@ -119,7 +119,7 @@ def test_unusable_descriptions_are_refused_with_the_reason(urdf, frames, match) 
 
 
 def test_a_skill_plans_on_the_robots_description_and_refuses_another_arm(tmp_path) -> None:
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
     from gmmkvs_ros.robot.skill import MotionSkill
 
     f = tmp_path / "skill.json"
@@ -140,7 +140,7 @@ def test_a_skill_plans_on_the_robots_description_and_refuses_another_arm(tmp_pat
 
 def test_rounded_angles_are_the_same_arm_a_shorter_link_is_not(tmp_path) -> None:
     """The flange-pose check tolerates rpy written to 4 decimals, not a 1 mm change."""
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
     from gmmkvs_ros.robot.skill import MotionSkill
 
     f = tmp_path / "skill.json"

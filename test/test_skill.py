@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
-from gmmkvs_ros.learning.model import ModelFileError, TrajectoryModel
+from gmmkvs_ros.learning.errors import ModelFileError
+from gmmkvs_ros.learning.model import TrajectoryModel
 from gmmkvs_ros.robot.skill import MotionSkill, PlanningError, SkillInputError
 from gmmkvs_ros.robot.timing import load_joint_limits, validate_joint_trajectory
 from gmmkvs_ros.data.paths import config_path

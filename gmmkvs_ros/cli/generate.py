@@ -107,7 +107,7 @@ def write_trajectory_bag(traj, bag_dir: Path) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
     from gmmkvs_ros.robot.skill import MotionSkill, PlanningError
 
     try:

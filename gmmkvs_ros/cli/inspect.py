@@ -103,7 +103,7 @@ def _model_info(path: Path) -> dict[str, Any]:
 def inspect_path(path: Path, topic: str) -> list[dict[str, Any]]:
     """Info dicts for ``path``; ValueError (DemoError, ModelFileError) when unusable."""
     from gmmkvs_ros.data.demos import DemoError, find_bags
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
 
     if not path.exists():
         raise DemoError(f"{path}: no such file or directory")

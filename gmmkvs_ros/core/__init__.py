@@ -16,10 +16,10 @@ from typing import Any
 #: public name -> module that defines it
 _EXPORTS = {
     "TrajectoryModel": "gmmkvs_ros.learning.model",
-    "ModelFileError": "gmmkvs_ros.learning.model",
-    "ModelInputError": "gmmkvs_ros.learning.model",
-    "NotFittedError": "gmmkvs_ros.learning.model",
-    "estimate_velocity": "gmmkvs_ros.learning.model",
+    "ModelFileError": "gmmkvs_ros.learning.errors",
+    "ModelInputError": "gmmkvs_ros.learning.errors",
+    "NotFittedError": "gmmkvs_ros.learning.errors",
+    "estimate_velocity": "gmmkvs_ros.learning.features",
     "select_k": "gmmkvs_ros.learning.kselect",
     "KSelection": "gmmkvs_ros.learning.kselect",
     "GMR": "gmmkvs_ros.learning.gmr",

@@ -2,11 +2,9 @@
 
 Pipeline of :meth:`TrajectoryModel.fit` (the paper's Algorithm 1):
 
-1. velocities of every demonstration by a Savitzky-Golay derivative
-   (:func:`estimate_velocity`), robust to 200 Hz encoder noise;
-2. the data the mixture is fitted to: [x, xdot] (mode="state"), [t, x] (mode="time") or
-   [s, x] with the phase s = (t - t_0) / (t_end - t_0) in [0, 1] of each demonstration
-   (mode="phase");
+1-2. the data the mixture is fitted to (learning/features.py): [x, xdot] with
+   Savitzky-Golay velocities (mode="state"), [t, x] (mode="time") or [s, x] with the
+   phase s in [0, 1] of each demonstration (mode="phase");
 3. k chosen by :func:`~gmmkvs_ros.learning.kselect.select_k` on exactly these data (or given);
 4. a full-covariance ``sklearn.mixture.GaussianMixture`` initialised from the k-means
    clustering with that k (centroids -> means, per-cluster covariances -> precisions,
@@ -16,18 +14,14 @@ Pipeline of :meth:`TrajectoryModel.fit` (the paper's Algorithm 1):
    bound; the measured horizon is in docs/stability.md).
 
 Columns are z-scored internally (``scale="standard"``); every learned attribute is in
-the data's own units.
+the data's own units. Files: learning/model_file.py; rollouts: learning/rollout.py.
 
 Generation (:meth:`TrajectoryModel.generate`, every mode): positions every dt seconds from
 exactly x0 to exactly the goal.
 
-* "phase" / "time": the GMR mean m(u) of x given the phase (or time) u, over the mean
-  demonstrated duration, with the start and goal offsets blended in:
-
-      x(u) = m(u) + (x0 - m(0)) (1 - b(u)) + (goal - m(U)) b(u),   b = offset_blend profile
-
-  so x(0) = x0 and x(U) = goal exactly, and a goal moved by D moves the motion by
-  D b(u) (docs/accuracy.md measures how that keeps the shape).
+* "phase" / "time": the GMR mean of x given the phase (or time) over the mean
+  demonstrated duration, with the start and goal offsets blended in
+  (learning/generation.py).
 * "state": the rollout of the (stabilised) field translated so that its target is at the
   goal, closed exactly at the goal once it is within ``tol`` (an error if it is not within
   ``max_duration``).
@@ -35,62 +29,38 @@ exactly x0 to exactly the goal.
 from __future__ import annotations
 
 import copy
-import io
 import json
 import math
 import numbers
 import os
-import warnings
-import zipfile
 from typing import Any, Sequence
 
 import numpy as np
-from scipy.signal import savgol_filter
 from sklearn.cluster import KMeans
-from sklearn.exceptions import ConvergenceWarning
 
-from gmmkvs_ros.data.fileio import atomic_path, read_regular_file
-from gmmkvs_ros.learning.gmr import GMR, GMRError
+from gmmkvs_ros.learning.errors import ModelInputError, NotFittedError
+from gmmkvs_ros.learning.features import as_points, check_demonstrations, mixture_data
+from gmmkvs_ros.learning.generation import BLENDS as _BLENDS, START_PHASES as _START_PHASES
+from gmmkvs_ros.learning.generation import blended_path, nearest_grid, nearest_start_fraction
+from gmmkvs_ros.learning.gmr import GMR
 from gmmkvs_ros.learning.kselect import (
     DEFAULT_THETA_DIVISOR,
     KSelection,
     SelectionInputError,
-    initialised_mixture,
-    kmeans_init_params,
     limit_threads,
     select_k,
     standardize,
 )
+from gmmkvs_ros.learning.mixture import fit_em
+from gmmkvs_ros.learning.model_file import _is_int, read_model, write_model
 from gmmkvs_ros.learning.rollout import build_rollout
-from gmmkvs_ros.learning.stability import Stabilizer, StabilityError, fit_stabilizer
+from gmmkvs_ros.learning.stability import fit_stabilizer
 
-__all__ = [
-    "TrajectoryModel",
-    "ModelFileError",
-    "ModelInputError",
-    "NotFittedError",
-    "estimate_velocity",
-    "FILE_FORMAT",
-    "FILE_VERSION",
-    "DEFAULT_MAX_STEPS",
-    "PHASE_THETA_DIVISOR",
-    "blend_profile",
-]
+__all__ = ["TrajectoryModel", "DEFAULT_MAX_STEPS", "PHASE_THETA_DIVISOR", "STATE_HORIZON_FACTOR"]
 
-FILE_FORMAT = "gmmkvs_ros.TrajectoryModel"
-#: 2 adds mode="phase" and the theta_divisor / offset_blend hyperparameters; version-1
-#: files (state / time modes) still load, with those at their defaults.
-FILE_VERSION = 2
-_READABLE_VERSIONS = (1, 2)
 #: rollout(n_steps=None) stops after this many steps at the latest.
 DEFAULT_MAX_STEPS = 100_000
 _MODES = ("state", "time", "phase")
-_BLENDS = ("minjerk", "linear")
-_START_PHASES = ("nearest", "zero")
-# start_phase="nearest": phases searched (grid points over [0, max fraction]); a start
-# nearest the last 10 % still gets that last 10 % of the motion.
-_NEAREST_GRID = 181
-_NEAREST_MAX_FRACTION = 0.9
 #: theta = SSE(k=1) / divisor for theta="auto" in mode="phase" (None chooses it): a
 #: component must buy 1 % of the phase-position data's spread instead of the 10 % of
 #: kselect.DEFAULT_THETA_DIVISOR; docs/accuracy.md gives the measurement behind it.
@@ -98,112 +68,6 @@ PHASE_THETA_DIVISOR = 100.0
 #: generate() in state mode gives up after max_duration = this x duration_ by default.
 STATE_HORIZON_FACTOR = 10.0
 _K_METHODS = ("kvs", "elbow", "bic")
-#: Limits on a model file a reader accepts (a real model is a few kB to a few MB): the
-#: file itself, its number of npz entries and their decompressed total. A zip bomb or a
-#: planted file is refused before it can exhaust memory or stall a node.
-MAX_FILE_BYTES = 64 << 20
-MAX_ENTRIES = 64
-MAX_UNCOMPRESSED_BYTES = 256 << 20
-
-
-class ModelInputError(ValueError):
-    """Bad hyperparameter or data given to TrajectoryModel; the message says the fix."""
-
-
-class NotFittedError(ModelInputError):
-    """The model was used before fit() or load()."""
-
-
-class ModelFileError(ValueError):
-    """A model file that cannot be read: missing, corrupt, wrong format or version."""
-
-
-# --------------------------------------------------------------------------- velocity
-
-
-def estimate_velocity(
-    t: np.ndarray, x: np.ndarray, window_s: float = 0.1, polyorder: int = 3
-) -> np.ndarray:
-    """Time derivative of a sampled trajectory.
-
-    Uniformly sampled data (every step within 5% of the median step) get a
-    Savitzky-Golay derivative: a degree-``polyorder`` polynomial fitted over a window
-    of ``window_s`` seconds (rounded up to an odd number of samples, at least
-    ``polyorder + 2``; 21 samples at 200 Hz), which averages encoder noise while
-    following motion up to several Hz. Irregular stamps fall back to
-    ``numpy.gradient`` with the real stamps (second order).
-
-    Parameters
-    ----------
-    t : ndarray, shape (n,)
-        Strictly increasing times in seconds.
-    x : ndarray, shape (n, d)
-    window_s : float
-    polyorder : int
-
-    Returns
-    -------
-    ndarray, shape (n, d)
-    """
-    t = np.asarray(t, float)
-    x = np.asarray(x, float)
-    n = t.shape[0]
-    dts = np.diff(t)
-    step = float(np.median(dts))
-    uniform = np.all(np.abs(dts - step) <= 0.05 * step)
-    min_win = polyorder + 2 + (polyorder + 2 + 1) % 2  # odd, > polyorder
-    win = max(int(math.ceil(window_s / step)) | 1, min_win)
-    if uniform and n >= win:
-        return savgol_filter(x, win, polyorder, deriv=1, delta=step, axis=0, mode="interp")
-    return np.gradient(x, t, axis=0, edge_order=2 if n >= 3 else 1)
-
-
-# --------------------------------------------------------------------------- blend
-
-
-def blend_profile(u: np.ndarray, kind: str = "minjerk") -> np.ndarray:
-    """Weight b(u) of the goal offset (1 - b of the start offset) at phase fractions u.
-
-    "minjerk": 10u^3 - 15u^4 + 6u^5 (zero velocity and acceleration at both ends, so the
-    offsets add no velocity step to the start or the end); "linear": u.
-
-    Parameters
-    ----------
-    u : ndarray
-        Fractions in [0, 1] (clipped).
-    kind : {"minjerk", "linear"}
-    """
-    u = np.clip(np.asarray(u, float), 0.0, 1.0)
-    if kind == "minjerk":
-        return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
-    if kind == "linear":
-        return u
-    raise ModelInputError(f"offset_blend={kind!r} is not valid; use one of {_BLENDS}")
-
-
-# --------------------------------------------------------------------------- model
-
-
-def _check_npz_size(infos: Sequence[zipfile.ZipInfo]) -> None:
-    """Refuse an npz whose entries are too many or decompress to too much (a zip bomb)."""
-    if len(infos) > MAX_ENTRIES:
-        raise ModelFileError(f"{len(infos)} entries (a model has at most {MAX_ENTRIES}); "
-                             "this is not a model file")
-    total = sum(i.file_size for i in infos)
-    if total > MAX_UNCOMPRESSED_BYTES:
-        raise ModelFileError(f"entries decompress to {total} bytes (more than the "
-                             f"{MAX_UNCOMPRESSED_BYTES} accepted); this is not a model file")
-
-
-def _refuse_constant(name: str) -> float:
-    """json.loads hook: NaN/Infinity in a model file (save() never writes them) is refused,
-    whatever the model's mode or stabilize setting."""
-    raise ModelFileError(f"header or metadata holds {name}; the file is corrupt, retrain the model")
-
-
-def _is_int(v: Any) -> bool:
-    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
-
 
 class TrajectoryModel:
     """GMM over demonstrations with GMR generation (the paper's GMM-KVS).
@@ -371,71 +235,6 @@ class TrajectoryModel:
                 f"velocity_polyorder must be an integer in 1..5, got {self.velocity_polyorder!r}"
             )
 
-    @staticmethod
-    def _validate_data(positions: Any, times: Any) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        if isinstance(positions, np.ndarray) and positions.ndim == 2:
-            positions = [positions]
-        if isinstance(times, np.ndarray) and times.ndim == 1:
-            times = [times]
-        try:
-            positions = list(positions)
-            times = list(times)
-        except TypeError as err:
-            raise ModelInputError(
-                "positions and times must be lists of arrays, one (n_i, d) and one (n_i,) "
-                "per demonstration"
-            ) from err
-        if not positions:
-            raise ModelInputError("no demonstrations given; pass at least one (n_i, d) array")
-        if len(positions) != len(times):
-            raise ModelInputError(
-                f"{len(positions)} position arrays but {len(times)} time arrays; give one "
-                "time array per demonstration"
-            )
-        P, T = [], []
-        d = None
-        for i, (p, t) in enumerate(zip(positions, times)):
-            try:
-                p = np.asarray(p, dtype=float)
-                t = np.asarray(t, dtype=float)
-            except (TypeError, ValueError) as err:
-                raise ModelInputError(f"demonstration {i}: not numeric ({err})") from err
-            if p.ndim == 1:
-                p = p[:, None]
-            if p.ndim != 2 or p.shape[1] < 1:
-                raise ModelInputError(
-                    f"demonstration {i}: positions must be (n_i, d), got shape {p.shape}"
-                )
-            if d is None:
-                d = p.shape[1]
-            elif p.shape[1] != d:
-                raise ModelInputError(
-                    f"demonstration {i} has {p.shape[1]} coordinates, the first has {d}; "
-                    "all demonstrations must have the same dimension"
-                )
-            if t.ndim != 1 or t.shape[0] != p.shape[0]:
-                raise ModelInputError(
-                    f"demonstration {i}: {p.shape[0]} positions but times of shape {t.shape}; "
-                    "give one time stamp per row"
-                )
-            if p.shape[0] < 3:
-                raise ModelInputError(
-                    f"demonstration {i} has {p.shape[0]} samples; at least 3 are needed to "
-                    "estimate velocities"
-                )
-            if not (np.all(np.isfinite(p)) and np.all(np.isfinite(t))):
-                raise ModelInputError(
-                    f"demonstration {i} contains NaN or inf; remove or interpolate those samples"
-                )
-            if np.any(np.diff(t) <= 0):
-                raise ModelInputError(
-                    f"demonstration {i}: time stamps must be strictly increasing; sort the "
-                    "samples and drop duplicates (core.demos.preprocess does)"
-                )
-            P.append(p)
-            T.append(t)
-        return P, T
-
     @property
     def theta_divisor_(self) -> float:
         """The theta divisor in force (``theta_divisor`` or the mode's default)."""
@@ -471,21 +270,13 @@ class TrajectoryModel:
             Bad hyperparameters or data (ValueError subclass).
         """
         self._validate_params()
-        P, T = self._validate_data(positions, times)
+        P, T = check_demonstrations(positions, times)
         with limit_threads(1):  # see select_k(max_threads=...): small problems, shared cores
             return self._fit(P, T)
 
     def _fit(self, P: list[np.ndarray], T: list[np.ndarray]) -> "TrajectoryModel":
         d = P[0].shape[1]
-        if self.mode == "state":
-            vel = [estimate_velocity(t, p, self.velocity_window, self.velocity_polyorder)
-                   for t, p in zip(T, P)]
-            Z = np.concatenate([np.hstack([p, v]) for p, v in zip(P, vel)])
-        elif self.mode == "time":
-            Z = np.concatenate([np.hstack([(t - t[0])[:, None], p]) for t, p in zip(T, P)])
-        else:
-            Z = np.concatenate([np.hstack([((t - t[0]) / (t[-1] - t[0]))[:, None], p])
-                                for t, p in zip(T, P)])
+        Z, vel = mixture_data(self.mode, P, T, self.velocity_window, self.velocity_polyorder)
 
         if self.scale == "standard":
             Zs, zmean, zstd = standardize(Z)
@@ -519,19 +310,8 @@ class TrajectoryModel:
         except SelectionInputError as err:
             raise ModelInputError(str(err)) from err
 
-        gm = initialised_mixture(*kmeans_init_params(Zs, labels, centers, self.reg_covar),
-                                 self.reg_covar, self.random_state, self.max_iter)
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", ConvergenceWarning)
-            try:
-                gm.fit(Zs)
-            except ValueError as err:
-                raise ModelInputError(
-                    f"EM failed with k={k}: {err}; lower k_max / n_components or increase "
-                    "reg_covar"
-                ) from err
-        self.converged_ = bool(gm.converged_) and not any(
-            issubclass(c.category, ConvergenceWarning) for c in caught)
+        gm, self.converged_ = fit_em(Zs, labels, centers, self.reg_covar, self.random_state,
+                                     self.max_iter)
 
         self.n_components_ = k
         self.selection_ = selection
@@ -568,21 +348,6 @@ class TrajectoryModel:
             else (None, None))
 
     # ------------------------------------------------------------------ prediction
-    def _as_points(self, X: Any, name: str, width: int) -> np.ndarray:
-        try:
-            X = np.asarray(X, dtype=float)
-        except (TypeError, ValueError) as err:
-            raise ModelInputError(f"{name} must be numeric: {err}") from err
-        if X.ndim == 1 and width == 1:
-            X = X[:, None]
-        elif X.ndim == 1 and X.shape[0] == width:
-            X = X[None, :]
-        if X.ndim != 2 or X.shape[1] != width:
-            raise ModelInputError(f"{name} must have shape (m, {width}), got {X.shape}")
-        if not np.all(np.isfinite(X)):
-            raise ModelInputError(f"{name} contains NaN or inf")
-        return X
-
     def predict_velocity(self, X: Any, raw: bool = False) -> np.ndarray:
         """Velocity field at positions X (state mode).
 
@@ -601,7 +366,7 @@ class TrajectoryModel:
         if self.mode != "state":
             raise ModelInputError(f"predict_velocity needs mode='state'; this model is "
                                   f"mode={self.mode!r}, use predict(t) or generate(x0, dt)")
-        X = self._as_points(X, "X", self.n_features_in_)
+        X = as_points(X, "X", self.n_features_in_)
         F, lp = self.gmr_.predict(X, return_log_density=True)
         if raw or self.stabilizer_ is None:
             return F
@@ -625,7 +390,7 @@ class TrajectoryModel:
             raise ModelInputError("predict(t) needs mode='time' or 'phase'; this model is "
                                   "mode='state', use generate(x0, dt) or rollout(x0, dt)")
         t = np.asarray(t, dtype=float).reshape(-1)
-        return self.gmr_.predict(self._as_points(t, "t", 1))
+        return self.gmr_.predict(as_points(t, "t", 1))
 
     def rollout(
         self,
@@ -662,7 +427,7 @@ class TrajectoryModel:
             raise ModelInputError(f"rollout needs mode='state'; this model is mode={self.mode!r}, "
                                   "use generate(x0, dt)")
         d = self.n_features_in_
-        x = self._as_points(x0, "x0", d)
+        x = as_points(x0, "x0", d)
         if x.shape[0] != 1:
             raise ModelInputError(f"x0 must be one state of shape ({d},), got {np.shape(x0)}")
         if isinstance(dt, bool) or not isinstance(dt, numbers.Real) or not (math.isfinite(dt) and dt > 0):
@@ -722,14 +487,14 @@ class TrajectoryModel:
         """
         self._check_fitted()
         d = self.n_features_in_
-        x = self._as_points(x0, "x0", d)
+        x = as_points(x0, "x0", d)
         if x.shape[0] != 1:
             raise ModelInputError(f"x0 must be one position of shape ({d},), got {np.shape(x0)}")
         x = x[0]
         if goal is None:
             g = self.target_.copy()
         else:
-            g = self._as_points(goal, "goal", d)
+            g = as_points(goal, "goal", d)
             if g.shape[0] != 1:
                 raise ModelInputError(f"goal must be one position of shape ({d},), got {np.shape(goal)}")
             g = g[0]
@@ -739,26 +504,13 @@ class TrajectoryModel:
         if self.mode == "state":
             return self._generate_state(x, g, dt, tol, max_duration)
         U = 1.0 if self.mode == "phase" else self.duration_
-        u0 = self._start_fraction(x)
-        T = self.duration_ * (1.0 - u0)
-        n = max(1, int(math.ceil(T / dt - 1e-9)))
-        frac = np.minimum(np.arange(n + 1) * dt / T, 1.0)
-        frac[-1] = 1.0
-        m = self.gmr_.predict(((u0 + (1.0 - u0) * frac) * U)[:, None])
-        b = blend_profile(frac, self.offset_blend)[:, None]
-        out = m + (x - m[0]) * (1.0 - b) + (g - m[-1]) * b
-        out[0], out[-1] = x, g
-        return self._check_finite(out)
-
-    def _start_fraction(self, x: np.ndarray) -> float:
-        """Fraction of the motion already done at x (start_phase="nearest"), else 0."""
-        if self.start_phase == "zero":
-            return 0.0
-        grid = np.linspace(0.0, _NEAREST_MAX_FRACTION, _NEAREST_GRID)
-        if self._phase_grid is None:
-            U = 1.0 if self.mode == "phase" else self.duration_
-            self._phase_grid = self.gmr_.predict((grid * U)[:, None])
-        return float(grid[int(np.argmin(np.linalg.norm(self._phase_grid - x, axis=1)))])
+        u0 = 0.0
+        if self.start_phase == "nearest":
+            if self._phase_grid is None:
+                self._phase_grid = nearest_grid(self.gmr_, U)
+            u0 = nearest_start_fraction(self._phase_grid, x)
+        return self._check_finite(blended_path(self.gmr_, x, g, dt, self.duration_, U, u0,
+                                               self.offset_blend))
 
     def _generate_state(self, x: np.ndarray, g: np.ndarray, dt: float, tol: float,
                         max_duration: float | None) -> np.ndarray:
@@ -809,7 +561,8 @@ class TrajectoryModel:
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | os.PathLike, metadata: dict | None = None) -> None:
-        """Write the model atomically (npz without pickles + a JSON header).
+        """Write the model atomically (learning/model_file.py: npz without pickles + a
+        JSON header).
 
         Parameters
         ----------
@@ -827,41 +580,12 @@ class TrajectoryModel:
                 f"metadata must be JSON-serialisable (str/number/bool/None/list/dict, finite "
                 f"floats): {err}"
             ) from err
-        st = self.stabilizer_
-        header = {
-            "format": FILE_FORMAT,
-            "version": FILE_VERSION,
-            "params": self.get_params(),
-            "mode": self.mode,
-            "n_components_": self.n_components_,
-            "n_features_in_": self.n_features_in_,
-            "duration_": self.duration_,
-            "converged_": self.converged_,
-            "n_samples_": self.n_samples_,
-            "n_demonstrations_": self.n_demonstrations_,
-            "selection": None if self.selection_ is None else self.selection_.to_dict(),
-            "stabilizer": None if st is None else {
-                "gamma": st.gamma, "kappa": st.kappa, "logp_in": st.logp_in,
-                "logp_out": st.logp_out, "r_target": st.r_target,
-            },
-        }
-        arrays = {
-            "header": np.array(json.dumps(header, allow_nan=False)),
-            "metadata": np.array(meta_json),
-            "weights": self.weights_,
-            "means": self.means_,
-            "covariances": self.covariances_,
-            "target": self.target_,
-        }
-        if st is not None:
-            arrays["stabilizer_P"] = st.P
-        with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
+        write_model(self, path, meta_json)
         self.metadata_ = meta
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "TrajectoryModel":
-        """Read a file written by :meth:`save`; never unpickles.
+        """Read a file written by :meth:`save`; never unpickles (learning/model_file.py).
 
         Raises
         ------
@@ -869,106 +593,4 @@ class TrajectoryModel:
             Missing/unreadable file, not a model file, unsupported version, or
             inconsistent / non-finite contents.
         """
-        path = os.fspath(path)
-        try:
-            # Regular files only, never blocking (a FIFO would hang the caller) and bounded.
-            raw = read_regular_file(path, MAX_FILE_BYTES)
-            with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
-                _check_npz_size(npz.zip.infolist())
-                data = {name: npz[name] for name in npz.files}
-        except FileNotFoundError as err:
-            raise ModelFileError(f"{path}: no such model file; train one first (gmmkvs train)") from err
-        except MemoryError as err:  # an npy header claiming a huge array
-            raise ModelFileError(f"{path}: not a readable model file (an entry claims more "
-                                 f"memory than is available: {err}); retrain the model") from err
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as err:
-            raise ModelFileError(
-                f"{path}: not a readable model file ({err}); re-save or retrain the model"
-            ) from err
-        try:
-            return cls._from_arrays(data)
-        except ModelFileError as err:
-            raise ModelFileError(f"{path}: {err}") from None
-        except (KeyError, TypeError, ValueError, AttributeError) as err:
-            raise ModelFileError(f"{path}: inconsistent model file ({err}); retrain the model") from err
-
-    @classmethod
-    def _from_arrays(cls, data: dict[str, np.ndarray]) -> "TrajectoryModel":
-        for key in ("header", "metadata", "weights", "means", "covariances", "target"):
-            if key not in data:
-                raise ModelFileError(f"missing entry {key!r}; this is not a {FILE_FORMAT} file")
-        if data["header"].dtype.kind != "U" or data["header"].ndim != 0:
-            raise ModelFileError("header entry is not a JSON string")
-        header = json.loads(str(data["header"]), parse_constant=_refuse_constant)
-        if not isinstance(header, dict) or header.get("format") != FILE_FORMAT:
-            raise ModelFileError(f"not a {FILE_FORMAT} file")
-        version = header.get("version")
-        if version not in _READABLE_VERSIONS:
-            raise ModelFileError(
-                f"file version {version!r} is not supported (this code reads versions "
-                f"{', '.join(map(str, _READABLE_VERSIONS))}); retrain the model with this "
-                "version of gmmkvs_ros"
-            )
-        metadata = json.loads(str(data["metadata"]), parse_constant=_refuse_constant)
-        if not isinstance(metadata, dict):
-            raise ModelFileError("metadata entry is not a JSON object")
-        params = header["params"]
-        if not isinstance(params, dict) or set(params) - set(cls._PARAMS):
-            raise ModelFileError("unknown hyperparameters in header")
-        if version == 1 and params.get("mode") not in ("state", "time"):
-            raise ModelFileError(f"version-1 file with mode {params.get('mode')!r}")
-        model = cls(**params)
-        model._validate_params()
-        d = header["n_features_in_"]
-        k = header["n_components_"]
-        if not (_is_int(d) and d >= 1 and _is_int(k) and k >= 1):
-            raise ModelFileError("n_features_in_ / n_components_ must be positive integers")
-        D = 2 * d if model.mode == "state" else d + 1  # time / phase: [t or s, x]
-        expect = {"weights": (k,), "means": (k, D), "covariances": (k, D, D), "target": (d,)}
-        for key, shape in expect.items():
-            arr = data[key]
-            if arr.dtype.kind != "f" or arr.shape != shape:
-                raise ModelFileError(f"entry {key!r} has shape {arr.shape} / dtype {arr.dtype}, expected {shape} float")
-            if not np.all(np.isfinite(arr)):
-                raise ModelFileError(f"entry {key!r} contains NaN or inf")
-        cov = data["covariances"]
-        scale = np.abs(cov).max(axis=(1, 2), keepdims=True)  # rounding is relative to it
-        if np.any(np.abs(cov - np.swapaxes(cov, 1, 2)) > 1e-9 * scale):
-            raise ModelFileError("entry 'covariances' holds non-symmetric matrices")
-        w = data["weights"]
-        if np.any(w <= 0) or abs(w.sum() - 1.0) > 1e-6:
-            raise ModelFileError("weights must be positive and sum to 1")
-        model.n_components_ = int(k)
-        model.n_features_in_ = int(d)
-        model.weights_ = data["weights"].astype(float)
-        model.means_ = data["means"].astype(float)
-        model.covariances_ = data["covariances"].astype(float)
-        model.target_ = data["target"].astype(float)
-        model.duration_ = float(header["duration_"])
-        model.converged_ = bool(header["converged_"])
-        model.n_samples_ = int(header["n_samples_"])
-        model.n_demonstrations_ = int(header["n_demonstrations_"])
-        sel = header.get("selection")
-        model.selection_ = None if sel is None else KSelection.from_dict(sel)
-        st = header.get("stabilizer")
-        model.stabilizer_ = None
-        if st is not None:
-            if "stabilizer_P" not in data or data["stabilizer_P"].shape != (d, d) \
-                    or data["stabilizer_P"].dtype.kind != "f":
-                raise ModelFileError("stabilizer_P missing or of wrong shape")
-            try:
-                model.stabilizer_ = Stabilizer(
-                    target=model.target_, P=data["stabilizer_P"].astype(float),
-                    gamma=float(st["gamma"]), kappa=float(st["kappa"]),
-                    logp_in=float(st["logp_in"]), logp_out=float(st["logp_out"]),
-                    r_target=float(st["r_target"]))
-            except StabilityError as err:
-                raise ModelFileError(str(err)) from err
-        elif model.mode == "state" and model.stabilize:
-            raise ModelFileError("stabilize=True but the file holds no stabiliser")
-        try:
-            model._build()
-        except GMRError as err:
-            raise ModelFileError(str(err)) from err
-        model.metadata_ = metadata
-        return model
+        return read_model(cls, path)

@@ -47,7 +47,8 @@ from gmmkvs_ros.robot.kinematics import (
     ArmKinematics,
     KinematicsError,
 )
-from gmmkvs_ros.learning.model import DEFAULT_MAX_STEPS, ModelFileError, TrajectoryModel
+from gmmkvs_ros.learning.errors import ModelFileError
+from gmmkvs_ros.learning.model import DEFAULT_MAX_STEPS, TrajectoryModel
 from gmmkvs_ros.robot.timing import (
     JointLimits,
     JointTrajectory,
