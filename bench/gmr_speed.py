@@ -44,7 +44,9 @@ def _demos(d: int):
     return pos, times, f"bench._data.spiral_demos(d={d}, 8 demos x 400 points)"
 
 
-def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
+def _setup(d: int) -> dict:
+    """Both fitted models (stabilize True / False), gmr's GMM on the same mixture, the
+    query points and the agreement figures common to every result of dimension d."""
     from gmr import GMM
     from gmmkvs_ros.learning.model import TrajectoryModel
 
@@ -65,17 +67,25 @@ def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
     lo, hi = allx.min(axis=0), allx.max(axis=0)
     xb = rng.uniform(lo, hi, size=(10_000, d))
 
-    v_ours = plain.predict_velocity(xb)
     v_gmr = gmm.predict(idx, xb)
-    max_abs_diff = float(np.max(np.abs(v_ours - v_gmr)))
-    v_stab = model.predict_velocity(xb)
-    stab_change = float(np.max(np.abs(v_stab - v_gmr)))
+    max_abs_diff = float(np.max(np.abs(plain.predict_velocity(xb) - v_gmr)))
+    stab_change = float(np.max(np.abs(model.predict_velocity(xb) - v_gmr)))
     # How much stabilization moves the velocity ON the demonstrated points (should be small).
     v_scale = float(np.max(np.abs(gmm.predict(idx, allx))))
     stab_change_data = float(np.max(np.abs(model.predict_velocity(allx) - gmm.predict(idx, allx))))
+    common = {"k": K, "d": d, "data": source, "dt": float(np.median(np.diff(times[0]))),
+              "same_mixture_as_gmr": same_mixture,
+              "max_abs_diff_vs_gmr_stabilize_false": max_abs_diff,
+              "max_abs_diff_vs_gmr_stabilize_true_box": stab_change,
+              "max_abs_diff_vs_gmr_stabilize_true_on_demos": stab_change_data,
+              "max_abs_velocity_on_demos": v_scale}
+    return {"model": model, "plain": plain, "gmm": gmm, "idx": idx, "xb": xb,
+            "x0": np.asarray(positions[0][0], float), "common": common}
 
-    dt = float(np.median(np.diff(times[0])))
-    x0 = np.asarray(positions[0][0], float)
+
+def _rollout_result(s: dict, d: int, repeats: int, quick: bool) -> dict:
+    model, plain, gmm, idx, x0 = s["model"], s["plain"], s["gmm"], s["idx"], s["x0"]
+    dt = s["common"]["dt"]
     n_ours = 100 if quick else 500
     n_gmr = 20 if quick else 100
 
@@ -103,25 +113,24 @@ def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
     plain_per_step_us = float(np.median(t_plain) / max(1, int(np.median(plain_steps))) * 1e6)
     if steps <= 0:
         raise RuntimeError("TrajectoryModel.rollout returned only x0; cannot time a step")
-    per_ours = t_ours / steps
-    per_gmr = t_gmr / n_gmr
-
-    common = {"k": K, "d": d, "data": source, "dt": dt, "same_mixture_as_gmr": same_mixture,
-              "max_abs_diff_vs_gmr_stabilize_false": max_abs_diff,
-              "max_abs_diff_vs_gmr_stabilize_true_box": stab_change,
-              "max_abs_diff_vs_gmr_stabilize_true_on_demos": stab_change_data,
-              "max_abs_velocity_on_demos": v_scale}
-    out = [make_result(
-        f"gmr_rollout_step_d{d}", "us/step", per_ours, scale=1e6,
+    return make_result(
+        f"gmr_rollout_step_d{d}", "us/step", t_ours / steps, scale=1e6,
         description=f"TrajectoryModel.rollout per step (stabilize=True) vs Euler rollout "
                     f"with gmr one-point predict, k={K}, d={d}",
         competitor="gmr.GMM.predict(indices, x[None]) + Euler step",
-        competitor_samples=per_gmr,
+        competitor_samples=t_gmr / n_gmr,
         targets=[Target("value", "<=", 10.0, "µs/step"), Target("ratio", ">=", 100.0)],
-        extra={**common, "steps_ours": steps, "steps_gmr": n_gmr,
-               "ours_stabilize_false_us_per_step_median": plain_per_step_us})]
+        extra={**s["common"], "steps_ours": steps, "steps_gmr": n_gmr,
+               "rollout_variant": model._rollout_variant,
+               "ours_stabilize_false_us_per_step_median": plain_per_step_us})
 
-    x1 = x0[None, :]
+
+def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
+    s = _setup(d)
+    model, plain, gmm, idx, xb = s["model"], s["plain"], s["gmm"], s["idx"], s["xb"]
+    out = [_rollout_result(s, d, repeats, quick)]
+
+    x1 = s["x0"][None, :]
     n_calls = 200 if quick else 2000
     n_calls_gmr = 20 if quick else 200
     t1_ours, t1_gmr = paired(lambda: plain.predict_velocity(x1), lambda: gmm.predict(idx, x1),
@@ -131,7 +140,7 @@ def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
         description=f"TrajectoryModel.predict_velocity(x[None]) (stabilize=False) vs gmr one-point "
                     f"predict, k={K}, d={d}",
         competitor="gmr.GMM.predict(indices, x[None])", competitor_samples=t1_gmr,
-        extra=common))
+        extra=s["common"]))
 
     # Headline batch figure: the identical computation (stabilize=False, outputs equal to gmr's
     # within max_abs_diff); the stabilized batch is reported beside it.
@@ -144,7 +153,7 @@ def bench_dim(d: int, repeats: int, quick: bool) -> list[dict]:
                     f"outputs as gmr) vs gmr vectorised predict, k={K}, d={d}",
         competitor="gmr.GMM.predict(indices, X[10000])", competitor_samples=tb_gmr,
         targets=[Target("ratio", ">=", 2.0)],
-        extra={**common, "n_points": 10_000,
+        extra={**s["common"], "n_points": 10_000,
                "ours_stabilize_true_ms_median": float(np.median(tbs_ours) * 1e3),
                "ratio_stabilize_true": float(np.median(tb_gmr) / np.median(tbs_ours))}))
     return out
