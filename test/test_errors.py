@@ -71,7 +71,7 @@ def test_every_exception_is_a_gmmkvs_error_of_its_layer(qualname):
 
 def test_io_errors_carry_their_message_as_oserror():
     from gmmkvs_ros.data.bag import BagWriteError
-    from gmmkvs_ros.learning.model import ModelFileError
+    from gmmkvs_ros.learning.errors import ModelFileError
 
     for cls in (BagWriteError, ModelFileError):
         err = cls("/x/y: cannot be read")

@@ -15,7 +15,8 @@ import pytest
 import rosgraph as rg
 
 from gmmkvs_ros.learning.kselect import SelectionInputError, select_k
-from gmmkvs_ros.learning.model import ModelInputError, TrajectoryModel
+from gmmkvs_ros.learning.errors import ModelInputError
+from gmmkvs_ros.learning.model import TrajectoryModel
 from gmmkvs_ros.learning.params import (
     SELECT_K_CONSTRAINTS,
     TRAINING_CONSTRAINTS,
