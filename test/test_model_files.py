@@ -14,7 +14,9 @@ import zipfile
 import numpy as np
 import pytest
 
-from gmmkvs_ros.learning.model import FILE_VERSION, ModelFileError, TrajectoryModel
+from gmmkvs_ros.learning.errors import ModelFileError
+from gmmkvs_ros.learning.model import TrajectoryModel
+from gmmkvs_ros.learning.model_file import FILE_VERSION
 from test_model import demos
 
 KINDS = ["state-stabilized", "state-unstabilized", "time"]
@@ -143,7 +145,7 @@ def test_bad_model_file_refused_for_its_reason(saved, tmp_path, case, kind):
     with pytest.raises(ModelFileError, match=match) as info:
         TrajectoryModel.load(bad)
     assert str(info.value).startswith(f"{bad}: "), info.value
-    assert isinstance(info.value, ValueError)
+    assert isinstance(info.value, OSError) and not isinstance(info.value, ValueError)
 
 
 @pytest.mark.parametrize("kind", KINDS)

@@ -21,12 +21,13 @@ from pathlib import Path
 from typing import Any, Callable
 
 from gmmkvs_ros.data.fileio import atomic_path, jsonable
+from gmmkvs_ros.errors import AppError, StorageError
 
 __all__ = ["TrainingConfig", "TrainingError", "TrainingReport", "import_stack", "install_model",
            "jsonable", "train_and_install", "train_skill"]
 
 
-class TrainingError(ValueError):
+class TrainingError(AppError, ValueError):
     """Training failed for a reason the user can act on (bad or missing demonstrations...)."""
 
 
@@ -350,6 +351,8 @@ def install_model(skill: Any, path: str | os.PathLike,
         with atomic_path(path, suffix=f".tmp{path.suffix}") as tmp:
             skill.save(tmp)
             MotionSkill.load(tmp)  # never install a file that does not read back
+    except StorageError:
+        raise  # ModelFileError: the file written does not read back; its message says why
     except OSError as err:
         raise _unwritable(path, err) from err
     if report is not None:

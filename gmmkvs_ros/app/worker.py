@@ -18,14 +18,16 @@ import os
 import threading
 from typing import Any, Callable, Iterator
 
+from gmmkvs_ros.errors import AppError
+
 __all__ = ["Worker", "WorkerCrashed", "WorkerTimeout"]
 
 
-class WorkerTimeout(TimeoutError):
+class WorkerTimeout(AppError, TimeoutError):
     """A job ran longer than its timeout; the worker was stopped (restarted on the next call)."""
 
 
-class WorkerCrashed(RuntimeError):
+class WorkerCrashed(AppError, RuntimeError):
     """The worker process died during a job (killed, out of memory, crash in native code)."""
 
 

@@ -15,10 +15,10 @@ from gmmkvs_ros.cli._common import (
     fail,
     float_list,
     k_choice,
-    positive_float,
-    positive_int,
+    model_arg,
     theta_value,
 )
+from gmmkvs_ros.errors import GmmkvsError
 
 NAME = "train"
 HELP = ("Learn a motion (GMM with k chosen by KVS, elbow or BIC; GMR) from demonstration "
@@ -34,14 +34,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="learn tool positions (cartesian, default) or the six joints")
     parser.add_argument("--k", type=k_choice, default="kvs", metavar="kvs|elbow|bic|N",
                         help="how k is chosen, or k itself (default kvs)")
-    parser.add_argument("--k-max", type=positive_int("--k-max"), default=15,
+    parser.add_argument("--k-max", type=model_arg("k_max"), default=15,
                         help="largest k tried (default 15)")
     parser.add_argument("--theta", type=theta_value, default="auto",
                         help="KVS scaling weight: 'auto' or a number > 0 (default auto)")
     parser.add_argument("--tool-offset", default="0,0,0", metavar="X,Y,Z",
                         help="tool point in the flange frame, m (default 0,0,0)")
-    parser.add_argument("--random-state", type=int, default=0, help="seed of k-means/EM (default 0)")
-    parser.add_argument("--reg-covar", type=positive_float("--reg-covar"), default=None,
+    parser.add_argument("--random-state", type=model_arg("random_state"), default=0, help="seed of k-means/EM (default 0)")
+    parser.add_argument("--reg-covar", type=model_arg("reg_covar"), default=None,
                         help="added to covariance diagonals in the standardised space "
                              "(default: TrajectoryModel's); raise it if EM reports a "
                              "non positive-definite covariance")
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         skill, report = train_skill(config, progress)
     except TrainingError as err:
         return fail(NAME, str(err))
-    except ValueError as err:  # SkillInputError, ModelInputError, SelectionInputError
+    except (GmmkvsError, ValueError) as err:  # SkillInputError, ModelInputError, SelectionInputError
         msg = str(err)
         if "k_max" in msg or "k-max" in msg:
             msg += f" (--k-max {args.k_max})"
@@ -93,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         report.model_path = str(install_model(skill, args.output))
-    except (TrainingError, ValueError) as err:
+    except (GmmkvsError, ValueError) as err:
         return fail(NAME, str(err))
     report.timings["save"] = time.perf_counter() - t0
     if report.plot_error:

@@ -11,13 +11,14 @@ from typing import Any
 import numpy as np
 
 from gmmkvs_ros.data.fileio import jsonable
+from gmmkvs_ros.errors import DataError
 
 __all__ = ["JOINT_STATE_TYPE", "DemoError", "DemoWarning", "Demonstration"]
 
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 
 
-class DemoError(ValueError):
+class DemoError(DataError, ValueError):
     """A demonstration file cannot be used; the message names the file and the fix."""
 
 

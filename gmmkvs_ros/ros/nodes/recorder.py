@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -60,6 +59,7 @@ from gmmkvs_ros.ros.nodes._common import (
     ParamSpec,
     positive,
     run_node,
+    settings_from,
 )
 
 __all__ = ["Recorder", "RecorderSettings", "main"]
@@ -119,31 +119,9 @@ SPECS = (
 )
 
 
-@dataclass(frozen=True)
+@settings_from(SPECS)
 class RecorderSettings:
-    """Validated parameters of :class:`Recorder`."""
-
-    joint_states_topic: str
-    qos_reliability: str
-    qos_depth: int
-    joint_names: tuple[str, ...]
-    demo_dir: str
-    demo_name: str
-    name_prefix: str
-    segmentation: str
-    speed_threshold: float
-    still_time: float
-    min_duration: float
-    pre_roll: float
-    max_duration: float
-    gap_factor: float
-    max_message_bytes: int
-    stamp_tolerance: float
-    chunk_size: int
-    flush_period: float
-    fsync: bool
-    recover_on_start: bool
-    status_period: float
+    """Validated parameters of :class:`Recorder` (fields and defaults: :data:`SPECS`)."""
 
     @property
     def segmentation_settings(self) -> SegmentationSettings:
@@ -389,7 +367,7 @@ class Recorder(Node):
             rec = open_recording(self._demo_dir, name, s.joint_states_topic, self._offered_qos(s),
                                  how=how, gap_factor=s.gap_factor, chunk_size=s.chunk_size,
                                  flush_period=s.flush_period, fsync=s.fsync)
-        except (ValueError, OSError) as err:  # DemoPathError and BagError are ValueErrors
+        except (ValueError, OSError) as err:  # DemoPathError: ValueError; BagError: OSError
             reason = f"cannot start recording {name!r} under {self._demo_dir}: {err}"
             self._error = reason
             self.get_logger().error(reason)
