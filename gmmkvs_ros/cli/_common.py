@@ -12,53 +12,31 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 
-
-K_METHODS = ("kvs", "elbow", "bic")
-
-
-def k_choice(value: str) -> str | int:
-    """``--k``: kvs, elbow, bic or a positive integer."""
-    v = value.strip().lower()
-    if v in K_METHODS:
-        return v
-    try:
-        k = int(v)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--k must be one of {', '.join(K_METHODS)} or a number of components >= 1, "
-            f"got {value!r}") from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"--k must be >= 1 components, got {k}")
-    return k
+from gmmkvs_ros.learning.params import TRAINING_CONSTRAINTS, TRAJECTORY_MODEL_CONSTRAINTS, cli_type
 
 
-def theta_value(value: str) -> str | float:
-    """``--theta``: auto or a finite number > 0."""
-    if value.strip().lower() == "auto":
-        return "auto"
-    try:
-        v = float(value)
-    except ValueError:
-        v = float("nan")
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"--theta must be 'auto' or a finite number > 0, got {value!r}")
-    return v
+def model_arg(name: str) -> Callable[[str], Any]:
+    """argparse ``type=`` of TrajectoryModel's hyperparameter ``name``.
+
+    Parsed and checked against :data:`~gmmkvs_ros.learning.params.TRAJECTORY_MODEL_CONSTRAINTS`,
+    the table the estimator and the learner node use: same bounds, same error text.
+    """
+    return cli_type(TRAJECTORY_MODEL_CONSTRAINTS, name, argparse.ArgumentTypeError)
 
 
-def positive_int(name: str) -> Callable[[str], int]:
-    def parse(value: str) -> int:
-        try:
-            v = int(value)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer >= 1, got {value!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer >= 1, got {v}")
-        return v
-    return parse
+def _training_arg(name: str) -> Callable[[str], Any]:
+    """argparse ``type=`` of preprocessing option ``name`` (TRAINING_CONSTRAINTS, as the learner)."""
+    return cli_type(TRAINING_CONSTRAINTS, name, argparse.ArgumentTypeError)
+
+
+#: ``--k``: kvs, elbow, bic or a number of components.
+k_choice = model_arg("n_components")
+#: ``--theta``: auto or a finite number > 0.
+theta_value = model_arg("theta")
 
 
 def positive_float(name: str, allow_zero: bool = False) -> Callable[[str], float]:
@@ -122,46 +100,13 @@ def check_output_path(path: Path) -> str | None:
     return None
 
 
-def read_and_preprocess(paths: Sequence[Path], args: Any, progress: Progress):
-    """Read every bag under ``paths`` and preprocess it (core.demos.load_training_set).
-
-    Unusable bags found inside a folder are skipped with a warning naming them; a bag
-    given by its own path must be usable (DemoError propagates).
-
-    Returns
-    -------
-    bags, raws, demos, reports, skipped
-        ``skipped`` lists ``{"path", "reason"}`` per bag left out.
-    """
-    import warnings
-
-    from gmmkvs_ros.data.demos import DemoWarning, load_training_set
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", DemoWarning)
-        loaded = load_training_set(
-            paths, skip="found", topic=args.topic, use_header_stamp=not args.receive_time,
-            motion_threshold=args.motion_threshold,
-            rate=args.rate if args.rate > 0 else None,
-            smoothing_window=args.smoothing if args.smoothing > 0 else None,
-        )
-    for w in caught:  # partly read bags, skipped bags: one plain line each
-        print(f"warning: {w.message}", file=sys.stderr)
-    n = len(loaded.bags)
-    for i, (b, raw, demo, rep) in enumerate(zip(loaded.bags, loaded.raws, loaded.demos,
-                                                loaded.reports), 1):
-        fixed = rep["nonfinite"]["repaired"] + rep["nonfinite"]["dropped"]
-        progress(f"read {i}/{n} {b}: {raw.n_samples} joint states "
-                 f"({raw.duration:.2f} s, {raw.stats['rate_hz']:.0f} Hz), trimmed "
-                 f"{rep['trim']['removed_start_s']:.2f} s + {rep['trim']['removed_end_s']:.2f} s, "
-                 f"{demo.n_samples} samples kept"
-                 + (f", {fixed} non-finite samples repaired or dropped" if fixed else ""))
-    if not loaded.demos:
-        from gmmkvs_ros.data.demos import DemoError
-
-        raise DemoError("no usable demonstration: " + "; ".join(
-            f"{s['path']}: {s['reason']}" for s in loaded.skipped))
-    return loaded.bags, loaded.raws, loaded.demos, loaded.reports, loaded.skipped
+def demo_settings(args: Any) -> dict[str, Any]:
+    """The reading and preprocessing options as :class:`~gmmkvs_ros.app.training.TrainingConfig`
+    fields (``--rate 0`` / ``--smoothing 0``: None, i.e. keep the samples / no smoothing)."""
+    return {"topic": args.topic, "use_header_stamp": not args.receive_time,
+            "motion_threshold": args.motion_threshold,
+            "rate": args.rate if args.rate > 0 else None,
+            "smoothing_window": args.smoothing if args.smoothing > 0 else None}
 
 
 def add_demo_options(parser: argparse.ArgumentParser) -> None:
@@ -170,9 +115,9 @@ def add_demo_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--topic", default="/joint_states", help="JointState topic (default /joint_states)")
     g.add_argument("--receive-time", action="store_true",
                    help="time samples by receive time instead of header.stamp")
-    g.add_argument("--motion-threshold", type=positive_float("--motion-threshold"), default=0.01,
+    g.add_argument("--motion-threshold", type=_training_arg("motion_threshold"), default=0.01,
                    help="rad; idle start/end closer than this to the end poses is trimmed (default 0.01)")
-    g.add_argument("--rate", type=positive_float("--rate", allow_zero=True), default=100.0,
+    g.add_argument("--rate", type=_training_arg("resample_rate"), default=100.0,
                    help="resample to this rate in Hz, 0 keeps the samples (default 100)")
-    g.add_argument("--smoothing", type=positive_float("--smoothing", allow_zero=True), default=0.0,
+    g.add_argument("--smoothing", type=_training_arg("smoothing_window"), default=0.0,
                    help="Savitzky-Golay smoothing window in s, 0 for none (default 0)")

@@ -47,7 +47,8 @@ from gmmkvs_ros.robot.kinematics import (
     ArmKinematics,
     KinematicsError,
 )
-from gmmkvs_ros.learning.model import DEFAULT_MAX_STEPS, ModelFileError, TrajectoryModel
+from gmmkvs_ros.learning.errors import ModelFileError
+from gmmkvs_ros.learning.model import DEFAULT_MAX_STEPS, TrajectoryModel
 from gmmkvs_ros.robot.timing import (
     JointLimits,
     JointTrajectory,
@@ -57,6 +58,7 @@ from gmmkvs_ros.robot.timing import (
     time_parameterize,
     validate_joint_trajectory,
 )
+from gmmkvs_ros.errors import RobotError
 
 __all__ = ["MotionSkill", "Plan", "PlanningError", "SkillInputError", "SKILL_FORMAT"]
 
@@ -73,11 +75,11 @@ _MODES = ("phase", "state")
 _ORIENTATIONS = ("demonstrated", "start")
 
 
-class PlanningError(ValueError):
+class PlanningError(RobotError, ValueError):
     """No safe trajectory from this start; the message gives the reason (nothing is sent)."""
 
 
-class SkillInputError(ValueError):
+class SkillInputError(RobotError, ValueError):
     """Bad hyperparameter or demonstrations given to MotionSkill; the message says the fix."""
 
 

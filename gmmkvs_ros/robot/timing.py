@@ -33,6 +33,7 @@ from gmmkvs_ros.robot.gate import (  # noqa: F401 (re-exported: their callers im
     validate_joint_trajectory,
 )
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.errors import RobotError
 
 __all__ = [
     "JointLimits",
@@ -48,7 +49,7 @@ __all__ = [
 _METHODS = ("spline", "toppra")
 
 
-class TimingError(ValueError):
+class TimingError(RobotError, ValueError):
     """Bad input to time parameterisation or limit loading (the message says what to fix)."""
 
 
