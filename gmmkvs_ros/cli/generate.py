@@ -55,7 +55,7 @@ def _format(args: argparse.Namespace) -> str:
 
 def trajectory_yaml(traj, comment: str) -> str:
     """JointTrajectory YAML (full float precision, header stamp 0 = start now)."""
-    from gmmkvs_ros.experiments.samples import joint_trajectory_yaml
+    from gmmkvs_ros.data.msg_yaml import joint_trajectory_yaml
 
     return joint_trajectory_yaml(traj.joint_names, traj.times, traj.positions, traj.velocities,
                                  traj.accelerations, comment=comment, digits=None)

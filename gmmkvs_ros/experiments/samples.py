@@ -34,11 +34,12 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from gmmkvs_ros.data.demos import Demonstration, write_demonstration
+from gmmkvs_ros.data.msg_yaml import joint_state_yaml, joint_trajectory_yaml
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
 
 __all__ = [
@@ -52,8 +53,6 @@ __all__ = [
     "design_demonstrations",
     "make_samples",
     "synthesize_demonstration",
-    "joint_state_yaml",
-    "joint_trajectory_yaml",
 ]
 
 DEFAULT_SEED = 20250214
@@ -70,6 +69,16 @@ DEMO_SPACING_S = 95
 LIMIT_MARGIN = 0.5
 MIN_MANIPULABILITY = 0.03
 ENCODER_STEP = 2 * math.pi / 2**20
+_STATE_COMMENT = (
+    "sensor_msgs/msg/JointState: the AUBO-C5 at the start pose of demo_01.\n"
+    "ros2 topic pub --once /joint_states sensor_msgs/msg/JointState \"$(cat joint_state.yaml)\"")
+_TRAJECTORY_COMMENT = (
+    "trajectory_msgs/msg/JointTrajectory: demo_01's path, 10 waypoints a second,\n"
+    "last velocity zero, header stamp zero (= start now). The controller reaches the\n"
+    "first point in its time_from_start (3 s) from wherever the arm is, WITHOUT checking\n"
+    "velocity limits: on a real arm, move it to demo_01's start first (joint_state.yaml).\n"
+    "ros2 topic pub --once /joint_trajectory_controller/joint_trajectory \\\n"
+    "  trajectory_msgs/msg/JointTrajectory \"$(cat joint_trajectory.yaml)\"")
 
 
 class SampleError(ValueError):
@@ -294,74 +303,6 @@ def synthesize_demonstration(
     return demo, stamps + latency, info
 
 
-def _fmt(x: float, digits: int | None = 6) -> str:
-    return repr(float(x)) if digits is None else repr(round(float(x), digits))
-
-
-def joint_state_yaml(names: tuple[str, ...], positions: np.ndarray) -> str:
-    """A ``sensor_msgs/msg/JointState`` in the YAML ``ros2 topic pub`` takes."""
-    return (
-        "# sensor_msgs/msg/JointState: the AUBO-C5 at the start pose of demo_01.\n"
-        "# ros2 topic pub --once /joint_states sensor_msgs/msg/JointState \"$(cat joint_state.yaml)\"\n"
-        "header:\n  stamp: {sec: 0, nanosec: 0}\n  frame_id: ''\n"
-        f"name: [{', '.join(names)}]\n"
-        f"position: [{', '.join(_fmt(x) for x in positions)}]\n"
-        f"velocity: [{', '.join('0.0' for _ in positions)}]\n"
-        "effort: []\n"
-    )
-
-
-def joint_trajectory_yaml(
-    names: Sequence[str],
-    times: np.ndarray,
-    positions: np.ndarray,
-    velocities: np.ndarray | None = None,
-    accelerations: np.ndarray | None = None,
-    comment: str | None = None,
-    digits: int | None = 6,
-) -> str:
-    """A ``trajectory_msgs/msg/JointTrajectory`` in the YAML ``ros2 topic pub`` takes.
-
-    Parameters
-    ----------
-    names : sequence of str, length d
-    times : ndarray, shape (n,)
-        ``time_from_start`` of each point, s.
-    positions : ndarray, shape (n, d)
-    velocities, accelerations : ndarray, shape (n, d), optional
-    comment : str, optional
-        Lines put at the top as YAML comments (default: demo_01's sample note).
-    digits : int or None, default 6
-        Decimals kept; None writes every float exactly (shortest round-trip repr).
-    """
-    if comment is None:
-        comment = (
-            "trajectory_msgs/msg/JointTrajectory: demo_01's path, 10 waypoints a second,\n"
-            "last velocity zero, header stamp zero (= start now). The controller reaches the\n"
-            "first point in its time_from_start (3 s) from wherever the arm is, WITHOUT checking\n"
-            "velocity limits: on a real arm, move it to demo_01's start first (joint_state.yaml).\n"
-            "ros2 topic pub --once /joint_trajectory_controller/joint_trajectory \\\n"
-            "  trajectory_msgs/msg/JointTrajectory \"$(cat joint_trajectory.yaml)\""
-        )
-    lines = [f"# {c}" if c else "#" for c in comment.splitlines()]
-    lines += [
-        "header:",
-        "  stamp: {sec: 0, nanosec: 0}",
-        "  frame_id: ''",
-        f"joint_names: [{', '.join(names)}]",
-        "points:",
-    ]
-    for i, tt in enumerate(times):
-        ns = int(round(float(tt) * 1e9))
-        lines.append(f"- positions: [{', '.join(_fmt(x, digits) for x in positions[i])}]")
-        if velocities is not None:
-            lines.append(f"  velocities: [{', '.join(_fmt(x, digits) for x in velocities[i])}]")
-        if accelerations is not None:
-            lines.append(f"  accelerations: [{', '.join(_fmt(x, digits) for x in accelerations[i])}]")
-        lines.append(f"  time_from_start: {{sec: {ns // 1_000_000_000}, nanosec: {ns % 1_000_000_000}}}")
-    return "\n".join(lines) + "\n"
-
-
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -424,14 +365,16 @@ def make_samples(
                          f"peak {info['peak_tool_speed_mps']} m/s")
         assert first is not None
         (tmp / "joint_state.yaml").write_text(
-            joint_state_yaml(first.joint_names, first.positions[0]), encoding="utf-8")
+            joint_state_yaml(first.joint_names, first.positions[0], _STATE_COMMENT),
+            encoding="utf-8")
         every = int(round(SAMPLE_RATE / 10))
         idx = np.r_[np.arange(0, first.n_samples - 1, every), first.n_samples - 1]
         vel = first.velocities[idx].copy()
         vel[-1] = 0.0
         (tmp / "joint_trajectory.yaml").write_text(
             joint_trajectory_yaml(first.joint_names, first.times[idx] + 3.0,
-                                  first.positions[idx], vel), encoding="utf-8")
+                                  first.positions[idx], vel, comment=_TRAJECTORY_COMMENT),
+            encoding="utf-8")
         for p in targets:
             if p.is_dir():
                 shutil.rmtree(p)

@@ -7,26 +7,22 @@ and the flange is a chosen ``tool_frame`` link (default the driver's ``wrist3_Li
 ``tool`` frame is added on top of it with a configurable offset, so a different tool never
 needs an edited URDF.
 
-IK is a Levenberg-Marquardt damped least-squares iteration (damping grows with the squared
-error, as in Sugihara 2011, so it is Gauss-Newton near the solution and heavily damped far
-from it or near a singularity), projected onto the joint limits after every step,
-warm-started from a seed, with an iteration cap, optional random restarts, an explicit
-success flag and the remaining residual. Pure numerics: no ROS imports here.
+IK (single targets and dense paths) is the one Levenberg-Marquardt solver of
+:mod:`gmmkvs_ros.robot.ik`, warm-started from a seed, with an iteration cap, optional
+random restarts, an explicit success flag and the remaining residual; this class checks
+the arguments and converts frames and joint order. Pure numerics: no ROS imports here.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
-from scipy.linalg.lapack import dgesv as _dgesv
-from scipy.linalg.lapack import dgetrf as _dgetrf
-from scipy.linalg.lapack import dposv as _dposv
-
 from gmmkvs_ros.data.arm import JOINT_NAMES  # noqa: F401  (part of this module's API)
+from gmmkvs_ros.robot import ik as _ik
+from gmmkvs_ros.robot.ik import IKResult, PathIKResult
 
 __all__ = [
     "DEFAULT_BASE_FRAME",
@@ -61,62 +57,6 @@ REFERENCE_Q = np.array([
 
 class KinematicsError(ValueError):
     """A URDF, frame or argument problem the caller can fix (the message says how)."""
-
-
-@dataclass(frozen=True)
-class IKResult:
-    """Outcome of one inverse-kinematics solve.
-
-    Attributes
-    ----------
-    q : ndarray of shape (6,)
-        Best joint vector found (inside the joint limits), in :data:`JOINT_NAMES` order.
-        When ``success`` is False this is the closest the solver got; do not command it.
-    success : bool
-        True when both position and orientation errors are within the tolerances.
-    residual : float
-        Norm of the remaining 6-D error ``[position (m), orientation (rad)]``
-        (orientation part is zero for ``orientation="free"``).
-    iterations : int
-        Iterations used, summed over restarts.
-    position_error : float
-        Remaining position error (m).
-    orientation_error : float
-        Remaining orientation error (rad, angle of the rotation error); 0 when free.
-    """
-
-    q: np.ndarray
-    success: bool
-    residual: float
-    iterations: int
-    position_error: float
-    orientation_error: float
-
-
-@dataclass(frozen=True)
-class PathIKResult:
-    """Outcome of :meth:`ArmKinematics.ik_path`.
-
-    Attributes
-    ----------
-    q : ndarray (m, 6)
-        Solutions of the points solved, in order (m = n when ``failed_index`` is None).
-    failed_index : int or None
-        First path point IK could not solve within the tolerances.
-    manipulability : ndarray (m,)
-        Yoshikawa manipulability at each solution.
-    iterations : int
-        Total iterations.
-    position_error, orientation_error : float
-        Remaining error at ``failed_index`` (0 when all succeeded).
-    """
-
-    q: np.ndarray
-    failed_index: int | None
-    manipulability: np.ndarray
-    iterations: int
-    position_error: float
-    orientation_error: float
 
 
 def _as_se3(offset: np.ndarray | Sequence[float]) -> pin.SE3:
@@ -493,138 +433,12 @@ class ArmKinematics:
             raise KinematicsError("max_iterations must be >= 1")
         p_des, R_des = self._to_world(p_des, R_des)  # the solver works in Pinocchio's world
 
-        gen = None
-        total_iters = 0
-        best: tuple[float, np.ndarray, float, float] | None = None
-        for attempt in range(restarts + 1):
-            if attempt == 0:
-                q0 = self._to_model(seed).copy()
-            else:
-                gen = gen if gen is not None else np.random.default_rng(rng)
-                q0 = gen.uniform(self._lower_m, self._upper_m)
-            q, ok, ep, er, it = self._solve_lm(
-                q0, fid, p_des, R_des, max_iterations, position_tolerance,
-                orientation_tolerance, max_step,
-            )
-            total_iters += it
-            res = float(np.hypot(ep, er))
-            if best is None or res < best[0]:
-                best = (res, q, ep, er)
-            if ok:
-                return IKResult(self._from_model(q).copy(), True, res, total_iters, ep, er)
-        assert best is not None
-        res, q, ep, er = best
-        return IKResult(self._from_model(q).copy(), False, res, total_iters, ep, er)
-
-    def _solve_lm(
-        self,
-        q: np.ndarray,
-        fid: int,
-        p_des: np.ndarray,
-        R_des: np.ndarray | None,
-        max_iterations: int,
-        tol_p: float,
-        tol_r: float,
-        max_step: float,
-    ) -> tuple[np.ndarray, bool, float, float, int]:
-        """Plain Levenberg-Marquardt iteration behind :meth:`ik`.
-
-        Kept numerically unchanged: the committed sample demonstrations (msg_samples/)
-        were synthesised through :meth:`ik` and must regenerate byte for byte.
-        :meth:`_solve` is the faster variant :meth:`ik_path` uses (same tolerances).
-        """
-        model, data = self.model, self.data
-        lo, hi = self._lower_m, self._upper_m
-        q = np.clip(q, lo, hi)
-        rows = 6 if R_des is not None else 3
-        eye = np.eye(6)
-        e = np.zeros(rows)
-        ep = er = np.inf
-        for it in range(1, max_iterations + 1):
-            J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL_WORLD_ALIGNED)
-            oMf = pin.updateFramePlacement(model, data, fid)
-            e[:3] = p_des - oMf.translation
-            ep = float(np.linalg.norm(e[:3]))
-            if R_des is not None:
-                # rotation error in the base frame: log(R_des R^T)
-                e[3:] = pin.log3(R_des @ oMf.rotation.T)
-                er = float(np.linalg.norm(e[3:]))
-            else:
-                er = 0.0
-            if ep <= tol_p and er <= tol_r:
-                return q, True, ep, er, it - 1
-            if it == max_iterations:
-                break
-            Jr = J[:rows]
-            # Levenberg-Marquardt damping ~ squared error (+ floor for singular J)
-            lam = float(e @ e) + 1e-9
-            dq = np.linalg.solve(Jr.T @ Jr + lam * eye, Jr.T @ e)
-            n = float(np.max(np.abs(dq)))
-            if n > max_step:
-                dq *= max_step / n
-            q = np.clip(q + dq, lo, hi)
-        return q, False, ep, er, max_iterations
-
-    def _solve(
-        self,
-        q: np.ndarray,
-        fid: int,
-        p_des: np.ndarray,
-        R_des: np.ndarray | None,
-        max_iterations: int,
-        tol_p: float,
-        tol_r: float,
-        max_step: float,
-    ) -> tuple[np.ndarray, bool, float, float, int]:
-        """The same Levenberg-Marquardt iteration, cheaper per step (path tracking)."""
-        model, data = self.model, self.data
-        lo, hi = self._lower_m, self._upper_m
-        q = np.minimum(np.maximum(q, lo), hi)
-        full = R_des is not None
-        e = np.zeros(6 if full else 3)
-        ep = er = math.inf
-        sqrt = math.sqrt
-        lws = pin.LOCAL_WORLD_ALIGNED
-        # small-matrix numpy calls dominate the cost here (pinocchio itself takes ~1 us):
-        # LAPACK directly and scalar maths on Python floats. The convergence check needs
-        # FK only; the Jacobian is computed when another step is needed.
-        J = None
-        for it in range(max_iterations + 1):
-            pin.forwardKinematics(model, data, q)
-            oMf = pin.updateFramePlacement(model, data, fid)
-            e[:3] = p_des - oMf.translation
-            if full:
-                # rotation error in the base frame: log(R_des R^T)
-                e[3:] = pin.log3(R_des @ oMf.rotation.T)
-            el = e.tolist()
-            ep2 = el[0] * el[0] + el[1] * el[1] + el[2] * el[2]
-            er2 = el[3] * el[3] + el[4] * el[4] + el[5] * el[5] if full else 0.0
-            ep, er = sqrt(ep2), sqrt(er2)
-            if ep <= tol_p and er <= tol_r:
-                self._last_jacobian = J
-                return q, True, ep, er, it
-            if it == max_iterations:
-                break
-            J = pin.computeFrameJacobian(model, data, q, fid, lws)
-            lam = ep2 + er2 + 1e-9  # Levenberg-Marquardt damping ~ squared error
-            dq = None
-            if full and lam < 1e-8:
-                # near the solution the damping is negligible: plain Newton (LU, 3x cheaper)
-                dq, info = _dgesv(J, e)[2:]
-                dq = dq if info == 0 else None
-            if dq is None:
-                Jr = J if full else J[:3]
-                A = Jr.T @ Jr
-                A.flat[::7] += lam
-                dq, info = _dposv(A, Jr.T @ e)[1:]
-                if info != 0:  # not positive definite: only with NaN in the model
-                    break
-            n = max(map(abs, dq.tolist()))
-            if n > max_step:
-                dq *= max_step / n
-            q = np.minimum(np.maximum(q + dq, lo), hi)
-        self._last_jacobian = J
-        return q, False, ep, er, max_iterations
+        q, ok, res, it, ep, er = _ik.solve_with_restarts(
+            self.model, self.data, self._to_model(seed).copy(), fid, p_des, R_des,
+            self._lower_m, self._upper_m, max_iterations=max_iterations,
+            tol_p=position_tolerance, tol_r=orientation_tolerance, max_step=max_step,
+            restarts=restarts, rng=rng)
+        return IKResult(self._from_model(q).copy(), ok, res, it, ep, er)
 
     def ik_path(
         self,
@@ -672,36 +486,13 @@ class ArmKinematics:
             raise KinematicsError("IK path contains NaN or inf")
         fid = self._frame(frame)
         X, R = self._to_world(X, R)
-        q_prev = self._to_model(self._check_q(q_start)).copy()
-        q_prev2 = None
-        out = np.empty((X.shape[0], self.model.nq))
-        manip = np.empty(X.shape[0])
-        total = 0
-        failed = None
-        err = (0.0, 0.0)
-        for i in range(X.shape[0]):
-            seed = q_prev if q_prev2 is None else 2.0 * q_prev - q_prev2  # clipped in _solve
-            q, ok, ep, er, it = self._solve(seed, fid, X[i], R[i], max_iterations,
-                                            position_tolerance, orientation_tolerance, max_step)
-            total += it
-            if not ok:
-                failed = i
-                err = (ep, er)
-                break
-            # square J: sqrt(det(J J^T)) = |det J|, from its LU factors; J is the last
-            # linearisation (within one converged Newton step of q) or computed here
-            J = self._last_jacobian
-            if J is None:
-                J = pin.computeFrameJacobian(self.model, self.data, q, fid, pin.LOCAL_WORLD_ALIGNED)
-            lu = _dgetrf(J)[0]
-            manip[i] = abs(math.prod(lu.diagonal().tolist()))
-            out[i] = q
-            q_prev2, q_prev = q_prev, q
-        m = X.shape[0] if failed is None else failed
-        Q = out[:m]
+        Q, failed, manip, total, err = _ik.track_path(
+            self.model, self.data, X, R, self._to_model(self._check_q(q_start)).copy(), fid,
+            self._lower_m, self._upper_m, max_iterations=max_iterations,
+            tol_p=position_tolerance, tol_r=orientation_tolerance, max_step=max_step)
         if not self._identity_order:
             Q = Q[:, self._idx]
-        return PathIKResult(Q.copy(), failed, manip[:m].copy(), total, err[0], err[1])
+        return PathIKResult(Q.copy(), failed, manip.copy(), total, err[0], err[1])
 
 
 @dataclass(frozen=True)
