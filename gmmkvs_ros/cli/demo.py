@@ -559,18 +559,11 @@ def _holdout(spec: str, n: int) -> list[int]:
 
 
 def _tool_positions(skill: Any, Q: np.ndarray) -> np.ndarray:
-    from gmmkvs_ros.robot.kinematics import ArmKinematics
-
-    kin = getattr(skill, "kinematics_", None) or ArmKinematics(
-        tool_offset=tuple(getattr(skill, "tool_offset", (0.0, 0.0, 0.0))))
-    return np.asarray(kin.fk_positions(np.asarray(Q, float)))
+    return skill.space_.tool_positions(Q)
 
 
 def _target_position(skill: Any) -> np.ndarray:
-    target = np.asarray(skill.model_.target_, dtype=float)
-    if target.shape[0] == 3:
-        return target
-    return _tool_positions(skill, target[None, :])[0]  # joint-space target
+    return skill.space_.model_to_tool(np.asarray(skill.model_.target_, dtype=float)[None])[0]
 
 
 def run(args: argparse.Namespace) -> int:

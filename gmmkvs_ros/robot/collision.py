@@ -42,7 +42,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from gmmkvs_ros.robot.kinematics import TOOL_FRAME, ArmKinematics
+from gmmkvs_ros.robot.kinematics import TOOL_FRAME, ArmKinematics, KinematicsError, read_urdf
 from gmmkvs_ros.robot.timing import JointTrajectory, sample_trajectory
 
 __all__ = [
@@ -203,17 +203,10 @@ class WorkspaceReport:
 
 # ---------------------------------------------------------------------------- helpers
 def _urdf_text(urdf: str | Path | None) -> str:
-    if urdf is None:
-        from gmmkvs_ros.data.paths import config_path
-
-        urdf = config_path("aubo_c5.urdf")
-    text = str(urdf)
-    if isinstance(urdf, Path) or "<robot" not in text:
-        try:
-            return Path(text).read_text()
-        except OSError as err:
-            raise CollisionModelError(f"cannot read URDF {urdf}: {err}") from err
-    return text
+    try:
+        return read_urdf(urdf)[0]
+    except KinematicsError as err:
+        raise CollisionModelError(str(err)) from err
 
 
 def _link_frame(model: pin.Model, j: int) -> int:

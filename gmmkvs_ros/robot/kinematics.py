@@ -34,6 +34,7 @@ __all__ = [
     "PathIKResult",
     "RobotDescription",
     "load_robot_description",
+    "read_urdf",
 ]
 
 
@@ -495,6 +496,39 @@ class ArmKinematics:
         return PathIKResult(Q.copy(), failed, manip.copy(), total, err[0], err[1])
 
 
+def read_urdf(urdf: str | Path | None) -> tuple[str, str]:
+    """The XML of a URDF and where it came from.
+
+    Parameters
+    ----------
+    urdf : str, Path or None
+        A file path, the XML itself (a string containing ``<robot``), or None for the
+        package's ``config/aubo_c5.urdf``.
+
+    Returns
+    -------
+    text : str
+    source : str
+        The path, or ``"<xml string>"``.
+
+    Raises
+    ------
+    KinematicsError
+        The file cannot be read.
+    """
+    if urdf is None:
+        from gmmkvs_ros.data.paths import config_path
+
+        urdf = config_path("aubo_c5.urdf")
+    text = str(urdf)
+    if isinstance(urdf, Path) or "<robot" not in text:
+        try:
+            return Path(text).read_text(), text
+        except OSError as err:
+            raise KinematicsError(f"cannot read the URDF {urdf}: {err}") from err
+    return text, "<xml string>"
+
+
 @dataclass(frozen=True)
 class RobotDescription:
     """A URDF of the arm checked against the controller's joints and the chosen frames.
@@ -545,18 +579,8 @@ def load_robot_description(
         controller's six (missing and extra ones named), or a frame that is not a suitable
         link.
     """
-    if urdf is None:
-        from gmmkvs_ros.data.paths import config_path
-
-        urdf = config_path("aubo_c5.urdf")
-    text = str(urdf)
-    if isinstance(urdf, Path) or "<robot" not in text:
-        try:
-            text = Path(text).read_text()
-        except OSError as err:
-            raise KinematicsError(f"cannot read the URDF {urdf}: {err}") from err
-        source = source or str(urdf)
-    where = source or "URDF XML"
+    text, name = read_urdf(urdf)
+    where = source or (name if name != "<xml string>" else "URDF XML")
     try:
         ArmKinematics(text, base_frame=base_frame, tool_frame=tool_frame)
     except KinematicsError as err:

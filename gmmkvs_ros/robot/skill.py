@@ -1,36 +1,32 @@
 """MotionSkill: a learned motion of the AUBO-C5, from joint-space demonstrations to a
-validated joint trajectory, in one of two learning spaces chosen by a parameter.
+validated joint trajectory.
 
-* ``space="cartesian"``: demonstrations (joint space) -> FK -> tool positions (m) ->
-  :class:`~gmmkvs_ros.learning.model.TrajectoryModel` (``mode``: "phase" by default, the
-  paper's "state" DS selectable). Planning generates the motion
-  (:meth:`~gmmkvs_ros.learning.model.TrajectoryModel.generate`) from the tool position of the
-  measured joint state to the goal (the learned target, or ``plan(goal=...)``), then
-  solves IK along that path (each point warm-started from the previous solutions) with the
-  orientation held, and rejects the WHOLE path if any IK step fails, jumps more than
-  ``max_joint_step``, comes within ``limit_margin`` of a joint limit or has manipulability
-  below ``min_manipulability`` (a singularity).
-* ``space="joint"``: the TrajectoryModel is fitted directly on the six joint positions and
-  generated from the measured joint state.
-
-Either way the joint path is time-parameterised by :func:`~gmmkvs_ros.robot.timing.time_parameterize`
-and must pass :func:`~gmmkvs_ros.robot.timing.validate_joint_trajectory` and the workspace and
-self-collision check (:class:`~gmmkvs_ros.robot.collision.WorkspaceGate`, on every sample of
-the interpolated motion); otherwise :class:`PlanningError` says why. A partial trajectory is never returned. No ROS here.
+The learning space is a parameter (``space="cartesian"``: the tool position, back to the
+joints by IK along the path; ``"joint"``: the six joint positions) and becomes a space
+object (:mod:`gmmkvs_ros.robot.spaces`) when the skill is fitted or loaded. The model is a
+:class:`~gmmkvs_ros.learning.model.TrajectoryModel` (``mode`` "phase" by default, the
+paper's "state" DS selectable). :meth:`MotionSkill.plan` runs its stages in order: the
+measured start state -> model space -> rollout to the goal (the learned target or
+``plan(goal=...)``) -> joint path (no jump above ``max_joint_step``, ``limit_margin`` from
+the limits) -> timing (:func:`~gmmkvs_ros.robot.timing.time_parameterize`) -> the gate
+(:func:`~gmmkvs_ros.robot.timing.validate_joint_trajectory`, then the workspace and
+self-collision check of :class:`~gmmkvs_ros.robot.collision.WorkspaceGate` on every sample
+of the interpolated motion). A failed stage raises :class:`PlanningError` with the reason;
+a partial trajectory is never returned. The file format is in
+:mod:`gmmkvs_ros.robot.skill_file`. No ROS here.
 """
 from __future__ import annotations
 
-import hashlib
 import math
 import numbers
 import os
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from gmmkvs_ros.robot.collision import (
     CollisionModelError,
@@ -48,6 +44,23 @@ from gmmkvs_ros.robot.kinematics import (
     KinematicsError,
 )
 from gmmkvs_ros.learning.model import DEFAULT_MAX_STEPS, ModelFileError, TrajectoryModel
+from gmmkvs_ros.robot.skill_file import (
+    SKILL_FORMAT,
+    check_model,
+    check_same_arm,
+    held_orientation,
+    read_skill_metadata,
+    skill_metadata,
+)
+from gmmkvs_ros.robot.spaces import (
+    SPACES,
+    CartesianSpace,
+    JointSpace,
+    PlanningError,
+    check_margin,
+    make_space,
+    resample_path,
+)
 from gmmkvs_ros.robot.timing import (
     JointLimits,
     JointTrajectory,
@@ -60,21 +73,8 @@ from gmmkvs_ros.robot.timing import (
 
 __all__ = ["MotionSkill", "Plan", "PlanningError", "SkillInputError", "SKILL_FORMAT"]
 
-SKILL_FORMAT = "gmmkvs_ros.MotionSkill"
-#: 2 adds the model mode (version-1 skills are state mode and still load).
-SKILL_VERSION = 2
-_READABLE_SKILL_VERSIONS = (1, 2)
-#: Largest difference of the flange poses (m for positions, rotation-matrix entries ~ rad)
-#: at the reference joint vectors for which two descriptions count as the same arm: far
-#: below what a learned path resolves, far above rounding (e.g. rpy written as 1.5708).
-FLANGE_POSE_TOLERANCE = 1e-4
-_SPACES = ("cartesian", "joint")
 _MODES = ("phase", "state")
 _ORIENTATIONS = ("demonstrated", "start")
-
-
-class PlanningError(ValueError):
-    """No safe trajectory from this start; the message gives the reason (nothing is sent)."""
 
 
 class SkillInputError(ValueError):
@@ -113,50 +113,12 @@ class Plan:
     workspace: WorkspaceReport = field(repr=False, default=None)  # type: ignore[assignment]
 
 
-def _resample(path: np.ndarray, step: float) -> np.ndarray:
-    """Points at equal arc-length spacing (<= ``step``) along a polyline, ends kept exactly.
-
-    A learned rollout is an Euler polyline whose spacing follows the learned speed: coarse
-    where the motion is fast, and micrometre steps where it creeps towards the target. Only
-    the geometry matters downstream (timing re-times it), and micrometre steps carrying
-    IK-tolerance noise would look like huge curvature to the time parameterisation.
-    """
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    if s[-1] <= 0.0:
-        return path[:1].copy()
-    n = max(1, int(math.ceil(s[-1] / step)))
-    u = np.linspace(0.0, s[-1], n + 1)
-    k = np.clip(np.searchsorted(s, u, side="right") - 1, 0, len(seg) - 1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        f = np.where(seg[k] > 0, (u - s[k]) / seg[k], 0.0)
-    out = path[k] + f[:, None] * (path[k + 1] - path[k])
-    out[0], out[-1] = path[0], path[-1]
-    return out
-
-
-def _mean_rotation(Rs: np.ndarray) -> np.ndarray:
-    """Chordal L2 mean of rotations (n, 3, 3): projection of their sum onto SO(3)."""
-    U, _, Vt = np.linalg.svd(Rs.sum(axis=0))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
-def _urdf_identity(urdf: str | Path | None) -> dict[str, str]:
-    if urdf is None:
-        from gmmkvs_ros.data.paths import config_path
-
-        urdf = config_path("aubo_c5.urdf")
-    text = str(urdf)
-    if isinstance(urdf, Path) or "<robot" not in text:
-        name = str(urdf)
-        try:
-            text = Path(text).read_text()
-        except OSError as err:
-            raise SkillInputError(f"cannot read URDF {urdf}: {err}") from err
-    else:
-        name = "<xml string>"
-    return {"sha256": hashlib.sha256(text.encode()).hexdigest(), "source": name}
+@contextmanager
+def _timed(timings: dict[str, float], stage: str):
+    """Record the seconds a ``with`` block takes as ``timings[stage]``."""
+    t0 = time.perf_counter()
+    yield
+    timings[stage] = time.perf_counter() - t0
 
 
 def _num(name: str, value: Any, lo: float, hi: float = math.inf, *, lo_open: bool = True) -> float:
@@ -218,6 +180,9 @@ class MotionSkill:
     model_ : TrajectoryModel
     kinematics_ : ArmKinematics
     limits_ : JointLimits
+    space_ : CartesianSpace or JointSpace
+        The learning space (:mod:`gmmkvs_ros.robot.spaces`): model features, joint path,
+        goal check and tool positions (FK) for reporting.
     held_orientation_ : ndarray (3, 3) or None
         Mean final demonstrated tool orientation (cartesian space).
     target_joints_ : ndarray (6,)
@@ -285,8 +250,8 @@ class MotionSkill:
 
     # ------------------------------------------------------------------ checks
     def _validate_params(self) -> None:
-        if self.space not in _SPACES:
-            raise SkillInputError(f"space must be one of {_SPACES}, got {self.space!r}")
+        if self.space not in SPACES:
+            raise SkillInputError(f"space must be one of {SPACES}, got {self.space!r}")
         if self.mode not in _MODES:
             raise SkillInputError(f"mode must be one of {_MODES}, got {self.mode!r}")
         if self.orientation not in _ORIENTATIONS:
@@ -333,7 +298,19 @@ class MotionSkill:
             raise SkillInputError(
                 f"limit_margin {self.limit_margin} is below the validator's position_margin "
                 f"{self.limits_.position_margin}: every plan would be refused; raise it")
+        self.space_: CartesianSpace | JointSpace = make_space(
+            self.space, self.kinematics_, self.limits_, self.limit_margin,
+            orientation=self.orientation, min_manipulability=self.min_manipulability)
         self._gates: dict[tuple, WorkspaceGate] = {}
+
+    @property
+    def held_orientation_(self) -> np.ndarray | None:
+        """Mean final demonstrated tool orientation (3, 3) (cartesian space), else None."""
+        return self.space_.held_orientation
+
+    @held_orientation_.setter
+    def held_orientation_(self, value: np.ndarray | None) -> None:
+        self.space_.held_orientation = value
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "model_"):
@@ -378,12 +355,7 @@ class MotionSkill:
         finals = np.array([q[-1] for q in Q])
         self.target_joints_ = finals.mean(axis=0)
         self.workspace_ = demonstrated_workspace(kin, Q)
-        if self.space == "cartesian":
-            data = [kin.fk_positions(q) for q in Q]
-            self.held_orientation_ = _mean_rotation(kin.fk_poses(finals)[:, :3, :3])
-        else:
-            data = Q
-            self.held_orientation_ = None
+        data = self.space_.features(Q)
         model = TrajectoryModel(
             n_components=self.n_components, k_max=self.k_max, theta=self.theta, mode=self.mode,
             stabilize=self.stabilize, random_state=self.random_state, **self.model_params)
@@ -433,7 +405,39 @@ class MotionSkill:
             With the reason; never a partial trajectory.
         """
         self._check_fitted()
-        lim, kin = self.limits_, self.kinematics_
+        q0 = self._check_start(q_start, velocity_scaling, acceleration_scaling)
+        space, timings = self.space_, {}
+        target = self._goal(goal, q0)
+        with _timed(timings, "rollout"):
+            path = self._rollout(space.to_model(q0), target)
+        with _timed(timings, "ik"):
+            joint_path, tool_path = space.from_model(path, q0)
+            self._check_joint_path(joint_path)
+        with _timed(timings, "timing"):
+            try:
+                traj = time_parameterize(joint_path, self.limits_, velocity_scaling,
+                                         acceleration_scaling, waypoint_period, approach_from=q0)
+            except TimingError as err:
+                raise PlanningError(f"time parameterisation failed: {err}") from err
+        with _timed(timings, "validation"):
+            report = validate_joint_trajectory(
+                traj, self.limits_, q0, current_velocities=current_velocities,
+                velocity_scaling=velocity_scaling, acceleration_scaling=acceleration_scaling)
+        if not report.ok:
+            raise PlanningError("trajectory rejected by validation: " + "; ".join(report.reasons))
+        with _timed(timings, "workspace"):
+            ws = self.check_workspace(traj, q0, current_velocities, workspace)
+        if not ws.ok:
+            raise PlanningError(
+                "trajectory rejected by the workspace and collision check: " + "; ".join(ws.reasons))
+        final = space.distance(traj.positions[-1], target)
+        return Plan(traj, tool_path, joint_path, final, timings, report, ws)
+
+    # ------------------------------------------------------------------ plan stages
+    def _check_start(self, q_start: Any, velocity_scaling: float | None,
+                     acceleration_scaling: float | None) -> np.ndarray:
+        """The measured joint state (6,) if it and the scalings can be planned from."""
+        lim = self.limits_
         q0 = np.asarray(q_start, dtype=float)
         if q0.shape != (6,) or not np.all(np.isfinite(q0)):
             raise PlanningError(
@@ -448,101 +452,42 @@ class MotionSkill:
             raise PlanningError(
                 f"start {JOINT_NAMES[j]} = {q0[j]:.4f} rad is outside its limits "
                 f"[{lim.lower[j]}, {lim.upper[j]}]; move the arm back inside first")
-        self._check_margin(q0[None], "the start state")
-        timings: dict[str, float] = {}
-        tol = 1e-3 if self.rollout_tol is None else float(self.rollout_tol)
-        model = self.model_
-        n_max = int(math.ceil(self.max_duration / self.rollout_dt))
+        check_margin(q0[None], lim, self.limit_margin, "the start state")
+        return q0
 
-        target = self._check_goal(goal, q0)
-        t0 = time.perf_counter()
-        if self.space == "cartesian":
-            T_start = kin.fk(q0)
-            x0 = T_start[:3, 3]
-        else:
-            T_start = None
-            x0 = q0
+    def _goal(self, goal: Any, q0: np.ndarray) -> np.ndarray:
+        """The goal in the model's space: the learned target, or a validated ``goal``."""
+        if goal is None:
+            return np.asarray(self.model_.target_, dtype=float)
+        return self.space_.check_goal(goal, q0, self.target_joints_)
+
+    def _rollout(self, x0: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """The generated model path from x0 to the target, resampled at ``path_step``."""
+        tol = 1e-3 if self.rollout_tol is None else float(self.rollout_tol)
+        n_max = int(math.ceil(self.max_duration / self.rollout_dt))
         try:
             # exactly from x0 to exactly the goal (state mode: closed within tol, or an
             # error naming the distance left after max_duration)
-            path = model.generate(x0, self.rollout_dt, target, tol=tol,
-                                  max_duration=n_max * self.rollout_dt)
+            path = self.model_.generate(x0, self.rollout_dt, target, tol=tol,
+                                        max_duration=n_max * self.rollout_dt)
         except ValueError as err:
             raise PlanningError(
                 f"the learned motion does not reach the goal from this start: {err}") from err
         # Only the path's geometry is used (timing re-times it): resample the rollout
         # polyline at equal spacing <= path_step (small steps for warm-started IK, no
         # micrometre creep near the target).
-        step = self.path_step if self.path_step is not None else (
-            0.005 if self.space == "cartesian" else 0.02)
-        path = _resample(path, step)
-        timings["rollout"] = time.perf_counter() - t0
+        step = self.path_step if self.path_step is not None else self.space_.default_path_step
+        return resample_path(path, step)
 
-        t0 = time.perf_counter()
-        if self.space == "cartesian":
-            rots = self._orientations(T_start[:3, :3], path)
-            res = kin.ik_path(path, rots, q0)
-            if res.failed_index is not None:
-                i = res.failed_index
-                last = (f"; manipulability {res.manipulability[-1]:.3g} at the last solved point"
-                        if res.manipulability.size else "")
-                raise PlanningError(
-                    f"IK failed at path point {i} of {len(path)} (tool at "
-                    f"{np.round(path[i], 4).tolist()} m, {100.0 * i / len(path):.0f}% along "
-                    f"the path; error {res.position_error:.3g} m / {res.orientation_error:.3g} rad"
-                    f"{last}): the path leaves the reachable workspace or crosses a singularity; "
-                    "start elsewhere or use space='joint'")
-            joint_path = res.q
-            low = np.nonzero(res.manipulability < self.min_manipulability)[0]
-            if low.size:
-                i = int(low[0])
-                raise PlanningError(
-                    f"the path comes near a singularity at point {i} of {len(path)} "
-                    f"(manipulability {res.manipulability[i]:.3g} < {self.min_manipulability:g}); "
-                    "start away from a stretched elbow or straight wrist, or use space='joint'")
-            tool_path = path
-        else:
-            joint_path = path
-            tool_path = None
+    def _check_joint_path(self, joint_path: np.ndarray) -> None:
+        """Refuse a joint path that jumps more than ``max_joint_step`` or nears a limit."""
         steps = np.abs(np.diff(joint_path, axis=0))
         if steps.size and steps.max() > self.max_joint_step:
             i, j = np.unravel_index(int(np.argmax(steps)), steps.shape)
-            why = ("the IK switched branch near a singularity: start elsewhere"
-                   if self.space == "cartesian" else "lower path_step")
             raise PlanningError(
                 f"the joint path jumps {steps[i, j]:.3f} rad on {JOINT_NAMES[j]} between points "
-                f"{i} and {i + 1} (threshold {self.max_joint_step}); {why}")
-        self._check_margin(joint_path, "the path")
-        timings["ik"] = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
-        try:
-            traj = time_parameterize(joint_path, lim, velocity_scaling, acceleration_scaling,
-                                     waypoint_period, approach_from=q0)
-        except TimingError as err:
-            raise PlanningError(f"time parameterisation failed: {err}") from err
-        timings["timing"] = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
-        report = validate_joint_trajectory(
-            traj, lim, q0, current_velocities=current_velocities,
-            velocity_scaling=velocity_scaling, acceleration_scaling=acceleration_scaling)
-        timings["validation"] = time.perf_counter() - t0
-        if not report.ok:
-            raise PlanningError("trajectory rejected by validation: " + "; ".join(report.reasons))
-        t0 = time.perf_counter()
-        ws = self.check_workspace(traj, q0, current_velocities, workspace)
-        timings["workspace"] = time.perf_counter() - t0
-        if not ws.ok:
-            raise PlanningError(
-                "trajectory rejected by the workspace and collision check: " + "; ".join(ws.reasons))
-
-        q_end = traj.positions[-1]
-        if self.space == "cartesian":
-            final = float(np.linalg.norm(kin.fk(q_end)[:3, 3] - target))
-        else:
-            final = float(np.linalg.norm(q_end - target))
-        return Plan(traj, tool_path, joint_path, final, timings, report, ws)
+                f"{i} and {i + 1} (threshold {self.max_joint_step}); {self.space_.jump_hint}")
+        check_margin(joint_path, self.limits_, self.limit_margin, "the path")
 
     def workspace_gate(self, settings: WorkspaceSettings | None = None) -> WorkspaceGate:
         """The (cached) workspace and self-collision gate of this skill.
@@ -584,84 +529,15 @@ class MotionSkill:
         """
         return self.workspace_gate(settings).check(traj, q_now, v_now)
 
-    def _check_goal(self, goal: Any, q0: np.ndarray) -> np.ndarray:
-        """The goal in the model's space: the learned target, or a validated ``goal``."""
-        if goal is None:
-            return np.asarray(self.model_.target_, dtype=float)
-        d = 3 if self.space == "cartesian" else 6
-        try:
-            g = np.asarray(goal, dtype=float).reshape(-1)
-        except (TypeError, ValueError) as err:
-            raise PlanningError(f"goal must be {d} numbers, got {goal!r}") from err
-        if g.shape != (d,) or not np.all(np.isfinite(g)):
-            what = "[x, y, z] in m (base frame)" if d == 3 else f"6 joint positions in rad ({JOINT_NAMES})"
-            raise PlanningError(f"goal must be {d} finite numbers, {what}; got {goal!r}")
-        if self.space == "joint":
-            self._check_margin(g[None], "the goal")
-            return g
-        if self.orientation == "start" or self.held_orientation_ is None:
-            rot = self.kinematics_.fk(q0)[:3, :3]
-        else:
-            rot = self.held_orientation_
-        res = self.kinematics_.ik(g, self.target_joints_, orientation=rot, restarts=2, rng=0)
-        if not res.success:
-            raise PlanningError(
-                f"goal {np.round(g, 4).tolist()} m is outside the arm's reachable workspace "
-                f"with the demonstrated final orientation (IK error {res.position_error:.3g} m); "
-                "choose a goal the tool can reach")
-        self._check_margin(np.asarray(res.q)[None], "the goal's joint solution")
-        return g
-
-    def _check_margin(self, Q: np.ndarray, what: str) -> None:
-        lim = self.limits_
-        m = self.limit_margin
-        bad = (Q < lim.lower + m) | (Q > lim.upper - m)
-        if np.any(bad):
-            i, j = map(int, np.argwhere(bad)[0])
-            raise PlanningError(
-                f"{what} comes within {m} rad of the {JOINT_NAMES[j]} limit "
-                f"({Q[i, j]:.4f} rad at point {i}; limits [{lim.lower[j]}, {lim.upper[j]}]); "
-                "start further from the joint limits")
-
-    def _orientations(self, R_start: np.ndarray, path: np.ndarray) -> np.ndarray:
-        if self.orientation == "start" or self.held_orientation_ is None:
-            return R_start
-        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-        s = np.concatenate([[0.0], np.cumsum(seg)])
-        u = s / s[-1] if s[-1] > 0 else np.ones_like(s)
-        w = u * u * (3.0 - 2.0 * u)  # smoothstep: no angular velocity step at either end
-        key = Rotation.from_matrix(np.stack([R_start, self.held_orientation_]))
-        return Slerp([0.0, 1.0], key)(w).as_matrix()
-
     # ------------------------------------------------------------------ files
-    def _metadata(self) -> dict:
-        return {
-            "format": SKILL_FORMAT,
-            "version": SKILL_VERSION,
-            "space": self.space,
-            "mode": self.mode,
-            "joint_names": list(self.kinematics_.joint_names),
-            "tool_offset": list(self.tool_offset),
-            "held_orientation": None if self.held_orientation_ is None
-            else self.held_orientation_.tolist(),
-            "target_joints": self.target_joints_.tolist(),
-            "workspace": getattr(self, "workspace_", None),
-            "urdf": {**_urdf_identity(self.urdf), "base_frame": self.base_frame,
-                     "tool_frame": self.tool_frame,
-                     # where this arm puts the flange: what load() compares
-                     "reference_poses": self.kinematics_.reference_poses().tolist()},
-            "params": {
-                "n_components": self.n_components, "k_max": self.k_max, "theta": self.theta,
-                "stabilize": self.stabilize, "random_state": self.random_state,
-                "model_params": self.model_params,
-                **{p: getattr(self, p) for p in self._PLAN_PARAMS},
-            },
-        }
-
     def save(self, path: str | os.PathLike) -> None:
         """Write the skill atomically (a TrajectoryModel file with the skill in its metadata)."""
         self._check_fitted()
-        self.model_.save(path, metadata={"skill": self._metadata()})
+        try:
+            meta = skill_metadata(self, self._PLAN_PARAMS)
+        except KinematicsError as err:  # the URDF went away since fit()
+            raise SkillInputError(str(err)) from err
+        self.model_.save(path, metadata={"skill": meta})
 
     @classmethod
     def load(cls, path: str | os.PathLike, *, urdf: str | Path | None = None,
@@ -676,7 +552,7 @@ class MotionSkill:
             The arm to plan for (default the package's). With ``check_urdf`` that arm must
             be kinematically the one the skill was trained with, since a Cartesian skill's
             tool path means nothing on a different arm: its flange poses at reference joint
-            values must agree within :data:`FLANGE_POSE_TOLERANCE` (link names, extra fixed
+            values must agree within :data:`~gmmkvs_ros.robot.skill_file.FLANGE_POSE_TOLERANCE` (link names, extra fixed
             links and comments may differ). Files without those poses need the same URDF
             text (SHA-256).
 
@@ -686,14 +562,7 @@ class MotionSkill:
             Not a skill file, unsupported version, or trained for another arm / joints.
         """
         model = TrajectoryModel.load(path)
-        meta = model.metadata_.get("skill") if isinstance(model.metadata_, dict) else None
-        if not isinstance(meta, dict) or meta.get("format") != SKILL_FORMAT:
-            raise ModelFileError(
-                f"{path}: a TrajectoryModel file without MotionSkill metadata; "
-                "train it with MotionSkill (gmmkvs train) to plan arm trajectories")
-        if meta.get("version") not in _READABLE_SKILL_VERSIONS:
-            raise ModelFileError(f"{path}: skill version {meta.get('version')!r} not supported "
-                                 f"(this code reads {_READABLE_SKILL_VERSIONS}); retrain")
+        meta = read_skill_metadata(model, path)
         try:
             p = meta["params"]
             skill = cls(
@@ -706,36 +575,9 @@ class MotionSkill:
                 **{k: p[k] for k in cls._PLAN_PARAMS},
             )
             skill._setup()
-            if tuple(meta["joint_names"]) != tuple(skill.kinematics_.joint_names):
-                raise ModelFileError(f"{path}: trained for joints {meta['joint_names']}, "
-                                     f"this arm has {skill.kinematics_.joint_names}")
-            trained = meta["urdf"]
-            if check_urdf and "reference_poses" in trained:
-                diff = np.abs(np.asarray(trained["reference_poses"], dtype=float)
-                              - skill.kinematics_.reference_poses())
-                if not diff.max() <= FLANGE_POSE_TOLERANCE:  # also refuses NaN
-                    raise ModelFileError(
-                        f"{path}: trained for a different arm: the flange "
-                        f"({trained.get('tool_frame')} in {trained.get('base_frame')}, URDF "
-                        f"{trained['source']}) lies {diff.max():.3g} away from where this "
-                        f"URDF puts {tool_frame} in {base_frame}; retrain with this robot "
-                        "description, or fix base_frame/tool_frame")
-            elif check_urdf and trained["sha256"] != _urdf_identity(urdf)["sha256"]:
-                raise ModelFileError(
-                    f"{path}: trained with a different URDF ({meta['urdf']['source']}); "
-                    "retrain for this arm or pass check_urdf=False if only comments changed")
-            expected_d = 3 if skill.space == "cartesian" else 6
-            if model.n_features_in_ != expected_d or model.mode != skill.mode:
-                raise ModelFileError(f"{path}: model has {model.n_features_in_} features "
-                                     f"in {model.mode} mode; a {skill.space} {skill.mode}-mode "
-                                     f"skill needs {expected_d} in {skill.mode} mode")
-            held = meta["held_orientation"]
-            skill.held_orientation_ = None if held is None else np.asarray(held, dtype=float)
-            R = skill.held_orientation_
-            if R is not None and (R.shape != (3, 3) or not np.all(np.isfinite(R))
-                                  or not np.allclose(R.T @ R, np.eye(3), atol=1e-6)
-                                  or np.linalg.det(R) <= 0):
-                raise ModelFileError(f"{path}: held_orientation is not a rotation matrix")
+            check_same_arm(meta, path, skill.kinematics_, urdf, check_urdf)
+            check_model(model, path, skill.space, skill.mode, skill.space_.dim)
+            skill.held_orientation_ = held_orientation(meta, path)
             skill.target_joints_ = np.asarray(meta["target_joints"], dtype=float)
             # absent from files written before it was recorded: the gate then uses the
             # configured default box and says so

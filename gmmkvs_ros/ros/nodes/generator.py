@@ -677,11 +677,7 @@ class GeneratorNode(Node):
         t_plan = time.perf_counter() - t0
         tool_path = plan.tool_path
         if tool_path is None:  # joint-space skill: preview the tool through FK
-            from gmmkvs_ros.robot.kinematics import ArmKinematics
-
-            kin = getattr(skill, "kinematics_", None) or ArmKinematics(
-                tool_offset=tuple(getattr(skill, "tool_offset", (0.0, 0.0, 0.0))))
-            tool_path = kin.fk_positions(np.asarray(plan.trajectory.positions))
+            tool_path = skill.space_.tool_positions(plan.trajectory.positions)
         timings = {"plan": t_plan, **{k: float(v) for k, v in dict(plan.timings).items()}}
         self._planned_with = info
         self._planned_skill = skill

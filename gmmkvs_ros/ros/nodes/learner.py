@@ -533,7 +533,7 @@ def write_plots(skill: Any, demos: Sequence[Any], folder: Path) -> list[str]:
     first_rollout = True
     for demo in demos:
         q = np.asarray(demo.positions, dtype=float)
-        pts = _training_space(skill, q)
+        pts = skill.space_.to_model(q)
         ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], color="0.6", lw=1)
         try:
             x0 = pts[0]
@@ -557,18 +557,6 @@ def write_plots(skill: Any, demos: Sequence[Any], folder: Path) -> list[str]:
     plt.close(fig)
     written.append(str(out))
     return written
-
-
-def _training_space(skill: Any, q: np.ndarray) -> np.ndarray:
-    """Points (n, >=3) in the skill's learning space for joint positions q (n, 6)."""
-    if getattr(skill, "space", "cartesian") == "cartesian":
-        kin = getattr(skill, "kinematics_", None) or getattr(skill, "kinematics", None)
-        if kin is None:
-            from gmmkvs_ros.robot.kinematics import ArmKinematics
-
-            kin = ArmKinematics(tool_offset=tuple(getattr(skill, "tool_offset", (0, 0, 0))))
-        return np.asarray(kin.fk_positions(q))
-    return q
 
 
 # --------------------------------------------------------------------------------------
