@@ -289,3 +289,18 @@ def test_frames_and_joints_that_cannot_work_are_named():
     bad = config_path("aubo_c5.urdf").read_text().replace('"foreArm_joint"', '"elbow_joint"')
     with pytest.raises(KinematicsError, match=r"missing \['foreArm_joint'\], extra \['elbow_joint'\]"):
         ArmKinematics(bad)
+
+
+def test_ik_and_ik_path_are_one_solver():
+    """ik() and ik_path() run the same iteration: from the same seed with the same caps
+    they return bit-identical joint vectors (robot/ik.py is the only IK solver)."""
+    kin = ArmKinematics(tool_offset=(0.0, 0.0, 0.08))
+    rng = np.random.default_rng(7)
+    for q in kin.random_configurations(20, rng, margin=0.3):
+        T = kin.fk(q)
+        seed = np.clip(q + rng.normal(0.0, 0.05, 6), kin.lower, kin.upper)
+        one = kin.ik(T, seed, max_iterations=30)
+        path = kin.ik_path(T[:3, 3][None], T[:3, :3], seed, max_iterations=30)
+        assert one.success == (path.failed_index is None)
+        if one.success:
+            np.testing.assert_array_equal(one.q, path.q[0])
