@@ -11,7 +11,9 @@ Figures (issue 8 item 2):
   so the ratio shows what the core's selection saves.
 * ``training_samples_read``: reading + preprocessing the 9 bags (no target).
 * ``training_samples_fit_joint``: the same in joint space (held to the same 1 s;
-  repeated only when one fit takes < 5 s, so a slow fit cannot eat the bench budget).
+  repeated only when one fit takes < 5 s, so a slow fit cannot eat the bench budget);
+  ``extra.cpu_s_one_fit`` is the CPU time of one fit, the cost without the waiting a
+  loaded machine adds to the wall time.
 * ``training_scaling``: ``TrajectoryModel(n_components="kvs")`` fit time on
   1k, 10k and 100k points (d=2 converging demos); the log-log slope is the figure
   (target <= 1.2, "near linear").
@@ -120,11 +122,17 @@ def bench_samples(repeats: int) -> list[dict]:
     t_first = repeat(fit_joint, repeats=1, warmup=0)
     n_more = repeats - 1 if t_first[0] < 5.0 else 0
     t_joint = np.concatenate([t_first, repeat(fit_joint, repeats=n_more, warmup=0)]) if n_more else t_first
+    # CPU seconds of one more fit: with other work on the cores the wall time above
+    # includes waiting; this is what the fit itself costs (single-threaded, see model.fit).
+    c0 = time.process_time()
+    fit_joint()
+    cpu_joint = time.process_time() - c0
     out.append(make_result(
         "training_samples_fit_joint", "s", t_joint,
         description="MotionSkill(space='joint', n_components='kvs').fit on the 9 sample demos",
         targets=[Target("value", "<=", 1.0, "s (the issue's 1 s training target, joint space)")],
         extra={**info, "k": int(fitted["joint"].model_.n_components_),
+               "mode": fitted["joint"].mode, "cpu_s_one_fit": cpu_joint,
                "repeats_note": "" if n_more else
                f"only 1 repeat: one fit took {t_first[0]:.1f} s (> 5 s)"}))
     return out
