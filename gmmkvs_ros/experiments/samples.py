@@ -209,6 +209,45 @@ def _cartesian(design: SampleDesign, t: np.ndarray) -> tuple[np.ndarray, np.ndar
     return p + tremor * envelope[:, None], s
 
 
+def _solve_joints(design: SampleDesign, kin: ArmKinematics, pos: np.ndarray, s: np.ndarray,
+                  t: np.ndarray) -> tuple[np.ndarray, float]:
+    """Joint path (n, 6) placing the flange at ``pos`` (n, 3) pointing down with the design's
+    tilt at phase ``s`` (n,), IK warm-started sample to sample; and the largest residual."""
+    R_down = kin.fk(READY_Q)[:3, :3]
+    q = np.empty((len(pos), 6))
+    seed_q = READY_Q.copy()
+    worst_res = 0.0
+    for i in range(len(pos)):
+        T = np.eye(4)
+        T[:3, :3] = _rotation(design.tilt_axis, design.tilt_max * math.sin(math.pi * s[i])) @ R_down
+        T[:3, 3] = pos[i]
+        res = kin.ik(T, seed_q, max_iterations=200 if i == 0 else 50)
+        if not res.success:
+            raise SampleError(
+                f"demo_{design.index:02d}: IK failed at t={t[i]:.3f} s (residual {res.residual:.2e}); "
+                "change the seed or the design"
+            )
+        worst_res = max(worst_res, res.residual)
+        q[i] = res.q
+        seed_q = res.q
+    return q, worst_res
+
+
+def _check_joint_path(design: SampleDesign, kin: ArmKinematics, q: np.ndarray) -> tuple[float, float]:
+    """Smallest distance to a joint limit (rad) and manipulability of a joint path (n, 6);
+    SampleError if it jumps, comes near a limit or near a singularity."""
+    step = np.abs(np.diff(q, axis=0)).max()
+    if step > 0.02:
+        raise SampleError(f"demo_{design.index:02d}: IK jumped {step:.3f} rad between samples")
+    lim_gap = float(min((q - kin.lower).min(), (kin.upper - q).min()))
+    if lim_gap < LIMIT_MARGIN:
+        raise SampleError(f"demo_{design.index:02d}: comes {lim_gap:.3f} rad from a joint limit")
+    manip = min(kin.manipulability(q[i]) for i in range(0, len(q), 10))
+    if manip < MIN_MANIPULABILITY:
+        raise SampleError(f"demo_{design.index:02d}: manipulability {manip:.4f} (near a singularity)")
+    return lim_gap, manip
+
+
 def synthesize_demonstration(
     design: SampleDesign,
     kin: ArmKinematics | None = None,
@@ -248,32 +287,8 @@ def synthesize_demonstration(
     stamps = t0 + np.arange(n, dtype=np.int64) * period_ns + jitter
     t = (stamps - stamps[0]) / 1e9
     pos, s = _cartesian(design, t)
-    R_down = kin.fk(READY_Q)[:3, :3]
-    q = np.empty((n, 6))
-    seed_q = READY_Q.copy()
-    worst_res = 0.0
-    for i in range(n):
-        T = np.eye(4)
-        T[:3, :3] = _rotation(design.tilt_axis, design.tilt_max * math.sin(math.pi * s[i])) @ R_down
-        T[:3, 3] = pos[i]
-        res = kin.ik(T, seed_q, max_iterations=200 if i == 0 else 50)
-        if not res.success:
-            raise SampleError(
-                f"demo_{design.index:02d}: IK failed at t={t[i]:.3f} s (residual {res.residual:.2e}); "
-                "change the seed or the design"
-            )
-        worst_res = max(worst_res, res.residual)
-        q[i] = res.q
-        seed_q = res.q
-    step = np.abs(np.diff(q, axis=0)).max()
-    if step > 0.02:
-        raise SampleError(f"demo_{design.index:02d}: IK jumped {step:.3f} rad between samples")
-    lim_gap = float(min((q - kin.lower).min(), (kin.upper - q).min()))
-    if lim_gap < LIMIT_MARGIN:
-        raise SampleError(f"demo_{design.index:02d}: comes {lim_gap:.3f} rad from a joint limit")
-    manip = min(kin.manipulability(q[i]) for i in range(0, n, 10))
-    if manip < MIN_MANIPULABILITY:
-        raise SampleError(f"demo_{design.index:02d}: manipulability {manip:.4f} (near a singularity)")
+    q, worst_res = _solve_joints(design, kin, pos, s, t)
+    lim_gap, manip = _check_joint_path(design, kin, q)
     # driver stream: encoder quantisation + noise; velocity as a finite difference of the
     # clean path (the driver differentiates its encoder) plus noise
     q_meas = np.round((q + rng.normal(0.0, 1.5e-5, q.shape)) / ENCODER_STEP) * ENCODER_STEP
