@@ -4,7 +4,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gmmkvs_ros.cli._common import Progress, fail, positive_int, theta_value
+from gmmkvs_ros.cli._common import Progress, fail, model_arg, theta_value
+from gmmkvs_ros.errors import GmmkvsError
 
 NAME = "evaluate"
 HELP = ("The paper's arm experiment (Table 2): DMP, GMM (elbow k) and GMM-KVS (state mode) "
@@ -24,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--methods", nargs="+", choices=("DMP", "GMM", "GMM-KVS", "GMM-KVS-phase"),
                         default=["DMP", "GMM", "GMM-KVS", "GMM-KVS-phase"],
                         help="methods (default all four; GMM-KVS-phase is the product's default)")
-    parser.add_argument("--k-max", type=positive_int("--k-max"), default=15, help="protocol: 15")
+    parser.add_argument("--k-max", type=model_arg("k_max"), default=15, help="protocol: 15")
     parser.add_argument("--theta", type=theta_value, default="auto", help="protocol: auto")
     parser.add_argument("--topic", default="/joint_states", help="JointState topic")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         written = write_outputs(results, trajs, args.out, figures=not args.no_figures)
     except (DemoError, ArmExperimentError) as err:
         return fail(NAME, str(err))
-    except ValueError as err:  # model / selection input errors
+    except (GmmkvsError, ValueError) as err:  # package errors (before OSError: BagError is one)
         return fail(NAME, str(err))
     except OSError as err:
         return fail(NAME, f"cannot write {args.out}: {err}")

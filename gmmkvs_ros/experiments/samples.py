@@ -41,6 +41,7 @@ import numpy as np
 from gmmkvs_ros.data.demos import Demonstration, write_demonstration
 from gmmkvs_ros.data.msg_yaml import joint_state_yaml, joint_trajectory_yaml
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.errors import ExperimentsError
 
 __all__ = [
     "DEFAULT_SEED",
@@ -81,7 +82,7 @@ _TRAJECTORY_COMMENT = (
     "  trajectory_msgs/msg/JointTrajectory \"$(cat joint_trajectory.yaml)\"")
 
 
-class SampleError(ValueError):
+class SampleError(ExperimentsError, ValueError):
     """The sample design cannot be realised (IK failure, limit, singularity)."""
 
 

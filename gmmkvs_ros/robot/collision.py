@@ -51,6 +51,7 @@ from gmmkvs_ros.robot.link_points import (
     check_points,
 )
 from gmmkvs_ros.robot.timing import JointTrajectory, sample_trajectory
+from gmmkvs_ros.errors import RobotError
 
 __all__ = [
     "CollisionModelError",
@@ -69,7 +70,7 @@ _CONTACT_SAMPLES = 256
 _FACES = ("x_min", "y_min", "z_min", "x_max", "y_max", "z_max")
 
 
-class WorkspaceError(ValueError):
+class WorkspaceError(RobotError, ValueError):
     """Bad workspace or collision settings (the message names the setting and the fix)."""
 
 

@@ -20,7 +20,9 @@ from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
+
 from gmmkvs_ros.data.arm import JOINT_NAMES  # noqa: F401  (part of this module's API)
+from gmmkvs_ros.errors import RobotError
 from gmmkvs_ros.robot import ik as _ik
 from gmmkvs_ros.robot.ik import IKResult, PathIKResult
 
@@ -56,7 +58,7 @@ REFERENCE_Q = np.array([
 ])
 
 
-class KinematicsError(ValueError):
+class KinematicsError(RobotError, ValueError):
     """A URDF, frame or argument problem the caller can fix (the message says how)."""
 
 

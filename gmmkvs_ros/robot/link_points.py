@@ -9,12 +9,13 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from gmmkvs_ros.errors import RobotError
 from gmmkvs_ros.robot.kinematics import TOOL_FRAME, ArmKinematics
 
 __all__ = ["CollisionModelError", "check_points"]
 
 
-class CollisionModelError(ValueError):
+class CollisionModelError(RobotError, ValueError):
     """The URDF's collision geometry cannot be used by the gate (the message says why)."""
 
 

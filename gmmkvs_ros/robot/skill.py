@@ -43,7 +43,8 @@ from gmmkvs_ros.robot.kinematics import (
     ArmKinematics,
     KinematicsError,
 )
-from gmmkvs_ros.learning.model import DEFAULT_MAX_STEPS, ModelFileError, TrajectoryModel
+from gmmkvs_ros.learning.errors import ModelFileError
+from gmmkvs_ros.learning.model import DEFAULT_MAX_STEPS, TrajectoryModel
 from gmmkvs_ros.robot.skill_file import (
     SKILL_FORMAT,
     check_model,
@@ -70,6 +71,7 @@ from gmmkvs_ros.robot.timing import (
     time_parameterize,
     validate_joint_trajectory,
 )
+from gmmkvs_ros.errors import RobotError
 
 __all__ = ["MotionSkill", "Plan", "PlanningError", "SkillInputError", "SKILL_FORMAT"]
 
@@ -77,7 +79,7 @@ _MODES = ("phase", "state")
 _ORIENTATIONS = ("demonstrated", "start")
 
 
-class SkillInputError(ValueError):
+class SkillInputError(RobotError, ValueError):
     """Bad hyperparameter or demonstrations given to MotionSkill; the message says the fix."""
 
 

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from gmmkvs_ros.learning.model import ModelFileError, TrajectoryModel
+from gmmkvs_ros.learning.errors import ModelFileError
+from gmmkvs_ros.learning.model import TrajectoryModel
 from gmmkvs_ros.robot.kinematics import ArmKinematics, read_urdf
 
 __all__ = ["FLANGE_POSE_TOLERANCE", "SKILL_FORMAT", "SKILL_VERSION", "check_model",

@@ -17,6 +17,7 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from gmmkvs_ros.errors import RobotError
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
 from gmmkvs_ros.robot.timing import JointLimits
 
@@ -26,7 +27,7 @@ __all__ = ["SPACES", "CartesianSpace", "JointSpace", "PlanningError", "check_mar
 SPACES = ("cartesian", "joint")
 
 
-class PlanningError(ValueError):
+class PlanningError(RobotError, ValueError):
     """No safe trajectory from this start; the message gives the reason (nothing is sent)."""
 
 
