@@ -62,6 +62,10 @@ class RosError(GmmkvsError):
     """ROS adapter layer: node parameters, conversions, generation and training requests."""
 
 
+class AppError(GmmkvsError):
+    """Application layer: the training pipeline and its worker process."""
+
+
 class ExperimentsError(GmmkvsError):
     """Experiments layer: the paper's and the arm's evaluations, metrics and samples."""
 

@@ -19,6 +19,7 @@ LAYER_BASE = {
     "data": errors.DataError,
     "learning": errors.LearningError,
     "robot": errors.RobotError,
+    "app": errors.AppError,
     "ros": errors.RosError,
     "experiments": errors.ExperimentsError,
     "cli": errors.CliError,
@@ -26,7 +27,7 @@ LAYER_BASE = {
 #: A file that cannot be read or written: OSError, not ValueError.
 IO_ERRORS = {"BagError", "BagWriteError", "ModelFileError"}
 #: Not bad input either: a controller that did not take the trajectory, a demo run that failed.
-RUNTIME_ERRORS = {"ExecutionError", "DemoFailed"}
+RUNTIME_ERRORS = {"ExecutionError", "DemoFailed", "WorkerCrashed"}
 
 
 def _package_exceptions() -> dict[str, type]:
