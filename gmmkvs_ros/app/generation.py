@@ -58,11 +58,7 @@ def plan_motion(skill: Any, q0: np.ndarray, v0: np.ndarray, *, velocity_scaling:
     t_plan = time.perf_counter() - t0
     tool_path = plan.tool_path
     if tool_path is None:  # joint-space skill: preview the tool through FK
-        from gmmkvs_ros.robot.kinematics import ArmKinematics
-
-        kin = getattr(skill, "kinematics_", None) or ArmKinematics(
-            tool_offset=tuple(getattr(skill, "tool_offset", (0.0, 0.0, 0.0))))
-        tool_path = kin.fk_positions(np.asarray(plan.trajectory.positions))
+        tool_path = skill.space_.tool_positions(np.asarray(plan.trajectory.positions))
     timings = {"plan": t_plan, **{k: float(v) for k, v in dict(plan.timings).items()}}
     return plan, np.asarray(tool_path, dtype=float), timings
 
