@@ -365,17 +365,13 @@ def log(msg: str) -> None:
 
 def ros_env(domain_id: int, base: dict[str, str] | None = None) -> dict[str, str]:
     """Environment for a process that starts rclpy: loopback-only DDS on ``domain_id``."""
-    env = dict(os.environ if base is None else base)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["ROS_DOMAIN_ID"] = str(int(domain_id))
-    env.pop("ROS_LOCALHOST_ONLY", None)
-    env.setdefault("PYTHONUNBUFFERED", "1")
-    env.setdefault("MPLBACKEND", "Agg")
-    return env
+    from gmmkvs_ros.ros.graph import ros_env as graph_env
+
+    return graph_env(domain_id, base=base)
 
 
 def force_ros_env(domain_id: int) -> None:
     """Set the loopback DDS variables in THIS process; call before importing rclpy."""
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["ROS_DOMAIN_ID"] = str(int(domain_id))
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    from gmmkvs_ros.ros.graph import use_loopback
+
+    use_loopback(domain_id)

@@ -1,28 +1,29 @@
 """Real-graph plumbing for the node benchmarks: node processes, a client node, load.
 
-Every node under test runs as its own process (``python -m gmmkvs_ros.ros.nodes.NAME
---ros-args --params-file ...``), so its CPU and peak RSS are its own; the benchmark
-process holds one client node (service calls, a /joint_states publisher, a
-subscription to the controller topic). All processes use loopback-only DDS
-(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) and a bench-specific ROS_DOMAIN_ID: call
-:func:`GraphClient` only after :func:`_common.force_ros_env`.
+The processes and the client node are the library's graph harness
+(:mod:`gmmkvs_ros.ros.graph`, also used by ``make demo`` and the tests); this module adds
+what only a benchmark measures: RSS and CPU of each node process, a fixed-rate
+/joint_states load and bag counting. Every node under test runs as its own process
+(``python -m gmmkvs_ros.ros.nodes.NAME --ros-args --params-file ...``), so its CPU and
+peak RSS are its own; the benchmark process holds one client node. All processes use
+loopback-only DDS and a bench-specific ROS_DOMAIN_ID: create :class:`GraphClient` only
+after :func:`_common.force_ros_env`.
 """
 
 from __future__ import annotations
 
 import atexit
-import json
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 from typing import Any, Callable
 
 import numpy as np
 
-from _common import REPO_ROOT, ros_env
+from _common import REPO_ROOT
+from gmmkvs_ros.ros import graph
+from gmmkvs_ros.ros.graph import fastdds_shm_clean as clean_shm  # noqa: F401  (bench API)
 
 try:
     import psutil
@@ -46,7 +47,8 @@ atexit.register(_stop_all_started)
 
 
 class NodeProcess:
-    """One node in its own process, with its RSS and CPU sampled in the background.
+    """One node in its own process (:class:`gmmkvs_ros.ros.graph.NodeProcess`), with its
+    RSS and CPU sampled in the background.
 
     Parameters
     ----------
@@ -69,12 +71,17 @@ class NodeProcess:
         self.domain_id = domain_id
         self.workdir = workdir
         self.sample_period = sample_period
-        self.proc: subprocess.Popen | None = None
+        self.node: graph.NodeProcess | None = None
         self.rss_samples: list[tuple[float, int]] = []
         self._stop_sampling = threading.Event()
         self._sampler: threading.Thread | None = None
         self.returncode: int | None = None
         self.log_path = os.path.join(workdir, f"{module}.log")
+
+    @property
+    def proc(self):
+        """The child's subprocess.Popen (None before :meth:`start`)."""
+        return None if self.node is None else self.node.proc
 
     def start(self) -> "NodeProcess":
         import yaml
@@ -83,11 +90,9 @@ class NodeProcess:
         pfile = os.path.join(self.workdir, f"{self.module}_params.yaml")
         with open(pfile, "w", encoding="utf-8") as f:
             yaml.safe_dump({"/**": {"ros__parameters": self.params}}, f)
-        cmd = [sys.executable, "-m", f"gmmkvs_ros.ros.nodes.{self.module}",
-               "--ros-args", "--params-file", pfile]
-        self._log = open(self.log_path, "w", encoding="utf-8")
-        self.proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env=ros_env(self.domain_id),
-                                     stdout=self._log, stderr=subprocess.STDOUT)
+        self.node = graph.NodeProcess(self.module, self.domain_id, params_file=pfile,
+                                      log_dir=self.workdir, log_name=f"{self.module}.log",
+                                      cwd=REPO_ROOT)
         self._sampler = threading.Thread(target=self._sample, daemon=True)
         self._sampler.start()
         _STARTED.append(self)
@@ -108,7 +113,7 @@ class NodeProcess:
             self._stop_sampling.wait(self.sample_period)
 
     def alive(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
+        return self.node is not None and self.node.alive()
 
     def cpu_seconds(self) -> float:
         """User + system CPU seconds used by the process so far."""
@@ -128,20 +133,17 @@ class NodeProcess:
 
     def stop(self, timeout: float = 10.0) -> int | None:
         """SIGINT, wait; SIGKILL if it does not exit (and say so in the return code)."""
-        if self.proc is None:
+        if self.node is None:
             return None
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+        try:
+            self.node.signal(signal.SIGINT, timeout)
+        except TimeoutError:
+            pass  # killed (and shared memory cleaned) by signal()
         self._stop_sampling.set()
         if self._sampler is not None:
             self._sampler.join(2)
-        self.returncode = self.proc.returncode
-        self._log.close()
+        self.returncode = self.node.returncode
+        self.node.close()
         if self in _STARTED:
             _STARTED.remove(self)
         return self.returncode
@@ -154,86 +156,42 @@ class NodeProcess:
             return ""
 
 
-def clean_shm() -> None:
-    """Remove Fast DDS shared-memory files left by killed processes (fastdds shm clean)."""
-    exe = os.path.join(os.path.dirname(sys.executable), "fastdds")
-    if os.path.exists(exe):
-        subprocess.run([exe, "shm", "clean"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                       timeout=30, check=False)
-
-
 # --------------------------------------------------------------------------- client
-class GraphClient:
-    """A client node spun on a background executor, for service calls and topics."""
+class GraphClient(graph.GraphNode):
+    """The benchmark's client node (:class:`gmmkvs_ros.ros.graph.GraphNode`, 3 executor
+    threads), with the timing Trigger call the benchmarks report."""
 
     def __init__(self, name: str = "bench_client", domain_id: int | None = None) -> None:
-        import rclpy
-        from rclpy.executors import MultiThreadedExecutor
-
         if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
             raise RuntimeError("refusing to start rclpy without ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST")
         # The node processes get their domain explicitly; the client must be on the same one.
         if domain_id is not None and os.environ.get("ROS_DOMAIN_ID") != str(int(domain_id)):
             raise RuntimeError(f"client ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} but the nodes "
                                f"run on {domain_id}; call force_ros_env({domain_id}) first")
-        self.rclpy = rclpy
-        self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node(name, context=self.ctx)
-        self.executor = MultiThreadedExecutor(num_threads=3, context=self.ctx)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self._thread.start()
-        self._clients: dict[str, Any] = {}
-
-    def trigger_client(self, service: str):
-        from std_srvs.srv import Trigger
-
-        if service not in self._clients:
-            self._clients[service] = self.node.create_client(Trigger, service)
-        return self._clients[service]
+        super().__init__(int(os.environ["ROS_DOMAIN_ID"]), name, threads=3)
 
     def wait_for_service(self, service: str, timeout: float = 20.0) -> bool:
-        return bool(self.trigger_client(service).wait_for_service(timeout_sec=timeout))
+        try:
+            self.wait_for_services([service], timeout)
+        except TimeoutError:
+            return False
+        return True
 
     def call_trigger(self, service: str, timeout: float = 60.0) -> tuple[bool, str, float]:
         """Call a std_srvs/Trigger service; returns (success, message, seconds)."""
-        from std_srvs.srv import Trigger
-
-        client = self.trigger_client(service)
-        done = threading.Event()
         t0 = time.perf_counter()
-        fut = client.call_async(Trigger.Request())
-        fut.add_done_callback(lambda _f: done.set())
-        if not done.wait(timeout):
-            client.remove_pending_request(fut)
-            return False, f"no answer from {service} within {timeout:.0f} s", time.perf_counter() - t0
-        dt = time.perf_counter() - t0
-        res = fut.result()
-        return bool(res.success), str(res.message), dt
-
-    def close(self) -> None:
         try:
-            self.executor.shutdown(timeout_sec=5)
-        finally:
-            self._thread.join(5)
-            self.node.destroy_node()
-            self.rclpy.try_shutdown(context=self.ctx)
+            res = self.trigger(service, timeout=timeout)
+        except TimeoutError as err:
+            return False, f"no answer from {service} ({err})", time.perf_counter() - t0
+        return bool(res.success), str(res.message), time.perf_counter() - t0
 
 
 def parse_fields(message: str) -> dict[str, Any]:
     """JSON fields of a Trigger message ("headline | {json}"), {} when there are none."""
-    try:
-        from gmmkvs_ros.ros.conversions import parse_trigger_message
-        return parse_trigger_message(message)
-    except ImportError:
-        if " | " not in message:
-            return {}
-        try:
-            v = json.loads(message.rsplit(" | ", 1)[1])
-        except json.JSONDecodeError:
-            return {}
-        return v if isinstance(v, dict) else {}
+    from gmmkvs_ros.ros.conversions import parse_trigger_message
+
+    return parse_trigger_message(message)
 
 
 # --------------------------------------------------------------------------- load
@@ -360,15 +318,6 @@ def summary_ms(samples_s: list[float] | np.ndarray) -> dict[str, float]:
         return {"n": 0}
     return {"n": int(a.size), "median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
             "min_ms": float(a.min()), "max_ms": float(a.max())}
-
-
-def wait_until(pred: Callable[[], bool], timeout: float, period: float = 0.05) -> bool:
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
-        if pred():
-            return True
-        time.sleep(period)
-    return bool(pred())
 
 
 # --------------------------------------------------------------------------- bags

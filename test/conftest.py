@@ -1,8 +1,9 @@
 """Test-wide settings. DDS must stay on loopback: set before anything can import rclpy.
 
 * ROS_DOMAIN_ID: never the one ``make demo`` uses (37): when it is unset or 37, the tests
-  take a free id from :func:`rosgraph.allocate_domain_id` (which never returns 37 nor the
-  benchmarks' ids), so a demo running on the same machine and the suite never meet.
+  take a free id from :func:`gmmkvs_ros.ros.graph.allocate_domain_id` (which never returns
+  37 nor the benchmarks' ids), so a demo running on the same machine and the suite never
+  meet. Each graph test module allocates its own id on top.
 * Hypothesis profiles (test/hypothesis_profiles.py): ``ci`` by default (derandomized),
   ``bench`` with GMMKVS_HYPOTHESIS_PROFILE=bench (random, ten times the examples).
 """
@@ -11,13 +12,10 @@ import os
 import pytest
 
 import hypothesis_profiles  # noqa: F401  (registers and loads the profile)
-from rosgraph import allocate_domain_id
-
-#: ROS_DOMAIN_ID of ``make demo`` (Makefile DEMO_DOMAIN_ID).
-DEMO_DOMAIN_ID = "37"
+from gmmkvs_ros.ros.graph import DEMO_DOMAIN_ID, allocate_domain_id
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-if os.environ.get("ROS_DOMAIN_ID", "") in ("", DEMO_DOMAIN_ID):
+if os.environ.get("ROS_DOMAIN_ID", "") in ("", str(DEMO_DOMAIN_ID)):
     os.environ["ROS_DOMAIN_ID"] = str(allocate_domain_id())
 os.environ.setdefault("MPLBACKEND", "Agg")
 
@@ -34,6 +32,27 @@ def control_msgs_env() -> dict:
     from build_interfaces import activate, ensure_control_msgs
 
     return activate(ensure_control_msgs())
+
+
+@pytest.fixture(scope="module")
+def domain() -> int:
+    """A ROS_DOMAIN_ID of this test module's own (a graph per module), released after it."""
+    import rosgraph
+
+    dom = rosgraph.allocate_domain_id()
+    yield dom
+    rosgraph.release_domain_id(dom)
+    rosgraph.fastdds_shm_clean()  # of nodes a test SIGKILLed
+
+
+@pytest.fixture(scope="module")
+def probe(request, domain):
+    """The module's client node on ``domain`` (named after the module, e.g. learner_probe)."""
+    import rosgraph
+
+    name = request.module.__name__.rsplit(".", 1)[-1].removeprefix("test_") + "_probe"
+    with rosgraph.Probe(domain, name=name) as p:
+        yield p
 
 
 def pytest_configure(config):

@@ -116,15 +116,9 @@ def model(work) -> Path:
 
 
 @pytest.fixture(scope="module")
-def domain() -> int:
-    return rg.allocate_domain_id()
-
-
-@pytest.fixture(scope="module")
-def probe(domain, control_msgs_env):
-    p = rg.Probe(domain, name="action_test_probe")
-    yield p
-    p.close()
+def probe(control_msgs_env, probe):
+    """conftest's probe, created once the test-only control_msgs is on the paths."""
+    return probe
 
 
 @pytest.fixture(scope="module")
@@ -146,26 +140,17 @@ def watch(probe):
 
 @pytest.fixture(scope="module")
 def nodes(domain, probe, model, work, watch, control_msgs_env):
-    from std_srvs.srv import Trigger
 
-    sim = rg.NodeProcess("sim_arm", domain, log_dir=work / "logs",
-                         params={"initial_positions": list(map(float, READY))})
-    gen = rg.NodeProcess("generator", domain, log_dir=work / "logs",
-                         params={"model_path": str(model), "velocity_scaling": 0.8,
-                                 "acceleration_scaling": 0.8, "execution": "action",
-                                 "server_timeout": 5.0})
-    try:
-        probe.client(Trigger, "/generator/generate", timeout=30.0)
-        watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
-    except TimeoutError:
-        out = gen.output() + sim.output()
-        gen.close()
-        sim.close()
-        raise AssertionError(f"nodes did not come up:\n{out}")
+    group = rg.node_group(domain, work / "logs")
+    sim = group.start("sim_arm", params={"initial_positions": list(map(float, READY))})
+    gen = group.start("generator", params={
+        "model_path": str(model), "velocity_scaling": 0.8, "acceleration_scaling": 0.8,
+        "execution": "action", "server_timeout": 5.0})
+    group.wait_ready(probe, ["/generator/generate"], timeout=30.0)
+    watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
     assert "NOT served" not in sim.output()
-    yield {"sim": sim, "gen": gen}
-    gen.close()
-    sim.close()
+    with group:
+        yield {"sim": sim, "gen": gen}
 
 
 def _executions(watch, start=0):
@@ -526,11 +511,7 @@ def test_without_control_msgs_generator_exits_naming_the_fix_and_sim_arm_serves_
     gen = rg.NodeProcess("generator", domain, log_dir=work / "logs_noiface", env=no_iface,
                          params={"model_path": str(work / "none.json"), "execution": "action"},
                          ros_args=["-r", "__node:=gen_noiface"])
-    try:
-        rc = gen.wait(timeout=60.0)
-        out = gen.output()
-    finally:
-        gen.close()
+    rc, out = gen.exit_status(timeout=60.0)
     assert rc == 2, out
     assert "ros-jazzy-control-msgs" in out and "execution: topic" in out and "Traceback" not in out
     sim = rg.NodeProcess("sim_arm", domain, log_dir=work / "logs_noiface", env=no_iface,

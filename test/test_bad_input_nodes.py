@@ -45,22 +45,8 @@ def _alive(proc: "rg.NodeProcess", probe: "rg.Probe", node: str) -> None:
 
 # ---------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
-def domain():
-    d = rg.allocate_domain_id()
-    yield d
-    rg.release_domain_id(d)
-
-
-@pytest.fixture(scope="module")
 def work(tmp_path_factory):
     return tmp_path_factory.mktemp("bad_input_nodes")
-
-
-@pytest.fixture(scope="module")
-def probe(domain):
-    p = rg.Probe(domain, "bad_input_probe")
-    yield p
-    p.close()
 
 
 class StatePublisher:

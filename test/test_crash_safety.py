@@ -27,21 +27,6 @@ from bad_bags import JOINTS, READY, motion, tree_digest, write_joint_bag  # noqa
 RATE = 200.0
 
 
-@pytest.fixture(scope="module")
-def domain():
-    d = rg.allocate_domain_id()
-    yield d
-    rg.release_domain_id(d)
-    rg.fastdds_shm_clean()
-
-
-@pytest.fixture(scope="module")
-def probe(domain):
-    p = rg.Probe(domain, "crash_probe")
-    yield p
-    p.close()
-
-
 class Streamer:
     """Publishes /joint_states at RATE Hz from a thread; remembers every stamp it sent."""
 

@@ -61,11 +61,6 @@ def test_out_folder_reused_only_when_written_by_the_demo(tmp_path):
     assert (other / "thesis.tex").read_text() == "keep me"
 
 
-@pytest.fixture(scope="module")
-def domain() -> int:
-    return rg.allocate_domain_id()
-
-
 @pytest.mark.ros
 @pytest.mark.slow
 def test_shortened_demo_runs_end_to_end(domain, tmp_path, control_msgs_env):

@@ -49,18 +49,6 @@ def models(work) -> dict[str, Path]:
 
 
 @pytest.fixture(scope="module")
-def domain() -> int:
-    return rg.allocate_domain_id()
-
-
-@pytest.fixture(scope="module")
-def probe(domain):
-    p = rg.Probe(domain, name="generator_test_probe")
-    yield p
-    p.close()
-
-
-@pytest.fixture(scope="module")
 def watch(probe):
     from nav_msgs.msg import Path as PathMsg
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -83,30 +71,19 @@ def watch(probe):
 
 @pytest.fixture(scope="module")
 def nodes(domain, probe, models, work, watch):
-    from std_srvs.srv import Trigger
 
     t0 = time.monotonic()
-    sim = rg.NodeProcess("sim_arm", domain, log_dir=work / "logs",
-                         params={"initial_positions": list(map(float, READY))})
-    gen = rg.NodeProcess("generator", domain, log_dir=work / "logs",
-                         params={"model_path": str(models["a"]), "velocity_scaling": 0.8,
-                                 "acceleration_scaling": 0.8,
-                                 # this module checks what reaches the topic; the action
-                                 # is test_action_execution.py's
-                                 "execution": "topic"})
-    try:
-        probe.client(Trigger, "/generator/generate", timeout=30.0)
-        probe.client(Trigger, "/sim_arm/hand_guide", timeout=30.0)
-        watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
-    except TimeoutError:
-        out = gen.output() + sim.output()
-        gen.close()
-        sim.close()
-        raise AssertionError(f"nodes did not come up:\n{out}")
+    group = rg.node_group(domain, work / "logs")
+    sim = group.start("sim_arm", params={"initial_positions": list(map(float, READY))})
+    gen = group.start("generator", params={
+        "model_path": str(models["a"]), "velocity_scaling": 0.8, "acceleration_scaling": 0.8,
+        # this module checks what reaches the topic; the action is test_action_execution.py's
+        "execution": "topic"})
+    group.wait_ready(probe, ["/generator/generate", "/sim_arm/hand_guide"], timeout=30.0)
+    watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
     print(f"\nsim_arm + generator up in {time.monotonic() - t0:.2f} s")
-    yield {"sim": sim, "gen": gen}
-    gen.close()
-    sim.close()
+    with group:
+        yield {"sim": sim, "gen": gen}
 
 
 def _nth(collector, index, timeout):
@@ -343,11 +320,7 @@ def test_bad_parameter_rejected_at_run_time(nodes, probe, name, value):
 def test_bad_parameter_rejected_at_start_up(domain, work, params, fragment):
     proc = rg.NodeProcess("generator", domain, log_dir=work / "logs_bad",
                           params={**params, "model_path": str(work / "none.json")})
-    try:
-        rc = proc.wait(timeout=60.0)
-        out = proc.output()
-    finally:
-        proc.close()
+    rc, out = proc.exit_status(timeout=60.0)
     assert rc == 2, out
     assert fragment in out and "Traceback" not in out, out
 

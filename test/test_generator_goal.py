@@ -21,8 +21,6 @@ pytestmark = pytest.mark.ros
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
     from nav_msgs.msg import Path as PathMsg
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-    from std_srvs.srv import Trigger
 
     from gmmkvs_ros.robot.skill import MotionSkill
 
@@ -37,20 +35,18 @@ def setup(tmp_path_factory):
     skill.save(model)
     domain = rg.allocate_domain_id()
     probe = rg.Probe(domain, name="generator_goal_probe")
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    path = probe.subscribe(PathMsg, "/generator/planned_path", latched)
-    sim = rg.NodeProcess("sim_arm", domain, log_dir=work / "logs",
-                         params={"initial_positions": list(map(float, READY))})
-    gen = rg.NodeProcess("generator", domain, log_dir=work / "logs",
-                         params={"model_path": str(model), "dry_run": True, "execution": "topic"})
+    path = probe.subscribe(PathMsg, "/generator/planned_path", rg.latched_qos())
+    group = rg.node_group(domain, work / "logs")
+    group.start("sim_arm", params={"initial_positions": list(map(float, READY))})
+    gen = group.start("generator", params={"model_path": str(model), "dry_run": True,
+                                           "execution": "topic"})
     try:
-        probe.client(Trigger, "/generator/generate", timeout=30.0)
+        group.wait_ready(probe, ["/generator/generate"], timeout=30.0)
         yield {"probe": probe, "path": path, "skill": skill, "gen": gen}
     finally:
-        gen.close()
-        sim.close()
+        group.stop()
         probe.close()
+        rg.release_domain_id(domain)
 
 
 def _clear_goal(probe):

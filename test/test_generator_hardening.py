@@ -53,7 +53,6 @@ class Graph:
         from diagnostic_msgs.msg import DiagnosticArray
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String
-        from std_srvs.srv import Trigger
         from trajectory_msgs.msg import JointTrajectory
 
         self.domain = rg.allocate_domain_id()
@@ -62,25 +61,22 @@ class Graph:
         self.events = self.probe.subscribe(String, "/sim_arm/events", 100)
         self.states = self.probe.subscribe(JointState, "/joint_states", 5000)
         self.diag = self.probe.subscribe(DiagnosticArray, "/diagnostics", 100)
-        self.procs = []
+        self.group = rg.node_group(self.domain, log_dir)
         if sim:
-            self.procs.append(rg.NodeProcess("sim_arm", self.domain, log_dir=log_dir,
-                                             params={"initial_positions": list(map(float, READY))}))
-        self.gen = rg.NodeProcess("generator", self.domain, log_dir=log_dir,
-                                  # what reaches the controller topic is checked here
-                                  params={"model_path": str(model), "execution": "topic",
-                                          **gen_params})
-        self.procs.append(self.gen)
+            self.group.start("sim_arm", params={"initial_positions": list(map(float, READY))})
+        # what reaches the controller topic is checked here
+        self.gen = self.group.start("generator", params={
+            "model_path": str(model), "execution": "topic", **gen_params})
         try:
-            self.probe.client(Trigger, "/generator/stop", timeout=30.0)
+            self.group.wait_ready(self.probe, ["/generator/stop"], timeout=30.0)
             if sim:
                 self.states.wait_for(1, timeout=20.0, what="/joint_states from sim_arm")
             # The first call of a new service client can wait seconds for discovery of
             # its reply path: pay that here, not in the middle of a motion (the arm is at
             # rest, so this stop holds it, or has no state and says so).
             self.probe.trigger("/generator/stop", timeout=30.0)
-        except TimeoutError:
-            out = "".join(p.output() for p in self.procs)
+        except (TimeoutError, RuntimeError):
+            out = self.group.outputs()
             self.close()
             raise AssertionError(f"nodes did not come up:\n{out}")
 
@@ -117,9 +113,9 @@ class Graph:
         assert res.successful, res.reason
 
     def close(self) -> None:
-        for p in reversed(self.procs):
-            p.close()
+        self.group.stop()
         self.probe.close()
+        rg.release_domain_id(self.domain)
 
 
 @pytest.fixture
@@ -393,7 +389,7 @@ def test_stop_without_joint_states_brakes_from_the_commanded_setpoint(graph_fact
     g.traj.wait_for(n_traj + 1, timeout=10.0, what="the planned trajectory")
     # the driver dies mid-motion: no joint states any more
     time.sleep(0.5)  # part-way into the ~4 s motion (a moment, not a readiness wait)
-    g.procs[0].kill()
+    g.group["sim_arm"].kill()
     n_states = len(g.states)
     rg.wait_until(lambda: len(g.states) == n_states, 5.0, "no more joint states")
     time.sleep(0.6)  # older than max_state_age (0.5 s)

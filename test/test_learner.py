@@ -135,39 +135,23 @@ def test_failed_training_keeps_previous_model(demo_dir, corrupt_bag, tmp_path):
 
 # ----------------------------------------------------------------------------- graph
 @pytest.fixture(scope="module")
-def domain() -> int:
-    return rg.allocate_domain_id()
-
-
-@pytest.fixture(scope="module")
-def probe(domain):
-    p = rg.Probe(domain, name="learner_test_probe")
-    yield p
-    p.close()
-
-
-@pytest.fixture(scope="module")
 def work(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("learner_graph")
 
 
 @pytest.fixture(scope="module")
 def learner(domain, probe, demo_dir, work):
-    from std_srvs.srv import Trigger
 
-    proc = rg.NodeProcess("learner", domain, log_dir=work / "logs", params={
+    group = rg.node_group(domain, work / "logs")
+    proc = group.start("learner", params={
         "demo_dir": str(demo_dir), "model_path": str(work / "model" / "skill.json"),
         "space": "cartesian", "k_max": 12, "diagnostics_period": 0.05,
     })
     t0 = time.monotonic()
-    try:
-        probe.client(Trigger, "/learner/train", timeout=30.0)
-    except TimeoutError:
-        proc.close()
-        raise AssertionError(f"learner did not come up:\n{proc.output()}")
+    group.wait_ready(probe, ["/learner/train"], timeout=30.0)
     print(f"\nlearner up in {time.monotonic() - t0:.2f} s")
-    yield proc
-    proc.close()
+    with group:
+        yield proc
 
 
 @pytest.fixture(scope="module")
@@ -274,11 +258,7 @@ def test_bad_parameter_rejected_at_run_time(learner, probe, name, value):
 def test_bad_parameter_rejected_at_start_up(domain, work):
     proc = rg.NodeProcess("learner", domain, log_dir=work / "logs_bad",
                           params={"theta": "-1", "model_path": str(work / "x.json")})
-    try:
-        rc = proc.wait(timeout=60.0)
-        out = proc.output()
-    finally:
-        proc.close()
+    rc, out = proc.exit_status(timeout=60.0)
     assert rc == 2, out
     assert "theta" in out and "positive" in out, out
 

@@ -286,11 +286,7 @@ def test_a_file_source_with_the_wrong_frames_exits_with_the_reason(graph, tmp_pa
     proc = g["rg"].NodeProcess("generator", g["domain"], log_dir=g["work"] / "logs",
                                params={**g["base_params"], "urdf_path": str(f)},  # aubo_base...
                                ros_args=["-r", "__node:=generator_file"])
-    try:
-        rc = proc.wait(timeout=60.0)
-        out = proc.output()
-    finally:
-        proc.close()
+    rc, out = proc.exit_status(timeout=60.0)
     assert rc == 2, out
     assert "base_frame 'aubo_base' is not a link" in out and "urdf_path" in out, out
 

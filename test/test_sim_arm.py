@@ -291,9 +291,15 @@ def test_diagnostics_report_mode_and_rejections(graph):
                     return st
         return None
 
-    n_rej = len(_events(graph["events"], "rejected"))
+    # this test's own rejection (whatever ran before): the diagnostics must count it
+    probe, events, pub = graph["probe"], graph["events"], graph["pub"]
+    probe.wait_for_subscribers(pub)
+    n0 = len(_events(events, "rejected"))
+    pub.publish(_bad("stamp in the past")[0])
+    _wait_event(events, "rejected", n0 + 1)
+    n_rej = _events(events, "rejected")[-1]["count"]
     st = graph["diags"].wait_for(
-        lambda msgs: (s := sim_status(msgs)) is not None and n_rej > 0
+        lambda msgs: (s := sim_status(msgs)) is not None
         and int({kv.key: kv.value for kv in s.values}["rejected"]) >= n_rej and s,
         15, "sim_arm diagnostics counting the rejections")
     values = {kv.key: kv.value for kv in st.values}
