@@ -30,14 +30,16 @@ demo: $(STAMP)
 	exports="$$($(BIN)/python test/build_interfaces.py)" && eval "$$exports" && \
 	$(BIN)/gmmkvs demo --out demo_output
 
-# File order in CI: some graph tests still fail under pytest-randomly's shuffled order
-# (open work); `make test-random` shuffles (SEED=N replays an order).
+# Random order (pytest-randomly, a test extra): every test sets up what it needs, so no
+# order may matter. The seed is printed first ("Using --randomly-seed=N"); SEED=N replays
+# that order. `make test-random` is the same command (kept for old notes).
 test: $(STAMP)
 	$(BIN)/ruff check gmmkvs_ros test bench docs launch setup.py
-	$(BIN)/python -m pytest -q -p no:cacheprovider -p no:randomly test
+	@seed="$(or $(SEED),$$(od -An -N4 -tu4 /dev/urandom | tr -d ' '))"; \
+	echo "test order: pytest-randomly seed $$seed (make test SEED=$$seed replays it)"; \
+	$(BIN)/python -m pytest -q -p no:cacheprovider -p randomly --randomly-seed=$$seed test
 
-test-random: $(STAMP)
-	$(BIN)/python -m pytest -q -p no:cacheprovider $(if $(SEED),--randomly-seed=$(SEED),) test
+test-random: test
 
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py --out bench/results.json

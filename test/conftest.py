@@ -62,6 +62,14 @@ def pytest_configure(config):
         "check); it runs after the other tests of its module whatever the order")
 
 
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """Repeat the order's seed after the results (``-q`` hides pytest-randomly's header)."""
+    seed = getattr(config.option, "randomly_seed", None)
+    if seed is not None and config.pluginmanager.hasplugin("randomly"):
+        terminalreporter.write_line(f"test order: --randomly-seed={seed} replays it "
+                                    f"(make test SEED={seed})")
+
+
 def _file(item) -> str:
     return item.nodeid.split("::", 1)[0]
 

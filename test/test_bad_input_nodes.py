@@ -171,20 +171,21 @@ def traj_seen(probe):
 
 @pytest.fixture(scope="module")
 def announcer(probe):
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    """``announce(path, seq, topic=MODEL_TOPIC)``: a latched model announcement."""
     from std_msgs.msg import String
 
-    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    pub = probe.publisher(String, MODEL_TOPIC, qos)
+    pubs = {}
 
-    def announce(path: Path, seq: int):
-        pub.publish(String(data=json.dumps({"model_path": str(path), "sequence": seq})))
+    def announce(path: Path, seq: int, topic: str = MODEL_TOPIC):
+        if topic not in pubs:
+            pubs[topic] = probe.publisher(String, topic, rg.latched_qos())
+        pubs[topic].publish(String(data=json.dumps({"model_path": str(path), "sequence": seq})))
 
     return announce
 
 
-def _generate_until(probe, pattern: str, timeout: float = 10.0, success: bool = False):
+def _generate_until(probe, pattern: str, timeout: float = 10.0, success: bool = False,
+                    node: str = "generator"):
     """Call ~/generate until it answers ``success`` with a headline matching ``pattern``.
 
     Polling is how the test learns that the graph delivered the input (a state, a model
@@ -193,7 +194,7 @@ def _generate_until(probe, pattern: str, timeout: float = 10.0, success: bool = 
     last = []
 
     def attempt():
-        r = probe.trigger("/generator/generate", timeout=15.0)
+        r = probe.trigger(f"/{node}/generate", timeout=15.0)
         last.append(r)
         headline = r.message.split(" | {", 1)[0]
         return r if (r.success == success and re.search(pattern, headline, re.IGNORECASE)) else None
@@ -207,39 +208,63 @@ def _generate_until(probe, pattern: str, timeout: float = 10.0, success: bool = 
 Q_OUT = READY.copy()
 Q_OUT[0] = 3.3  # beyond the +-3.05 rad driver limit
 
-# (case, what to do before calling, regex of the refusal). Order matters: a shared node.
-GEN_CASES = [
+# (case, what to do before calling, regex of the refusal).
+# The first four need a generator that never had a model or an arm state: each gets a new
+# one (``pristine``). The others run on the module's generator, from a known start: the
+# good model loaded and a stale state (see _reset_generator), whatever ran before.
+PRISTINE_CASES = [
     ("no_model", None, r"no model"),
     ("model_file_truncated", "announce_truncated", r"no model.*could not load|could not load"),
     ("missing_joint_states", "announce_good", r"no /joint_states received"),
-    ("joint_missing_in_state", "state_5_joints", r"wrist3_joint|missing"),
+    ("joint_missing_in_state", "announce_good+state_5_joints", r"wrist3_joint|missing"),
+]
+GEN_CASES = [
     ("nan_in_state", "state_nan", r"non-finite|nan"),
-    # (?!...) : the answer must be about THIS input, not the previous case's NaN state
     ("fewer_positions_than_names", "state_short", r"^(?!.*non-finite).*(position|names|length|missing)"),
     ("stale_joint_states", "state_once", r"s old|stale|max_state_age"),
     ("arm_still_moving", "state_moving", r"at rest|max_start_speed|moving"),
     ("start_outside_limits", "state_outside", r"limit"),
     ("unreachable_target", "announce_unreachable", r"unreach|IK failed|workspace|could not load"),
 ]
+#: Cases in which a plan could be made before the input under test arrives (a fresh single
+#: state; the good model before the unreachable one is loaded): dry_run keeps it off the
+#: controller topic until the refusal shows up.
+GUARDED = ("state_once", "announce_unreachable")
+_SEQ = iter(range(10, 10**6))  # announcement sequence numbers, increasing
 
 
-@pytest.mark.parametrize("case,setup,pattern", GEN_CASES, ids=[c[0] for c in GEN_CASES])
-def test_generator_refuses(case, setup, pattern, generator, probe, states, announcer, skill_files,
-                           traj_seen, work):
-    digests = {k: file_digest(v) for k, v in skill_files.items() if v}
-    n_traj = len(traj_seen)
-    # Where the input passes through a state the generator could plan from (a fresh single
-    # state; the good model before the unreachable one is loaded), dry_run keeps any such
-    # plan off the controller topic until the refusal under test shows up.
-    guarded = setup in ("state_once", "announce_unreachable")
-    if guarded:
-        (res,) = probe.set_parameters("generator", {"dry_run": True})
-        assert res.successful, res.reason
-    if setup == "announce_truncated":
-        announcer(skill_files["truncated"], 1)
-    elif setup == "announce_good":
+def _set_dry_run(probe, node: str, value: bool) -> None:
+    (res,) = probe.set_parameters(node, {"dry_run": value})
+    assert res.successful, res.reason
+
+
+def _reset_generator(probe, states, announcer, skill_files) -> None:
+    """The good model loaded, then the arm's state gone stale (a refusal no case expects).
+
+    A dry-run success proves the model and a good state arrived (newer than any bad one a
+    previous case left); silencing the states then makes every answer "... s old" until
+    the input under test arrives.
+    """
+    _set_dry_run(probe, "generator", True)
+    try:
+        announcer(skill_files["good"], next(_SEQ))
+        states.set(READY)
+        _generate_until(probe, r"dry.run|planned|not published", timeout=15.0, success=True)
         states.silence()
-        announcer(skill_files["good"], 2)
+        _generate_until(probe, r"s old", timeout=10.0)
+    finally:
+        _set_dry_run(probe, "generator", False)
+
+
+def _apply(setup, states, announce, skill_files) -> None:
+    """Send the input of a case ("a+b": a, then b)."""
+    if setup and "+" in setup:
+        for part in setup.split("+"):
+            _apply(part, states, announce, skill_files)
+    elif setup == "announce_truncated":
+        announce(skill_files["truncated"], next(_SEQ))
+    elif setup == "announce_good":
+        announce(skill_files["good"], next(_SEQ))
     elif setup == "state_5_joints":
         states.set(READY[:5], JOINTS[:5])
     elif setup == "state_short":
@@ -258,19 +283,61 @@ def test_generator_refuses(case, setup, pattern, generator, probe, states, annou
         if skill_files["unreachable"] is None:
             pytest.fail("the model file has no target field to make unreachable (format changed?)")
         states.set(READY)
-        announcer(skill_files["unreachable"], 3)
-    try:
-        resp = _generate_until(probe, pattern, timeout=10.0)
-    finally:
-        if guarded:
-            (res,) = probe.set_parameters("generator", {"dry_run": False})
-            assert res.successful, res.reason
+        announce(skill_files["unreachable"], next(_SEQ))
+    else:
+        assert setup is None, setup
+
+
+def _check_refusal(resp, case, traj_seen, n_traj, skill_files, digests) -> None:
     print(f"\n[{case}] {resp.message}")
     assert not resp.success, resp.message
     assert resp.message.startswith("not generated:"), resp.message
     assert len(traj_seen) == n_traj, "a refused plan still reached the controller topic"
-    _alive(generator, probe, "generator")
     assert {k: file_digest(v) for k, v in skill_files.items() if v} == digests
+
+
+@pytest.mark.parametrize("case,setup,pattern", PRISTINE_CASES, ids=[c[0] for c in PRISTINE_CASES])
+def test_new_generator_refuses(case, setup, pattern, domain, work, probe, states, announcer,
+                               skill_files, traj_seen):
+    digests = {k: file_digest(v) for k, v in skill_files.items() if v}
+    states.silence()  # a node started after this never receives an arm state
+    node, model_topic = f"gen_{case}", f"/bad_input/{case}/model"
+    proc = rg.NodeProcess(
+        "generator", domain, log_dir=work / "logs", ros_args=["-r", f"__node:={node}"],
+        params={"model_path": str(work / "no_model_here.json"), "model_topic": model_topic,
+                "trajectory_topic": TRAJ_TOPIC, "max_state_age": 0.3, "execution": "topic"})
+    try:
+        probe.client(Trigger, f"/{node}/generate", timeout=30.0)
+        n_traj = len(traj_seen)
+        _apply(setup, states, lambda path, seq: announcer(path, seq, model_topic), skill_files)
+        resp = _generate_until(probe, pattern, timeout=10.0, node=node)
+        _check_refusal(resp, case, traj_seen, n_traj, skill_files, digests)
+        _alive(proc, probe, node)
+    finally:
+        states.silence()
+        assert proc.terminate() == 0, proc.output()[-3000:]
+
+
+@pytest.mark.parametrize("case,setup,pattern", GEN_CASES, ids=[c[0] for c in GEN_CASES])
+def test_generator_refuses(case, setup, pattern, generator, probe, states, announcer, skill_files,
+                           traj_seen, work):
+    digests = {k: file_digest(v) for k, v in skill_files.items() if v}
+    _reset_generator(probe, states, announcer, skill_files)
+    n_traj = len(traj_seen)
+    guarded = setup in GUARDED
+    if guarded:
+        _set_dry_run(probe, "generator", True)
+        # from a fresh good state, so that the stale one of the reset cannot answer
+        states.set(READY)
+        _generate_until(probe, r"dry.run|planned|not published", timeout=15.0, success=True)
+    _apply(setup, states, announcer, skill_files)
+    try:
+        resp = _generate_until(probe, pattern, timeout=10.0)
+    finally:
+        if guarded:
+            _set_dry_run(probe, "generator", False)
+    _check_refusal(resp, case, traj_seen, n_traj, skill_files, digests)
+    _alive(generator, probe, "generator")
 
 
 GEN_PARAM_CASES = [
@@ -304,7 +371,7 @@ def test_generator_still_plans_safely_after_the_bad_inputs(generator, probe, sta
     from safety_cases import gate_settings
 
     states.set(READY)
-    announcer(skill_files["good"], 4)
+    announcer(skill_files["good"], next(_SEQ))
     n0 = len(traj_seen)
     resp = _generate_until(probe, r"^sent trajectory", timeout=15.0, success=True)
     assert resp.success, resp.message
@@ -333,13 +400,15 @@ def _traj_arrays(msg):
     return t, P, V, A
 
 
-def test_generator_published_trajectories_pass_the_oracle(generator, probe, states, traj_seen):
+def test_generator_published_trajectories_pass_the_oracle(generator, probe, states, traj_seen,
+                                                          announcer, skill_files):
     """Several starts (demonstrated region, near a wrist singularity, far away) through the
     graph: every trajectory that reaches the controller topic passes the oracle, and every
     refusal has a reason."""
     from safety_oracle import check_trajectory, load_oracle_limits
     from safety_cases import gate_settings
 
+    _reset_generator(probe, states, announcer, skill_files)  # the good model, whatever ran before
     rng = np.random.default_rng(7)
     starts = [READY + rng.normal(0.0, 0.15, 6) for _ in range(3)]
     wrist = READY.copy()
@@ -591,9 +660,7 @@ def recorder(domain, rec_dir, probe, work, states):
 @pytest.fixture(scope="module")
 def first_bag(recorder, probe, rec_dir, states):
     """One good recording made before the bad cases; its bytes must never change."""
-    states.set(READY)
-    r = probe.trigger(f"/{REC}/start")
-    assert r.success, r.message
+    _start_ok(probe, states)
     rg.wait_until(lambda: probe.trigger(f"/{REC}/stop").success, 10.0, "a stop that saves")
     bags = [p for p in rec_dir.iterdir() if (p / "metadata.yaml").is_file()]
     assert len(bags) == 1, list(rec_dir.iterdir())
@@ -603,6 +670,46 @@ def first_bag(recorder, probe, rec_dir, states):
 def _rec_unchanged(first_bag):
     bag, digest = first_bag
     assert tree_digest(bag) == digest, f"{bag} changed"
+
+
+def _start_ok(probe, states):
+    """~/start once the probe's good state reached the recorder (a previous test may have
+    left a refused one as the latest: "no usable /joint_states")."""
+    states.set(READY)
+    last = []
+
+    def attempt():
+        r = probe.trigger(f"/{REC}/start")
+        last.append(r.message)
+        return r if r.success or "no usable /joint_states" not in r.message else None
+
+    r = rg.wait_until(attempt, 10.0, "a start with a good state", interval=0.05)
+    assert r.success, r.message
+    return r
+
+
+def _start_refused(probe, states, pattern: str):
+    """~/start with the arm's state flowing must be refused for ``pattern``.
+
+    A refusal for another reason (the good state the probe just published has not reached
+    the recorder yet, after a previous test's bad one) is asked again; a start that
+    succeeds is discarded and fails the test.
+    """
+    states.set(READY)
+    last = []
+
+    def attempt():
+        r = probe.trigger(f"/{REC}/start")
+        last.append(r.message)
+        if r.success:
+            probe.trigger(f"/{REC}/discard")
+            raise AssertionError(f"start accepted: {r.message}")
+        return r if re.search(pattern, r.message) else None
+
+    try:
+        return rg.wait_until(attempt, 10.0, f"a start refused for {pattern!r}", interval=0.05)
+    except TimeoutError:
+        raise AssertionError(f"no refusal matched {pattern!r}; last: {last[-1:]}") from None
 
 
 def test_recorder_stop_without_start(recorder, probe, first_bag):
@@ -619,9 +726,7 @@ def test_recorder_discard_without_start(recorder, probe, first_bag):
 
 
 def test_recorder_start_twice(recorder, probe, first_bag, states, rec_dir):
-    states.set(READY)
-    r1 = probe.trigger(f"/{REC}/start")
-    assert r1.success, r1.message
+    _start_ok(probe, states)
     try:
         r2 = probe.trigger(f"/{REC}/start")
         assert not r2.success and re.search(r"already recording", r2.message), r2.message
@@ -656,11 +761,7 @@ def test_recorder_demo_name_through_a_symlink_cannot_escape(recorder, probe, fir
     try:
         (res,) = probe.set_parameters(REC, {"demo_name": "link/evil"})
         if res.successful:  # a plain name is valid; the resolution must refuse at start
-            states.set(READY)
-            r = probe.trigger(f"/{REC}/start")
-            if r.success:
-                probe.trigger(f"/{REC}/discard")
-            assert not r.success and re.search(r"outside", r.message), r.message
+            _start_refused(probe, states, r"outside")
         assert list(outside.iterdir()) == [], "a bag was written outside demo_dir"
     finally:
         (rec_dir / "link").unlink()
@@ -673,13 +774,9 @@ def test_recorder_existing_name_is_never_overwritten(recorder, probe, first_bag,
     bag, _ = first_bag
     (res,) = probe.set_parameters(REC, {"demo_name": bag.name})
     assert res.successful, res.reason
-    states.set(READY)
-    r = probe.trigger(f"/{REC}/start")
     try:
-        assert not r.success and re.search(r"exists", r.message), r.message
+        _start_refused(probe, states, r"exists")
     finally:
-        if r.success:
-            probe.trigger(f"/{REC}/discard")
         probe.set_parameters(REC, {"demo_name": ""})
     _rec_unchanged(first_bag)
     _alive(recorder, probe, REC)

@@ -140,6 +140,15 @@ def _jog(probe, watch, q_goal):
     _wait_event(watch, "finished", n, traj.duration + 10.0)
 
 
+def _home(probe, watch):
+    """Jog the arm to READY unless it is there (each test starts from a known pose)."""
+    watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
+    if np.max(np.abs(_q(watch["states"].last()) - READY)) > 1e-6:
+        _jog(probe, watch, READY)
+        watch["states"].wait_for(lambda ms: np.max(np.abs(_q(ms[-1]) - READY)) < 1e-6, 10.0,
+                                 "the arm at READY")
+
+
 _PUB = {}
 
 
@@ -159,6 +168,7 @@ def test_generate_is_executed_by_sim_arm_to_the_target(nodes, probe, watch, mode
 
     skill = MotionSkill.load(str(models["a"]))
     target = np.asarray(skill.model_.target_)
+    _home(probe, watch)
     n_traj, n_ev, n_path = len(watch["traj"]), len(watch["events"]), len(watch["path"])
     t0 = time.monotonic()
     resp = _generate(probe)
@@ -194,8 +204,16 @@ def test_generate_is_executed_by_sim_arm_to_the_target(nodes, probe, watch, mode
 
 
 def test_diagnostics_report_the_generator_state(nodes, probe, watch):
+    # this test's own trajectory (whatever ran before), executed to the end
+    _home(probe, watch)
+    n_ev = len(watch["events"])
+    resp = _generate(probe)
+    assert resp.success, resp.message
+    _wait_event(watch, "finished", n_ev, 30.0)
+    n_diag = len(watch["diag"])
+
     def generator_status(msgs):
-        for m in reversed(msgs):
+        for m in reversed(msgs[n_diag:]):
             for st in m.status:
                 if "generator" in st.name:
                     values = {kv.key: kv.value for kv in st.values}
@@ -278,26 +296,29 @@ def test_dry_run_publishes_the_preview_only(nodes, probe, watch):
 
 
 def test_model_announcement_replaces_the_model(nodes, probe, watch, models):
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
     from gmmkvs_ros.ros.conversions import parse_trigger_message
 
-    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    pub = probe.publisher(String, "/learner/model", qos)
+    def planned_with(key):
+        def attempt():
+            r = probe.trigger("/generator/generate", timeout=20.0)
+            f = parse_trigger_message(r.message)
+            return r if r.success and f.get("model_path") == str(models[key]) else None
+        return rg.wait_until(attempt, 15.0, f"a plan with model {key}", 0.05)
+
+    pub = probe.publisher(String, "/learner/model", rg.latched_qos())
     pub.publish(String(data=json.dumps({"model_path": str(models["b"]), "sequence": 7})))
     (res,) = probe.set_parameters("generator", {"dry_run": True})
     try:
-        def planned_with_b():
-            r = probe.trigger("/generator/generate", timeout=20.0)
-            f = parse_trigger_message(r.message)
-            return r if r.success and f.get("model_path") == str(models["b"]) else None
-
-        resp = rg.wait_until(planned_with_b, 15.0, "a plan with the announced model", 0.05)
+        resp = planned_with("b")
         assert parse_trigger_message(resp.message)["k"] == 2
     finally:
+        # the module's other tests plan with model a: announce it back
+        pub.publish(String(data=json.dumps({"model_path": str(models["a"]), "sequence": 8})))
+        planned_with("a")
         probe.set_parameters("generator", {"dry_run": False})
+        probe.node.destroy_publisher(pub)
 
 
 @pytest.mark.parametrize("name,value", [
