@@ -501,14 +501,19 @@ class GraphNode:
 
     # -- services ----------------------------------------------------------------------
     def client(self, srv_type: Any, name: str, timeout: float = DEFAULT_TIMEOUT) -> Any:
-        """A service client for ``name`` whose server is available (cached per name)."""
+        """A service client for ``name`` whose server is available (cached per name).
+
+        The server is waited for at least 5 s, whatever ``timeout`` (discovery of a new
+        client's reply path can take seconds on a loaded machine).
+        """
         key = (srv_type, name)
         cli = self._clients.get(key)
         if cli is None:
             cli = self.node.create_client(srv_type, name)
             self._clients[key] = cli
-        if not cli.wait_for_service(timeout_sec=max(1.0, timeout)):
-            raise TimeoutError(f"service {name} not available after {max(1.0, timeout):.1f} s")
+        wait = max(5.0, timeout)
+        if not cli.wait_for_service(timeout_sec=wait):
+            raise TimeoutError(f"service {name} not available after {wait:.1f} s")
         return cli
 
     def wait_for_services(self, names: Iterable[str], timeout: float = DEFAULT_TIMEOUT) -> None:
@@ -517,7 +522,7 @@ class GraphNode:
 
         deadline = time.monotonic() + timeout
         for name in names:
-            self.client(Trigger, name, max(1.0, deadline - time.monotonic()))
+            self.client(Trigger, name, deadline - time.monotonic())
 
     def call(self, srv_type: Any, name: str, request: Any = None, timeout: float = DEFAULT_TIMEOUT,
              server_timeout: float | None = None) -> Any:
