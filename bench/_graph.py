@@ -321,15 +321,12 @@ def summary_ms(samples_s: list[float] | np.ndarray) -> dict[str, float]:
 
 
 # --------------------------------------------------------------------------- bags
-def count_bag_messages(bag_dir: str, topic: str = "/joint_states") -> int:
-    """Messages on ``topic`` in every .mcap file of a bag directory (mcap's own reader).
-
-    The non-seeking stream reader is used so a bag without a summary section still counts.
-    """
-    from mcap.stream_reader import StreamReader
+def _bag_messages(bag_dir: str, topic: str):
+    """The mcap Message records on ``topic`` in every .mcap file of a bag directory (or one
+    file), by mcap's non-seeking stream reader, so a bag without a summary still reads."""
     from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
 
-    total = 0
     files = sorted(os.path.join(bag_dir, f) for f in os.listdir(bag_dir) if f.endswith(".mcap")) \
         if os.path.isdir(bag_dir) else [bag_dir]
     for path in files:
@@ -339,8 +336,12 @@ def count_bag_messages(bag_dir: str, topic: str = "/joint_states") -> int:
                 if isinstance(rec, Channel):
                     channels[rec.id] = rec.topic
                 elif isinstance(rec, Message) and channels.get(rec.channel_id) == topic:
-                    total += 1
-    return total
+                    yield rec
+
+
+def count_bag_messages(bag_dir: str, topic: str = "/joint_states") -> int:
+    """Messages on ``topic`` in a bag directory (every .mcap file)."""
+    return sum(1 for _ in _bag_messages(bag_dir, topic))
 
 
 def bag_stamps(bag_dir: str, topic: str = "/joint_states") -> np.ndarray:
@@ -351,21 +352,11 @@ def bag_stamps(bag_dir: str, topic: str = "/joint_states") -> np.ndarray:
     """
     import struct
 
-    from mcap.records import Channel, Message
-    from mcap.stream_reader import StreamReader
-
     out = []
-    files = sorted(os.path.join(bag_dir, f) for f in os.listdir(bag_dir) if f.endswith(".mcap"))
-    for path in files:
-        channels: dict[int, str] = {}
-        with open(path, "rb") as f:
-            for rec in StreamReader(f, skip_magic=False).records:
-                if isinstance(rec, Channel):
-                    channels[rec.id] = rec.topic
-                elif isinstance(rec, Message) and channels.get(rec.channel_id) == topic:
-                    little = rec.data[1] in (1, 3)  # CDR_LE / PL_CDR_LE
-                    sec, nsec = struct.unpack_from("<iI" if little else ">iI", rec.data, 4)
-                    out.append(sec * 1_000_000_000 + nsec)
+    for rec in _bag_messages(bag_dir, topic):
+        little = rec.data[1] in (1, 3)  # CDR_LE / PL_CDR_LE
+        sec, nsec = struct.unpack_from("<iI" if little else ">iI", rec.data, 4)
+        out.append(sec * 1_000_000_000 + nsec)
     return np.asarray(out, dtype=np.int64)
 
 

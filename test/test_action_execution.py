@@ -124,14 +124,11 @@ def probe(control_msgs_env, probe):
 @pytest.fixture(scope="module")
 def watch(probe):
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
     return {
-        "execution": probe.subscribe(String, "/generator/execution", latched),
+        "execution": probe.subscribe(String, "/generator/execution", rg.latched_qos()),
         "events": probe.subscribe(String, "/sim_arm/events", 200),
         "states": probe.subscribe(JointState, "/joint_states", 1000),
         "diag": probe.subscribe(DiagnosticArray, "/diagnostics", 100),

@@ -50,22 +50,18 @@ def models(work) -> dict[str, Path]:
 
 @pytest.fixture(scope="module")
 def watch(probe):
+    from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Path as PathMsg
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
     from trajectory_msgs.msg import JointTrajectory
-
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    from diagnostic_msgs.msg import DiagnosticArray
 
     return {
         "diag": probe.subscribe(DiagnosticArray, "/diagnostics", 100),
         "traj": probe.subscribe(JointTrajectory, CONTROLLER, 50),
         "events": probe.subscribe(String, "/sim_arm/events", 100),
         "states": probe.subscribe(JointState, "/joint_states", 1000),
-        "path": probe.subscribe(PathMsg, "/generator/planned_path", latched),
+        "path": probe.subscribe(PathMsg, "/generator/planned_path", rg.latched_qos()),
     }
 
 
