@@ -306,9 +306,11 @@ def test_joint_name_mismatch_is_reported_and_not_recorded(graph):
     _ready(graph)
     wrong = list(JOINT_NAMES[:5]) + ["elbow_joint"]
     stream.send(np.zeros((3, 6)), names=wrong)
-    # ~/start is refused while only refused messages arrive (none good for 0.5 s)
-    st = _wait_status(graph, lambda s: s["joint_name_mismatch"] and s["last_good_age"] > 0.5,
-                      "a mismatch report with no good message for 0.5 s")
+    # ~/start is refused while only refused messages arrive (none good for 0.5 s, or none
+    # at all when this test runs first)
+    st = _wait_status(graph, lambda s: s["joint_name_mismatch"] and (
+        s["last_good_age"] is None or s["last_good_age"] > 0.5),
+        "a mismatch report with no good message for 0.5 s")
     assert "missing wrist3_joint" in st["joint_name_mismatch"]
     r = probe.trigger("/recorder/start")
     assert not r.success and "missing wrist3_joint" in r.message

@@ -206,7 +206,9 @@ def test_publishes_joint_states_at_200_hz_from_ready_pose(graph):
     assert on_time > 0.1
     assert np.all(dt > 0)
     assert list(msgs[0].name) == list(JOINT_NAMES)
-    np.testing.assert_allclose(msgs[0].position, READY_POSE, atol=1e-12)
+    # the arm starts at the ready pose: the probe's first message (received before any test
+    # commanded a motion, whatever the order)
+    np.testing.assert_allclose(states.messages[0].position, READY_POSE, atol=1e-12)
     assert len(msgs[0].velocity) == 6
     # like joint_state_broadcaster for hardware without effort interfaces
     assert len(msgs[0].effort) == 6 and np.all(np.isnan(msgs[0].effort))
