@@ -15,13 +15,14 @@ from typing import Any, Callable
 
 import numpy as np
 
+from gmmkvs_ros.errors import CliError
 from gmmkvs_ros.ros.graph import GraphNode, latched_qos
 
 #: Node names of the demo's graph (a second one of each means a shared domain).
 NODES = ("sim_arm", "recorder", "learner", "generator")
 
 
-class DemoFailed(RuntimeError):
+class DemoFailed(CliError, RuntimeError):
     """A step of the demo failed; the message says which and why."""
 
 

@@ -1,6 +1,5 @@
 """The ROS-free motion and fault model of sim_arm: what a JTC-like controller computes.
 
-* :class:`SimArmSettings`: the validated parameters of the node;
 * :class:`Spline`: JTC's interpolation (linear, cubic Hermite, quintic per segment);
 * :func:`check_trajectory_msg`: why joint_trajectory_controller would reject a message;
 * :func:`goal_tolerances` / :func:`tolerance_violation`: a FollowJointTrajectory goal's
@@ -24,31 +23,7 @@ from gmmkvs_ros.ros.conversions import seconds_from_duration
 if TYPE_CHECKING:  # annotations only
     from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 
-
-@dataclass(frozen=True)
-class SimArmSettings:
-    """Validated parameters of :class:`SimArm`."""
-
-    joint_names: tuple[str, ...]
-    initial_positions: tuple[float, ...]
-    publish_rate: float
-    joint_states_topic: str
-    trajectory_topic: str
-    action_name: str
-    path_tolerance: float
-    goal_tolerance: float
-    stopped_velocity_tolerance: float
-    goal_time: float
-    fault_stalled_joint: str
-    fault_stall_after: float
-    fault_lagging_joint: str
-    fault_lag: float
-    check_limits: bool
-    hand_guided_bag: str
-    hand_guided_speed: float
-    hand_guided_approach_time: float
-    hand_guided_hold_before: float
-    hand_guided_hold_after: float
+    from gmmkvs_ros.ros.nodes.sim_arm import SimArmSettings
 
 
 class Spline:

@@ -73,13 +73,20 @@ from gmmkvs_ros.ros.conversions import (
     uuid_text,
 )
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES
-from gmmkvs_ros.ros.nodes._common import OK, WARN, DiagnosticsPublisher, ParameterBinding, ParamSpec, run_node
+from gmmkvs_ros.ros.nodes._common import (
+    OK,
+    WARN,
+    DiagnosticsPublisher,
+    ParameterBinding,
+    ParamSpec,
+    run_node,
+    settings_from,
+)
 from gmmkvs_ros.ros.nodes._execution import import_follow_joint_trajectory
 from gmmkvs_ros.ros.nodes._sim_model import (  # noqa: F401  (part of this module's API)
     CANCELED_TEXT,
     PREEMPTED_TEXT,
     SUCCESS_TEXT,
-    SimArmSettings,
     Spline,
     _Faults,
     _Tolerance,
@@ -167,6 +174,11 @@ SPECS = (
               "Seconds still at the last pose before hand_guide_done is reported.",
               min=0.0, max=60.0),
 )
+
+
+@settings_from(SPECS)
+class SimArmSettings:
+    """Validated parameters of :class:`SimArm` (fields and defaults: :data:`SPECS`)."""
 
 
 @dataclass
