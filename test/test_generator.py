@@ -49,64 +49,37 @@ def models(work) -> dict[str, Path]:
 
 
 @pytest.fixture(scope="module")
-def domain() -> int:
-    return rg.allocate_domain_id()
-
-
-@pytest.fixture(scope="module")
-def probe(domain):
-    p = rg.Probe(domain, name="generator_test_probe")
-    yield p
-    p.close()
-
-
-@pytest.fixture(scope="module")
 def watch(probe):
+    from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Path as PathMsg
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
     from trajectory_msgs.msg import JointTrajectory
-
-    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    from diagnostic_msgs.msg import DiagnosticArray
 
     return {
         "diag": probe.subscribe(DiagnosticArray, "/diagnostics", 100),
         "traj": probe.subscribe(JointTrajectory, CONTROLLER, 50),
         "events": probe.subscribe(String, "/sim_arm/events", 100),
         "states": probe.subscribe(JointState, "/joint_states", 1000),
-        "path": probe.subscribe(PathMsg, "/generator/planned_path", latched),
+        "path": probe.subscribe(PathMsg, "/generator/planned_path", rg.latched_qos()),
     }
 
 
 @pytest.fixture(scope="module")
 def nodes(domain, probe, models, work, watch):
-    from std_srvs.srv import Trigger
 
     t0 = time.monotonic()
-    sim = rg.NodeProcess("sim_arm", domain, log_dir=work / "logs",
-                         params={"initial_positions": list(map(float, READY))})
-    gen = rg.NodeProcess("generator", domain, log_dir=work / "logs",
-                         params={"model_path": str(models["a"]), "velocity_scaling": 0.8,
-                                 "acceleration_scaling": 0.8,
-                                 # this module checks what reaches the topic; the action
-                                 # is test_action_execution.py's
-                                 "execution": "topic"})
-    try:
-        probe.client(Trigger, "/generator/generate", timeout=30.0)
-        probe.client(Trigger, "/sim_arm/hand_guide", timeout=30.0)
-        watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
-    except TimeoutError:
-        out = gen.output() + sim.output()
-        gen.close()
-        sim.close()
-        raise AssertionError(f"nodes did not come up:\n{out}")
+    group = rg.node_group(domain, work / "logs")
+    sim = group.start("sim_arm", params={"initial_positions": list(map(float, READY))})
+    gen = group.start("generator", params={
+        "model_path": str(models["a"]), "velocity_scaling": 0.8, "acceleration_scaling": 0.8,
+        # this module checks what reaches the topic; the action is test_action_execution.py's
+        "execution": "topic"})
+    group.wait_ready(probe, ["/generator/generate", "/sim_arm/hand_guide"], timeout=30.0)
+    watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
     print(f"\nsim_arm + generator up in {time.monotonic() - t0:.2f} s")
-    yield {"sim": sim, "gen": gen}
-    gen.close()
-    sim.close()
+    with group:
+        yield {"sim": sim, "gen": gen}
 
 
 def _nth(collector, index, timeout):
@@ -163,6 +136,15 @@ def _jog(probe, watch, q_goal):
     _wait_event(watch, "finished", n, traj.duration + 10.0)
 
 
+def _home(probe, watch):
+    """Jog the arm to READY unless it is there (each test starts from a known pose)."""
+    watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
+    if np.max(np.abs(_q(watch["states"].last()) - READY)) > 1e-6:
+        _jog(probe, watch, READY)
+        watch["states"].wait_for(lambda ms: np.max(np.abs(_q(ms[-1]) - READY)) < 1e-6, 10.0,
+                                 "the arm at READY")
+
+
 _PUB = {}
 
 
@@ -182,6 +164,7 @@ def test_generate_is_executed_by_sim_arm_to_the_target(nodes, probe, watch, mode
 
     skill = MotionSkill.load(str(models["a"]))
     target = np.asarray(skill.model_.target_)
+    _home(probe, watch)
     n_traj, n_ev, n_path = len(watch["traj"]), len(watch["events"]), len(watch["path"])
     t0 = time.monotonic()
     resp = _generate(probe)
@@ -217,8 +200,16 @@ def test_generate_is_executed_by_sim_arm_to_the_target(nodes, probe, watch, mode
 
 
 def test_diagnostics_report_the_generator_state(nodes, probe, watch):
+    # this test's own trajectory (whatever ran before), executed to the end
+    _home(probe, watch)
+    n_ev = len(watch["events"])
+    resp = _generate(probe)
+    assert resp.success, resp.message
+    _wait_event(watch, "finished", n_ev, 30.0)
+    n_diag = len(watch["diag"])
+
     def generator_status(msgs):
-        for m in reversed(msgs):
+        for m in reversed(msgs[n_diag:]):
             for st in m.status:
                 if "generator" in st.name:
                     values = {kv.key: kv.value for kv in st.values}
@@ -301,26 +292,29 @@ def test_dry_run_publishes_the_preview_only(nodes, probe, watch):
 
 
 def test_model_announcement_replaces_the_model(nodes, probe, watch, models):
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
     from gmmkvs_ros.ros.conversions import parse_trigger_message
 
-    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    pub = probe.publisher(String, "/learner/model", qos)
+    def planned_with(key):
+        def attempt():
+            r = probe.trigger("/generator/generate", timeout=20.0)
+            f = parse_trigger_message(r.message)
+            return r if r.success and f.get("model_path") == str(models[key]) else None
+        return rg.wait_until(attempt, 15.0, f"a plan with model {key}", 0.05)
+
+    pub = probe.publisher(String, "/learner/model", rg.latched_qos())
     pub.publish(String(data=json.dumps({"model_path": str(models["b"]), "sequence": 7})))
     (res,) = probe.set_parameters("generator", {"dry_run": True})
     try:
-        def planned_with_b():
-            r = probe.trigger("/generator/generate", timeout=20.0)
-            f = parse_trigger_message(r.message)
-            return r if r.success and f.get("model_path") == str(models["b"]) else None
-
-        resp = rg.wait_until(planned_with_b, 15.0, "a plan with the announced model", 0.05)
+        resp = planned_with("b")
         assert parse_trigger_message(resp.message)["k"] == 2
     finally:
+        # the module's other tests plan with model a: announce it back
+        pub.publish(String(data=json.dumps({"model_path": str(models["a"]), "sequence": 8})))
+        planned_with("a")
         probe.set_parameters("generator", {"dry_run": False})
+        probe.node.destroy_publisher(pub)
 
 
 @pytest.mark.parametrize("name,value", [
@@ -343,11 +337,7 @@ def test_bad_parameter_rejected_at_run_time(nodes, probe, name, value):
 def test_bad_parameter_rejected_at_start_up(domain, work, params, fragment):
     proc = rg.NodeProcess("generator", domain, log_dir=work / "logs_bad",
                           params={**params, "model_path": str(work / "none.json")})
-    try:
-        rc = proc.wait(timeout=60.0)
-        out = proc.output()
-    finally:
-        proc.close()
+    rc, out = proc.exit_status(timeout=60.0)
     assert rc == 2, out
     assert fragment in out and "Traceback" not in out, out
 

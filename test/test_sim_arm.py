@@ -206,7 +206,9 @@ def test_publishes_joint_states_at_200_hz_from_ready_pose(graph):
     assert on_time > 0.1
     assert np.all(dt > 0)
     assert list(msgs[0].name) == list(JOINT_NAMES)
-    np.testing.assert_allclose(msgs[0].position, READY_POSE, atol=1e-12)
+    # the arm starts at the ready pose: the probe's first message (received before any test
+    # commanded a motion, whatever the order)
+    np.testing.assert_allclose(states.messages[0].position, READY_POSE, atol=1e-12)
     assert len(msgs[0].velocity) == 6
     # like joint_state_broadcaster for hardware without effort interfaces
     assert len(msgs[0].effort) == 6 and np.all(np.isnan(msgs[0].effort))
@@ -291,9 +293,15 @@ def test_diagnostics_report_mode_and_rejections(graph):
                     return st
         return None
 
-    n_rej = len(_events(graph["events"], "rejected"))
+    # this test's own rejection (whatever ran before): the diagnostics must count it
+    probe, events, pub = graph["probe"], graph["events"], graph["pub"]
+    probe.wait_for_subscribers(pub)
+    n0 = len(_events(events, "rejected"))
+    pub.publish(_bad("stamp in the past")[0])
+    _wait_event(events, "rejected", n0 + 1)
+    n_rej = _events(events, "rejected")[-1]["count"]
     st = graph["diags"].wait_for(
-        lambda msgs: (s := sim_status(msgs)) is not None and n_rej > 0
+        lambda msgs: (s := sim_status(msgs)) is not None
         and int({kv.key: kv.value for kv in s.values}["rejected"]) >= n_rej and s,
         15, "sim_arm diagnostics counting the rejections")
     values = {kv.key: kv.value for kv in st.values}
