@@ -31,15 +31,18 @@ demo: $(STAMP)
 	$(BIN)/gmmkvs demo --out demo_output
 
 # Random order (pytest-randomly, a test extra): every test sets up what it needs, so no
-# order may matter. The seed is printed first ("Using --randomly-seed=N"); SEED=N replays
-# that order. `make test-random` is the same command (kept for old notes).
+# order may matter. `make test` shuffles with a fixed seed (TEST_SEED) so that CI and a
+# developer see the same order; `make test SEED=N` replays another order and
+# `make test-random` draws a fresh seed (printed first; SEED=N replays it).
+TEST_SEED := 20261216
 test: $(STAMP)
 	$(BIN)/ruff check gmmkvs_ros test bench docs launch setup.py
-	@seed="$(or $(SEED),$$(od -An -N4 -tu4 /dev/urandom | tr -d ' '))"; \
+	@seed="$(or $(SEED),$(TEST_SEED))"; \
 	echo "test order: pytest-randomly seed $$seed (make test SEED=$$seed replays it)"; \
 	$(BIN)/python -m pytest -q -p no:cacheprovider -p randomly --randomly-seed=$$seed test
 
-test-random: test
+test-random: $(STAMP)
+	$(MAKE) test SEED=$(or $(SEED),$$(od -An -N4 -tu4 /dev/urandom | tr -d ' '))
 
 bench: $(STAMP)
 	$(BIN)/python bench/run_all.py --out bench/results.json
