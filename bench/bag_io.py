@@ -43,7 +43,7 @@ T0 = 1_700_000_000_000_000_000
 
 
 def _messages(n: int, period_ns: int) -> list[tuple[int, bytes]]:
-    from gmmkvs_ros.data.bag import jazzy_typestore
+    from gmmkvs_ros.data.bag_metadata import jazzy_typestore
 
     ts = jazzy_typestore()
     t = ts.types
@@ -60,7 +60,8 @@ def _messages(n: int, period_ns: int) -> list[tuple[int, bytes]]:
 def bench_write(repeats: int, tmp: Path) -> dict:
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from gmmkvs_ros.data.bag import Rosbag2McapWriter, jazzy_typestore
+    from gmmkvs_ros.data.bag_metadata import jazzy_typestore
+    from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 
     msgs = _messages(2000, 5_000_000)
     ts = jazzy_typestore()
@@ -116,7 +117,8 @@ def bench_read(repeats: int) -> dict:
 _CHILD = textwrap.dedent("""
     import os, signal, sys
     import numpy as np
-    from gmmkvs_ros.data.bag import Rosbag2McapWriter, jazzy_typestore
+    from gmmkvs_ros.data.bag_metadata import jazzy_typestore
+    from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
     ts = jazzy_typestore(); t = ts.types
     period = {period}
     w = Rosbag2McapWriter({bag!r}, fsync=True)
@@ -133,7 +135,7 @@ _CHILD = textwrap.dedent("""
 
 
 def bench_sigkill(tmp: Path, quick: bool) -> dict:
-    from gmmkvs_ros.data.bag import recover_bag
+    from gmmkvs_ros.data.bag_recovery import recover_bag
 
     losses, detail = [], {}
     seconds = 3.0 if quick else 6.0
@@ -160,7 +162,8 @@ def bench_sigkill(tmp: Path, quick: bool) -> dict:
 
 
 def bench_recover(repeats: int, tmp: Path) -> dict:
-    from gmmkvs_ros.data.bag import Rosbag2McapWriter, recover_bag
+    from gmmkvs_ros.data.bag_recovery import recover_bag
+    from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 
     msgs = _messages(12000, 5_000_000)
     src = tmp / "src60"

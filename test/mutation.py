@@ -31,19 +31,22 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 TARGET = 0.90
 
-#: module -> (source file, mutant name patterns); class methods are named x<sep>Class<sep>method
+#: module -> (source file or files, mutant name patterns); class methods are named
+#: x<sep>Class<sep>method
 _S = "\u01c1"  # the separator mutmut puts between a class and its method names
 MODULES = {
     "gate": ("gmmkvs_ros/robot/timing.py", [
         f"gmmkvs_ros.robot.timing.x_{f}__mutmut_*" for f in (
             "validate_joint_trajectory", "_motion_bounds", "_segment_bounds", "_cubic_coeffs",
             "_quintic_coeffs", "_polyval", "_max_abs_quadratic", "_sampled_max")]),
-    "bag": ("gmmkvs_ros/data/bag.py", [
-        f"gmmkvs_ros.data.bag.x{_S}_McapFile{_S}*",
-        *(f"gmmkvs_ros.data.bag.x{_S}Rosbag2McapWriter{_S}{m}__mutmut_*" for m in (
+    "bag": (("gmmkvs_ros/data/bag_writer.py", "gmmkvs_ros/data/bag_recovery.py"), [
+        f"gmmkvs_ros.data.bag_writer.x{_S}McapFile{_S}*",
+        *(f"gmmkvs_ros.data.bag_writer.x{_S}Rosbag2McapWriter{_S}{m}__mutmut_*" for m in (
             "write_raw", "flush", "close", "abort", "__exit__", "_check_open")),
-        f"gmmkvs_ros.data.bag.x{_S}_CountingReader{_S}*",
-        *(f"gmmkvs_ros.data.bag.x_{f}__mutmut_*" for f in ("recover_bag", "_scan_mcap", "_rewrite", "_tally"))]),
+        f"gmmkvs_ros.data.bag_recovery.x{_S}_CountingReader{_S}*",
+        *(f"gmmkvs_ros.data.bag_recovery.x_{f}__mutmut_*" for f in (
+            "recover_bag", "scan_mcap", "_rewrite", "_tally", "_add_topics",
+            "_report_complete"))]),
     "model": ("gmmkvs_ros/learning/model.py", [
         f"gmmkvs_ros.learning.model.x{_S}TrajectoryModel{_S}load__mutmut_*",
         f"gmmkvs_ros.learning.model.x{_S}TrajectoryModel{_S}_from_arrays__mutmut_*",
@@ -73,11 +76,18 @@ def _all_mutants(name: str) -> list[str]:
     """Every mutant mutmut generates for module ``name`` that its patterns select."""
     from mutmut.mutation.file_mutation import mutate_file_contents
 
-    src, patterns = MODULES[name]
-    prefix = src[:-3].replace("/", ".") + "."
-    mutated = mutate_file_contents(src, (ROOT / src).read_text())
-    keys = [prefix + k for k in mutated.mutant_names]
+    _src, patterns = MODULES[name]
+    keys = []
+    for src in _sources(name):
+        prefix = src[:-3].replace("/", ".") + "."
+        mutated = mutate_file_contents(src, (ROOT / src).read_text())
+        keys += [prefix + k for k in mutated.mutant_names]
     return sorted(k for k in keys if any(fnmatch.fnmatch(k, p) for p in patterns))
+
+
+def _sources(name: str) -> tuple[str, ...]:
+    src = MODULES[name][0]
+    return (src,) if isinstance(src, str) else tuple(src)
 
 
 def report(names: list[str], only: set[str] | None = None) -> bool:
@@ -116,10 +126,11 @@ def main(argv=None) -> int:
     p.add_argument("--sample", type=int, default=None, help="mutants per module (default: all)")
     p.add_argument("--seed", type=int, default=15)
     args = p.parse_args(argv)
-    names = [n for n in (args.only or list(MODULES)) if (ROOT / MODULES[n][0]).is_file()]
+    names = [n for n in (args.only or list(MODULES))
+             if all((ROOT / f).is_file() for f in _sources(n))]
     missing = sorted(set(args.only or MODULES) - set(names))
     for n in missing:
-        print(f"{n}: {MODULES[n][0]} does not exist in this tree; not mutated")
+        print(f"{n}: {', '.join(_sources(n))} missing in this tree; not mutated")
     chosen = None
     patterns = [pat for n in names for pat in MODULES[n][1]]
     if args.sample:

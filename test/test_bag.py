@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 import yaml
 
-from gmmkvs_ros.data.bag import (
+from gmmkvs_ros.data.bag_metadata import (
     BagError,
     BagWriteError,
-    Rosbag2McapWriter,
     default_qos_profile,
     find_partial_bags,
     is_partial_bag,
     jazzy_typestore,
     message_definition,
-    recover_bag,
 )
+from gmmkvs_ros.data.bag_recovery import recover_bag
+from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 
 JS = "sensor_msgs/msg/JointState"
 T0 = 1_700_000_000_000_000_000
@@ -158,7 +158,8 @@ _CHILD = textwrap.dedent(
     import os, signal, sys
     sys.path.insert(0, {testdir!r})
     from test_bag import _cdr, T0, JS
-    from gmmkvs_ros.data.bag import Rosbag2McapWriter, default_qos_profile
+    from gmmkvs_ros.data.bag_metadata import default_qos_profile
+    from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
     w = Rosbag2McapWriter({bag!r}, fsync=True)
     w.add_topic("/joint_states", JS, [default_qos_profile()])
     for i in range({n}):

@@ -26,14 +26,10 @@ from mcap.reader import make_reader
 
 from bad_bags import chunk_table
 
-import gmmkvs_ros.data.bag as bagmod
-from gmmkvs_ros.data.bag import (
-    BagWriteError,
-    Rosbag2McapWriter,
-    default_qos_profile,
-    jazzy_typestore,
-    recover_bag,
-)
+import gmmkvs_ros.data.bag_writer as bag_writer
+from gmmkvs_ros.data.bag_metadata import BagWriteError, default_qos_profile, jazzy_typestore
+from gmmkvs_ros.data.bag_recovery import recover_bag
+from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 
 JS = "sensor_msgs/msg/JointState"
 STR = "std_msgs/msg/String"
@@ -200,7 +196,7 @@ _CHILD = textwrap.dedent(
     import os, signal, sys
     sys.path.insert(0, {testdir!r})
     from test_bag_integrity import _open, _stream
-    from gmmkvs_ros.data import bag
+    from pathlib import Path
     flushed = []
     real = os.fsync
     w = None
@@ -208,7 +204,7 @@ _CHILD = textwrap.dedent(
         real(fd)
         flushed.append(w.message_count)
     os.fsync = counting
-    w = _open(bag.Path({bag!r}), fsync=True)
+    w = _open(Path({bag!r}), fsync=True)
     for topic, data, log, pub in _stream({n}):
         w.write_raw(topic, data, log, pub)
     print(flushed[-1], flush=True)
@@ -285,7 +281,7 @@ def test_disk_full_is_reported_and_the_written_prefix_recovers(tmp_path, monkeyp
             return io.BufferedWriter(_FullDisk(path, "x"))
         return real_open(path, mode, *a, **kw)
 
-    monkeypatch.setattr(bagmod, "open", full_open, raising=False)
+    monkeypatch.setattr(bag_writer, "open", full_open, raising=False)
     bag = tmp_path / "full"
     w = _open(bag, fsync=False)
     with pytest.raises(BagWriteError, match="No space left on device") as info:

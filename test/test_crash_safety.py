@@ -139,7 +139,7 @@ def _finished_digest(d: Path, names: set[str]) -> dict[str, str]:
 
 
 def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
-    from gmmkvs_ros.data.bag import find_partial_bags, is_partial_bag
+    from gmmkvs_ros.data.bag_metadata import find_partial_bags, is_partial_bag
     from gmmkvs_ros.data.demos import read_demonstration
 
     demo_dir = tmp_path / "demos"
@@ -214,7 +214,7 @@ def test_recorder_sigkill_loses_at_most_a_second(domain, probe, tmp_path):
 
 
 def test_recorder_start_recovers_automatically(domain, probe, tmp_path):
-    from gmmkvs_ros.data.bag import find_partial_bags
+    from gmmkvs_ros.data.bag_metadata import find_partial_bags
 
     demo_dir = tmp_path / "demos"
     demo_dir.mkdir()

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gmmkvs_ros.data.bag import Rosbag2McapWriter, jazzy_typestore
+from gmmkvs_ros.data.bag_metadata import jazzy_typestore
+from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 from gmmkvs_ros.data.demos import (
     JOINT_STATE_TYPE,
     DemoError,

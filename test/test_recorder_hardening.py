@@ -348,7 +348,8 @@ def test_stamp_clock_flags_jumps_once_and_follows_a_clock_reset():
 @pytest.mark.parametrize("attack", [_delete_bag_dir, _replace_data_file],
                          ids=["bag_dir_deleted", "data_file_replaced"])
 def test_writer_detects_its_data_file_gone_and_writes_no_metadata(tmp_path, attack):
-    from gmmkvs_ros.data.bag import BagWriteError, Rosbag2McapWriter
+    from gmmkvs_ros.data.bag_metadata import BagWriteError
+    from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
     from rclpy.serialization import serialize_message
 
     bag = tmp_path / "bag"

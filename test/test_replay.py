@@ -18,7 +18,7 @@ from std_msgs.msg import String
 
 from gmmkvs_ros.cli import replay
 from gmmkvs_ros.ros.conversions import joint_state_msg, parse_trigger_message
-from gmmkvs_ros.data.bag import Rosbag2McapWriter
+from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 
 import rosgraph
 

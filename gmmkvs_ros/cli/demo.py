@@ -6,7 +6,7 @@ Steps (each timed; any failure ends the run with a non-zero exit status):
    loopback DDS (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID``),
    with a session params file derived from ``config/gmmkvs.yaml``;
 2. record a bag of the whole session (every topic, raw CDR) with
-   :class:`gmmkvs_ros.data.bag.Rosbag2McapWriter`;
+   :class:`gmmkvs_ros.data.bag_writer.Rosbag2McapWriter`;
 3. play each sample demonstration (``msg_samples/demos``) through the simulated arm's
    hand-guided mode while the recorder records it (``~/start`` / ``~/stop``);
 4. hold out some demonstrations, set the learner's ``bag_paths`` to the others and call
@@ -120,7 +120,7 @@ class _Session:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String
 
-        from gmmkvs_ros.data.bag import Rosbag2McapWriter
+        from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id,
@@ -208,7 +208,7 @@ class _Session:
     def _discover_topics(self) -> None:
         import importlib
 
-        from gmmkvs_ros.data.bag import default_qos_profile
+        from gmmkvs_ros.data.bag_metadata import default_qos_profile
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
         for topic, types in self.node.get_topic_names_and_types():

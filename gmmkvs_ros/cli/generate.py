@@ -63,7 +63,8 @@ def trajectory_yaml(traj, comment: str) -> str:
 
 def write_trajectory_bag(traj, bag_dir: Path) -> Path:
     """A rosbag2 MCAP bag with the trajectory as one message on the controller's topic."""
-    from gmmkvs_ros.data.bag import Rosbag2McapWriter, default_qos_profile, jazzy_typestore
+    from gmmkvs_ros.data.bag_metadata import default_qos_profile, jazzy_typestore
+    from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 
     ts = jazzy_typestore()
     T = ts.types

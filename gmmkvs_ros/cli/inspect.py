@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _bag_info(path: Path, topic: str) -> dict[str, Any]:
     """Topics and counts of a bag (rosbags), plus the demonstration on ``topic``."""
-    from gmmkvs_ros.data.bag import is_partial_bag
+    from gmmkvs_ros.data.bag_metadata import is_partial_bag
     from gmmkvs_ros.data.demos import DemoError, DemoWarning, read_demonstration
 
     info: dict[str, Any] = {"path": str(path), "kind": "bag"}

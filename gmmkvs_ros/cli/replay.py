@@ -120,7 +120,7 @@ def _read(path: Path, topic: str) -> _Bag:
     """All messages of ``topic`` (JointState) as CDR bytes with their log times."""
     from rosbags.highlevel import AnyReader
 
-    from gmmkvs_ros.data.bag import jazzy_typestore
+    from gmmkvs_ros.data.bag_metadata import jazzy_typestore
 
     if path.is_dir() and not (path / "metadata.yaml").exists():
         raise ReplayError(f"{path}: no metadata.yaml (a partial bag left by a crash); "

@@ -8,7 +8,7 @@ Layout under ``demo_dir``::
 A bag is written in ``.partial/`` and moved into place with one ``os.replace`` when it
 is closed, so a bag directly under ``demo_dir`` is always complete. A bag still under
 ``.partial/`` is *partial*: :func:`recover_partials` rebuilds it with
-:func:`gmmkvs_ros.data.bag.recover_bag` and moves it into place. No ROS imports here:
+:func:`gmmkvs_ros.data.bag_recovery.recover_bag` and moves it into place. No ROS imports here:
 the ``gmmkvs`` CLI uses this module too.
 """
 from __future__ import annotations
@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gmmkvs_ros.data.bag import BagError, RecoveryReport, find_partial_bags, recover_bag
+from gmmkvs_ros.data.bag_metadata import BagError, find_partial_bags
+from gmmkvs_ros.data.bag_recovery import RecoveryReport, recover_bag
 from gmmkvs_ros.data.fileio import fsync_dir
 
 __all__ = [
@@ -207,7 +208,7 @@ class RecoveredBag:
     ``ok`` means the bag is complete and in its final place ``final``. ``error`` is set
     when an I/O step failed (rebuilding, renaming or moving), as opposed to a bag whose
     content cannot be recovered (``ok`` False, ``error`` None, the reason in ``notes``).
-    ``report`` is the :class:`~gmmkvs_ros.data.bag.RecoveryReport` of the rebuild.
+    ``report`` is the :class:`~gmmkvs_ros.data.bag_recovery.RecoveryReport` of the rebuild.
     """
 
     partial: str
@@ -300,7 +301,7 @@ def recover_partials(demo_dir: str | os.PathLike, *, fsync: bool = True,
     """Rebuild every partial bag at or below ``demo_dir`` and move staged ones into place.
 
     Every bag of :func:`list_partials` is rebuilt with
-    :func:`~gmmkvs_ros.data.bag.recover_bag` (a complete one is left as it is) and, if
+    :func:`~gmmkvs_ros.data.bag_recovery.recover_bag` (a complete one is left as it is) and, if
     it sits in a ``.partial`` staging folder (nested ones too), moved to
     :func:`final_place`: same name, or ``_recovered`` (then ``_recovered_2``, ...)
     appended if that name is taken, with its data files renamed to match. Bags outside

@@ -4,7 +4,7 @@ Reading goes through rosbags' ``AnyReader`` (rosbag2 directories in MCAP or sqli
 storage, bare ``.mcap``/``.db3`` files and ROS 1 ``.bag`` files).  An MCAP file cut short
 by a crash is read chunk by chunk up to the cut (what was lost is reported in
 ``Demonstration.stats["warnings"]``).  Writing serializes ``sensor_msgs/msg/JointState``
-with rosbags' Jazzy typestore and goes through :class:`gmmkvs_ros.data.bag.Rosbag2McapWriter`,
+with rosbags' Jazzy typestore and goes through :class:`gmmkvs_ros.data.bag_writer.Rosbag2McapWriter`,
 the project's single bag writer.
 
 Every problem with a file raises :class:`DemoError` (a ``ValueError``) whose message
@@ -22,14 +22,14 @@ from typing import Any
 
 import numpy as np
 
-from gmmkvs_ros.data.bag import (
+from gmmkvs_ros.data.bag_metadata import (
     BagError,
-    Rosbag2McapWriter,
-    _scan_mcap,
     bag_data_files,
     default_qos_profile,
     jazzy_typestore,
 )
+from gmmkvs_ros.data.bag_recovery import scan_mcap
+from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 from gmmkvs_ros.data.arm import JOINT_NAMES
 
 __all__ = [
@@ -330,7 +330,7 @@ def _read_mcap_scan(
     topics: set[str] = set()
     notes: list[str] = []
     for f in files:
-        scan = scans[f] if scans and f in scans else _scan_mcap(f)
+        scan = scans[f] if scans and f in scans else scan_mcap(f)
         ids = {}
         for cid, ch in scan.channels.items():
             topics.add(ch.topic)
@@ -418,7 +418,7 @@ def read_demonstration(
     tally: dict[str, int] = {}
     # rosbags does not check MCAP CRCs: scan (CRC-validated) first, so that a damaged
     # chunk is reported as damage instead of being decoded into garbage.
-    scans = {f: _scan_mcap(f) for f in _mcap_files(p)}
+    scans = {f: scan_mcap(f) for f in _mcap_files(p)}
     damaged = [f for f, s in scans.items() if not s.complete or s.error]
     try:
         if partial:

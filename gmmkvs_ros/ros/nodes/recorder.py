@@ -42,7 +42,8 @@ from std_srvs.srv import Trigger
 
 from gmmkvs_ros.data import demo_store
 from gmmkvs_ros.ros.conversions import joint_name_mismatch, trigger_message
-from gmmkvs_ros.data.bag import BagError, Rosbag2McapWriter, default_qos_profile
+from gmmkvs_ros.data.bag_metadata import BagError, default_qos_profile
+from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES
 from gmmkvs_ros.ros.nodes._common import (
     ERROR,
