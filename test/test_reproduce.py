@@ -1,4 +1,8 @@
-"""Reduced reproduction run: structure and determinism of results.json (not values)."""
+"""Reduced reproduction run: structure and determinism of results.json, and the paper's claim.
+
+The claim is checked on errors recomputed here from the stored trajectories (not on the
+numbers the run wrote): GMM-KVS at least 15 % below the elbow-k GMM and below the DMP.
+"""
 import json
 import math
 
@@ -139,3 +143,42 @@ def test_phase_default_rows_run_from_the_start_to_the_target(quick_run):
             assert np.linalg.norm(y[-1]) < 0.05  # to the learned target (~ the origin)
     sel = so["methods"]["GMM-KVS-phase"]["selection"]
     assert math.isclose(sel["theta"], sel["sse_total"][0] / 100.0, rel_tol=1e-9)
+
+
+def _recomputed_overall(quick_run, starts, method: str) -> float:
+    """Overall error of ``method`` (mean MAE + mean RMSE) / 2 over ``starts``, computed
+    from trajectories.npz with plain numpy: Euclidean distance per time sample."""
+    maes, rmses = [], []
+    with np.load(quick_run / "trajectories.npz", allow_pickle=False) as z:
+        for st in starts:
+            key = f"system1__start{st['number']}__"
+            true, gen = z[key + "true"], z[key + method]
+            assert true.shape == gen.shape == (801, 2)
+            d = np.sqrt(((true - gen) ** 2).sum(axis=1))
+            maes.append(d.mean())
+            rmses.append(np.sqrt((d * d).mean()))
+    return (float(np.mean(maes)) + float(np.mean(rmses))) / 2
+
+
+def test_gmm_kvs_beats_elbow_gmm_and_dmp(quick_run):
+    """The paper's claim (docs/reproduction.md "Protocol": GMM-KVS overall >= 15 % below GMM
+    and below DMP), on the reduced run's own trajectories.  Measured on this run: GMM
+    0.0489, DMP 0.0381, GMM-KVS 0.0174 (64 % below GMM).  The absolute bound 0.03 (1.7x
+    the measured error, the paper reports 0.0171) fails a model that no longer follows the
+    flow (e.g. a broken GMR) even if the baselines broke the same way."""
+    r = json.loads((quick_run / "results.json").read_text())
+    starts = r["systems"]["system1"]["starts"]
+    overall = {m: _recomputed_overall(quick_run, starts, m) for m in ("GMM", "GMM-KVS", "DMP")}
+    for m, v in overall.items():  # the written summary is what the trajectories give
+        assert math.isclose(r["summary"][m]["all"]["overall"], v, rel_tol=1e-9), (m, v)
+    assert overall["GMM-KVS"] <= 0.85 * overall["GMM"], overall
+    assert overall["GMM-KVS"] < overall["DMP"], overall
+    assert overall["GMM-KVS"] < 0.03, overall
+    gain = (overall["GMM"] - overall["GMM-KVS"]) / overall["GMM"]
+    assert math.isclose(r["relative_improvement"]["GMM-KVS_vs_GMM"]["overall"], gain,
+                        rel_tol=1e-9)
+    # the two rules really chose differently: the claim is about the k rule
+    methods = r["systems"]["system1"]["methods"]
+    assert methods["GMM"]["selection"]["method"] == "elbow"
+    assert methods["GMM-KVS"]["selection"]["method"] == "kvs"
+    assert methods["GMM-KVS"]["k"] != methods["GMM"]["k"]
