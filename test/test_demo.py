@@ -93,12 +93,17 @@ def test_shortened_demo_runs_end_to_end(domain, tmp_path, control_msgs_env):
     assert f"k = {res['k']}" in proc.stdout
     (trial,) = res["trials"]
     assert trial["held_out"] == "demo_04"
-    assert trial["final_distance_to_target_mm"] < 5.0
+    # Bounds from what this shortened demo achieves (measured: MAE 47.7 mm, RMSE 50.3 mm,
+    # floor 50.9 mm, final 0.000 mm; `make demo` with 6 demonstrations: MAE 42.5-63 mm,
+    # final 0.00 mm). Margin ~1.5x on the MAE, and the end point within 1 mm: a broken
+    # GMR or skill wanders further off, or stops short of the target.
+    assert trial["final_distance_to_target_mm"] < 1.0, trial
     # the executed path of the default (phase) skill against the data's floor: the
     # nearest of the 3 training demonstrations moved to the held-out start
     assert trial["floor_shift_mm"] > 0.0 and trial["floor_fade_mm"] > 0.0
     assert trial["rmse_mm"] >= trial["mae_mm"] > 0.0
-    assert trial["mae_mm"] < 2.0 * trial["floor_shift_mm"], trial
+    assert trial["mae_mm"] < 75.0, trial
+    assert trial["mae_mm"] < 1.5 * trial["floor_shift_mm"], trial
     assert "floor" in proc.stdout and "lift mm" in proc.stdout
     assert all(Path(p).is_file() for p in res["plots"])
     # the session bag holds the whole graph's traffic and reads back
