@@ -22,13 +22,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from mcap.reader import make_reader
 
-from bad_bags import chunk_table
+from bad_bags import chunk_table, tree_digest
 
 import gmmkvs_ros.data.bag_writer as bag_writer
-from gmmkvs_ros.data.bag_metadata import BagWriteError, default_qos_profile, jazzy_typestore
-from gmmkvs_ros.data.bag_recovery import recover_bag
+from gmmkvs_ros.data.bag_metadata import (
+    BagError,
+    BagWriteError,
+    default_qos_profile,
+    jazzy_typestore,
+    message_definition,
+)
+from gmmkvs_ros.data.bag_recovery import FileRecovery, recover_bag
 from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 
 JS = "sensor_msgs/msg/JointState"
@@ -297,3 +304,173 @@ def test_disk_full_is_reported_and_the_written_prefix_recovers(tmp_path, monkeyp
     assert n == sum(c[2] for c in chunks[:5])
     assert report.ok and report.messages == n, report.to_dict()
     assert _read(bag / "full_0.mcap") == _expected(stream, n)
+
+
+# ---------------------------------------------------------------- what recovery reports
+def test_complete_bag_is_reported_and_left_untouched(tmp_path):
+    stream = _stream(250)
+    bag = tmp_path / "b"
+    _write_all(bag, stream, fsync=False)
+    before = tree_digest(bag)
+    report = recover_bag(bag, fsync=False)
+    size = (bag / "b_0.mcap").stat().st_size
+    assert (report.ok, report.action, report.messages, report.notes) == (True, "none", 250, [])
+    assert report.files == [FileRecovery(str(bag / "b_0.mcap"), True, 250, size, size)]
+    assert report.topics == {"/joint_states": 214, "/note": 36}
+    assert (report.start_ns, report.end_ns) == (stream[0][2], stream[-1][2])
+    assert tree_digest(bag) == before
+
+
+def _bare_and_custom(w: Rosbag2McapWriter) -> str:
+    """Add a topic with no type hash (as some writers store it) and one with a hash of its
+    own; return that hash."""
+    msgdef, _ = message_definition(JS)
+    custom = "RIHS01_" + "ab" * 32
+    w.add_topic("/bare", JS, msgdef=msgdef, type_hash="")
+    w.add_topic("/custom", JS, msgdef=msgdef, type_hash=custom)
+    return custom
+
+
+def test_recovery_report_and_metadata_of_a_cut_bag(tmp_path):
+    stream = _stream(60)
+    bag = tmp_path / "b"
+    w = _open(bag, chunk_size=1 << 30, max_chunk_duration=1e6, fsync=False)
+    custom = _bare_and_custom(w)
+    for topic, data, log, pub in stream[:40]:
+        w.write_raw(topic, data, log, pub)
+    w.write_raw("/bare", stream[0][1], T0 + 10**9)
+    w.write_raw("/custom", stream[0][1], T0 + 10**9 + 1)
+    w.flush()
+    for topic, data, log, pub in stream[40:]:
+        w.write_raw(topic, data, log, pub)
+    w.abort()
+    size = (bag / "b_0.mcap").stat().st_size
+    report = recover_bag(bag, fsync=False)
+    path = bag / "b_0.mcap"
+    # the file ends after a whole chunk: the reader meets the end of the file (no message)
+    assert report.files == [FileRecovery(str(path), False, 42, size, None, "EndOfFile",
+                                         True, str(bag / "b_0.mcap.truncated"))]
+    assert report.notes == [
+        "b_0.mcap: cut short (EndOfFile); kept 42 messages from the finished chunks, the "
+        "chunk being written when the writer died is lost"]
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["custom_data"] == {"recovered_by": "gmmkvs recover"}
+    assert info["message_count"] == 42 and info["relative_file_paths"] == ["b_0.mcap"]
+    assert info["starting_time"]["nanoseconds_since_epoch"] == T0
+    assert info["duration"]["nanoseconds"] == 10**9 + 1
+    topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    assert {n: t["message_count"] for n, t in topics.items()} == {
+        "/joint_states": 34, "/note": 6, "/bare": 1, "/custom": 1}
+    hashes = {n: t["topic_metadata"]["type_description_hash"] for n, t in topics.items()}
+    # a channel without a hash gets the Jazzy one; a stored hash is kept as it is
+    assert hashes["/bare"] == hashes["/joint_states"] == message_definition(JS)[1]
+    assert hashes["/custom"] == custom and hashes["/note"] == message_definition(STR)[1]
+    assert topics["/note"]["topic_metadata"]["offered_qos_profiles"] == [
+        default_qos_profile("best_effort", 5)]
+    assert topics["/bare"]["topic_metadata"]["offered_qos_profiles"] == []
+
+
+def test_each_kind_of_damage_is_named_by_its_exception(tmp_path):
+    """The reason of a failed read names the exception: CRC error, end of file, or a
+    record cut inside its header (struct.error from the mcap reader)."""
+    src = tmp_path / "src"
+    _write_all(src, _stream(300), fsync=False)
+    raw = (src / "src_0.mcap").read_bytes()
+    chunks = chunk_table(src / "src_0.mcap")
+    flipped = bytearray(raw)
+    flipped[chunks[1][0] + 500] ^= 0x40
+    cases = {"crc": bytes(flipped), "one_byte": raw[:1], "record_cut": raw[:18]}
+    errors = {}
+    for name, data in cases.items():
+        bag = tmp_path / name
+        bag.mkdir()
+        (bag / f"{name}_0.mcap").write_bytes(data)
+        report = recover_bag(bag, keep_original=False, fsync=False)
+        errors[name] = report.files[0].error
+    assert errors["crc"].startswith("CRCValidationError: crc validation failed in Chunk")
+    assert errors["one_byte"].startswith("error: unpack requires a buffer of")
+    assert errors["record_cut"].startswith("error: unpack requires a buffer of")
+
+
+def test_a_valid_file_without_channels_is_left_alone(tmp_path):
+    from mcap.writer import Writer
+
+    bag = tmp_path / "e"
+    bag.mkdir()
+    with open(bag / "e_0.mcap", "wb") as fh:
+        w = Writer(fh)
+        w.start(profile="ros2", library="test")
+        w.finish()
+    before = tree_digest(bag)
+    report = recover_bag(bag, fsync=False)
+    assert (report.ok, report.action, report.messages) == (False, "failed", 0)
+    assert report.notes == [
+        "e_0.mcap: no channel or message could be read (empty); the file was left as it is "
+        "and is not listed in metadata.yaml",
+        "nothing recoverable: no metadata.yaml was written"]
+    assert tree_digest(bag) == before
+
+
+def test_a_folder_without_its_data_file_names_the_expected_file(tmp_path):
+    bag = tmp_path / "rec.partial"
+    bag.mkdir()
+    (bag / "other_0.mcap").write_bytes(b"")  # not this bag's file
+    with pytest.raises(BagError, match=r"rec\.partial holds no \.mcap data file of its own "
+                                       r"\(expected rec_0\.mcap\)"):
+        recover_bag(bag)
+    with pytest.raises(BagError, match="is not a bag directory"):
+        recover_bag(bag / "other_0.mcap")
+
+
+# ---------------------------------------------------------------- writer edges
+@pytest.mark.parametrize("what", ["deleted", "replaced"])
+def test_data_file_gone_or_replaced_is_named(tmp_path, what):
+    bag = tmp_path / "b"
+    w = _open(bag, fsync=False)
+    topic, data, log, pub = _stream(1)[0]
+    w.write_raw(topic, data, log, pub)
+    path = bag / "b_0.mcap"
+    if what == "deleted":
+        path.unlink()
+        match = r"b_0\.mcap was deleted \(or its folder was\) while it was being written"
+    else:
+        other = tmp_path / "other"
+        other.write_bytes(b"x")
+        os.replace(other, path)
+        match = r"b_0\.mcap was replaced by another file while it was being written"
+    with pytest.raises(BagWriteError, match=match):
+        w.flush()
+    w.abort()
+
+
+def test_closed_writer_refuses_writes_and_closes_once(tmp_path):
+    bag = tmp_path / "b"
+    stream = _stream(30)
+    w = _open(bag, fsync=False)
+    for topic, data, log, pub in stream:
+        w.write_raw(topic, data, log, pub)
+    w.close()
+    meta = (bag / "metadata.yaml").read_bytes()
+    data_file = (bag / "b_0.mcap").read_bytes()
+    w.close()  # a second close does nothing
+    with pytest.raises(BagWriteError, match=r"bag .*b is closed"):
+        w.write_raw(*stream[0])
+    with pytest.raises(BagWriteError, match="is closed"):
+        w.flush()
+    assert (bag / "metadata.yaml").read_bytes() == meta
+    assert (bag / "b_0.mcap").read_bytes() == data_file
+    assert _read(bag / "b_0.mcap") == _expected(stream, 30)
+
+
+def test_only_the_writer_policy_ends_chunks(tmp_path):
+    """mcap's own chunk limit (1 MiB by default) never splits a chunk: with a 1 GiB chunk
+    size and no time limit, 1.5 MiB of messages make exactly one chunk."""
+    ts = jazzy_typestore()
+    blob = bytes(ts.serialize_cdr(ts.types[STR](data="y" * 10_000), STR))
+    bag = tmp_path / "b"
+    with Rosbag2McapWriter(bag, chunk_size=1 << 30, max_chunk_duration=1e6, fsync=False) as w:
+        w.add_topic("/note", STR)
+        for i in range(150):
+            w.write_raw("/note", blob, T0 + i)
+    chunks = chunk_table(bag / "b_0.mcap")
+    assert len(chunks) == 1 and chunks[0][2] == 150
