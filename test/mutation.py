@@ -43,7 +43,6 @@ MODULES = {
         f"gmmkvs_ros.data.bag_writer.x{_S}McapFile{_S}*",
         *(f"gmmkvs_ros.data.bag_writer.x{_S}Rosbag2McapWriter{_S}{m}__mutmut_*" for m in (
             "write_raw", "flush", "close", "abort", "__exit__", "_check_open")),
-        f"gmmkvs_ros.data.bag_recovery.x{_S}_CountingReader{_S}*",
         *(f"gmmkvs_ros.data.bag_recovery.x_{f}__mutmut_*" for f in (
             "recover_bag", "scan_mcap", "_rewrite", "_tally", "_add_topics",
             "_report_complete"))]),

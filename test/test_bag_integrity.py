@@ -474,3 +474,126 @@ def test_only_the_writer_policy_ends_chunks(tmp_path):
             w.write_raw("/note", blob, T0 + i)
     chunks = chunk_table(bag / "b_0.mcap")
     assert len(chunks) == 1 and chunks[0][2] == 150
+
+
+def test_chunks_end_exactly_at_the_time_span(tmp_path):
+    """A chunk ends with the message whose log time is max_chunk_duration after its first:
+    0.5 s at 200 Hz is 101 messages."""
+    bag = tmp_path / "b"
+    _write_all(bag, _stream(700), fsync=False)
+    assert [c[2] for c in chunk_table(bag / "b_0.mcap")] == [101] * 6 + [94]
+
+
+@pytest.mark.parametrize("extra, per_chunk", [(0, 5), (1, 6)])
+def test_chunks_end_exactly_at_the_byte_size(tmp_path, extra, per_chunk):
+    """A chunk ends once its Message records (payload + 31 bytes: opcode 1, length 8,
+    channel 2, sequence 4, log and publish time 8 + 8) reach chunk_size."""
+    ts = jazzy_typestore()
+    blob = bytes(ts.serialize_cdr(ts.types[STR](data="z" * 200), STR))
+    bag = tmp_path / "b"
+    with Rosbag2McapWriter(bag, chunk_size=5 * (len(blob) + 31) + extra,
+                           max_chunk_duration=1e6, fsync=False) as w:
+        w.add_topic("/note", STR)
+        for i in range(60):
+            w.write_raw("/note", blob, T0 + i)
+    counts = [c[2] for c in chunk_table(bag / "b_0.mcap")]
+    assert counts == [per_chunk] * (60 // per_chunk)
+
+
+def test_times_sequences_and_metadata_span_out_of_order_writes(tmp_path):
+    """publish time defaults to the log time; sequence numbers count per topic and wrap
+    at 2**32; metadata spans the earliest to the latest log time, in any write order."""
+    bag = tmp_path / "b"
+    w = _open(bag, fsync=False)
+    data = _stream(1)[0][1]
+    w._topics["/note"].sequence = 0xFFFFFFFF
+    logs = [T0 + 5, T0 + 3, T0 + 9, T0 + 7]
+    for log in logs:
+        w.write_raw("/joint_states", data, log)
+    w.write_raw("/note", data, 0, 11)  # time 0 is a valid time
+    w.write_raw("/note", data, T0)
+    with pytest.raises(BagWriteError, match="log_time_ns must be >= 0, got -1"):
+        w.write_raw("/note", data, -1)
+    assert w.message_count == 6
+    w.close()
+    got = _read(bag / "b_0.mcap")
+    assert [(t, lg, p, s) for t, _d, lg, p, s in got] == [
+        ("/joint_states", T0 + 5, T0 + 5, 0), ("/joint_states", T0 + 3, T0 + 3, 1),
+        ("/joint_states", T0 + 9, T0 + 9, 2), ("/joint_states", T0 + 7, T0 + 7, 3),
+        ("/note", 0, 11, 0xFFFFFFFF), ("/note", T0, T0, 0)]
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["starting_time"]["nanoseconds_since_epoch"] == 0
+    assert info["duration"]["nanoseconds"] == T0 + 9
+    assert info["files"][0]["duration"]["nanoseconds"] == T0 + 9
+
+
+# ---------------------------------------------------------------- recovery's own writes
+def _cut_bag(tmp_path, name="b", n=300):
+    bag = tmp_path / name
+    _write_all(bag, _stream(n), fsync=False)
+    path = bag / f"{name}_0.mcap"
+    chunks = chunk_table(path)
+    raw = path.read_bytes()
+    (bag / "metadata.yaml").unlink()
+    path.write_bytes(raw[:chunks[1][1] + 10])
+    return bag, path, raw[:chunks[1][1] + 10], sum(c[2] for c in chunks[:2])
+
+
+@pytest.mark.parametrize("fsync", [True, False])
+def test_recovery_fsyncs_the_rebuilt_file_and_metadata(tmp_path, monkeypatch, fsync):
+    bag, _path, _cut, _n = _cut_bag(tmp_path)
+    names = []
+    real = os.fsync
+
+    def counting(fd):
+        names.append(os.path.basename(os.readlink(f"/proc/self/fd/{fd}")))
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", counting)
+    assert recover_bag(bag, fsync=fsync).ok
+    if not fsync:
+        assert names == []
+        return
+    assert names[0] == ".b_0.mcap.recovering"  # the rebuilt file, before it replaces the cut one
+    assert any(n.startswith(".metadata.yaml.") for n in names[1:]) and names[-1] == "b", names
+
+
+def test_recovery_replaces_leftovers_of_an_earlier_recovery(tmp_path):
+    bag, path, cut, n = _cut_bag(tmp_path)
+    (bag / ".b_0.mcap.recovering").write_bytes(b"half-written by a killed recovery")
+    (bag / "b_0.mcap.truncated").write_bytes(b"an older backup")
+    report = recover_bag(bag, fsync=False)
+    assert report.ok and report.messages == n
+    assert (bag / "b_0.mcap.truncated").read_bytes() == cut
+    assert not (bag / ".b_0.mcap.recovering").exists()
+    assert sorted(os.listdir(bag)) == ["b_0.mcap", "b_0.mcap.truncated", "metadata.yaml"]
+
+
+def test_recovery_copies_the_original_where_hard_links_fail(tmp_path, monkeypatch):
+    bag, path, cut, n = _cut_bag(tmp_path)
+
+    def no_link(*_a, **_k):
+        raise OSError(errno.EPERM, "hard links not supported here")
+
+    monkeypatch.setattr(os, "link", no_link)
+    report = recover_bag(bag, fsync=False)
+    assert report.ok and report.files[0].backup == str(bag / "b_0.mcap.truncated")
+    assert (bag / "b_0.mcap.truncated").read_bytes() == cut
+    assert os.stat(bag / "b_0.mcap.truncated").st_ino != os.stat(path).st_ino
+    assert len(_read(path)) == n
+
+
+def test_a_failed_rebuild_loses_nothing(tmp_path, monkeypatch):
+    """Disk full while the rebuilt file is finished: the cut original stays as it was, no
+    temporary file or metadata.yaml is left, and the error reaches the caller."""
+    bag, path, cut, _n = _cut_bag(tmp_path)
+    import gmmkvs_ros.data.bag_recovery as bag_recovery
+
+    def full(self):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(bag_recovery.McapFile, "finish", full)
+    with pytest.raises(OSError, match="No space left on device"):
+        recover_bag(bag, fsync=False)
+    assert sorted(os.listdir(bag)) == ["b_0.mcap"]
+    assert path.read_bytes() == cut

@@ -8,7 +8,6 @@ cut or a corrupted chunk, rewrites the file with a full summary and writes
 """
 from __future__ import annotations
 
-import io
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,22 +95,6 @@ class RecoveryReport:
         }
 
 
-class _CountingReader(io.RawIOBase):
-    """Read-only file wrapper that tracks how far the MCAP stream reader got."""
-
-    def __init__(self, fh: io.BufferedReader) -> None:
-        self._fh = fh
-        self.pos = 0
-
-    def readable(self) -> bool:
-        return True
-
-    def readinto(self, b) -> int:  # type: ignore[override]
-        n = self._fh.readinto(b)
-        self.pos += n or 0
-        return n or 0
-
-
 @dataclass
 class ScanResult:
     schemas: dict[int, Schema]
@@ -130,10 +113,8 @@ def scan_mcap(path: Path) -> ScanResult:
     complete = False
     error = None
     used: int | None = 0
-    with open(path, "rb") as raw:
-        counter = _CountingReader(raw)
-        reader = StreamReader(io.BufferedReader(counter, buffer_size=1 << 16),
-                              validate_crcs=True, record_size_limit=1 << 31)
+    with open(path, "rb", buffering=1 << 16) as raw:
+        reader = StreamReader(raw, validate_crcs=True, record_size_limit=1 << 31)
         try:
             for rec in reader.records:
                 if isinstance(rec, Schema):
