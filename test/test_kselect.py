@@ -273,3 +273,40 @@ def test_constant_column_is_kept_in_data_units():
     sel = select_k(X, k_max=8)
     assert sel.k == 4
     np.testing.assert_allclose(sel.centers[:, 3], -42.0)
+
+
+def test_reported_rule_per_method():
+    """What KSelection.rule says matches what chose k: kvs with its rule (default "min"),
+    the elbow with the slope rule on SSE, BIC with none."""
+    X = blobs(3, n_per=20)
+    assert select_k(X, k_max=5, method="kvs", random_state=0).rule == "min"
+    assert select_k(X, k_max=5, method="elbow", random_state=0).rule == "slope"
+    assert select_k(X, k_max=5, method="bic", random_state=0).rule is None
+
+
+def test_kvs_choose_default_rule_is_min():
+    from gmmkvs_ros.learning.kselect import kvs_choose
+
+    sel = select_k(blobs(4, n_per=20), k_max=6, random_state=0)
+    k_default, log_default = kvs_choose(sel.sse_per_cluster, sel.theta)
+    k_min, log_min = kvs_choose(sel.sse_per_cluster, sel.theta, "min")
+    assert k_default == k_min == sel.k == 4
+    np.testing.assert_array_equal(log_default, log_min)
+
+
+def test_input_messages_name_the_problem_exactly():
+    X = GOOD.copy()
+    X[[3, 7], 1] = np.nan
+    X[7, 0] = np.inf  # one row with two bad values counts once
+    with pytest.raises(SelectionInputError,
+                       match=r"^X contains NaN or inf in 2 row\(s\); remove or interpolate"):
+        select_k(X)
+    with pytest.raises(SelectionInputError, match=r"^X has no columns; pass at least one feature$"):
+        select_k(np.zeros((5, 0)))
+
+
+def test_standardize_without_columns():
+    from gmmkvs_ros.learning.kselect import standardize
+
+    Xs, mean, scale = standardize(np.zeros((4, 0)))
+    assert Xs.shape == (4, 0) and mean.shape == scale.shape == (0,)

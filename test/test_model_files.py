@@ -77,44 +77,49 @@ def _poke(value, index=0):
 ALL = tuple(KINDS)
 STATE = ("state-stabilized", "state-unstabilized")
 CASES = {
-    "nan_target": (_with("target", _poke(np.nan)), r"entry 'target' contains NaN or inf", ALL),
+    "nan_target": (_with("target", _poke(np.nan)), r"entry 'target' contains NaN or inf$", ALL),
     "inf_target": (_with("target", _poke(-np.inf, 1)), r"entry 'target' contains NaN or inf", ALL),
     "nan_means": (_with("means", _poke(np.nan, 3)), r"entry 'means' contains NaN or inf", ALL),
     "inf_covariances": (_with("covariances", _poke(np.inf, 4)),
                         r"entry 'covariances' contains NaN or inf", ALL),
     "nan_weights": (_with("weights", _poke(np.nan)), r"entry 'weights' contains NaN or inf", ALL),
-    "weights_sum": (_with("weights", lambda w: w * 2), r"weights must be positive and sum to 1", ALL),
+    "weights_sum": (_with("weights", lambda w: w * 2), r"weights must be positive and sum to 1$", ALL),
     "weights_negative": (_with("weights", lambda w: np.r_[-w[0], w[1:] + 2 * w[0] / max(len(w) - 1, 1)]),
-                         r"weights must be positive and sum to 1", ALL),
-    "not_positive_definite": (_with("covariances", lambda c: -c), r"not positive definite", ALL),
+                         r"weights must be positive and sum to 1$", ALL),
+    "not_positive_definite": (_with("covariances", lambda c: -c),
+                              r"component 0: input covariance is not positive definite", ALL),
     "means_shape": (_with("means", lambda a: a[:, :-1]), r"entry 'means' has shape", ALL),
     "target_dtype": (_with("target", lambda a: a.astype(np.int64)), r"entry 'target' has shape .* expected", ALL),
     "missing_weights": (lambda d: d.pop("weights"), r"missing entry 'weights'", ALL),
     "missing_header": (lambda d: d.pop("header"), r"missing entry 'header'", ALL),
-    "header_not_text": (_set(header=np.zeros(3)), r"header entry is not a JSON string", ALL),
+    "header_not_text": (_set(header=np.zeros(3)), r"header entry is not a JSON string$", ALL),
+    "header_not_scalar": (_with("header", lambda h: h.reshape(1)), r"header entry is not a JSON string$",
+                          ALL),
     "header_not_json": (_set(header=np.array("{nope")), r"inconsistent model file", ALL),
-    "metadata_not_object": (_set(metadata=np.array("[1, 2]")), r"metadata entry is not a JSON object", ALL),
-    "metadata_nan": (_set(metadata=np.array('{"x": NaN}')), r"holds NaN", ALL),
+    "metadata_not_object": (_set(metadata=np.array("[1, 2]")), r"metadata entry is not a JSON object$", ALL),
+    "metadata_nan": (_set(metadata=np.array('{"x": NaN}')),
+                     r"header or metadata holds NaN; the file is corrupt, retrain the model$", ALL),
     "version": (_header(lambda h: h.update(version=FILE_VERSION + 98)),
                 rf"file version {FILE_VERSION + 98} is not supported", ALL),
     "format": (_header(lambda h: h.update(format="other")), r"not a gmmkvs_ros.TrajectoryModel file", ALL),
-    "unknown_param": (_header(lambda h: h["params"].update(evil=1)), r"unknown hyperparameters", ALL),
+    "unknown_param": (_header(lambda h: h["params"].update(evil=1)), r"unknown hyperparameters in header$", ALL),
     "bad_mode": (_header(lambda h: h["params"].update(mode="x")), r"mode='x' is not valid", ALL),
-    "nan_reg_covar": (_header(lambda h: h["params"].update(reg_covar=float("nan"))), r"holds NaN", ALL),
-    "zero_components": (_header(lambda h: h.update(n_components_=0)), r"must be positive integers", ALL),
-    "nan_duration": (_header(lambda h: h.update(duration_=float("nan"))), r"holds NaN", ALL),
-    "inf_duration": (_header(lambda h: h.update(duration_=float("inf"))), r"holds Infinity", ALL),
-    "nan_in_selection": (_header(lambda h: h["selection"].update(theta=float("nan"))), r"holds NaN",
+    "nan_reg_covar": (_header(lambda h: h["params"].update(reg_covar=float("nan"))), r"header or metadata holds NaN; the file is corrupt, retrain the model$", ALL),
+    "zero_components": (_header(lambda h: h.update(n_components_=0)), r"n_features_in_ / n_components_ must be positive integers$", ALL),
+    "nan_duration": (_header(lambda h: h.update(duration_=float("nan"))), r"header or metadata holds NaN; the file is corrupt, retrain the model$", ALL),
+    "inf_duration": (_header(lambda h: h.update(duration_=float("inf"))), r"header or metadata holds Infinity; the file is corrupt, retrain the model$", ALL),
+    "nan_in_selection": (_header(lambda h: h["selection"].update(theta=float("nan"))), r"header or metadata holds NaN; the file is corrupt, retrain the model$",
                          STATE),
-    "stabilizer_P_indefinite": (_set(stabilizer_P=-np.eye(2)), r"positive definite", ("state-stabilized",)),
-    "stabilizer_P_nan": (_set(stabilizer_P=np.full((2, 2), np.nan)), r"NaN or inf", ("state-stabilized",)),
-    "stabilizer_P_shape": (_set(stabilizer_P=np.eye(3)), r"stabilizer_P missing or of wrong shape",
+    "stabilizer_P_indefinite": (_set(stabilizer_P=-np.eye(2)), r"stabiliser P must be positive definite$", ("state-stabilized",)),
+    "stabilizer_P_nan": (_set(stabilizer_P=np.full((2, 2), np.nan)),
+                         r"stabiliser parameters contain NaN or inf$", ("state-stabilized",)),
+    "stabilizer_P_shape": (_set(stabilizer_P=np.eye(3)), r"stabilizer_P missing or of wrong shape$",
                            ("state-stabilized",)),
-    "stabilizer_P_missing": (lambda d: d.pop("stabilizer_P"), r"stabilizer_P missing", ("state-stabilized",)),
+    "stabilizer_P_missing": (lambda d: d.pop("stabilizer_P"), r"stabilizer_P missing or of wrong shape$", ("state-stabilized",)),
     "stabilizer_gamma_inf": (_header(lambda h: h["stabilizer"].update(gamma=float("inf"))),
-                             r"holds Infinity", ("state-stabilized",)),
+                             r"header or metadata holds Infinity; the file is corrupt, retrain the model$", ("state-stabilized",)),
     "stabilizer_header_missing": (_header(lambda h: h.update(stabilizer=None)),
-                                  r"stabilize=True but the file holds no stabiliser", ("state-stabilized",)),
+                                  r"stabilize=True but the file holds no stabiliser$", ("state-stabilized",)),
 }
 FILE_CASES = {
     "missing": (None, r"no such model file"),
@@ -140,9 +145,11 @@ def test_bad_model_file_refused_for_its_reason(saved, tmp_path, case, kind):
     change(data)
     bad = tmp_path / "bad.npz"
     _save(bad, data)
-    with pytest.raises(ModelFileError, match=match) as info:
+    with pytest.raises(ModelFileError) as info:
         TrajectoryModel.load(bad)
-    assert str(info.value).startswith(f"{bad}: "), info.value
+    # the reason follows the path directly (a pattern ending in $ is the whole reason)
+    assert re.match(re.escape(f"{bad}: ") + f"(inconsistent model file \\()?{match}",
+                    str(info.value)), info.value
     assert isinstance(info.value, ValueError)
 
 
@@ -167,7 +174,19 @@ def test_good_files_load_identically(saved, kind):
     assert m2.get_params() == m.get_params()
     for a in ("weights_", "means_", "covariances_", "target_"):
         np.testing.assert_array_equal(getattr(m2, a), getattr(m, a))
+    assert (m2.n_components_, m2.n_features_in_) == (m.n_components_, m.n_features_in_)
+    assert type(m2.n_components_) is int and m2.n_components_ == len(m.weights_)
     assert (m2.stabilizer_ is None) == (kind != "state-stabilized")
+
+
+def test_a_one_component_model_loads(tmp_path):
+    """k = 1 is the smallest valid mixture: the loader's bound is >= 1, not > 1."""
+    P, T = demos()
+    m = TrajectoryModel(n_components=1, random_state=0).fit(P, T)
+    m.save(tmp_path / "one.npz")
+    m2 = TrajectoryModel.load(tmp_path / "one.npz")
+    assert m2.n_components_ == 1
+    np.testing.assert_array_equal(m2.means_, m.means_)
 
 
 def test_unstabilised_nan_target_is_refused_by_the_loader_not_later(saved, tmp_path):
