@@ -59,6 +59,53 @@ MODULES = {
 }
 DETECTED = {"killed", "timeout", "segfault", "caught by type check"}
 
+#: Surviving mutants judged equivalent (no test can tell them from the original), found by
+#: the function they mutate and the text of the mutated line (mutant numbers change with
+#: the source, the mutation does not): module -> [(function or Class.method, mutated line, why)].  They
+#: still count as survivors in the rate; the report names them and their reason.
+EQUIVALENT = {
+    "bag": [
+        ("McapFile.__init__", "chunk_size=1 << 41,",
+         "mcap's own chunk limit is set out of reach: 1 TiB and 2 TiB are both never reached"),
+        ("_rewrite", "max_chunk_duration_ns=1 << 63",
+         "1 << 62 ns and 1 << 63 ns are both 'never' (146 / 292 years of log time)"),
+        ("scan_mcap", "buffering=1 << 17",
+         "the read buffer size changes speed only; the reader sees the same bytes"),
+    ],
+    "model": [
+        ("TrajectoryModel._from_arrays", 'data["stabilizer_P"].astype(None)',
+         "astype(None) is astype(float64), the same as astype(float)"),
+    ],
+    "kselect": [
+        ("_kmeans_path", "kmeans_plusplus(Xs, k_max, random_state=int(sd), )",
+         "n_trials = 2 + int(log k_max) is scikit-learn's own default for n_local_trials"),
+        ("_kmeans_path", "n_init=n_init if (k > 1) or True else 1",
+         "for k = 1 every restart ends at the mean: extra restarts give the same result"),
+        ("_kmeans_path", "n_init=n_init if k >= 1 else 1",
+         "for k = 1 every restart ends at the mean: extra restarts give the same result"),
+    ],
+}
+
+
+def _equivalent(module: str, key: str) -> str | None:
+    """The reason ``key`` is equivalent, if it is listed in :data:`EQUIVALENT`."""
+    fn = key.rsplit("__mutmut_", 1)[0].rsplit(".", 1)[-1]  # x_func or x<sep>Class<sep>method
+    fn = fn[2:] if fn.startswith("x_") else fn[1:].strip(_S).replace(_S, ".")
+    entries = [e for e in EQUIVALENT.get(module, ()) if e[0] == fn]
+    if not entries:
+        return None
+    from mutmut.mutation.diff_apply import get_diff_for_mutant
+
+    try:
+        diff = get_diff_for_mutant(key)
+    except Exception:  # a mutant of another run (not in mutants/): no diff, no claim
+        return None
+    added = [ln[1:].strip() for ln in diff.splitlines() if ln.startswith("+") and not ln.startswith("++")]
+    for _fn, text, why in entries:
+        if any(text in ln for ln in added):
+            return why
+    return None
+
 
 def _status() -> dict:
     from mutmut.stats import status_by_exit_code
@@ -113,7 +160,8 @@ def report(names: list[str], only: set[str] | None = None) -> bool:
         if rows:
             print(f"\nsurviving in {name} ({len(rows)}; `mutmut show NAME` for the diff):")
             for k, v in rows:
-                print(f"  {k}: {v}")
+                why = _equivalent(name, k)
+                print(f"  {k}: {v}" + (f" - equivalent: {why}" if why else ""))
     return ok
 
 

@@ -112,7 +112,9 @@ def scan_mcap(path: Path) -> ScanResult:
     messages: list[Message] = []
     complete = False
     error = None
-    used: int | None = 0
+    # the size of a complete file; None for a cut one (mcap does not expose the byte
+    # position of the last whole record)
+    used: int | None = None
     with open(path, "rb", buffering=1 << 16) as raw:
         reader = StreamReader(raw, validate_crcs=True, record_size_limit=1 << 31)
         try:
@@ -130,8 +132,6 @@ def scan_mcap(path: Path) -> ScanResult:
             error = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
         except Exception as err:  # struct.error and friends from a cut record
             error = f"{type(err).__name__}: {err}"
-    if used is None or error is not None:
-        used = None  # the byte position of the last whole record is not exposed by mcap
     return ScanResult(schemas, channels, messages, complete, used, error)
 
 
