@@ -446,3 +446,39 @@ def test_a_finished_data_file_ignores_flush_and_finish(tmp_path):
     f.finish()
     f.abort()
     assert path.read_bytes() == data
+
+
+def test_writer_header_compression_and_embedded_metadata(tmp_path):
+    """The MCAP header names the writer; zstd chunks read back; the rosbag2 metadata
+    record holds the same document as metadata.yaml; a closed-by-abort writer refuses."""
+    bag = tmp_path / "z"
+    stream = _stream(40)
+    _write_all(bag, stream, fsync=False, compression="zstd")
+    with open(bag / "z_0.mcap", "rb") as fh:
+        r = make_reader(fh)
+        assert r.get_header().library == "gmmkvs_ros (mcap python writer)"
+        (record,) = [m for m in r.iter_metadata() if m.name == "rosbag2"]
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert yaml.safe_load(record.metadata["serialized_metadata"]) == info
+    assert record.metadata["ROS_DISTRO"] == "jazzy" and info["compression_format"] == "zstd"
+    assert _read(bag / "z_0.mcap") == _expected(stream, 40)
+    with pytest.raises(BagWriteError, match=r"^unknown compression 'brotli'; use one of 'none', "
+                                            r"'zstd', 'lz4'$"):
+        Rosbag2McapWriter(tmp_path / "br", compression="brotli")
+    w = _open(tmp_path / "a", fsync=False)
+    w.abort()
+    with pytest.raises(BagWriteError, match="is closed"):
+        w.write_raw(*stream[0])
+    with pytest.raises(BagWriteError, match=r"is 3 bytes: serialized CDR has at least the "
+                                            r"4-byte encapsulation header$"):
+        _open(tmp_path / "c", fsync=False).write_raw("/note", b"abc", T0)
+
+
+def test_scan_of_a_complete_file_gives_its_size(tmp_path):
+    from gmmkvs_ros.data.bag_recovery import scan_mcap
+
+    _write_all(tmp_path / "b", _stream(20), fsync=False)
+    path = tmp_path / "b" / "b_0.mcap"
+    scan = scan_mcap(path)
+    assert (scan.complete, scan.error, scan.bytes_used) == (True, None, path.stat().st_size)
+    assert len(scan.messages) == 20 and len(scan.channels) == 2

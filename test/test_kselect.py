@@ -185,6 +185,8 @@ GOOD = np.random.default_rng(0).normal(size=(40, 2))
         (dict(X=GOOD, k_max=0), "k_max"),
         (dict(X=GOOD, k_max=2.5), "k_max"),
         (dict(X=GOOD, k_max=2, rule="slope"), "k_max >= 3"),
+        (dict(X=GOOD, k_max=2, method="elbow"), "k_max >= 3"),
+        (dict(X=GOOD, theta_divisor="10"), "theta_divisor"),
         (dict(X=GOOD, n_init=0), "n_init"),
         (dict(X=[["a", "b"], ["c", "d"]]), "numeric"),
     ],
@@ -310,3 +312,17 @@ def test_standardize_without_columns():
 
     Xs, mean, scale = standardize(np.zeros((4, 0)))
     assert Xs.shape == (4, 0) and mean.shape == scale.shape == (0,)
+
+
+def test_smallest_accepted_inputs():
+    """Two rows are enough for k_max = 1; the slope rules need k_max = 3, not more."""
+    assert select_k(GOOD[:2], k_max=1).k == 1
+    assert select_k(blobs(2, n_per=20), k_max=3, method="elbow", random_state=0).ks.tolist() == [1, 2, 3]
+    assert select_k(blobs(2, n_per=20), k_max=3, rule="slope", random_state=0).rule == "slope"
+
+
+def test_bic_is_reproducible_with_its_random_state():
+    X = blobs(3, n_per=20)
+    a = select_k(X, k_max=5, method="bic", random_state=3)
+    b = select_k(X, k_max=5, method="bic", random_state=3)
+    np.testing.assert_array_equal(a.scores, b.scores)

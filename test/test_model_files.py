@@ -176,6 +176,8 @@ def test_good_files_load_identically(saved, kind):
         np.testing.assert_array_equal(getattr(m2, a), getattr(m, a))
     assert (m2.n_components_, m2.n_features_in_) == (m.n_components_, m.n_features_in_)
     assert type(m2.n_components_) is int and m2.n_components_ == len(m.weights_)
+    assert (m2.converged_, m2.n_demonstrations_) == (m.converged_, m.n_demonstrations_)
+    assert type(m2.converged_) is bool and type(m2.n_demonstrations_) is int
     assert (m2.stabilizer_ is None) == (kind != "state-stabilized")
 
 
@@ -201,3 +203,23 @@ def test_unstabilised_nan_target_is_refused_by_the_loader_not_later(saved, tmp_p
     with pytest.raises(ModelFileError, match=re.escape("entry 'target' contains NaN or inf")):
         TrajectoryModel.load(bad)
 
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_covariance_symmetry_is_checked_relative_to_its_size(saved, tmp_path, kind):
+    """Rounding-size asymmetry (1e-12 of the largest entry) loads; 1e-6 is refused."""
+    good, _m = saved[kind]
+    for rel, ok in ((1e-12, True), (1e-6, False)):
+        data = _arrays(good)
+        cov = data["covariances"].copy()
+        cov[0, 0, 1] += rel * np.abs(cov[0]).max()
+        data["covariances"] = cov
+        bad = tmp_path / f"sym{rel}.npz"
+        _save(bad, data)
+        if ok:
+            TrajectoryModel.load(bad)
+            continue
+        with pytest.raises(ModelFileError,
+                           match=re.escape(f"{bad}: entry 'covariances' holds non-symmetric matrices")
+                           + "$"):
+            TrajectoryModel.load(bad)
