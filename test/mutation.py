@@ -46,11 +46,10 @@ MODULES = {
         *(f"gmmkvs_ros.data.bag_recovery.x_{f}__mutmut_*" for f in (
             "recover_bag", "scan_mcap", "_rewrite", "_tally", "_add_topics",
             "_report_complete"))]),
-    "model": ("gmmkvs_ros/learning/model.py", [
-        f"gmmkvs_ros.learning.model.x{_S}TrajectoryModel{_S}load__mutmut_*",
-        f"gmmkvs_ros.learning.model.x{_S}TrajectoryModel{_S}_from_arrays__mutmut_*",
-        "gmmkvs_ros.learning.model.x__refuse_constant__mutmut_*",
-        "gmmkvs_ros.learning.model.x__is_int__mutmut_*"]),
+    "model": ("gmmkvs_ros/learning/model_file.py", [
+        f"gmmkvs_ros.learning.model_file.x_{f}__mutmut_*" for f in (
+            "read_model", "_from_arrays", "_read_header", "_check_arrays", "_read_stabilizer",
+            "_check_npz_size", "_refuse_constant", "_is_int")]),
     "kselect": ("gmmkvs_ros/learning/kselect.py", [
         f"gmmkvs_ros.learning.kselect.x_{f}__mutmut_*" for f in (
             "select_k", "_select", "_validate_X", "_validate_theta", "_choice", "standardize",
@@ -75,7 +74,7 @@ EQUIVALENT = {
          "the read buffer size changes speed only; the reader sees the same bytes"),
     ],
     "model": [
-        ("TrajectoryModel._from_arrays", 'data["stabilizer_P"].astype(None)',
+        ("_read_stabilizer", 'P=data["stabilizer_P"].astype(None)',
          "astype(None) is astype(float64), the same as astype(float)"),
     ],
     "kselect": [
