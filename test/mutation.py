@@ -74,6 +74,8 @@ EQUIVALENT = {
          "the read buffer size changes speed only; the reader sees the same bytes"),
     ],
     "model": [
+        ("_check_arrays", "np.swapaxes(cov, 1, 2)) >= 1e-9 * scale",
+         "> and >= differ only at an asymmetry of exactly 1e-9 of the largest entry"),
         ("_read_stabilizer", 'P=data["stabilizer_P"].astype(None)',
          "astype(None) is astype(float64), the same as astype(float)"),
     ],
@@ -84,6 +86,9 @@ EQUIVALENT = {
          "None makes kmeans_plusplus use its default, 2 + int(log k_max): the same value"),
         ("_kmeans_path", 'np.einsum("IJ,IJ->I", diff, diff)',
          "einsum labels are case-sensitive letters: IJ,IJ->I is the same contraction"),
+        ("_select", "_gmm_from_kmeans(Xs, labels[i], centers[i], reg_covar, None)",
+         "EM starts from the given k-means parameters and draws nothing at random "
+         "(test_bic_is_reproducible_with_its_random_state passes with it)"),
         ("smp_log", "a = np.asarray(sse_per_cluster, ) / theta",
          "dividing by the float theta gives floats whatever the input dtype"),
         ("_kmeans_path", "n_init=n_init if (k > 1) or True else 1",
