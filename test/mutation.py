@@ -35,9 +35,10 @@ TARGET = 0.90
 #: x<sep>Class<sep>method
 _S = "\u01c1"  # the separator mutmut puts between a class and its method names
 MODULES = {
-    "gate": ("gmmkvs_ros/robot/timing.py", [
-        f"gmmkvs_ros.robot.timing.x_{f}__mutmut_*" for f in (
-            "validate_joint_trajectory", "_motion_bounds", "_segment_bounds", "_cubic_coeffs",
+    "gate": ("gmmkvs_ros/robot/gate.py", [
+        f"gmmkvs_ros.robot.gate.x_{f}__mutmut_*" for f in (
+            "validate_joint_trajectory", "_well_formed", "_endpoint_reasons", "_motion_reasons",
+            "_motion_bounds", "_segment_bounds", "_cubic_coeffs",
             "_quintic_coeffs", "_polyval", "_max_abs_quadratic", "_sampled_max")]),
     "bag": (("gmmkvs_ros/data/bag_writer.py", "gmmkvs_ros/data/bag_recovery.py"), [
         f"gmmkvs_ros.data.bag_writer.x{_S}McapFile{_S}*",
@@ -52,17 +53,51 @@ MODULES = {
             "_check_npz_size", "_refuse_constant", "_is_int")]),
     "kselect": ("gmmkvs_ros/learning/kselect.py", [
         f"gmmkvs_ros.learning.kselect.x_{f}__mutmut_*" for f in (
-            "select_k", "_select", "_validate_X", "_validate_theta", "_choice", "standardize",
+            "select_k", "_select", "_validate_X", "standardize",
             "kvs_choose", "smp_log", "_kmeans_path")]),
     "braking": ("gmmkvs_ros/robot/braking.py", ["gmmkvs_ros.robot.braking.*"]),
 }
 DETECTED = {"killed", "timeout", "segfault", "caught by type check"}
 
+#: Surviving mutants judged equivalent (no input can tell them from the original), with why.
+#: mutmut numbers mutants per function: a name holds while its function's text is unchanged.
+#: They still count as survivors in ``rate``; ``rate_eq`` leaves them out.
+EQUIVALENT = {
+    "gmmkvs_ros.robot.gate.x__segment_bounds__mutmut_106":
+        "jerk root r >= 0 instead of r > 0: at r = 0 the acceleration is 2 c2, already in A",
+    "gmmkvs_ros.robot.gate.x__segment_bounds__mutmut_108":
+        "jerk root r <= h instead of r < h: at r = h the acceleration is the end value, "
+        "already in A",
+    "gmmkvs_ros.robot.braking.x__segments__mutmut_3":
+        "np.asarray(times, None): check_braking already checked the times as floats; ints "
+        "give the same float coefficients",
+    "gmmkvs_ros.robot.braking.x_commanded_state__mutmut_87":
+        "Vq[i:i + 2]: broadcasting adds a second row; row 0, the one returned, is the "
+        "original segment",
+    "gmmkvs_ros.robot.braking.x_commanded_state__mutmut_91":
+        "Pq[i + 1:i + 3]: as commanded_state__mutmut_87",
+    "gmmkvs_ros.robot.braking.x__segments__mutmut_13":
+        "np.asarray(velocities, None): check_braking already refused non-numbers (float "
+        "conversion, NaN check); ints give the same float coefficients",
+    "gmmkvs_ros.robot.braking.x__segments__mutmut_15":
+        "np.asarray(velocities) without dtype: as _segments__mutmut_13",
+    "gmmkvs_ros.robot.braking.x__segments__mutmut_59":
+        "np.zeros((2, nj)) as the start acceleration: broadcasts to two identical quintic "
+        "rows, so the same bounds",
+    "gmmkvs_ros.robot.braking.x_check_braking__mutmut_241":
+        "drifting = instead of |=: a joint that drifts in the first segment ends it away "
+        "from q, and the segments between points start there, so the last batch drifts too",
+    "gmmkvs_ros.robot.braking.x_commanded_state__mutmut_123":
+        "Pq[i + 1:i + 3]: broadcasting adds a second row; row 0, the one returned, is the "
+        "original segment",
+}
+
+
 #: Surviving mutants judged equivalent (no test can tell them from the original), found by
 #: the function they mutate and the text of the mutated line (mutant numbers change with
 #: the source, the mutation does not): module -> [(function or Class.method, mutated line, why)].  They
 #: still count as survivors in the rate; the report names them and their reason.
-EQUIVALENT = {
+EQUIVALENT_LINES = {
     "bag": [
         ("McapFile.__init__", "chunk_size=1 << 41,",
          "mcap's own chunk limit is set out of reach: 1 TiB and 2 TiB are both never reached"),
@@ -100,10 +135,10 @@ EQUIVALENT = {
 
 
 def _equivalent(module: str, key: str) -> str | None:
-    """The reason ``key`` is equivalent, if it is listed in :data:`EQUIVALENT`."""
+    """The reason ``key`` is equivalent, if it is listed in :data:`EQUIVALENT_LINES`."""
     fn = key.rsplit("__mutmut_", 1)[0].rsplit(".", 1)[-1]  # x_func or x<sep>Class<sep>method
     fn = fn[2:] if fn.startswith("x_") else fn[1:].strip(_S).replace(_S, ".")
-    entries = [e for e in EQUIVALENT.get(module, ()) if e[0] == fn]
+    entries = [e for e in EQUIVALENT_LINES.get(module, ()) if e[0] == fn]
     if not entries:
         return None
     from mutmut.mutation.diff_apply import get_diff_for_mutant
@@ -153,7 +188,8 @@ def report(names: list[str], only: set[str] | None = None) -> bool:
     if only is not None:
         status = {k: v for k, v in status.items() if k in only}
     ok = True
-    print(f"\n{'module':<10} {'mutants':>8} {'killed':>8} {'rate':>7}  target {TARGET:.0%}")
+    print(f"\n{'module':<10} {'mutants':>8} {'killed':>8} {'rate':>7} {'equiv':>6} {'rate_eq':>8}"
+          f"  target {TARGET:.0%} (on rate)")
     survivors = {}
     for name in names:
         _src, patterns = MODULES[name]
@@ -165,15 +201,18 @@ def report(names: list[str], only: set[str] | None = None) -> bool:
             continue
         killed = sum(v in DETECTED for v in checked.values())
         rate = killed / len(checked)
+        equiv = sum((k in EQUIVALENT or _equivalent(name, k)) and v not in DETECTED for k, v in checked.items())
+        rate_eq = killed / (len(checked) - equiv) if len(checked) > equiv else 1.0
         ok &= rate >= TARGET
-        print(f"{name:<10} {len(checked):>8} {killed:>8} {rate:>7.1%}  {'ok' if rate >= TARGET else 'BELOW'}")
+        print(f"{name:<10} {len(checked):>8} {killed:>8} {rate:>7.1%} {equiv:>6} {rate_eq:>8.1%}"
+              f"  {'ok' if rate >= TARGET else 'BELOW'}")
         survivors[name] = sorted((k, v) for k, v in checked.items() if v not in DETECTED)
     for name, rows in survivors.items():
         if rows:
             print(f"\nsurviving in {name} ({len(rows)}; `mutmut show NAME` for the diff):")
             for k, v in rows:
-                why = _equivalent(name, k)
-                print(f"  {k}: {v}" + (f" - equivalent: {why}" if why else ""))
+                why = EQUIVALENT.get(k) or _equivalent(name, k)
+                print(f"  {k}: {v}" + (f"  [equivalent: {why}]" if why else ""))
     return ok
 
 

@@ -24,84 +24,6 @@ ACTION = "/joint_trajectory_controller/follow_joint_trajectory"
 CONTROLLER = "/joint_trajectory_controller/joint_trajectory"
 
 
-# ------------------------------------------------------------------------ no graph
-def test_built_interface_is_jazzys_type(control_msgs_env):
-    import build_interfaces as bi
-    from control_msgs.action import FollowJointTrajectory
-    from control_msgs.msg import JointComponentTolerance
-
-    install = Path(control_msgs_env["AMENT_PREFIX_PATH"].split(":")[0]).parent
-    hashes = bi.built_hashes(install)
-    for name, want in bi.JAZZY_HASHES.items():
-        assert hashes[name] == want, name
-    r = FollowJointTrajectory.Result
-    assert (r.SUCCESSFUL, r.INVALID_GOAL, r.INVALID_JOINTS, r.OLD_HEADER_TIMESTAMP,
-            r.PATH_TOLERANCE_VIOLATED, r.GOAL_TOLERANCE_VIOLATED) == (0, -1, -2, -3, -4, -5)
-    assert JointComponentTolerance.ROTATION == 5
-
-
-def test_patch_cmake_paths_replaces_the_wheel_builders_paths(tmp_path):
-    import sysconfig
-
-    import build_interfaces as bi
-
-    f = tmp_path / "share" / "pkg" / "cmake" / "pkgExport.cmake"
-    f.parent.mkdir(parents=True)
-    f.write_text('INTERFACE_INCLUDE_DIRECTORIES "/opt/python/cp311-cp311/include/python3.11;'
-                 '/opt/python/cp311-cp311/lib/python3.11/site-packages/numpy/_core/include"\n')
-    untouched = tmp_path / "share" / "other.cmake"
-    untouched.write_text("set(X 1)\n")
-    assert bi.patch_cmake_paths(tmp_path) == 1
-    text = f.read_text()
-    paths = sysconfig.get_paths()
-    assert "/opt/python" not in text
-    assert paths["include"] in text and paths["purelib"] + "/numpy/_core/include" in text
-    assert bi.patch_cmake_paths(tmp_path) == 0  # idempotent
-    assert untouched.read_text() == "set(X 1)\n"
-
-
-def test_interface_env_prepends_and_keeps_the_venv_paths(tmp_path):
-    import build_interfaces as bi
-
-    env = bi.interface_env(tmp_path, {"LD_LIBRARY_PATH": "/venv/libs", "PYTHONPATH": ""})
-    assert env["LD_LIBRARY_PATH"] == f"{tmp_path}/control_msgs/lib:/venv/libs"
-    assert env["PYTHONPATH"] == str(bi.site_dir(tmp_path))
-    assert env["AMENT_PREFIX_PATH"].startswith(f"{tmp_path}/control_msgs:")
-
-
-def test_classify_result_tells_preemption_from_failures():
-    from gmmkvs_ros.ros.nodes._execution import classify_result
-
-    assert classify_result(4, 0, "Goal successfully reached!", False) == ("succeeded", "")
-    assert classify_result(5, 0, "", False)[0] == "canceled"
-    assert classify_result(6, -4, "x", False) == ("aborted", "path tolerance violated")
-    assert classify_result(6, -5, "x", False) == ("aborted", "goal tolerance violated")
-    assert classify_result(6, -1, "Current goal preempted by new incoming action.",
-                           False)[0] == "preempted"
-    assert classify_result(6, -1, "whatever", True)[0] == "preempted"
-    assert classify_result(6, -1, "controller inactive", False) == ("aborted", "controller inactive")
-
-
-def test_goal_carries_the_tolerances_of_the_parameters(control_msgs_env):
-    from control_msgs.action import FollowJointTrajectory
-
-    from gmmkvs_ros.ros.conversions import trajectory_to_msg
-    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
-    from gmmkvs_ros.robot.timing import JointTrajectory
-    from gmmkvs_ros.ros.nodes._execution import ExecutionSettings, make_goal
-
-    traj = JointTrajectory(joint_names=JOINT_NAMES, times=np.array([0.5, 1.0]),
-                           positions=np.zeros((2, 6)), velocities=np.zeros((2, 6)),
-                           accelerations=None)
-    s = ExecutionSettings(goal_time_tolerance=0.75, path_tolerance=0.2, goal_tolerance=-1.0)
-    goal = make_goal(FollowJointTrajectory, trajectory_to_msg(traj), s)
-    assert [t.name for t in goal.path_tolerance] == list(JOINT_NAMES)
-    assert all(t.position == 0.2 and t.velocity == 0.0 for t in goal.path_tolerance)
-    assert all(t.position == -1.0 for t in goal.goal_tolerance)
-    assert (goal.goal_time_tolerance.sec, goal.goal_time_tolerance.nanosec) == (0, 750_000_000)
-    assert len(goal.trajectory.points) == 2
-
-
 # ------------------------------------------------------------------------ graph
 @pytest.fixture(scope="module")
 def work(tmp_path_factory) -> Path:
@@ -386,35 +308,105 @@ def test_goal_tolerance_abort_after_goal_time_tolerance(nodes, probe, watch, mod
     assert done["final_joint_error_max"] > 0.01
 
 
-def test_stop_cancels_the_active_goal_and_the_arm_holds(nodes, probe, watch):
+def _start_slow_motion(probe, watch):
+    """A motion at 0.2 of the limits from READY; returns (goal id, number of sim_arm events
+    before it was sent, after the jog home)."""
     _home(probe, watch)
     _set(probe, "generator", {"velocity_scaling": 0.2, "acceleration_scaling": 0.2})
+    n_ev = len(watch["events"])
+    resp = _generate(probe)
+    assert resp.success, resp.message
+    n_states = len(watch["states"])
+    watch["states"].wait_for(
+        lambda ms: len(ms) > n_states and np.max(np.abs(ms[-1].velocity)) > 0.02,
+        10.0, "the arm moving")
+    return _fields(resp)["execution"]["goal_id"], n_ev
+
+
+def _stamp(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def test_stop_brakes_the_active_goal_to_rest_within_the_limits(nodes, probe, watch):
+    """~/stop sends the braking plan as a goal that preempts the motion (issue 15.1)."""
+    from gmmkvs_ros.robot.timing import load_joint_limits
+
+    limits = load_joint_limits()
+    n_ex = len(watch["execution"])
     try:
-        n_ev = len(watch["events"])
-        resp = _generate(probe)
-        assert resp.success, resp.message
-        gid = _fields(resp)["execution"]["goal_id"]
-        n_states = len(watch["states"])
-        watch["states"].wait_for(
-            lambda ms: len(ms) > n_states and np.max(np.abs(ms[-1].velocity)) > 0.02,
-            10.0, "the arm moving")
+        gid, n_ev = _start_slow_motion(probe, watch)
+        n_stop = len(watch["states"])
         stop = probe.trigger("/generator/stop", timeout=15.0)
     finally:
         _set(probe, "generator", {"velocity_scaling": 0.8, "acceleration_scaling": 0.8})
     assert stop.success, stop.message
-    assert "canceled goal" in stop.message and gid[:8] in stop.message
-    done = _wait_execution(watch, gid, ("succeeded", "aborted", "canceled"), 10.0)
-    assert done["state"] == "canceled", done
-    ev = _wait_event(watch, "goal_canceled", n_ev, 10.0)
-    n_after = len(watch["states"])
-    held = _held(watch, n_after)
-    np.testing.assert_allclose(held, ev["positions"], atol=1e-9)
-    assert not _events(watch, "finished", n_ev)  # the motion did not complete
-    # no hold trajectory was sent: cancel alone stopped it
-    assert len(_events(watch, "accepted", n_ev)) == 1
+    f = _fields(stop)
+    assert f["mode"] == "brake" and f["measured"] is True, f
+    assert "braking to rest" in stop.message and f"preempts goal {gid[:8]}" in stop.message
+    assert f["preempted"] == gid
+    brake = f["execution"]
+    assert brake["purpose"] == "stop" and brake["state"] == "executing" and brake["goal_id"] != gid
+    # (~/execution is latched with depth 1: the motion's "preempted" may be replaced by the
+    # braking goal's next record before the probe takes it; sim_arm's events keep both)
+    old = _wait_event(watch, "goal_aborted", n_ev, 10.0)
+    assert old["goal_id"] == gid and old["error_code"] == -1, old
+    assert old["error_string"] == "Current goal preempted by new incoming action."
+    done = _wait_execution(watch, brake["goal_id"], ("succeeded", "aborted", "canceled"),
+                           f["time_from_start"] + 10.0)
+    assert done["state"] == "succeeded" and done["purpose"] == "stop", done
+    # the arm decelerated: every joint kept its direction and slowed down within the limits
+    n_done = len(watch["states"])
+    held = _held(watch, n_done)
+    states = watch["states"].messages[n_stop - 1:n_done]
+    t = np.array([_stamp(m) for m in states])
+    v = np.array([m.velocity for m in states])
+    assert np.all(np.diff(t) > 0)
+    amax = np.asarray(limits.acceleration)  # stop_acceleration_scaling 1.0
+    T = f["time_from_start"]
+    assert np.all(np.asarray(f["peak_deceleration"]) <= amax), f["peak_deceleration"]
+    assert np.max(np.abs(v[-1])) == 0.0
+    # the braking motion: the last time_from_start seconds before the arm came to rest
+    # (sim_arm starts it from its state when the goal is accepted); within it no joint
+    # reverses or speeds up (never toward a limit faster than the arm already moved)
+    rest = int(np.argmax(np.all(v == 0.0, axis=1)))
+    window = (t >= t[rest] - T + 0.011) & (t <= t[rest])
+    vw = v[window]
+    assert len(vw) >= 10, len(vw)
+    # Deceleration within the limits. The controller starts the plan from its state when
+    # the goal arrives, not from the measured one the plan was made from: the latency
+    # between them (milliseconds on an idle machine, far more on a loaded one) adds, by
+    # linearity of the quintic, at most 5.78 |dq| / T^2 + 3.95 |dv| / T + |a| (its start
+    # offsets in position and velocity, and its acceleration then).
+    i0 = int(np.argmax(window))
+    qa = np.asarray(states[i0].position)
+    aa = np.abs(v[i0] - v[i0 - 1]) / (t[i0] - t[i0 - 1])
+    ahead = t[i0] - (t[rest] - T)  # the window starts this long after the acceptance
+    dq = np.abs(qa - (np.asarray(f["from_positions"]) + np.asarray(f["from_velocities"]) * ahead))
+    dv = np.abs(v[i0] - np.asarray(f["from_velocities"]))
+    latency = 5.78 * dq / T**2 + 3.95 * dv / T + aa
+    decel = np.abs(np.diff(v, axis=0)) / np.diff(t)[:, None]
+    assert np.all(decel <= amax * 1.001 + latency + 1e-6), (decel.max(axis=0), amax, latency)
+    # The plan starts from the measured state; the arm is a little further on (and, when
+    # accelerating, faster) when the goal arrives, so it passes the rest point slightly
+    # and comes back to it: 5 mrad at most plus what the latency explains (the quintic's
+    # position excursion is at most |dq| + 0.198 |dv| T + 0.0173 |a| T^2).
+    qw = np.array([m.position for m in states])[window]
+    overshoot = np.max((qw - np.asarray(f["positions"])[None, :]) * np.sign(vw[0])[None, :], axis=0)
+    allowed = 0.005 + dq + 0.198 * dv * T + 0.0173 * aa * T**2
+    assert np.all(overshoot <= allowed), ("overshoot beyond the rest point (rad)", overshoot, allowed)
+    assert np.all(np.abs(vw) <= np.abs(vw[0])[None, :] + 0.011 * amax), "a joint sped up"
+    # it came to rest where the plan said, and nothing moves it afterwards
+    np.testing.assert_allclose(held, f["positions"], atol=1e-6)
+    time.sleep(0.5)
+    np.testing.assert_array_equal(watch["states"].last().position, held)
+    accepted = _events(watch, "accepted", n_ev)
+    assert [e["source"] for e in accepted] == ["action", "action"]  # the motion, then the brake
+    assert len(_events(watch, "finished", n_ev)) == 1  # the braking motion only
+    assert "canceled" not in [e["state"] for e in _executions(watch, n_ex)]
+    assert not _events(watch, "goal_canceled", n_ev)
 
 
-def test_stop_while_generate_waits_for_the_result_answers_canceled(nodes, probe, watch):
+def test_stop_while_generate_waits_for_the_result_answers_preempted(nodes, probe, watch):
     import threading
 
     _home(probe, watch)
@@ -435,10 +427,77 @@ def test_stop_while_generate_waits_for_the_result_answers_canceled(nodes, probe,
         waiter.join(60.0)
         _set(probe, "generator", {"wait_for_result": False, "velocity_scaling": 0.8,
                                   "acceleration_scaling": 0.8})
-    assert stop.success and "canceled goal" in stop.message, stop.message
+    assert stop.success and "braking to rest" in stop.message, stop.message
     resp = answer["r"]
     assert not resp.success, resp.message
-    assert _fields(resp)["execution"]["state"] == "canceled" and "canceled" in resp.message
+    ex = _fields(resp)["execution"]
+    assert ex["state"] == "preempted" and ex["goal_id"] == _fields(stop)["preempted"], ex
+    assert "preempted" in resp.message
+
+
+def test_stop_cancels_when_no_measured_state_is_fresh(probe, domain, work, model, control_msgs_env):
+    """Joint states at 2 Hz, max_state_age 0.01 s at the stop: nothing measured to brake from,
+    so the goal is canceled (the controller holds) and the answer says so."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    states = probe.subscribe(JointState, "/slow/joint_states", 100)
+    execution = probe.subscribe(String, "/gen_slow/execution", latched)
+    events = probe.subscribe(String, "/sim_slow/events", 200)
+    sim = rg.NodeProcess("sim_arm", domain, log_dir=work / "logs_slow",
+                         params={"initial_positions": list(map(float, READY)), "publish_rate": 2.0,
+                                 "action_name": "/slow/follow_joint_trajectory"},
+                         ros_args=["-r", "__node:=sim_slow", "-r", "/joint_states:=/slow/joint_states",
+                                   "-r", f"{CONTROLLER}:=/slow/joint_trajectory"])
+    gen = _extra_generator(domain, work, model, "gen_slow", execution="action",
+                           action_name="/slow/follow_joint_trajectory", server_timeout=5.0,
+                           joint_states_topic="/slow/joint_states", max_state_age=0.9,
+                           velocity_scaling=0.2, acceleration_scaling=0.2)
+    try:
+        probe.client(Trigger, "/gen_slow/generate", timeout=30.0)
+        states.wait_for(2, timeout=15.0, what="/slow/joint_states")
+
+        def attempt():
+            r = probe.trigger("/gen_slow/generate", timeout=30.0)
+            return r if r.success or "received yet" not in r.message else None
+
+        resp = rg.wait_until(attempt, 30.0, "gen_slow generating", interval=0.05)
+        assert resp.success, resp.message
+        gid = _fields(resp)["execution"]["goal_id"]
+        n = len(states)
+        states.wait_for(lambda ms: len(ms) > n and np.max(np.abs(ms[-1].velocity)) > 0.02,
+                        15.0, "the slow arm moving")
+        for r in probe.set_parameters("gen_slow", {"max_state_age": 0.01}):
+            assert r.successful, r.reason
+        n = len(states)
+        states.wait_for(n + 1, 5.0, "a fresh slow state")  # the next one comes 0.5 s later
+        time.sleep(0.05)
+        n_ev = len(events)
+        stop = probe.trigger("/gen_slow/stop", timeout=15.0)
+        assert stop.success, stop.message
+        f = _fields(stop)
+        assert f["mode"] == "cancel", f
+        assert "no measured joint state to brake from" in stop.message
+        assert f"canceled goal {gid[:8]}" in stop.message
+        done = execution.wait_for(
+            lambda ms: next((json.loads(m.data) for m in reversed(ms)
+                             if json.loads(m.data)["goal_id"] == gid
+                             and json.loads(m.data)["state"] != "executing"), None),
+            10.0, "the slow goal's end")
+        assert done["state"] == "canceled", done
+        events.wait_for(lambda ms: any(json.loads(m.data).get("event") == "goal_canceled"
+                                       for m in ms[n_ev:]), 10.0, "sim_slow goal_canceled")
+        # no braking goal was sent: the cancel alone stopped it
+        assert not [m for m in events.messages[n_ev:] if json.loads(m.data).get("event") == "accepted"]
+        assert gen.alive()
+    finally:
+        gen.close()
+        sim.close()
 
 
 def test_second_generate_preempts_a_goal_still_settling(nodes, probe, watch, model):

@@ -300,3 +300,153 @@ def test_check_agrees_with_the_oracle_on_perturbed_plans(with_acc):
             seen[code] += 1
     # the cases cover every verdict
     assert compared > 60 and all(n > 0 for n in seen.values()), seen
+
+
+# ------------------------------------------------------------ mutation-found gaps (issue 15.6)
+def test_plan_reports_its_peak_deceleration_and_names_bad_inputs():
+    v = np.array([1.0, -0.5, 0.0, 0.2, 0.0, -2.0])
+    plan = braking_plan(READY, v, LIM)
+    np.testing.assert_allclose(plan.peak_deceleration, 1.5 * np.abs(v) / plan.duration, rtol=1e-12)
+    assert np.all(plan.peak_deceleration <= LIM.acceleration)
+    with pytest.raises(ValueError, match="q and v must have 6 values each"):
+        braking_plan(READY[:5], np.zeros(6), LIM)
+    with pytest.raises(ValueError, match="q and v must have 6 values each"):
+        braking_plan(READY, np.zeros(5), LIM)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="min_duration must be > 0 s"):
+            braking_plan(READY, v, LIM, min_duration=bad)
+
+
+def test_check_refuses_missing_or_misshapen_arrays_and_non_numbers():
+    v = np.array([1.0, 0, 0, 0, 0, 0])
+    good = braking_plan(READY, v, LIM).trajectory
+    names = tuple(LIM.joint_names)
+    cases = {
+        "shape: velocities missing": JointTrajectory(names, good.times, good.positions, None),
+        "shape: positions has shape": JointTrajectory(names, good.times, good.positions[:, :5],
+                                                      good.velocities, good.accelerations),
+        "shape: accelerations has shape": JointTrajectory(names, good.times, good.positions,
+                                                          good.velocities, np.zeros((2, 6))),
+        # a None among the values reads as NaN, not as a crash
+        "non_finite: NaN or inf in positions": JointTrajectory(
+            names, good.times, [[None] + list(good.positions[0, 1:])], good.velocities,
+            good.accelerations),
+    }
+    for want, traj in cases.items():
+        report = check_braking(traj, READY, v, LIM)
+        assert report.ok is False and report.reasons and report.reasons[0].startswith(want), (want, report)
+    # times given as a column are read as the flat list they are (decreasing: refused)
+    z = np.zeros((2, 6))
+    column = JointTrajectory(names, np.array([[0.5], [0.4]]), np.vstack([READY] * 2), z, z.copy())
+    assert check_braking(column, READY, np.zeros(6), LIM).reasons == [
+        "times: time_from_start must be finite, > 0 and increasing"]
+
+
+def test_check_finds_reversal_and_drift_in_the_first_segment_of_several():
+    """The later segments hold still: only the first one (from the state) misbehaves."""
+    names = tuple(LIM.joint_names)
+    v = np.array([0.5, 0, 0, 0, 0, 0])
+    behind = READY - np.r_[0.05, 0.0, 0.0, 0.0, 0.0, 0.0]  # behind the moving joint 0
+    drifted = READY + np.r_[0.0, 0.01, 0.0, 0.0, 0.0, 0.0]  # joint 1 is at rest in the state
+    z = np.zeros((2, 6))
+    for stop, code in ((behind, "reversal"), (drifted, "drift")):
+        target = stop if code == "reversal" else READY + 0.5 * v * 2.0 + (drifted - READY)
+        traj = JointTrajectory(names, np.array([2.0, 2.5]), np.vstack([target] * 2), z, None)
+        report = check_braking(traj, READY, v, LIM)
+        assert code in {r.split(":")[0] for r in report.reasons}, (code, report.reasons)
+
+
+def _cubic_speedup_stop(ratio_to_slack):
+    """A one-point cubic stop of joint 0 from v = 0.01 rad/s whose largest v * a is
+    ``ratio_to_slack`` x the check's rounding slack rel_tol (|v| + v_lim) a_max."""
+    from gmmkvs_ros.robot.gate import _cubic_coeffs, _polyval
+
+    v0, T = 0.01, 2.0
+    slack = 1e-6 * (v0 + LIM.velocity[0]) * LIM.acceleration[0]
+    tau = np.linspace(0.0, T, 201)[:, None]
+
+    def peak(extra):
+        p1 = np.array([[READY[0] + 0.5 * v0 * T + extra]])
+        c = _cubic_coeffs(np.array([[READY[0]]]), np.array([[v0]]), p1, np.zeros((1, 1)),
+                          np.array([T]))
+        return float(np.max(_polyval(c, tau, 1) * _polyval(c, tau, 2)))
+
+    lo, hi = 0.0, 0.01  # peak(extra) grows with the stop point moved on by extra
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if peak(mid) < ratio_to_slack * slack else (lo, mid)
+    q_stop = READY.copy()
+    q_stop[0] += 0.5 * v0 * T + lo
+    v = np.r_[v0, np.zeros(5)]
+    z = np.zeros((1, 6))
+    return JointTrajectory(tuple(LIM.joint_names), np.array([T]), q_stop[None], z, None), v
+
+
+@pytest.mark.parametrize("ratio, accepted", [(0.5, True), (2.0, False)])
+def test_speed_increase_is_judged_against_its_documented_rounding_slack(ratio, accepted):
+    traj, v = _cubic_speedup_stop(ratio)
+    report = check_braking(traj, READY, v, LIM)
+    assert ("speed_increase" not in {r.split(":")[0] for r in report.reasons}) is accepted, report
+
+
+@pytest.mark.parametrize("sign", [+1, -1])
+def test_notes_and_reasons_name_the_joint_side_and_numbers(sign):
+    q = READY.copy()
+    q[1] = sign * (LIM.upper[1] + 0.01) if sign > 0 else LIM.lower[1] - 0.01  # outside already
+    q[4] = (LIM.upper[4] - 0.1) if sign > 0 else (LIM.lower[4] + 0.1)
+    v = np.zeros(6)
+    v[4] = sign * 2.0  # rests 0.5 * 2 * T past 0.1 rad: beyond the limit
+    plan = braking_plan(q, v, LIM)
+    stop4 = q[4] + 0.5 * v[4] * plan.duration
+    side, lim = ("upper", LIM.upper[4]) if sign > 0 else ("lower", LIM.lower[4])
+    assert plan.notes == [
+        f"upperArm_joint starts outside its limits at {q[1]:.4f} rad ([{LIM.lower[1]}, {LIM.upper[1]}])",
+        f"wrist2_joint comes to rest at {stop4:.4f} rad, {abs(stop4 - lim):.4f} rad past its "
+        f"{side} limit {lim}: braking harder would exceed its acceleration limit; the driver's "
+        "limits and the emergency stop must catch it"]
+    half = plan.duration / 2  # the same profile in half the time: twice the deceleration
+    short = _one_point(q + 0.5 * v * half, half)
+    report = check_braking(short, q, v, LIM)
+    peak = 1.5 * 2.0 / half
+    acc = [r for r in report.reasons if r.startswith("acceleration_limit")]
+    assert acc and acc[0].startswith(f"acceleration_limit: wrist2_joint reaches {peak:.4g} rad/s^2 = "
+                                     f"{peak / LIM.acceleration[4]:.3f} x its limit "
+                                     f"{LIM.acceleration[4]:.4g} while braking"), acc
+    assert report.max_acceleration_ratio == pytest.approx(peak / LIM.acceleration[4], rel=1e-6)
+
+
+def test_final_acceleration_alone_is_not_at_rest():
+    v = np.array([1.0, 0, 0, 0, 0, 0])
+    good = braking_plan(READY, v, LIM)
+    a_end = np.zeros(6)
+    a_end[3] = 0.01
+    report = check_braking(_one_point(good.stop_positions, good.duration, a_end=a_end), READY, v, LIM)
+    assert "final_state" in {r.split(":")[0] for r in report.reasons}, report
+
+
+def test_a_still_joint_drifting_backwards_is_drift_not_reversal():
+    v = np.array([1.0, 0, 0, 0, 0, 0])
+    good = braking_plan(READY, v, LIM)
+    report = check_braking(_one_point(good.stop_positions - np.r_[0, 0.01, 0, 0, 0, 0], good.duration),
+                           READY, v, LIM)
+    codes = {r.split(":")[0] for r in report.reasons}
+    assert "drift" in codes and "reversal" not in codes, report
+
+
+def test_acceleration_exactly_at_the_limit_is_accepted():
+    v = np.array([0.0, 0, 2.0, 0, 0, 0])
+    T = 1.5 * 2.0 / LIM.acceleration[2]  # the quartic's peak 1.5 |v| / T is the limit
+    for scale, ok in ((1.0 + 1e-9, True), (1.0 / (1.0 + 3e-6), False)):
+        report = check_braking(_one_point(READY + 0.5 * v * T * scale, T * scale), READY, v, LIM)
+        assert report.ok is ok, (scale, report)
+
+
+def test_bad_state_and_times_are_reasons_not_crashes():
+    v = np.array([1.0, 0, 0, 0, 0, 0])
+    good = braking_plan(READY, v, LIM).trajectory
+    report = check_braking(good, READY[:5], v, LIM)
+    assert not report.ok and report.reasons[0].startswith("shape: q and v must have 6 values")
+    no_time = JointTrajectory(good.joint_names, [None], good.positions, good.velocities,
+                              good.accelerations)
+    assert check_braking(no_time, READY, v, LIM).reasons == [
+        "times: time_from_start must be finite, > 0 and increasing"]

@@ -355,3 +355,194 @@ def test_acceptance_is_exactly_ratio_at_most_one(seed, code, ratio, period, with
         assert rep.ok, (ratio, rep.reasons)
     else:
         assert not rep.ok and code in rep.codes, (ratio, rep.reasons)
+
+
+# ------------------------------------------------------------ mutation-found gaps (issue 15.6)
+def test_max_abs_quadratic_finds_the_interior_extremum():
+    from gmmkvs_ros.robot.gate import _max_abs_quadratic
+
+    rng = np.random.default_rng(3)
+    q0, q1, q2 = (rng.normal(0.0, 2.0, (8, 6)) for _ in range(3))
+    q1[0, 0], q2[0, 0], q0[0, 0] = -4.0, 2.0, 1.0  # minimum -1 at tau = 1, inside [0, 2]
+    h = np.full((8, 1), 2.0)
+    tau = np.linspace(0.0, 2.0, 20001)[:, None, None]
+    dense = np.abs(q0 + q1 * tau + q2 * tau * tau).max(axis=0)
+    got = _max_abs_quadratic(q0, q1, q2, h)
+    np.testing.assert_allclose(got, dense, rtol=1e-6, atol=1e-9)
+    assert got[0, 0] == pytest.approx(1.0)
+
+
+def test_min_limit_distance_is_per_joint():
+    """Asymmetric limits: the closest approach is joint 2's, 0.3 rad below its upper limit."""
+    lim = dataclasses.replace(LIM, lower=np.array([-3.0, -1.0, -2.0, -3.0, -3.0, -3.0]),
+                              upper=np.array([3.0, 1.0, 1.2, 3.0, 3.0, 3.0]))
+    q = np.array([0.0, 0.5, 0.9, -1.0, 2.0, 0.0])
+    z = np.zeros((2, 6))
+    hold = JointTrajectory(JOINT_NAMES, np.array([0.5, 1.0]), np.vstack([q, q]), z, z.copy())
+    rep = validate_joint_trajectory(hold, lim, q)
+    assert rep.ok, rep.reasons
+    assert rep.min_limit_distance == pytest.approx(0.3, abs=1e-12)
+    q2 = np.array([0.0, -0.9, 0.0, 0.0, 0.0, 0.0])  # now joint 1, 0.1 above its lower limit
+    hold2 = dataclasses.replace(hold, positions=np.vstack([q2, q2]))
+    rep2 = validate_joint_trajectory(hold2, lim, q2, position_margin=0.05)
+    assert rep2.min_limit_distance == pytest.approx(0.1, abs=1e-12)
+
+
+@pytest.mark.parametrize("with_acc", [False, True])
+@pytest.mark.parametrize("sign", SIDES)
+def test_position_limit_between_waypoints_inside_the_margin(sign, with_acc):
+    """Every waypoint is inside the margin; the interpolation between two of them is not."""
+    j = 2
+    edge = (LIM.upper[j] - LIM.position_margin) if sign > 0 else (LIM.lower[j] + LIM.position_margin)
+    q = READY.copy()
+    q[j] = edge - sign * 0.01
+    P = np.repeat(q[None], 3, 0)
+    V = np.zeros((3, 6))
+    V[1, j] = sign * 0.2  # passes the middle waypoint moving outwards: overshoots past it
+    A = np.zeros((3, 6)) if with_acc else None
+    tr = JointTrajectory(JOINT_NAMES, np.array([0.5, 1.0, 1.5]), P, V, A)
+    kw = dict(velocity_scaling=1.0, acceleration_scaling=1.0)
+    rep = validate_joint_trajectory(tr, LIM, q, **kw)
+    assert rep.codes == {"position_limit"}, rep.reasons  # overshoot 0.2 x 0.5 x 4/27 > 0.01
+    small = dataclasses.replace(tr, velocities=V / 4)    # 0.0037 rad: stays inside
+    assert validate_joint_trajectory(small, LIM, q, **kw).ok
+
+
+def test_ratios_are_nan_when_the_times_are_invalid():
+    import math
+
+    for times in ([0.0, 0.5], [0.5, 0.4]):
+        rep = validate_joint_trajectory(_hold(times, True), LIM, READY)
+        assert "times" in rep.codes
+        assert math.isnan(rep.max_velocity_ratio) and math.isnan(rep.max_acceleration_ratio)
+        assert math.isnan(rep.min_limit_distance)
+
+
+@pytest.mark.parametrize("code", ["velocity_limit", "acceleration_limit"])
+def test_the_reason_names_the_joint_over_its_own_limit(code):
+    """Joint 0 (smaller limits) is just over; joint 4 is far faster in rad/s but within its
+    larger limits: the reason names joint 0."""
+    delta = np.zeros(6)
+    delta[0], delta[4] = 0.6, 0.6 * 1.2
+    m = min_jerk_motion(READY, delta)
+    vpeak, apeak, _, _ = m.extremes()
+    velocity = code == "velocity_limit"
+    peak, limit = (vpeak, LIM.velocity) if velocity else (apeak, LIM.acceleration)
+    # joint 0 at 1.001 x its limit; joint 4 at 1.001 x 1.2 x limit_0 / limit_4 < 1
+    scale = peak[0] / limit[0] / 1.001
+    assert peak[4] / (limit[4] * scale) < 1.0 < peak[4] * limit[4] / (peak[0] * limit[0])
+    kw = {"velocity_scaling": 1.0, "acceleration_scaling": 1.0}
+    kw["velocity_scaling" if velocity else "acceleration_scaling"] = scale
+    rep = m.gate(**kw)
+    assert code in rep.codes
+    text = next(r for r in rep.reasons if r.startswith(code))
+    assert text.startswith(f"{code}: {JOINT_NAMES[0]} reaches"), text
+
+
+def test_none_values_read_as_non_finite_not_as_a_crash():
+    m = one_joint(0, +1, True, False)
+    pos = m.traj.positions.tolist()
+    pos[3][2] = None
+    rep = validate_joint_trajectory(dataclasses.replace(m.traj, positions=pos), LIM, m.q_now)
+    assert rep.codes == {"non_finite"}, rep.reasons
+    rep = validate_joint_trajectory(m.traj, LIM, [None] + list(m.q_now[1:]))
+    assert rep.codes == {"non_finite"}, rep.reasons
+
+
+def test_reason_texts_name_the_joint_the_point_and_the_numbers():
+    """Users act on the text: each reason names what is wrong where, with its numbers."""
+    rep = validate_joint_trajectory(_hold([0.2, 0.4, 0.3, 0.5]), LIM, READY)
+    assert rep.reasons == ["times: time_from_start not strictly increasing at point 2"]
+    rep = validate_joint_trajectory(_hold([0.0, 0.5]), LIM, READY)
+    assert rep.reasons[0].startswith("times: first time_from_start is 0 s; it must be > 0")
+    q = READY.copy()
+    q[3] = LIM.lower[3] - 0.25  # wrist1 measured below its lower limit
+    rep = validate_joint_trajectory(_hold([0.5, 1.0]), LIM, q)
+    start = [r for r in rep.reasons if r.startswith("start: measured")]
+    assert start == [f"start: measured wrist1_joint = {q[3]:.4f} rad is outside its limits "
+                     f"[{LIM.lower[3]}, {LIM.upper[3]}]; move the arm back inside by hand first"]
+    q = READY.copy()
+    q[1] += 0.004
+    q[4] -= 0.03  # the largest deviation, on wrist2
+    rep = validate_joint_trajectory(_hold([0.5, 1.0]), LIM, q)
+    assert rep.reasons == [f"start: first point is 0.0300 rad from the measured wrist2_joint "
+                           f"(tolerance {LIM.start_tolerance}); plan from the measured state or "
+                           "add an approach segment"]
+    m = one_joint(0, +1, True, False)
+    V = m.traj.velocities.copy()
+    V[-1, 2] = -0.25
+    A = m.traj.accelerations.copy()
+    A[-1, 5] = 0.5
+    rep = dataclasses.replace(m, traj=dataclasses.replace(m.traj, velocities=V, accelerations=A)).gate()
+    assert "final_velocity: last point velocity 0.25 rad/s is not zero (the controller rejects " \
+           "it); end the trajectory at rest" in rep.reasons
+    assert "final_acceleration: last point acceleration 0.5 rad/s^2 is not zero; end the " \
+           "trajectory at rest" in rep.reasons
+    P = m.traj.positions.copy()
+    P[:, 0] += LIM.upper[0] - LIM.position_margin - P[-1, 0] + 0.125  # 0.125 rad past the margin
+    far = dataclasses.replace(m.traj, positions=P)
+    rep = validate_joint_trajectory(far, LIM, P[0], velocity_scaling=1.0, acceleration_scaling=1.0)
+    assert rep.reasons == [f"position_limit: the motion leaves [lower + {LIM.position_margin}, "
+                           f"upper - {LIM.position_margin}] by 0.125 rad; keep the path away "
+                           "from the joint limits"]
+    names = JOINT_NAMES[:5] + ("elbow",)
+    rep = validate_joint_trajectory(dataclasses.replace(m.traj, joint_names=names), LIM, m.q_now)
+    assert rep.reasons == [f"joint_names: {names} must name exactly the 6 joints {JOINT_NAMES}, "
+                           "each once (the controller refuses partial or unknown joints)"]
+    rep = validate_joint_trajectory(dataclasses.replace(m.traj, velocities=m.traj.velocities[:-1]),
+                                    LIM, m.q_now)
+    n = len(m.traj.times)
+    assert rep.reasons == [f"shape: velocities has shape ({n - 1}, 6), expected ({n}, 6)"]
+    t = m.traj.times.copy()
+    t[2] = np.nan
+    P = m.traj.positions.copy()
+    P[1, 1] = np.inf
+    bad = dataclasses.replace(m.traj, times=t, positions=P)
+    rep = validate_joint_trajectory(bad, LIM, m.q_now, current_velocities=np.r_[np.nan, np.zeros(5)])
+    assert rep.reasons == ["non_finite: NaN or inf in times, positions, current state"]
+
+
+def test_repeated_time_later_on_is_named_at_its_point():
+    rep = validate_joint_trajectory(_hold([0.2, 0.4, 0.4, 0.5]), LIM, READY)
+    assert rep.reasons == ["times: time_from_start not strictly increasing at point 2"]
+
+
+@pytest.mark.parametrize("side", ["upper", "lower"])
+def test_measured_exactly_at_a_hard_limit_is_not_outside_it(side):
+    q = READY.copy()
+    q[2] = getattr(LIM, side)[2]
+    rep = validate_joint_trajectory(_hold([0.5, 1.0]), LIM, q, start_tolerance=5.0)
+    assert not [r for r in rep.reasons if r.startswith("start: measured")], rep.reasons
+
+
+def test_a_start_inside_the_margin_bounds_only_the_first_segment():
+    """The arm starts 5 mrad from the upper limit (inside the 20 mrad margin); the segments
+    after the first are held to the margin, not to where the arm started."""
+    j = 2
+    q = READY.copy()
+    q[j] = LIM.upper[j] - 0.005
+    P = np.repeat(q[None], 3, 0)
+    P[:, j] = q[j] - 0.009
+    V = np.zeros((3, 6))
+    V[1, j] = 0.1  # overshoots to ~6.6 mrad from the limit between the waypoints
+    tr = JointTrajectory(JOINT_NAMES, np.array([0.5, 1.0, 1.5]), P, V, None)
+    rep = validate_joint_trajectory(tr, LIM, q, velocity_scaling=1.0, acceleration_scaling=1.0)
+    text = next(r for r in rep.reasons if r.startswith("position_limit"))
+    excess = float(text.split(" by ")[1].split(" rad")[0])
+    # the waypoints are 6 mrad past the margin, the overshoot 13.4 mrad, the start 15 mrad
+    assert 0.012 < excess < 0.015, text
+
+
+def test_the_gate_divides_by_no_zero():
+    """A quartic segment (quintic term exactly 0) has a linear jerk: no warning, no NaN."""
+    import warnings
+
+    q = READY.copy()
+    P, V, A = q[None].copy(), np.zeros((1, 6)), np.zeros((1, 6))
+    P[0, 0] += 0.5  # from v = 1 over 1 s: c5 = (12 * 0.5 - 6 * 1) / 2 = 0 exactly
+    v_now = np.r_[1.0, np.zeros(5)]
+    tr = JointTrajectory(JOINT_NAMES, np.array([1.0]), P, V, A)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rep = validate_joint_trajectory(tr, LIM, q, current_velocities=v_now, start_tolerance=1.0)
+    assert rep.max_acceleration_ratio == pytest.approx(1.5 / (LIM.acceleration[0] * LIM.acceleration_scaling))

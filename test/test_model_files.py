@@ -152,7 +152,7 @@ def test_bad_model_file_refused_for_its_reason(saved, tmp_path, case, kind):
     # the reason follows the path directly (a pattern ending in $ is the whole reason)
     assert re.match(re.escape(f"{bad}: ") + f"(inconsistent model file \\()?{match}",
                     str(info.value)), info.value
-    assert isinstance(info.value, ValueError)
+    assert isinstance(info.value, OSError) and not isinstance(info.value, ValueError)
 
 
 @pytest.mark.parametrize("kind", KINDS)

@@ -21,6 +21,8 @@ from typing import Any
 
 import yaml
 
+from gmmkvs_ros.errors import DataError, StorageError
+
 __all__ = [
     "BagError",
     "BagWriteError",
@@ -45,7 +47,7 @@ _INFINITE = {"sec": 9223372036, "nsec": 854775807}
 _TYPESTORE = None
 
 
-class BagError(ValueError):
+class BagError(DataError, StorageError):
     """A bag cannot be written, read or recovered; the message names the path and the fix."""
 
 

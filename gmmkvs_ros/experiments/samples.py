@@ -34,12 +34,14 @@ import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from gmmkvs_ros.data.demos import Demonstration, write_demonstration
+from gmmkvs_ros.data.msg_yaml import joint_state_yaml, joint_trajectory_yaml
 from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.errors import ExperimentsError
 
 __all__ = [
     "DEFAULT_SEED",
@@ -52,8 +54,6 @@ __all__ = [
     "design_demonstrations",
     "make_samples",
     "synthesize_demonstration",
-    "joint_state_yaml",
-    "joint_trajectory_yaml",
 ]
 
 DEFAULT_SEED = 20250214
@@ -70,9 +70,19 @@ DEMO_SPACING_S = 95
 LIMIT_MARGIN = 0.5
 MIN_MANIPULABILITY = 0.03
 ENCODER_STEP = 2 * math.pi / 2**20
+_STATE_COMMENT = (
+    "sensor_msgs/msg/JointState: the AUBO-C5 at the start pose of demo_01.\n"
+    "ros2 topic pub --once /joint_states sensor_msgs/msg/JointState \"$(cat joint_state.yaml)\"")
+_TRAJECTORY_COMMENT = (
+    "trajectory_msgs/msg/JointTrajectory: demo_01's path, 10 waypoints a second,\n"
+    "last velocity zero, header stamp zero (= start now). The controller reaches the\n"
+    "first point in its time_from_start (3 s) from wherever the arm is, WITHOUT checking\n"
+    "velocity limits: on a real arm, move it to demo_01's start first (joint_state.yaml).\n"
+    "ros2 topic pub --once /joint_trajectory_controller/joint_trajectory \\\n"
+    "  trajectory_msgs/msg/JointTrajectory \"$(cat joint_trajectory.yaml)\"")
 
 
-class SampleError(ValueError):
+class SampleError(ExperimentsError, ValueError):
     """The sample design cannot be realised (IK failure, limit, singularity)."""
 
 
@@ -200,6 +210,45 @@ def _cartesian(design: SampleDesign, t: np.ndarray) -> tuple[np.ndarray, np.ndar
     return p + tremor * envelope[:, None], s
 
 
+def _solve_joints(design: SampleDesign, kin: ArmKinematics, pos: np.ndarray, s: np.ndarray,
+                  t: np.ndarray) -> tuple[np.ndarray, float]:
+    """Joint path (n, 6) placing the flange at ``pos`` (n, 3) pointing down with the design's
+    tilt at phase ``s`` (n,), IK warm-started sample to sample; and the largest residual."""
+    R_down = kin.fk(READY_Q)[:3, :3]
+    q = np.empty((len(pos), 6))
+    seed_q = READY_Q.copy()
+    worst_res = 0.0
+    for i in range(len(pos)):
+        T = np.eye(4)
+        T[:3, :3] = _rotation(design.tilt_axis, design.tilt_max * math.sin(math.pi * s[i])) @ R_down
+        T[:3, 3] = pos[i]
+        res = kin.ik(T, seed_q, max_iterations=200 if i == 0 else 50)
+        if not res.success:
+            raise SampleError(
+                f"demo_{design.index:02d}: IK failed at t={t[i]:.3f} s (residual {res.residual:.2e}); "
+                "change the seed or the design"
+            )
+        worst_res = max(worst_res, res.residual)
+        q[i] = res.q
+        seed_q = res.q
+    return q, worst_res
+
+
+def _check_joint_path(design: SampleDesign, kin: ArmKinematics, q: np.ndarray) -> tuple[float, float]:
+    """Smallest distance to a joint limit (rad) and manipulability of a joint path (n, 6);
+    SampleError if it jumps, comes near a limit or near a singularity."""
+    step = np.abs(np.diff(q, axis=0)).max()
+    if step > 0.02:
+        raise SampleError(f"demo_{design.index:02d}: IK jumped {step:.3f} rad between samples")
+    lim_gap = float(min((q - kin.lower).min(), (kin.upper - q).min()))
+    if lim_gap < LIMIT_MARGIN:
+        raise SampleError(f"demo_{design.index:02d}: comes {lim_gap:.3f} rad from a joint limit")
+    manip = min(kin.manipulability(q[i]) for i in range(0, len(q), 10))
+    if manip < MIN_MANIPULABILITY:
+        raise SampleError(f"demo_{design.index:02d}: manipulability {manip:.4f} (near a singularity)")
+    return lim_gap, manip
+
+
 def synthesize_demonstration(
     design: SampleDesign,
     kin: ArmKinematics | None = None,
@@ -239,32 +288,8 @@ def synthesize_demonstration(
     stamps = t0 + np.arange(n, dtype=np.int64) * period_ns + jitter
     t = (stamps - stamps[0]) / 1e9
     pos, s = _cartesian(design, t)
-    R_down = kin.fk(READY_Q)[:3, :3]
-    q = np.empty((n, 6))
-    seed_q = READY_Q.copy()
-    worst_res = 0.0
-    for i in range(n):
-        T = np.eye(4)
-        T[:3, :3] = _rotation(design.tilt_axis, design.tilt_max * math.sin(math.pi * s[i])) @ R_down
-        T[:3, 3] = pos[i]
-        res = kin.ik(T, seed_q, max_iterations=200 if i == 0 else 50)
-        if not res.success:
-            raise SampleError(
-                f"demo_{design.index:02d}: IK failed at t={t[i]:.3f} s (residual {res.residual:.2e}); "
-                "change the seed or the design"
-            )
-        worst_res = max(worst_res, res.residual)
-        q[i] = res.q
-        seed_q = res.q
-    step = np.abs(np.diff(q, axis=0)).max()
-    if step > 0.02:
-        raise SampleError(f"demo_{design.index:02d}: IK jumped {step:.3f} rad between samples")
-    lim_gap = float(min((q - kin.lower).min(), (kin.upper - q).min()))
-    if lim_gap < LIMIT_MARGIN:
-        raise SampleError(f"demo_{design.index:02d}: comes {lim_gap:.3f} rad from a joint limit")
-    manip = min(kin.manipulability(q[i]) for i in range(0, n, 10))
-    if manip < MIN_MANIPULABILITY:
-        raise SampleError(f"demo_{design.index:02d}: manipulability {manip:.4f} (near a singularity)")
+    q, worst_res = _solve_joints(design, kin, pos, s, t)
+    lim_gap, manip = _check_joint_path(design, kin, q)
     # driver stream: encoder quantisation + noise; velocity as a finite difference of the
     # clean path (the driver differentiates its encoder) plus noise
     q_meas = np.round((q + rng.normal(0.0, 1.5e-5, q.shape)) / ENCODER_STEP) * ENCODER_STEP
@@ -292,74 +317,6 @@ def synthesize_demonstration(
         "end_q": [round(float(x), 4) for x in q[-1]],
     }
     return demo, stamps + latency, info
-
-
-def _fmt(x: float, digits: int | None = 6) -> str:
-    return repr(float(x)) if digits is None else repr(round(float(x), digits))
-
-
-def joint_state_yaml(names: tuple[str, ...], positions: np.ndarray) -> str:
-    """A ``sensor_msgs/msg/JointState`` in the YAML ``ros2 topic pub`` takes."""
-    return (
-        "# sensor_msgs/msg/JointState: the AUBO-C5 at the start pose of demo_01.\n"
-        "# ros2 topic pub --once /joint_states sensor_msgs/msg/JointState \"$(cat joint_state.yaml)\"\n"
-        "header:\n  stamp: {sec: 0, nanosec: 0}\n  frame_id: ''\n"
-        f"name: [{', '.join(names)}]\n"
-        f"position: [{', '.join(_fmt(x) for x in positions)}]\n"
-        f"velocity: [{', '.join('0.0' for _ in positions)}]\n"
-        "effort: []\n"
-    )
-
-
-def joint_trajectory_yaml(
-    names: Sequence[str],
-    times: np.ndarray,
-    positions: np.ndarray,
-    velocities: np.ndarray | None = None,
-    accelerations: np.ndarray | None = None,
-    comment: str | None = None,
-    digits: int | None = 6,
-) -> str:
-    """A ``trajectory_msgs/msg/JointTrajectory`` in the YAML ``ros2 topic pub`` takes.
-
-    Parameters
-    ----------
-    names : sequence of str, length d
-    times : ndarray, shape (n,)
-        ``time_from_start`` of each point, s.
-    positions : ndarray, shape (n, d)
-    velocities, accelerations : ndarray, shape (n, d), optional
-    comment : str, optional
-        Lines put at the top as YAML comments (default: demo_01's sample note).
-    digits : int or None, default 6
-        Decimals kept; None writes every float exactly (shortest round-trip repr).
-    """
-    if comment is None:
-        comment = (
-            "trajectory_msgs/msg/JointTrajectory: demo_01's path, 10 waypoints a second,\n"
-            "last velocity zero, header stamp zero (= start now). The controller reaches the\n"
-            "first point in its time_from_start (3 s) from wherever the arm is, WITHOUT checking\n"
-            "velocity limits: on a real arm, move it to demo_01's start first (joint_state.yaml).\n"
-            "ros2 topic pub --once /joint_trajectory_controller/joint_trajectory \\\n"
-            "  trajectory_msgs/msg/JointTrajectory \"$(cat joint_trajectory.yaml)\""
-        )
-    lines = [f"# {c}" if c else "#" for c in comment.splitlines()]
-    lines += [
-        "header:",
-        "  stamp: {sec: 0, nanosec: 0}",
-        "  frame_id: ''",
-        f"joint_names: [{', '.join(names)}]",
-        "points:",
-    ]
-    for i, tt in enumerate(times):
-        ns = int(round(float(tt) * 1e9))
-        lines.append(f"- positions: [{', '.join(_fmt(x, digits) for x in positions[i])}]")
-        if velocities is not None:
-            lines.append(f"  velocities: [{', '.join(_fmt(x, digits) for x in velocities[i])}]")
-        if accelerations is not None:
-            lines.append(f"  accelerations: [{', '.join(_fmt(x, digits) for x in accelerations[i])}]")
-        lines.append(f"  time_from_start: {{sec: {ns // 1_000_000_000}, nanosec: {ns % 1_000_000_000}}}")
-    return "\n".join(lines) + "\n"
 
 
 def _sha256(path: Path) -> str:
@@ -424,14 +381,16 @@ def make_samples(
                          f"peak {info['peak_tool_speed_mps']} m/s")
         assert first is not None
         (tmp / "joint_state.yaml").write_text(
-            joint_state_yaml(first.joint_names, first.positions[0]), encoding="utf-8")
+            joint_state_yaml(first.joint_names, first.positions[0], _STATE_COMMENT),
+            encoding="utf-8")
         every = int(round(SAMPLE_RATE / 10))
         idx = np.r_[np.arange(0, first.n_samples - 1, every), first.n_samples - 1]
         vel = first.velocities[idx].copy()
         vel[-1] = 0.0
         (tmp / "joint_trajectory.yaml").write_text(
             joint_trajectory_yaml(first.joint_names, first.times[idx] + 3.0,
-                                  first.positions[idx], vel), encoding="utf-8")
+                                  first.positions[idx], vel, comment=_TRAJECTORY_COMMENT),
+            encoding="utf-8")
         for p in targets:
             if p.is_dir():
                 shutil.rmtree(p)

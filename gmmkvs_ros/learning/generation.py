@@ -13,11 +13,12 @@ import numpy as np
 
 from gmmkvs_ros.learning.errors import ModelInputError
 from gmmkvs_ros.learning.gmr import GMR
+from gmmkvs_ros.learning.params import TRAJECTORY_MODEL_CONSTRAINTS, constraint_message
 
 __all__ = ["blend_profile", "blended_path", "nearest_start_fraction", "BLENDS", "START_PHASES"]
 
-BLENDS = ("minjerk", "linear")
-START_PHASES = ("nearest", "zero")
+BLENDS = TRAJECTORY_MODEL_CONSTRAINTS["offset_blend"][0].options          # minjerk, linear
+START_PHASES = TRAJECTORY_MODEL_CONSTRAINTS["start_phase"][0].options     # nearest, zero
 # start_phase="nearest": phases searched (grid points over [0, max fraction]); a start
 # nearest the last 10 % still gets that last 10 % of the motion.
 _NEAREST_GRID = 181
@@ -41,7 +42,8 @@ def blend_profile(u: np.ndarray, kind: str = "minjerk") -> np.ndarray:
         return u * u * u * (10.0 + u * (-15.0 + 6.0 * u))
     if kind == "linear":
         return u
-    raise ModelInputError(f"offset_blend={kind!r} is not valid; use one of {BLENDS}")
+    raise ModelInputError(constraint_message("offset_blend", kind,
+                                             TRAJECTORY_MODEL_CONSTRAINTS["offset_blend"]))
 
 
 def nearest_grid(gmr: GMR, U: float) -> tuple[np.ndarray, np.ndarray]:

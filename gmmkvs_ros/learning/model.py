@@ -40,7 +40,6 @@ from sklearn.cluster import KMeans
 
 from gmmkvs_ros.learning.errors import ModelInputError, NotFittedError
 from gmmkvs_ros.learning.features import as_points, check_demonstrations, mixture_data
-from gmmkvs_ros.learning.generation import BLENDS as _BLENDS, START_PHASES as _START_PHASES
 from gmmkvs_ros.learning.generation import blended_path, nearest_grid, nearest_start_fraction
 from gmmkvs_ros.learning.gmr import GMR
 from gmmkvs_ros.learning.kselect import (
@@ -52,6 +51,7 @@ from gmmkvs_ros.learning.kselect import (
     standardize,
 )
 from gmmkvs_ros.learning.mixture import fit_em
+from gmmkvs_ros.learning.params import TRAJECTORY_MODEL_CONSTRAINTS, validate_params
 from gmmkvs_ros.learning.model_file import _is_int, read_model, write_model
 from gmmkvs_ros.learning.rollout import build_rollout
 from gmmkvs_ros.learning.stability import fit_stabilizer
@@ -60,14 +60,12 @@ __all__ = ["TrajectoryModel", "DEFAULT_MAX_STEPS", "PHASE_THETA_DIVISOR", "STATE
 
 #: rollout(n_steps=None) stops after this many steps at the latest.
 DEFAULT_MAX_STEPS = 100_000
-_MODES = ("state", "time", "phase")
 #: theta = SSE(k=1) / divisor for theta="auto" in mode="phase" (None chooses it): a
 #: component must buy 1 % of the phase-position data's spread instead of the 10 % of
 #: kselect.DEFAULT_THETA_DIVISOR; docs/accuracy.md gives the measurement behind it.
 PHASE_THETA_DIVISOR = 100.0
 #: generate() in state mode gives up after max_duration = this x duration_ by default.
 STATE_HORIZON_FACTOR = 10.0
-_K_METHODS = ("kvs", "elbow", "bic")
 
 class TrajectoryModel:
     """GMM over demonstrations with GMR generation (the paper's GMM-KVS).
@@ -177,6 +175,9 @@ class TrajectoryModel:
         self.offset_blend = offset_blend
         self.start_phase = start_phase
 
+    #: Accepted hyperparameter values (the one table the CLI and the learner node share).
+    _parameter_constraints = TRAJECTORY_MODEL_CONSTRAINTS
+
     _PARAMS = ("n_components", "k_max", "theta", "mode", "stabilize", "reg_covar",
                "random_state", "rule", "scale", "n_init", "velocity_window",
                "velocity_polyorder", "max_iter", "theta_divisor", "offset_blend",
@@ -192,48 +193,7 @@ class TrajectoryModel:
 
     # ------------------------------------------------------------------ validation
     def _validate_params(self) -> None:
-        nc = self.n_components
-        if isinstance(nc, str):
-            if nc not in _K_METHODS:
-                raise ModelInputError(
-                    f"n_components={nc!r} is not valid; use one of 'kvs', 'elbow', 'bic' or "
-                    "a positive integer"
-                )
-        elif not _is_int(nc) or nc < 1:
-            raise ModelInputError(
-                f"n_components must be 'kvs', 'elbow', 'bic' or an integer >= 1, got {nc!r}"
-            )
-        if not _is_int(self.k_max) or self.k_max < 1:
-            raise ModelInputError(f"k_max must be an integer >= 1, got {self.k_max!r}")
-        if self.mode not in _MODES:
-            raise ModelInputError(
-                f"mode={self.mode!r} is not valid; use 'phase', 'state' or 'time'")
-        td = self.theta_divisor
-        if td is not None and (isinstance(td, bool) or not isinstance(td, numbers.Real)
-                               or not (math.isfinite(td) and td > 0)):
-            raise ModelInputError(f"theta_divisor must be None or a finite number > 0, got {td!r}")
-        if self.start_phase not in _START_PHASES:
-            raise ModelInputError(
-                f"start_phase={self.start_phase!r} is not valid; use one of {_START_PHASES}")
-        if self.offset_blend not in _BLENDS:
-            raise ModelInputError(
-                f"offset_blend={self.offset_blend!r} is not valid; use one of {_BLENDS}")
-        if not isinstance(self.stabilize, (bool, np.bool_)):
-            raise ModelInputError(f"stabilize must be True or False, got {self.stabilize!r}")
-        r = self.reg_covar
-        if isinstance(r, bool) or not isinstance(r, numbers.Real) or not (math.isfinite(r) and r >= 0):
-            raise ModelInputError(f"reg_covar must be a finite number >= 0, got {r!r}")
-        if not _is_int(self.n_init) or self.n_init < 1:
-            raise ModelInputError(f"n_init must be an integer >= 1, got {self.n_init!r}")
-        if not _is_int(self.max_iter) or self.max_iter < 1:
-            raise ModelInputError(f"max_iter must be an integer >= 1, got {self.max_iter!r}")
-        w = self.velocity_window
-        if isinstance(w, bool) or not isinstance(w, numbers.Real) or not (math.isfinite(w) and w > 0):
-            raise ModelInputError(f"velocity_window must be a number of seconds > 0, got {w!r}")
-        if not _is_int(self.velocity_polyorder) or not 1 <= self.velocity_polyorder <= 5:
-            raise ModelInputError(
-                f"velocity_polyorder must be an integer in 1..5, got {self.velocity_polyorder!r}"
-            )
+        validate_params(self._parameter_constraints, self.get_params(), ModelInputError)
 
     @property
     def theta_divisor_(self) -> float:

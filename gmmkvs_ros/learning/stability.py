@@ -29,6 +29,7 @@ from typing import Sequence
 
 import numpy as np
 from scipy.optimize import minimize
+from gmmkvs_ros.errors import LearningError
 
 __all__ = ["Stabilizer", "fit_stabilizer", "StabilityError", "MAX_SUBSTEPS"]
 
@@ -36,7 +37,7 @@ __all__ = ["Stabilizer", "fit_stabilizer", "StabilityError", "MAX_SUBSTEPS"]
 MAX_SUBSTEPS = 10000
 
 
-class StabilityError(ValueError):
+class StabilityError(LearningError, ValueError):
     """Stabiliser parameters are invalid (not positive definite, not finite...)."""
 
 

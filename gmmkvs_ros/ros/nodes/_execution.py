@@ -17,7 +17,7 @@ executor use the action. :class:`ControllerExecution` is the client side for the
   as sent.
 
 Every goal's life goes to the latched ``~/execution`` topic (std_msgs/String, JSON with
-``goal_id``, ``state`` (executing, succeeded, aborted, canceled, preempted, sent),
+``goal_id``, ``purpose`` (motion, or stop for a ``~/stop`` braking goal), ``state`` (executing, succeeded, aborted, canceled, preempted, sent),
 ``error_code``, ``error_string``, ``reason``, ``duration``, ``final_joint_error``), to the
 log, and to /diagnostics (through :meth:`~ControllerExecution.diagnostic_values` and the
 ``on_outcome`` callback).
@@ -42,7 +42,8 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 
 from gmmkvs_ros.ros.conversions import duration_from_seconds, seconds_from_duration, uuid_text
-from gmmkvs_ros.ros.nodes._common import ParameterBinding, ParameterError, ParamSpec
+from gmmkvs_ros.ros.nodes._common import ParameterBinding, ParameterError, ParamSpec, settings_from
+from gmmkvs_ros.errors import RosError
 
 __all__ = ["EXECUTION_PARAMS", "ControllerExecution", "ExecutionError", "ExecutionSettings",
            "Outcome", "classify_result", "headline", "import_follow_joint_trajectory", "make_goal"]
@@ -57,21 +58,8 @@ _SUCCEEDED, _CANCELED, _ABORTED = (GoalStatus.STATUS_SUCCEEDED, GoalStatus.STATU
 _INVALID_GOAL, _PATH_TOLERANCE, _GOAL_TOLERANCE = -1, -4, -5
 
 
-class ExecutionError(RuntimeError):
+class ExecutionError(RosError, RuntimeError):
     """A trajectory did not reach the controller (no server, rejected, no subscriber)."""
-
-
-@dataclass(frozen=True)
-class ExecutionSettings:
-    """Validated execution parameters (see :data:`EXECUTION_PARAMS`)."""
-
-    execution: str = "action"
-    action_name: str = DEFAULT_ACTION
-    server_timeout: float = 2.0
-    goal_time_tolerance: float = 0.5
-    path_tolerance: float = 0.1
-    goal_tolerance: float = 0.01
-    wait_for_result: bool = False
 
 
 def _tolerance_check(name: str):
@@ -107,6 +95,11 @@ EXECUTION_PARAMS: tuple[ParamSpec, ...] = (
               "true: ~/generate answers after the motion ends, with its result; false: once "
               "the goal is accepted"),
 )
+
+
+@settings_from(EXECUTION_PARAMS)
+class ExecutionSettings:
+    """Validated execution parameters (fields and defaults: :data:`EXECUTION_PARAMS`)."""
 
 
 def import_follow_joint_trajectory() -> tuple[Any, str]:
@@ -172,6 +165,7 @@ class Outcome:
     duration: float | None = None   # s from acceptance to the result
     final_joint_error: list[float] | None = None  # rad, desired - actual (last feedback)
     execution: str = "action"
+    purpose: str = "motion"         # motion (~/generate) | stop (a ~/stop braking plan)
     superseded: bool = False
     done: threading.Event = field(default_factory=threading.Event)
     cancel_requested: bool = False
@@ -180,6 +174,7 @@ class Outcome:
         err = self.final_joint_error
         return {
             "goal_id": self.goal_id, "state": self.state, "execution": self.execution,
+            "purpose": self.purpose,
             "error_code": self.error_code, "error_string": self.error_string,
             "reason": self.reason, "planned_duration": self.planned_duration,
             "duration": self.duration, "final_joint_error": err,
@@ -261,8 +256,10 @@ class ControllerExecution:
         return f"action {s.action_name}" if s.execution == "action" else f"topic {self._topic}"
 
     # -- sending ----------------------------------------------------------------------
-    def send(self, msg: JointTrajectoryMsg) -> Outcome:
+    def send(self, msg: JointTrajectoryMsg, purpose: str = "motion") -> Outcome:
         """Send ``msg`` (validated by the caller) and return once the controller has it.
+
+        ``purpose``: ``motion`` or ``stop`` (a braking plan, which preempts an active goal).
 
         Returns
         -------
@@ -278,7 +275,7 @@ class ControllerExecution:
         s = self.settings
         planned = seconds_from_duration(msg.points[-1].time_from_start) if msg.points else 0.0
         if s.execution == "topic":
-            return self._send_topic(msg, planned)
+            return self._send_topic(msg, planned, purpose)
         if not self._client.wait_for_server(timeout_sec=s.server_timeout):
             raise ExecutionError(
                 f"no FollowJointTrajectory server at {s.action_name} within server_timeout "
@@ -290,7 +287,7 @@ class ControllerExecution:
             if older is not None:
                 older.superseded = True  # its abort may arrive before our accept answer
         record = Outcome(goal_id="", state="sending", planned_duration=planned,
-                         sent_at=time.monotonic())
+                         sent_at=time.monotonic(), purpose=purpose)
         answered = threading.Event()
         abandoned = threading.Event()
 
@@ -334,12 +331,12 @@ class ControllerExecution:
             self._counts["sent"] += 1
         handle.get_result_async().add_done_callback(lambda f: self._on_result(record, f))
         self._node.get_logger().info(
-            f"goal {record.goal_id[:8]} accepted by {s.action_name}: {planned:.2f} s, "
+            f"goal {record.goal_id[:8]} ({purpose}) accepted by {s.action_name}: {planned:.2f} s, "
             f"{len(msg.points)} points")
         self._report(record)
         return record
 
-    def _send_topic(self, msg: JointTrajectoryMsg, planned: float) -> Outcome:
+    def _send_topic(self, msg: JointTrajectoryMsg, planned: float, purpose: str) -> Outcome:
         # like the action's server: up to server_timeout for the controller to be discovered
         deadline = time.monotonic() + self.settings.server_timeout
         while self._topic_pub.get_subscription_count() == 0:
@@ -351,7 +348,7 @@ class ControllerExecution:
             time.sleep(0.01)
         self._topic_pub.publish(msg)
         record = Outcome(goal_id="", state="sent", planned_duration=planned,
-                         sent_at=time.monotonic(), execution="topic",
+                         sent_at=time.monotonic(), execution="topic", purpose=purpose,
                          reason="published on the topic: the controller reports nothing back")
         record.done.set()
         with self._lock:

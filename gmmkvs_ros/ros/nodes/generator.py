@@ -1,64 +1,39 @@
 """generator node: plans a joint trajectory with the learned skill and sends it to the controller.
 
-Interfaces
-----------
-~/generate : std_srvs/Trigger
-    Takes the newest good ``/joint_states`` (see :mod:`gmmkvs_ros.robot.state_monitor`:
-    refused when older than ``max_state_age`` by receive time or header stamp, when the
-    newest message with the arm's joints is malformed, when two streams of the arm's
-    joints are seen, or when the arm moves or its speed cannot be told), plans model ->
-    path -> IK -> timing -> validation from it and hands the trajectory to
-    :meth:`GeneratorNode._send_to_controller`, which re-checks everything against the
-    newest state and sends a trajectory_msgs/JointTrajectory (stamp 0, six joints,
-    velocities in every point, last point at rest) as a FollowJointTrajectory goal to
-    ``action_name`` (``execution: action``, the default) or on ``trajectory_topic``
-    (``execution: topic``); see :mod:`gmmkvs_ros.ros.nodes._execution`. It succeeds only once
-    the goal is accepted (or, with ``wait_for_result: true``, after the motion ended, with
-    its result); it fails with the reason when no server answers within
-    ``server_timeout``, the controller rejects the goal, the topic has no subscriber, or
-    planning refused. ``dry_run: true`` publishes only the preview. The response says the
-    duration, the number of points and the predicted final distance to the target.
-~/stop : std_srvs/Trigger
-    Invalidates every plan in progress. With a goal active (``execution: action``) it
-    cancels it: the controller then holds. Otherwise it sends the braking plan of
-    :func:`gmmkvs_ros.robot.braking.braking_plan` from the last good joint state (or, with
-    none, from the controller's setpoint of the last trajectory sent): one point where the
-    arm comes to rest within the acceleration limits, or a hold at rest. It is never
-    refused because the arm is near a limit or fast. Sent also in dry-run mode: stopping
-    never adds motion.
-~/planned_path : nav_msgs/Path, ~/planned_markers : visualization_msgs/MarkerArray
-    Preview of the planned tool path (latched), for RViz and Foxglove.
-``model_topic`` (default /learner/model) : std_msgs/String, latched
-    Each announcement (JSON with ``model_path``) makes the generator load that model.
-~/execution : std_msgs/String, latched
-    JSON of each goal's state: executing, then succeeded, aborted (path or goal
-    tolerance), canceled or preempted by a newer goal, with error_code, error_string,
-    duration and the final joint error.
-/robot_description : std_msgs/String, latched (``robot_description_source: topic``)
-    The arm's URDF as the driver publishes it; planning waits for it, and a new one
-    reloads the model for it. ``file`` reads ``urdf_path`` (default the package's URDF).
-    Either is checked against the controller's six joints, ``base_frame`` and
-    ``tool_frame``; the preview is published in ``base_frame``.
-/diagnostics : diagnostic_msgs/DiagnosticArray
+The node is the ROS adapter; the logic is ROS-free: the model and robot description in
+:class:`gmmkvs_ros.app.skill_slot.SkillSlot`, planning and answers in
+:mod:`gmmkvs_ros.app.generation`, the stop in :mod:`gmmkvs_ros.robot.stopping` and
+:mod:`gmmkvs_ros.robot.braking`, the joint states in :mod:`gmmkvs_ros.robot.state_monitor`,
+execution (FollowJointTrajectory or the topic) in :mod:`gmmkvs_ros.ros.nodes._execution`.
+docs/nodes.md documents every interface and parameter.
 
-Nothing reaches the controller except through ``_send_to_controller``: a plan must carry
-the stop token it was started with (a ``~/stop`` since then cancels it) and pass
-:func:`gmmkvs_ros.robot.timing.validate_joint_trajectory` and the workspace and
-self-collision check (:class:`gmmkvs_ros.robot.collision.WorkspaceGate`: keep-in box, table
-plane, link capsules, on every 200 Hz sample) against the newest measured state;
+Interfaces: ``~/generate`` and ``~/stop`` (std_srvs/Trigger), ``~/planned_path`` and
+``~/planned_markers`` (preview, latched), ``~/execution`` (each goal's state, latched), the
+subscriptions ``joint_states_topic``, ``model_topic`` and ``/robot_description``
+(``robot_description_source: topic``), and /diagnostics.
+
+``~/generate`` plans from the newest good joint state (fresh, one stream, at rest) and
+succeeds once the goal is accepted (``wait_for_result: true``: once the motion ended).
+``~/stop`` invalidates every plan in progress and sends the braking plan from the state
+:func:`~gmmkvs_ros.robot.stopping.brake_source` picks; with a goal active the braking goal
+preempts it, and with no fresh measured state the goal is canceled instead. It is never
+refused because the arm is near a limit or fast, and is sent in dry-run mode too.
+
+Nothing reaches the controller except through ``GeneratorNode._send_to_controller``: a plan
+must carry the stop token it was started with (a ``~/stop`` since then cancels it) and pass
+:func:`gmmkvs_ros.robot.gate.validate_joint_trajectory` and the workspace and self-collision
+check (:class:`gmmkvs_ros.robot.collision.WorkspaceGate`) against the newest measured state;
 a stop must pass :func:`gmmkvs_ros.robot.braking.check_braking`.
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from nav_msgs.msg import Path as PathMsg
@@ -91,9 +66,10 @@ from gmmkvs_ros.robot.kinematics import (
     DEFAULT_TOOL_FRAME,
     JOINT_NAMES,
     KinematicsError,
-    RobotDescription,
     load_robot_description,
 )
+from gmmkvs_ros.app import generation
+from gmmkvs_ros.app.skill_slot import MODEL_LOAD_WAIT, SkillSlot
 from gmmkvs_ros.robot.state_monitor import JointStateMonitor, MotionState, StateError
 from gmmkvs_ros.ros.nodes._common import (
     ERROR,
@@ -103,7 +79,9 @@ from gmmkvs_ros.ros.nodes._common import (
     ParameterBinding,
     ParameterError,
     ParamSpec,
+    positive,
     run_node,
+    settings_from,
 )
 from gmmkvs_ros.ros.nodes._execution import (
     EXECUTION_PARAMS,
@@ -112,80 +90,21 @@ from gmmkvs_ros.ros.nodes._execution import (
     Outcome,
     headline,
 )
+from gmmkvs_ros.errors import RosError
 
 NODE_NAME = "generator"
 #: Largest number of poses in the ~/planned_path / ~/planned_markers preview.
 MAX_PREVIEW_POINTS = 200
-#: Seconds ~/generate waits for a model announced just before it to finish loading.
-MODEL_LOAD_WAIT = 15.0
 #: Latched URDF of the arm (robot_state_publisher), read with robot_description_source: topic.
 ROBOT_DESCRIPTION_TOPIC = "/robot_description"
 
 
-class GenerationError(ValueError):
+class GenerationError(RosError, ValueError):
     """A trajectory was not generated; the message says why and what to do."""
 
 
 class CancelledByStop(GenerationError):
     """A ``~/stop`` came while the plan was being computed: it is never sent."""
-
-
-@dataclass(frozen=True)
-class GeneratorConfig:
-    """Validated generator parameters (see :data:`PARAMS` for their meaning)."""
-
-    model_path: str = "~/gmmkvs_models/skill.json"
-    model_topic: str = "/learner/model"
-    joint_states_topic: str = "/joint_states"
-    trajectory_topic: str = "/joint_trajectory_controller/joint_trajectory"
-    robot_description_source: str = "file"
-    urdf_path: str = ""
-    base_frame: str = DEFAULT_BASE_FRAME
-    tool_frame: str = DEFAULT_TOOL_FRAME
-    joint_limits_path: str = ""
-    max_state_age: float = 0.5
-    max_start_speed: float = 0.01
-    dry_run: bool = False
-    velocity_scaling: float = 0.5
-    acceleration_scaling: float = 0.5
-    waypoint_period: float = 0.01
-    stop_duration: float = 0.2
-    stop_acceleration_scaling: float = 1.0
-    state_conflict_window: float = 10.0
-    diagnostics_period: float = 1.0
-    goal_position: tuple = ()
-    check_workspace: bool = True
-    check_self_collision: bool = True
-    workspace_box: tuple = ()
-    workspace_margin: float = 0.10
-    default_workspace_box: tuple = (-1.0, -1.0, -1.0, 1.0, 1.0, 1.25)
-    table_height: float = 0.0
-    table_margin: float = 0.03
-    self_collision_margin: float = 0.005
-    collision_sample_rate: float = 200.0
-    collision_urdf: str = ""
-
-    @property
-    def model_file(self) -> Path:
-        return Path(os.path.expanduser(self.model_path))
-
-    def workspace_settings(self) -> Any:
-        """The :class:`~gmmkvs_ros.robot.collision.WorkspaceSettings` of these parameters."""
-        from gmmkvs_ros.robot.collision import WorkspaceSettings
-
-        return WorkspaceSettings(
-            check_workspace=self.check_workspace, check_self_collision=self.check_self_collision,
-            workspace_box=tuple(self.workspace_box) or None,
-            workspace_margin=self.workspace_margin,
-            default_workspace_box=tuple(self.default_workspace_box),
-            table_height=self.table_height, table_margin=self.table_margin,
-            self_collision_margin=self.self_collision_margin,
-            sample_rate=self.collision_sample_rate,
-            collision_urdf=os.path.expanduser(self.collision_urdf) or None)
-
-
-def _positive(name: str):
-    return lambda v: None if v > 0 else f"{name}={v!r} must be greater than 0"
 
 
 #: Coarse reach check of goal_position (m from the base origin); the plan checks the goal
@@ -251,12 +170,12 @@ PARAMS: tuple[ParamSpec, ...] = (
               min=0.001, max=10.0),
     ParamSpec("max_start_speed", 0.01,
               "rad/s; a plan starts only when every measured joint speed is below this",
-              min=0.0, max=1.0, check=_positive("max_start_speed")),
+              min=0.0, max=1.0, check=positive("max_start_speed")),
     ParamSpec("dry_run", False, "Plan and publish the preview only; nothing to the controller"),
     ParamSpec("velocity_scaling", 0.5, "Fraction of the joint velocity limits, in (0, 1]",
-              min=0.0, max=1.0, check=_positive("velocity_scaling")),
+              min=0.0, max=1.0, check=positive("velocity_scaling")),
     ParamSpec("acceleration_scaling", 0.5, "Fraction of the joint acceleration limits, in (0, 1]",
-              min=0.0, max=1.0, check=_positive("acceleration_scaling")),
+              min=0.0, max=1.0, check=positive("acceleration_scaling")),
     ParamSpec("waypoint_period", 0.01, "Seconds between trajectory points sent to the controller",
               min=0.001, max=1.0),
     ParamSpec("stop_duration", 0.2,
@@ -264,7 +183,7 @@ PARAMS: tuple[ParamSpec, ...] = (
               min=0.01, max=5.0),
     ParamSpec("stop_acceleration_scaling", 1.0,
               "Fraction of the joint acceleration limits ~/stop may brake with, in (0, 1]",
-              min=0.0, max=1.0, check=_positive("stop_acceleration_scaling")),
+              min=0.0, max=1.0, check=positive("stop_acceleration_scaling")),
     ParamSpec("state_conflict_window", 10.0,
               "Seconds ~/generate is refused after two streams of the arm's joints were seen "
               "(stamps or sequence numbers going back)", min=0.0, max=3600.0),
@@ -300,6 +219,29 @@ PARAMS: tuple[ParamSpec, ...] = (
 )
 
 
+@settings_from(PARAMS)
+class GeneratorConfig:
+    """Validated generator parameters (fields, defaults and meaning: :data:`PARAMS`)."""
+
+    @property
+    def model_file(self) -> Path:
+        return Path(os.path.expanduser(self.model_path))
+
+    def workspace_settings(self) -> Any:
+        """The :class:`~gmmkvs_ros.robot.collision.WorkspaceSettings` of these parameters."""
+        from gmmkvs_ros.robot.collision import WorkspaceSettings
+
+        return WorkspaceSettings(
+            check_workspace=self.check_workspace, check_self_collision=self.check_self_collision,
+            workspace_box=tuple(self.workspace_box) or None,
+            workspace_margin=self.workspace_margin,
+            default_workspace_box=tuple(self.default_workspace_box),
+            table_height=self.table_height, table_margin=self.table_margin,
+            self_collision_margin=self.self_collision_margin,
+            sample_rate=self.collision_sample_rate,
+            collision_urdf=os.path.expanduser(self.collision_urdf) or None)
+
+
 class GeneratorNode(Node):
     """Turns the learned skill into validated controller trajectories on ``~/generate``.
 
@@ -318,20 +260,13 @@ class GeneratorNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._binding = ParameterBinding(self, PARAMS, GeneratorConfig, on_change=self._on_config)
         self.config: GeneratorConfig = self._binding.settings
-        from gmmkvs_ros.robot.timing import load_joint_limits
-
-        try:
-            self._limits = load_joint_limits(self.config.joint_limits_path or None)
+        try:  # the model, the robot description and its joint limits
+            self._slot = SkillSlot(self.config.joint_limits_path or None, self.get_logger())
         except (ValueError, OSError) as err:  # reported like a bad parameter: exit 2
             raise ParameterError(
                 f"node 'generator': joint_limits_path={self.config.joint_limits_path!r} cannot "
                 f"be used: {err}; point it at a joint limits YAML or leave it empty") from err
         self._lock = threading.Lock()
-        self._loaded = threading.Condition(self._lock)  # notified when a model load ends
-        self._loading = 0  # model loads in progress
-        self._skill: Any = None
-        self._model_info: dict[str, Any] = {"loaded": False}
-        self._model_error = ""
         self._states = JointStateMonitor(self.config.joint_states_topic, len(JOINT_NAMES),
                                          conflict_window=self.config.state_conflict_window)
         # Stop token: a plan takes it when it starts; ~/stop bumps it, so a plan computed
@@ -349,12 +284,9 @@ class GeneratorNode(Node):
         self._planned_with: dict[str, Any] = {}  # model info of the latest plan
         self._planned_skill: Any = None  # the skill of the latest plan (its workspace gate)
         self._warn_checks_off(self.config)
-        self._description: RobotDescription | None = None
-        self._description_error = ""
-        self._pending_model: tuple[Path, str, Mapping | None] | None = None
         if self.config.robot_description_source == "file":  # before any thread starts
             try:
-                self._set_description(load_robot_description(
+                self._slot.set_description(load_robot_description(
                     self.config.urdf_path or None, base_frame=self.config.base_frame,
                     tool_frame=self.config.tool_frame))
             except (KinematicsError, ValueError, OSError) as err:
@@ -362,6 +294,21 @@ class GeneratorNode(Node):
                     f"node 'generator': {err}; set urdf_path, base_frame and tool_frame for "
                     "this arm, or robot_description_source: topic") from err
 
+        self._create_interfaces()
+        if os.path.isfile(self.config.model_file):
+            self._slot.load(self.config.model_file, reason="start-up")
+        else:
+            self.get_logger().info(
+                f"no model at {self.config.model_file} yet; waiting for {self.config.model_topic}")
+            # Import the planning stack now, not when the first announcement arrives.
+            self._warmup_timer = self.create_timer(0.01, self._warm_up,
+                                                   callback_group=self._model_group)
+        self.get_logger().info(
+            f"generator ready: trajectories to the {self._execution.target}"
+            f"{' (dry run)' if self.config.dry_run else ''}")
+
+    def _create_interfaces(self) -> None:
+        """Execution, publishers, subscriptions, services and diagnostics (from __init__)."""
         latched = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -383,29 +330,19 @@ class GeneratorNode(Node):
         self._model_group = MutuallyExclusiveCallbackGroup()
         self._start_state_listener()
         if self.config.robot_description_source == "topic":
-            self._description_error = (  # the name after remapping, as the user set it
+            self._slot.description_failed(  # the name after remapping, as the user set it
                 f"nothing received on {self.resolve_topic_name(ROBOT_DESCRIPTION_TOPIC)} yet")
             self.create_subscription(String, ROBOT_DESCRIPTION_TOPIC, self._on_robot_description,
                                      latched, callback_group=self._model_group)
-        self.create_subscription(String, self.config.model_topic, self._on_model_announcement,
-                                 latched, callback_group=self._model_group)
+        self.create_subscription(String, self.config.model_topic,
+                                 lambda msg: self._slot.announce(msg.data), latched,
+                                 callback_group=self._model_group)
         self.create_service(Trigger, "~/generate", self._on_generate,
                             callback_group=self._plan_group)
         self.create_service(Trigger, "~/stop", self._on_stop, callback_group=self._state_group)
         self._diagnostics = DiagnosticsPublisher(
             self, self._status, period=self.config.diagnostics_period,
             hardware_id="gmmkvs_generator", callback_group=self._model_group)
-        if os.path.isfile(self.config.model_file):
-            self._load_model(self.config.model_file, reason="start-up")
-        else:
-            self.get_logger().info(
-                f"no model at {self.config.model_file} yet; waiting for {self.config.model_topic}")
-            # Import the planning stack now, not when the first announcement arrives.
-            self._warmup_timer = self.create_timer(0.01, self._warm_up,
-                                                   callback_group=self._model_group)
-        self.get_logger().info(
-            f"generator ready: trajectories to the {self._execution.target}"
-            f"{' (dry run)' if self.config.dry_run else ''}")
 
     def _on_config(self, cfg: GeneratorConfig) -> None:
         old = self.config
@@ -413,7 +350,7 @@ class GeneratorNode(Node):
         self._warn_checks_off(cfg)
         self._states.conflict_window = cfg.state_conflict_window
         if cfg.model_path != old.model_path and os.path.isfile(cfg.model_file):
-            self._load_model(cfg.model_file, reason="model_path changed")
+            self._slot.load(cfg.model_file, reason="model_path changed")
 
     # -- inputs -----------------------------------------------------------------------
     def _start_state_listener(self) -> None:
@@ -480,98 +417,21 @@ class GeneratorNode(Node):
         self.destroy_timer(self._warmup_timer)
         import gmmkvs_ros.robot.skill  # noqa: F401
 
-    def _on_model_announcement(self, msg: String) -> None:
-        with self._lock:
-            self._loading += 1  # a ~/generate arriving now waits for this model
-        try:
-            try:
-                info = json.loads(msg.data)  # RecursionError: '[' * 100000 from anyone
-                if not isinstance(info, dict) or not isinstance(info.get("model_path"), str):
-                    raise TypeError("not a JSON object with a model_path string")
-                path = Path(os.path.expanduser(info["model_path"]))
-            except (ValueError, TypeError, RecursionError) as err:
-                self.get_logger().error(
-                    f"ignored model announcement without a model_path: {str(err)[:200]}")
-                return
-            self._load_model(path, reason="announcement", announcement=info)
-        finally:
-            with self._lock:
-                self._loading -= 1
-                self._loaded.notify_all()
-
-    def _set_description(self, desc: RobotDescription) -> None:
-        """Plan for this description from now on: its limits, then the model reloaded for it."""
-        from gmmkvs_ros.robot.timing import load_joint_limits
-
-        limits = load_joint_limits(self.config.joint_limits_path or None,
-                                   kinematics=desc.kinematics())
-        with self._lock:
-            if desc == self._description:  # the same URDF latched again
-                return
-            loaded = self._model_info.get("path") if self._model_info.get("loaded") else None
-            if self._description is not None and self._description != desc:
-                # the skill's kinematics are the old arm's: nothing plans with them again
-                self._skill, self._model_info = None, {"loaded": False}
-                self._model_error = "unloaded: the robot description changed"
-            self._description, self._limits, self._description_error = desc, limits, ""
-            pending, self._pending_model = self._pending_model, None
-            self._loading += 1  # a ~/generate arriving now waits for the model reload
-        self.get_logger().info(
-            f"robot description from {desc.source}: base {desc.base_frame}, flange {desc.tool_frame}")
-        try:
-            if pending is not None:
-                self._load_model(pending[0], reason=pending[1], announcement=pending[2])
-            elif loaded is not None:  # a new description: the model must fit it
-                self._load_model(Path(loaded), reason=f"robot description from {desc.source}")
-        finally:
-            with self._lock:
-                self._loading -= 1
-                self._loaded.notify_all()
-
     def _on_robot_description(self, msg: String) -> None:
         cfg = self.config
         try:
             desc = load_robot_description(msg.data, base_frame=cfg.base_frame,
                                           tool_frame=cfg.tool_frame,
                                           source=self.resolve_topic_name(ROBOT_DESCRIPTION_TOPIC))
-            self._set_description(desc)
+            self._slot.set_description(desc)
         except (KinematicsError, ValueError, OSError) as err:  # keep what was in use
-            with self._lock:
-                self._description_error = str(err)
+            self._slot.description_failed(str(err))
             self.get_logger().error(f"robot description not used: {err}")
 
-    def _load_model(self, path: Path, *, reason: str, announcement: Mapping | None = None) -> bool:
-        from gmmkvs_ros.robot.skill import MotionSkill
-
-        with self._lock:
-            desc = self._description
-            if desc is None:  # topic source: loaded once the description arrives
-                self._pending_model = (path, reason, announcement)
-        if desc is None:
-            self.get_logger().info(f"model {path} waits for the robot description")
-            return False
-        t0 = time.perf_counter()
-        try:
-            skill = MotionSkill.load(str(path), urdf=desc.urdf, base_frame=desc.base_frame,
-                                     tool_frame=desc.tool_frame)
-        except Exception as err:  # a bad file keeps the previous model in service
-            text = str(err) if isinstance(err, ValueError) else f"{type(err).__name__}: {err}"
-            with self._lock:
-                self._model_error = f"could not load {path}: {text}"
-            self.get_logger().error(f"model {path} not loaded ({reason}), previous kept: {text}")
-            return False
-        model = skill.model_
-        info = {"loaded": True, "path": str(path), "reason": reason,
-                "k": int(model.n_components_), "space": getattr(skill, "space", "?"),
-                "load_time": time.perf_counter() - t0}
-        if announcement and "sequence" in announcement:
-            info["sequence"] = announcement["sequence"]
-        with self._lock:
-            self._skill = skill
-            self._model_info = info
-            self._model_error = ""
-        self.get_logger().info(f"loaded model {path} (k={info['k']}, space {info['space']}; {reason})")
-        return True
+    @property
+    def _limits(self) -> Any:
+        """Joint limits of the arm in use (its URDF's, combined with joint_limits_path)."""
+        return self._slot.limits
 
     def _state_publishers(self) -> str:
         """Who publishes on the state topic (graph), for refusals and diagnostics."""
@@ -649,43 +509,22 @@ class GeneratorNode(Node):
         from gmmkvs_ros.robot.skill import PlanningError
 
         cfg = self.config
-        with self._lock:
-            # A model just announced is being loaded: plan with it, not with the old one.
-            self._loaded.wait_for(lambda: self._loading == 0, timeout=MODEL_LOAD_WAIT)
-            skill = self._skill
-            model_error = self._model_error
-            info = dict(self._model_info)
-            desc, desc_error = self._description, self._description_error
-        if desc is None:
-            raise GenerationError(
-                f"no robot description: {desc_error}; start the driver's robot_state_publisher "
-                "or set robot_description_source: file")
-        if skill is None:
-            extra = f" ({model_error})" if model_error else ""
-            raise GenerationError(
-                f"no model loaded{extra}; train one (call /learner/train) or set model_path")
+        # A model just announced is being loaded: plan with it, not with the old one.
+        snap = self._slot.snapshot(wait=MODEL_LOAD_WAIT)
+        why = generation.refusal(snap)
+        if why:
+            raise GenerationError(why)
         q0, v0 = self.latest_state()
-        t0 = time.perf_counter()
         try:
-            plan = skill.plan(q0, velocity_scaling=cfg.velocity_scaling,
-                              acceleration_scaling=cfg.acceleration_scaling,
-                              waypoint_period=cfg.waypoint_period, current_velocities=v0,
-                              workspace=cfg.workspace_settings(),
-                              goal=list(cfg.goal_position) or None)
+            plan, tool_path, timings = generation.plan_motion(
+                snap.skill, q0, v0, velocity_scaling=cfg.velocity_scaling,
+                acceleration_scaling=cfg.acceleration_scaling, waypoint_period=cfg.waypoint_period,
+                workspace=cfg.workspace_settings(), goal=list(cfg.goal_position) or None)
         except PlanningError as err:
             raise GenerationError(f"planning failed: {err}") from err
-        t_plan = time.perf_counter() - t0
-        tool_path = plan.tool_path
-        if tool_path is None:  # joint-space skill: preview the tool through FK
-            from gmmkvs_ros.robot.kinematics import ArmKinematics
-
-            kin = getattr(skill, "kinematics_", None) or ArmKinematics(
-                tool_offset=tuple(getattr(skill, "tool_offset", (0.0, 0.0, 0.0))))
-            tool_path = kin.fk_positions(np.asarray(plan.trajectory.positions))
-        timings = {"plan": t_plan, **{k: float(v) for k, v in dict(plan.timings).items()}}
-        self._planned_with = info
-        self._planned_skill = skill
-        return plan, np.asarray(tool_path, dtype=float), timings
+        self._planned_with = snap.info
+        self._planned_skill = snap.skill
+        return plan, tool_path, timings
 
     def _publish_preview(self, tool_path: np.ndarray) -> None:
         # A display needs no more than a few hundred poses; keep both ends exact.
@@ -760,17 +599,17 @@ class GeneratorNode(Node):
                 raise CancelledByStop(
                     f"cancelled: ~/stop was called while this plan was computed (stop "
                     f"#{self._n_stops}); nothing was sent")
-            outcome = self._deliver(msg)
+            outcome = self._deliver(msg, "motion" if brake_from is None else "stop")
             self._commanded = (time.monotonic(), np.array(q, float), np.array(v, float), traj)
             return outcome
 
-    def _deliver(self, msg: JointTrajectoryMsg) -> Outcome:
-        """Put a checked trajectory on the controller's interface (action or topic).
-
-        Called only by :meth:`_send_to_controller`, under ``_send_lock``.
+    def _deliver(self, msg: JointTrajectoryMsg, purpose: str) -> Outcome:
+        """Put a checked trajectory (``purpose`` motion or stop) on the controller's
+        interface (action or topic). Called only by :meth:`_send_to_controller`, under
+        ``_send_lock``.
         """
         try:
-            return self._execution.send(msg)
+            return self._execution.send(msg, purpose=purpose)
         except ExecutionError as err:
             raise GenerationError(str(err)) from err
 
@@ -838,34 +677,15 @@ class GeneratorNode(Node):
         waited = outcome is not None and self._execution.settings.wait_for_result
         if waited:
             outcome = self._execution.wait_result(outcome)
-        times = np.asarray(traj.times)
-        fields = {
-            "duration": float(times[-1]),
-            "points": int(times.shape[0]),
-            "final_distance": float(plan.final_distance),
-            "final_distance_unit": "m" if self._planned_with.get("space") == "cartesian" else "rad",
-            "k": self._planned_with.get("k"),
-            "model_path": self._planned_with.get("path"),
-            "space": self._planned_with.get("space"),
-            "dry_run": bool(cfg.dry_run),
-            "published": not cfg.dry_run,
-            "workspace": {"box": plan.workspace.box, "box_source": plan.workspace.box_source,
-                          "samples": plan.workspace.samples, "notes": plan.workspace.notes},
-            "timings": timings,
-            "total_time": time.perf_counter() - t_start,
-            "execution": None if outcome is None else outcome.as_dict(),
-        }
+        fields = generation.summary(plan, self._planned_with, dry_run=cfg.dry_run, timings=timings,
+                                    total_time=time.perf_counter() - t_start,
+                                    execution=None if outcome is None else outcome.as_dict())
         with self._lock:
             self._last = {"result": "ok", **{k: fields[k] for k in ("duration", "points",
                                                                      "final_distance", "dry_run")}}
             if not cfg.dry_run:
                 self._n_published += 1
-        unit = fields["final_distance_unit"]
-        text = (
-            f"{'planned (dry run, not sent)' if cfg.dry_run else 'sent'} trajectory: "
-            f"{fields['duration']:.2f} s, {fields['points']} points, predicted final distance "
-            f"to target {fields['final_distance']:.4g} {unit}"
-            + ("" if outcome is None else f"; {headline(outcome)}"))
+        text = generation.headline(fields, "" if outcome is None else headline(outcome))
         # wait_for_result: the answer is the motion's result, not the acceptance
         response.success = not waited or outcome.state == "succeeded"
         if not response.success:
@@ -887,90 +707,54 @@ class GeneratorNode(Node):
         response.success = False
         response.message = trigger_message(f"not generated: {reason}", {"reason": reason})
 
-    def _brake_source(self) -> tuple[np.ndarray, np.ndarray, str] | None:
-        """(q (6,), v (6,), how) a stop brakes from, or None when nothing is known.
-
-        1. the last GOOD joint state if it is younger than ``max_state_age`` (whatever
-           came after it: a gripper's message, a malformed one), moved on by its age at its
-           velocity (the latency a real stream has); its velocity as published, else
-           estimated from positions, else the controller's setpoint velocity, else zero.
-           Also while two streams of the arm's joints are seen (the answer says so): the
-           setpoint of a trajectory sent long ago is no better a guess, and a stale stream
-           is rejected by its stamps before it can become the good state;
-        2. else the controller's setpoint from the last trajectory this node sent (a hold
-           at its last point once it has ended);
-        3. else None.
-        """
-        now = time.monotonic()
-        good = self._states.last_good()
-        commanded = self._commanded_now()
-        conflict = self._states.conflict(now)
-        warn = f"; WARNING: {conflict}" if conflict else ""
-        if good is not None and now - good.received <= self.config.max_state_age:
-            age = now - good.received
-            v, _, source = self._states.velocities_of(good)
-            if v is None:
-                if commanded is not None:
-                    v, source = commanded[1], f"{source}: the setpoint velocity of the last trajectory sent"
-                else:
-                    v, source = np.zeros_like(good.positions), (
-                        f"{source}, nothing sent by this node: velocity taken as zero")
-            return good.positions + v * age, v, (
-                f"the last good joint state ({age * 1e3:.0f} ms old, velocities {source}){warn}")
-        if commanded is not None:
-            what = ("none received" if good is None else
-                    f"the last good one is {now - good.received:.3f} s old")
-            return commanded[0], commanded[1], (
-                f"the controller's setpoint of the last trajectory sent (no usable joint state: {what})")
-        return None
-
     def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        """Invalidate every plan in progress and brake (or hold); see :mod:`core.braking`."""
-        from gmmkvs_ros.robot.braking import braking_plan
+        """Invalidate every plan in progress and brake (or hold, or cancel); see
+        :mod:`gmmkvs_ros.robot.stopping` and :mod:`gmmkvs_ros.robot.braking`."""
+        from gmmkvs_ros.robot.stopping import brake_source, stop_action
 
-        cfg = self.config
         with self._send_lock:  # no plan is sent between the token bump and the brake
             self._token += 1
             self._n_stops += 1
             token = self._token
-            if self._execution.active() is not None:
-                cancelled = self._cancel_motion()  # the controller holds (JTC's cancel)
-                if cancelled:
-                    return self._stop_answer(response, True, cancelled,
-                                             {"mode": "cancel", "cancelled": cancelled})
+            active = self._execution.active()
             source = None
             try:
-                source = self._brake_source()
-                if source is not None:
-                    q, v, how = source
-                    plan = braking_plan(q, v, self._limits,
-                                        acceleration_scaling=cfg.stop_acceleration_scaling,
-                                        min_duration=cfg.stop_duration)
-                    self._send_to_controller(plan.trajectory, token, brake_from=(q, v))
-            except Exception as err:  # a bug, or the interface failed: still try to cancel
-                cancelled = self._cancel_motion()
-                return self._stop_answer(response, False if not cancelled else True,
-                                         f"braking plan not sent ({err})"
-                                         + (f"; {cancelled}" if cancelled else
-                                            "; use the emergency stop if the arm moves"),
-                                         {"reason": str(err), "cancelled": cancelled})
-            if source is None:
-                cancelled = self._cancel_motion()
+                source = brake_source(self._states, self._commanded_now(), time.monotonic(),
+                                      self.config.max_state_age)
+            except Exception as err:  # a bug: still stop the controller by a cancel
+                self.get_logger().error(f"stop: no brake source ({type(err).__name__}: {err})")
+            if stop_action(active is not None, source) == "cancel":
+                cancelled = self._cancel_motion()  # the controller holds (JTC's cancel)
                 if cancelled:
-                    return self._stop_answer(response, True, f"no joint state to brake from: {cancelled}",
-                                             {"mode": "cancel", "cancelled": cancelled})
-                reason = (f"no usable {cfg.joint_states_topic} and no trajectory sent by this "
-                          "node: nothing to brake from and no goal to cancel; plans in progress are "
-                          "cancelled. Use the emergency stop if the arm moves")
-                return self._stop_answer(response, False, f"stop not sent: {reason}",
-                                         {"reason": reason, "mode": "none"})
-        what = ("holding the current position" if plan.mode == "hold"
-                else f"braking to rest over {plan.duration:.3f} s")
-        headline = f"{what} (from {how})" + (f"; WARNING: {'; '.join(plan.notes)}" if plan.notes else "")
-        fields = {"mode": plan.mode, "positions": plan.stop_positions.tolist(),
-                  "time_from_start": plan.duration, "from_positions": q.tolist(),
-                  "from_velocities": v.tolist(), "source": how, "notes": plan.notes,
-                  "peak_deceleration": plan.peak_deceleration.tolist()}
+                    why = ("no measured joint state to brake from" if source is None else
+                           f"no measured joint state to brake from ({source.how})")
+                    return self._stop_answer(response, True, f"{why}: {cancelled}",
+                                             {"mode": "cancel", "cancelled": cancelled,
+                                              "reason": why})
+            if source is None:
+                return self._stop_nothing(response)
+            return self._brake(response, source, token, active)
+
+    def _brake(self, response: Trigger.Response, source: Any, token: int,
+               active: Outcome | None) -> Trigger.Response:
+        """Send the braking plan from ``source`` (under ``_send_lock``); cancel when it fails."""
+        from gmmkvs_ros.robot.braking import braking_plan
+        from gmmkvs_ros.robot.stopping import stop_summary
+
+        cfg = self.config
+        q, v = source.positions, source.velocities
+        try:
+            plan = braking_plan(q, v, self._limits, acceleration_scaling=cfg.stop_acceleration_scaling,
+                                min_duration=cfg.stop_duration)
+            outcome = self._send_to_controller(plan.trajectory, token, brake_from=(q, v))
+        except Exception as err:  # a bug, or the interface failed: still try to cancel
+            cancelled = self._cancel_motion()
+            return self._stop_answer(response, bool(cancelled), f"braking plan not sent ({err})"
+                                     + (f"; {cancelled}" if cancelled else
+                                        "; use the emergency stop if the arm moves"),
+                                     {"reason": str(err), "cancelled": cancelled})
+        preempted = active.goal_id if active is not None and outcome.goal_id != active.goal_id else ""
+        headline, fields = stop_summary(plan, source, outcome.as_dict(), preempted)
         with self._lock:
             self._last = {"result": "stopped", "stop_mode": plan.mode}
         self.get_logger().info(f"stop: {headline}; rest at {np.round(plan.stop_positions, 4).tolist()}")
@@ -979,6 +763,18 @@ class GeneratorNode(Node):
         response.success = True
         response.message = trigger_message(headline, fields)
         return response
+
+    def _stop_nothing(self, response: Trigger.Response) -> Trigger.Response:
+        """A stop with no state to brake from: cancel whatever is active, or say it cannot."""
+        cancelled = self._cancel_motion()
+        if cancelled:
+            return self._stop_answer(response, True, f"no joint state to brake from: {cancelled}",
+                                     {"mode": "cancel", "cancelled": cancelled})
+        reason = (f"no usable {self.config.joint_states_topic} and no trajectory sent by this "
+                  "node: nothing to brake from and no goal to cancel; plans in progress are "
+                  "cancelled. Use the emergency stop if the arm moves")
+        return self._stop_answer(response, False, f"stop not sent: {reason}",
+                                 {"reason": reason, "mode": "none"})
 
     def _stop_answer(self, response: Trigger.Response, ok: bool, text: str,
                      fields: dict[str, Any]) -> Trigger.Response:
@@ -994,10 +790,10 @@ class GeneratorNode(Node):
 
     # -- diagnostics ------------------------------------------------------------------
     def _status(self) -> tuple[int, str, dict[str, Any]]:
+        snap = self._slot.snapshot()
+        info, model_error, desc, desc_error = snap.info, snap.model_error, snap.description, snap.description_error
         with self._lock:
-            info, model_error, last = dict(self._model_info), self._model_error, dict(self._last)
-            n_pub = self._n_published
-            desc, desc_error = self._description, self._description_error
+            last, n_pub = dict(self._last), self._n_published
         with self._send_lock:
             n_stops, n_cancelled = self._n_stops, self._n_cancelled
         now = time.monotonic()
@@ -1025,20 +821,12 @@ class GeneratorNode(Node):
         values["robot_description"] = desc.source if desc is not None else "none"
         if desc_error:
             values["robot_description_error"] = desc_error
-        if desc is None:
-            return WARN, f"no robot description ({desc_error})", values
-        if conflict:
-            return ERROR, f"{self.config.joint_states_topic} is not one stream: {conflict}", values
-        if state_error:
-            return ERROR, f"latest {self.config.joint_states_topic} rejected: {state_error}", values
-        if not info.get("loaded"):
-            return WARN, "no model loaded", values
-        if age is None or age > self.config.max_state_age:
-            return WARN, "no fresh joint states", values
-        off = [n for n in ("check_workspace", "check_self_collision") if not getattr(self.config, n)]
-        if off:
-            return WARN, f"ready, but {' and '.join(off)} OFF", values
-        return OK, "ready" + (" (dry run)" if self.config.dry_run else ""), values
+        cfg = self.config
+        level, text = generation.health(
+            snap, conflict=conflict, state_error=state_error, state_age=age,
+            max_state_age=cfg.max_state_age, dry_run=cfg.dry_run, topic=cfg.joint_states_topic,
+            checks_off=[n for n in ("check_workspace", "check_self_collision") if not getattr(cfg, n)])
+        return {"ok": OK, "warn": WARN, "error": ERROR}[level], text, values
 
 
 def main(args: Sequence[str] | None = None) -> int:
