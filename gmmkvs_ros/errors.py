@@ -13,7 +13,7 @@ Every exception the package raises for a reason the user can act on derives from
     └── StorageError      (also an OSError) a file could not be read or written
 
 Each concrete class is defined once, in its own layer's module (e.g.
-``gmmkvs_ros.data.bag.BagError``), and adds a second base that says what kind of
+``gmmkvs_ros.data.bag_metadata.BagError``), and adds a second base that says what kind of
 failure it is:
 
 * bad input (a value, array or demonstration the caller passed) also derives from

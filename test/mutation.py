@@ -31,7 +31,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 TARGET = 0.90
 
-#: module -> (source file, mutant name patterns); class methods are named x<sep>Class<sep>method
+#: module -> (source file or files, mutant name patterns); class methods are named
+#: x<sep>Class<sep>method
 _S = "\u01c1"  # the separator mutmut puts between a class and its method names
 MODULES = {
     "gate": ("gmmkvs_ros/robot/gate.py", [
@@ -39,12 +40,13 @@ MODULES = {
             "validate_joint_trajectory", "_well_formed", "_endpoint_reasons", "_motion_reasons",
             "_motion_bounds", "_segment_bounds", "_cubic_coeffs",
             "_quintic_coeffs", "_polyval", "_max_abs_quadratic", "_sampled_max")]),
-    "bag": ("gmmkvs_ros/data/bag.py", [
-        f"gmmkvs_ros.data.bag.x{_S}_McapFile{_S}*",
-        *(f"gmmkvs_ros.data.bag.x{_S}Rosbag2McapWriter{_S}{m}__mutmut_*" for m in (
+    "bag": (("gmmkvs_ros/data/bag_writer.py", "gmmkvs_ros/data/bag_recovery.py"), [
+        f"gmmkvs_ros.data.bag_writer.x{_S}McapFile{_S}*",
+        *(f"gmmkvs_ros.data.bag_writer.x{_S}Rosbag2McapWriter{_S}{m}__mutmut_*" for m in (
             "write_raw", "flush", "close", "abort", "__exit__", "_check_open")),
-        f"gmmkvs_ros.data.bag.x{_S}_CountingReader{_S}*",
-        *(f"gmmkvs_ros.data.bag.x_{f}__mutmut_*" for f in ("recover_bag", "_scan_mcap", "_rewrite", "_tally"))]),
+        *(f"gmmkvs_ros.data.bag_recovery.x_{f}__mutmut_*" for f in (
+            "recover_bag", "scan_mcap", "_rewrite", "_tally", "_add_topics",
+            "_report_complete"))]),
     "model": ("gmmkvs_ros/learning/model_file.py", [
         f"gmmkvs_ros.learning.model_file.x_{f}__mutmut_*" for f in (
             "read_model", "_from_arrays", "_read_header", "_check_arrays", "_read_stabilizer",
@@ -91,6 +93,67 @@ EQUIVALENT = {
 }
 
 
+#: Surviving mutants judged equivalent (no test can tell them from the original), found by
+#: the function they mutate and the text of the mutated line (mutant numbers change with
+#: the source, the mutation does not): module -> [(function or Class.method, mutated line, why)].  They
+#: still count as survivors in the rate; the report names them and their reason.
+EQUIVALENT_LINES = {
+    "bag": [
+        ("McapFile.__init__", "chunk_size=1 << 41,",
+         "mcap's own chunk limit is set out of reach: 1 TiB and 2 TiB are both never reached"),
+        ("_rewrite", "max_chunk_duration_ns=1 << 63",
+         "1 << 62 ns and 1 << 63 ns are both 'never' (146 / 292 years of log time)"),
+        ("scan_mcap", "record_size_limit=1 << 32",
+         "a record over 2 GiB (the limit guards memory) cannot be made in a fast test"),
+        ("scan_mcap", "buffering=1 << 17",
+         "the read buffer size changes speed only; the reader sees the same bytes"),
+    ],
+    "model": [
+        ("_check_arrays", "np.swapaxes(cov, 1, 2)) >= 1e-9 * scale",
+         "> and >= differ only at an asymmetry of exactly 1e-9 of the largest entry"),
+        ("_read_stabilizer", 'P=data["stabilizer_P"].astype(None)',
+         "astype(None) is astype(float64), the same as astype(float)"),
+    ],
+    "kselect": [
+        ("_kmeans_path", "kmeans_plusplus(Xs, k_max, random_state=int(sd), )",
+         "n_trials = 2 + int(log k_max) is scikit-learn's own default for n_local_trials"),
+        ("_kmeans_path", "n_trials = None",
+         "None makes kmeans_plusplus use its default, 2 + int(log k_max): the same value"),
+        ("_kmeans_path", 'np.einsum("IJ,IJ->I", diff, diff)',
+         "einsum labels are case-sensitive letters: IJ,IJ->I is the same contraction"),
+        ("_select", "_gmm_from_kmeans(Xs, labels[i], centers[i], reg_covar, None)",
+         "EM starts from the given k-means parameters and draws nothing at random "
+         "(test_bic_is_reproducible_with_its_random_state passes with it)"),
+        ("smp_log", "a = np.asarray(sse_per_cluster, ) / theta",
+         "dividing by the float theta gives floats whatever the input dtype"),
+        ("_kmeans_path", "n_init=n_init if (k > 1) or True else 1",
+         "for k = 1 every restart ends at the mean: extra restarts give the same result"),
+        ("_kmeans_path", "n_init=n_init if k >= 1 else 1",
+         "for k = 1 every restart ends at the mean: extra restarts give the same result"),
+    ],
+}
+
+
+def _equivalent(module: str, key: str) -> str | None:
+    """The reason ``key`` is equivalent, if it is listed in :data:`EQUIVALENT_LINES`."""
+    fn = key.rsplit("__mutmut_", 1)[0].rsplit(".", 1)[-1]  # x_func or x<sep>Class<sep>method
+    fn = fn[2:] if fn.startswith("x_") else fn[1:].strip(_S).replace(_S, ".")
+    entries = [e for e in EQUIVALENT_LINES.get(module, ()) if e[0] == fn]
+    if not entries:
+        return None
+    from mutmut.mutation.diff_apply import get_diff_for_mutant
+
+    try:
+        diff = get_diff_for_mutant(key)
+    except Exception:  # a mutant of another run (not in mutants/): no diff, no claim
+        return None
+    added = [ln[1:].strip() for ln in diff.splitlines() if ln.startswith("+") and not ln.startswith("++")]
+    for _fn, text, why in entries:
+        if any(text in ln for ln in added):
+            return why
+    return None
+
+
 def _status() -> dict:
     from mutmut.stats import status_by_exit_code
 
@@ -106,11 +169,18 @@ def _all_mutants(name: str) -> list[str]:
     """Every mutant mutmut generates for module ``name`` that its patterns select."""
     from mutmut.mutation.file_mutation import mutate_file_contents
 
-    src, patterns = MODULES[name]
-    prefix = src[:-3].replace("/", ".") + "."
-    mutated = mutate_file_contents(src, (ROOT / src).read_text())
-    keys = [prefix + k for k in mutated.mutant_names]
+    _src, patterns = MODULES[name]
+    keys = []
+    for src in _sources(name):
+        prefix = src[:-3].replace("/", ".") + "."
+        mutated = mutate_file_contents(src, (ROOT / src).read_text())
+        keys += [prefix + k for k in mutated.mutant_names]
     return sorted(k for k in keys if any(fnmatch.fnmatch(k, p) for p in patterns))
+
+
+def _sources(name: str) -> tuple[str, ...]:
+    src = MODULES[name][0]
+    return (src,) if isinstance(src, str) else tuple(src)
 
 
 def report(names: list[str], only: set[str] | None = None) -> bool:
@@ -131,7 +201,7 @@ def report(names: list[str], only: set[str] | None = None) -> bool:
             continue
         killed = sum(v in DETECTED for v in checked.values())
         rate = killed / len(checked)
-        equiv = sum(k in EQUIVALENT and v not in DETECTED for k, v in checked.items())
+        equiv = sum((k in EQUIVALENT or _equivalent(name, k)) and v not in DETECTED for k, v in checked.items())
         rate_eq = killed / (len(checked) - equiv) if len(checked) > equiv else 1.0
         ok &= rate >= TARGET
         print(f"{name:<10} {len(checked):>8} {killed:>8} {rate:>7.1%} {equiv:>6} {rate_eq:>8.1%}"
@@ -141,7 +211,7 @@ def report(names: list[str], only: set[str] | None = None) -> bool:
         if rows:
             print(f"\nsurviving in {name} ({len(rows)}; `mutmut show NAME` for the diff):")
             for k, v in rows:
-                why = EQUIVALENT.get(k)
+                why = EQUIVALENT.get(k) or _equivalent(name, k)
                 print(f"  {k}: {v}" + (f"  [equivalent: {why}]" if why else ""))
     return ok
 
@@ -154,10 +224,11 @@ def main(argv=None) -> int:
     p.add_argument("--sample", type=int, default=None, help="mutants per module (default: all)")
     p.add_argument("--seed", type=int, default=15)
     args = p.parse_args(argv)
-    names = [n for n in (args.only or list(MODULES)) if (ROOT / MODULES[n][0]).is_file()]
+    names = [n for n in (args.only or list(MODULES))
+             if all((ROOT / f).is_file() for f in _sources(n))]
     missing = sorted(set(args.only or MODULES) - set(names))
     for n in missing:
-        print(f"{n}: {MODULES[n][0]} does not exist in this tree; not mutated")
+        print(f"{n}: {', '.join(_sources(n))} missing in this tree; not mutated")
     chosen = None
     patterns = [pat for n in names for pat in MODULES[n][1]]
     if args.sample:

@@ -7,7 +7,10 @@
   and nothing after a cut;
 * a flipped byte inside a chunk is detected by its CRC: recovery stops before that chunk;
 * a full disk (OSError ENOSPC from the file, simulated: no root, no tmpfs) gives an error
-  that says so, and what reached the disk recovers as an exact prefix.
+  that says so, and what reached the disk recovers as an exact prefix;
+* the writer's edges: chunks end exactly at the time span and byte size, a deleted or
+  replaced data file is named, a closed writer refuses writes, times and sequence numbers
+  are stored as given (test_bag_recovery.py: what recovery reports and writes).
 """
 from __future__ import annotations
 
@@ -22,18 +25,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from mcap.reader import make_reader
 
 from bad_bags import chunk_table
 
-import gmmkvs_ros.data.bag as bagmod
-from gmmkvs_ros.data.bag import (
+import gmmkvs_ros.data.bag_writer as bag_writer
+from gmmkvs_ros.data.bag_metadata import (
     BagWriteError,
-    Rosbag2McapWriter,
     default_qos_profile,
     jazzy_typestore,
-    recover_bag,
 )
+from gmmkvs_ros.data.bag_recovery import recover_bag
+from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 
 JS = "sensor_msgs/msg/JointState"
 STR = "std_msgs/msg/String"
@@ -200,7 +204,7 @@ _CHILD = textwrap.dedent(
     import os, signal, sys
     sys.path.insert(0, {testdir!r})
     from test_bag_integrity import _open, _stream
-    from gmmkvs_ros.data import bag
+    from pathlib import Path
     flushed = []
     real = os.fsync
     w = None
@@ -208,7 +212,7 @@ _CHILD = textwrap.dedent(
         real(fd)
         flushed.append(w.message_count)
     os.fsync = counting
-    w = _open(bag.Path({bag!r}), fsync=True)
+    w = _open(Path({bag!r}), fsync=True)
     for topic, data, log, pub in _stream({n}):
         w.write_raw(topic, data, log, pub)
     print(flushed[-1], flush=True)
@@ -285,7 +289,7 @@ def test_disk_full_is_reported_and_the_written_prefix_recovers(tmp_path, monkeyp
             return io.BufferedWriter(_FullDisk(path, "x"))
         return real_open(path, mode, *a, **kw)
 
-    monkeypatch.setattr(bagmod, "open", full_open, raising=False)
+    monkeypatch.setattr(bag_writer, "open", full_open, raising=False)
     bag = tmp_path / "full"
     w = _open(bag, fsync=False)
     with pytest.raises(BagWriteError, match="No space left on device") as info:
@@ -301,3 +305,180 @@ def test_disk_full_is_reported_and_the_written_prefix_recovers(tmp_path, monkeyp
     assert n == sum(c[2] for c in chunks[:5])
     assert report.ok and report.messages == n, report.to_dict()
     assert _read(bag / "full_0.mcap") == _expected(stream, n)
+
+
+# ---------------------------------------------------------------- writer edges
+@pytest.mark.parametrize("what", ["deleted", "replaced"])
+def test_data_file_gone_or_replaced_is_named(tmp_path, what):
+    bag = tmp_path / "b"
+    w = _open(bag, fsync=False)
+    topic, data, log, pub = _stream(1)[0]
+    w.write_raw(topic, data, log, pub)
+    path = bag / "b_0.mcap"
+    if what == "deleted":
+        path.unlink()
+        match = r"b_0\.mcap was deleted \(or its folder was\) while it was being written"
+    else:
+        other = tmp_path / "other"
+        other.write_bytes(b"x")
+        os.replace(other, path)
+        match = r"b_0\.mcap was replaced by another file while it was being written"
+    with pytest.raises(BagWriteError, match=match):
+        w.flush()
+    w.abort()
+
+
+def test_closed_writer_refuses_writes_and_closes_once(tmp_path):
+    bag = tmp_path / "b"
+    stream = _stream(30)
+    w = _open(bag, fsync=False)
+    for topic, data, log, pub in stream:
+        w.write_raw(topic, data, log, pub)
+    w.close()
+    meta = (bag / "metadata.yaml").read_bytes()
+    data_file = (bag / "b_0.mcap").read_bytes()
+    w.close()  # a second close does nothing
+    with pytest.raises(BagWriteError, match=r"bag .*b is closed"):
+        w.write_raw(*stream[0])
+    with pytest.raises(BagWriteError, match="is closed"):
+        w.flush()
+    assert (bag / "metadata.yaml").read_bytes() == meta
+    assert (bag / "b_0.mcap").read_bytes() == data_file
+    assert _read(bag / "b_0.mcap") == _expected(stream, 30)
+
+
+def test_only_the_writer_policy_ends_chunks(tmp_path):
+    """mcap's own chunk limit (1 MiB by default) never splits a chunk: with a 1 GiB chunk
+    size and no time limit, 1.5 MiB of messages make exactly one chunk."""
+    ts = jazzy_typestore()
+    blob = bytes(ts.serialize_cdr(ts.types[STR](data="y" * 10_000), STR))
+    bag = tmp_path / "b"
+    with Rosbag2McapWriter(bag, chunk_size=1 << 30, max_chunk_duration=1e6, fsync=False) as w:
+        w.add_topic("/note", STR)
+        for i in range(150):
+            w.write_raw("/note", blob, T0 + i)
+    chunks = chunk_table(bag / "b_0.mcap")
+    assert len(chunks) == 1 and chunks[0][2] == 150
+
+
+def test_chunks_end_exactly_at_the_time_span(tmp_path):
+    """A chunk ends with the message whose log time is max_chunk_duration after its first:
+    0.5 s at 200 Hz is 101 messages."""
+    bag = tmp_path / "b"
+    _write_all(bag, _stream(700), fsync=False)
+    assert [c[2] for c in chunk_table(bag / "b_0.mcap")] == [101] * 6 + [94]
+
+
+@pytest.mark.parametrize("extra, per_chunk", [(0, 5), (1, 6)])
+def test_chunks_end_exactly_at_the_byte_size(tmp_path, extra, per_chunk):
+    """A chunk ends once its Message records (payload + 31 bytes: opcode 1, length 8,
+    channel 2, sequence 4, log and publish time 8 + 8) reach chunk_size."""
+    ts = jazzy_typestore()
+    blob = bytes(ts.serialize_cdr(ts.types[STR](data="z" * 200), STR))
+    bag = tmp_path / "b"
+    with Rosbag2McapWriter(bag, chunk_size=5 * (len(blob) + 31) + extra,
+                           max_chunk_duration=1e6, fsync=False) as w:
+        w.add_topic("/note", STR)
+        for i in range(60):
+            w.write_raw("/note", blob, T0 + i)
+    counts = [c[2] for c in chunk_table(bag / "b_0.mcap")]
+    assert counts == [per_chunk] * (60 // per_chunk)
+
+
+def test_times_sequences_and_metadata_span_out_of_order_writes(tmp_path):
+    """publish time defaults to the log time; sequence numbers count per topic and wrap
+    at 2**32; metadata spans the earliest to the latest log time, in any write order."""
+    bag = tmp_path / "b"
+    w = _open(bag, fsync=False)
+    data = _stream(1)[0][1]
+    w._topics["/note"].sequence = 0xFFFFFFFF
+    logs = [T0 + 5, T0 + 3, T0 + 9, T0 + 7]
+    for log in logs:
+        w.write_raw("/joint_states", data, log)
+    w.write_raw("/note", data, 0, 11)  # time 0 is a valid time
+    w.write_raw("/note", data, T0)
+    with pytest.raises(BagWriteError, match="log_time_ns must be >= 0, got -1"):
+        w.write_raw("/note", data, -1)
+    assert w.message_count == 6
+    w.close()
+    got = _read(bag / "b_0.mcap")
+    assert [(t, lg, p, s) for t, _d, lg, p, s in got] == [
+        ("/joint_states", T0 + 5, T0 + 5, 0), ("/joint_states", T0 + 3, T0 + 3, 1),
+        ("/joint_states", T0 + 9, T0 + 9, 2), ("/joint_states", T0 + 7, T0 + 7, 3),
+        ("/note", 0, 11, 0xFFFFFFFF), ("/note", T0, T0, 0)]
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert info["starting_time"]["nanoseconds_since_epoch"] == 0
+    assert info["duration"]["nanoseconds"] == T0 + 9
+    assert info["files"][0]["duration"]["nanoseconds"] == T0 + 9
+
+
+def test_data_file_unlinked_under_its_name_is_named(tmp_path, monkeypatch):
+    """The path still leads to the file but its last link went between the two checks (a
+    race): the link count of the open file tells."""
+    bag = tmp_path / "b"
+    w = _open(bag, fsync=False)
+    fd = w._file._fh.fileno()
+    real = os.fstat
+
+    def unlinked(n):
+        st = real(n)
+        if n != fd:
+            return st
+        return os.stat_result((st.st_mode, st.st_ino, st.st_dev, 0, *tuple(st)[4:10]))
+
+    monkeypatch.setattr(os, "fstat", unlinked)
+    with pytest.raises(BagWriteError, match=r"b_0\.mcap was deleted while it was being written$"):
+        w.check_on_disk()
+    monkeypatch.undo()
+    w.abort()
+
+
+def test_a_finished_data_file_ignores_flush_and_finish(tmp_path):
+    from gmmkvs_ros.data.bag_writer import McapFile
+
+    path = tmp_path / "f.mcap"
+    f = McapFile(path, chunk_size=1 << 20, max_chunk_duration_ns=10**9, fsync=False,
+                 compression="none")
+    f.finish()
+    data = path.read_bytes()
+    assert f.closed is True
+    f.flush()
+    f.finish()
+    f.abort()
+    assert path.read_bytes() == data
+
+
+def test_writer_header_compression_and_embedded_metadata(tmp_path):
+    """The MCAP header names the writer; zstd chunks read back; the rosbag2 metadata
+    record holds the same document as metadata.yaml; a closed-by-abort writer refuses."""
+    bag = tmp_path / "z"
+    stream = _stream(40)
+    _write_all(bag, stream, fsync=False, compression="zstd")
+    with open(bag / "z_0.mcap", "rb") as fh:
+        r = make_reader(fh)
+        assert r.get_header().library == "gmmkvs_ros (mcap python writer)"
+        (record,) = [m for m in r.iter_metadata() if m.name == "rosbag2"]
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert yaml.safe_load(record.metadata["serialized_metadata"]) == info
+    assert record.metadata["ROS_DISTRO"] == "jazzy" and info["compression_format"] == "zstd"
+    assert _read(bag / "z_0.mcap") == _expected(stream, 40)
+    with pytest.raises(BagWriteError, match=r"^unknown compression 'brotli'; use one of 'none', "
+                                            r"'zstd', 'lz4'$"):
+        Rosbag2McapWriter(tmp_path / "br", compression="brotli")
+    w = _open(tmp_path / "a", fsync=False)
+    w.abort()
+    with pytest.raises(BagWriteError, match="is closed"):
+        w.write_raw(*stream[0])
+    with pytest.raises(BagWriteError, match=r"is 3 bytes: serialized CDR has at least the "
+                                            r"4-byte encapsulation header$"):
+        _open(tmp_path / "c", fsync=False).write_raw("/note", b"abc", T0)
+
+
+def test_scan_of_a_complete_file_gives_its_size(tmp_path):
+    from gmmkvs_ros.data.bag_recovery import scan_mcap
+
+    _write_all(tmp_path / "b", _stream(20), fsync=False)
+    path = tmp_path / "b" / "b_0.mcap"
+    scan = scan_mcap(path)
+    assert (scan.complete, scan.error, scan.bytes_used) == (True, None, path.stat().st_size)
+    assert len(scan.messages) == 20 and len(scan.channels) == 2

@@ -41,7 +41,7 @@ class Session(GraphNode):
         from sensor_msgs.msg import JointState
         from std_msgs.msg import String
 
-        from gmmkvs_ros.data.bag import Rosbag2McapWriter
+        from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 
         super().__init__(domain_id, "gmmkvs_demo", threads=3)
         self._cond = threading.Condition()
@@ -101,7 +101,7 @@ class Session(GraphNode):
     def _discover_topics(self) -> None:
         import importlib
 
-        from gmmkvs_ros.data.bag import default_qos_profile
+        from gmmkvs_ros.data.bag_metadata import default_qos_profile
         from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
         for topic, types in self.node.get_topic_names_and_types():

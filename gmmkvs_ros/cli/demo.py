@@ -6,7 +6,7 @@ Steps (each timed; any failure ends the run with a non-zero exit status):
    loopback DDS (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID``),
    with a session params file derived from ``config/gmmkvs.yaml``;
 2. record a bag of the whole session (every topic, raw CDR) with
-   :class:`gmmkvs_ros.data.bag.Rosbag2McapWriter`;
+   :class:`gmmkvs_ros.data.bag_writer.Rosbag2McapWriter`;
 3. play each sample demonstration (``msg_samples/demos``) through the simulated arm's
    hand-guided mode while the recorder records it (``~/start`` / ``~/stop``);
 4. hold out some demonstrations, set the learner's ``bag_paths`` to the others and call

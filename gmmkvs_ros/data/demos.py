@@ -4,7 +4,7 @@ Reading goes through rosbags' ``AnyReader`` (rosbag2 directories in MCAP or sqli
 storage, bare ``.mcap``/``.db3`` files and ROS 1 ``.bag`` files).  An MCAP file cut short
 by a crash is read chunk by chunk up to the cut (what was lost is reported in
 ``Demonstration.stats["warnings"]``).  Writing serializes ``sensor_msgs/msg/JointState``
-with rosbags' Jazzy typestore and goes through :class:`gmmkvs_ros.data.bag.Rosbag2McapWriter`,
+with rosbags' Jazzy typestore and goes through :class:`gmmkvs_ros.data.bag_writer.Rosbag2McapWriter`,
 the project's single bag writer.
 
 Every problem with a file raises :class:`DemoError` (a ``ValueError``) whose message
@@ -26,13 +26,13 @@ from typing import Any
 import numpy as np
 
 from gmmkvs_ros.data.arm import JOINT_NAMES
-from gmmkvs_ros.data.bag import (
+from gmmkvs_ros.data.bag_metadata import (
     BagError,
-    Rosbag2McapWriter,
     bag_data_files,
     default_qos_profile,
     jazzy_typestore,
 )
+from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 from gmmkvs_ros.data.demonstration import JOINT_STATE_TYPE, DemoError, Demonstration, DemoWarning
 from gmmkvs_ros.data.joint_states import _assemble, _read_messages
 from gmmkvs_ros.data.preprocess import preprocess, repair_nonfinite

@@ -2,7 +2,7 @@
 
 The decoding half of :func:`gmmkvs_ros.data.demos.read_demonstration`: messages are read
 through rosbags' ``AnyReader``, or, for an MCAP file cut short or corrupt, from the
-CRC-checked scan of :mod:`gmmkvs_ros.data.bag` up to the damage; then matched to the
+CRC-checked scan of :mod:`gmmkvs_ros.data.bag_recovery` up to the damage; then matched to the
 arm's joints by name, timed (header stamps, or receive times when the stamps cannot be
 trusted), sorted and de-duplicated.
 """
@@ -13,7 +13,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from gmmkvs_ros.data.bag import _scan_mcap, bag_data_files, jazzy_typestore
+from gmmkvs_ros.data.bag_metadata import bag_data_files, jazzy_typestore
+from gmmkvs_ros.data.bag_recovery import scan_mcap
 from gmmkvs_ros.data.demonstration import JOINT_STATE_TYPE, DemoError, Demonstration
 
 
@@ -123,7 +124,7 @@ def _read_mcap_scan(
     topics: set[str] = set()
     notes: list[str] = []
     for f in files:
-        scan = scans[f] if scans and f in scans else _scan_mcap(f)
+        scan = scans[f] if scans and f in scans else scan_mcap(f)
         ids = {}
         for cid, ch in scan.channels.items():
             topics.add(ch.topic)
@@ -300,7 +301,7 @@ def _read_messages(p: Path, topic: str, tally: dict[str, int]
     """
     partial = p.is_dir() and not (p / "metadata.yaml").exists()
     notes: list[str] = []
-    scans = {f: _scan_mcap(f) for f in _mcap_files(p)}
+    scans = {f: scan_mcap(f) for f in _mcap_files(p)}
     damaged = [f for f, s in scans.items() if not s.complete or s.error]
     try:
         if partial:

@@ -2,7 +2,7 @@
 
 ROS-free (the recorder node owns the subscription and the services): :class:`StampClock`
 checks header stamps against the receive clock, :class:`Recording` writes raw CDR
-messages through :class:`gmmkvs_ros.data.bag.Rosbag2McapWriter` and keeps the statistics
+messages through :class:`gmmkvs_ros.data.bag_writer.Rosbag2McapWriter` and keeps the statistics
 the recorder reports (drops, gaps, refused and flagged messages), and
 :func:`close_recording` installs the finished bag (:mod:`gmmkvs_ros.data.demo_store`).
 """
@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from gmmkvs_ros.data import demo_store
-from gmmkvs_ros.data.bag import Rosbag2McapWriter
+from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 
 __all__ = ["REJECT_KINDS", "Recording", "StampClock", "close_recording", "discard_recording",
            "headline", "open_recording"]

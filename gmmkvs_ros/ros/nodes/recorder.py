@@ -38,7 +38,7 @@ from std_srvs.srv import Trigger
 
 from gmmkvs_ros.data import demo_store
 from gmmkvs_ros.ros.conversions import joint_name_mismatch, trigger_message
-from gmmkvs_ros.data.bag import BagError, default_qos_profile
+from gmmkvs_ros.data.bag_metadata import BagError, default_qos_profile
 from gmmkvs_ros.data.recording import (
     REJECT_KINDS,
     Recording,
