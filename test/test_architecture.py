@@ -163,3 +163,46 @@ def test_the_checker_sees_a_forbidden_import(tmp_path, monkeypatch):
     monkeypatch.setattr(sys.modules[__name__], "PACKAGE", tmp_path / "gmmkvs_ros")
     with pytest.raises(AssertionError, match="may not import ROS.*\n.*may not import gmmkvs_ros.ros"):
         test_imports_follow_the_layer_rule(fake / "leak.py")
+
+
+#: Modules allowed over MAX_MODULE_LINES, each with its reason (docs/architecture.md).
+MODULE_SIZE_EXCEPTIONS = {
+    "ros/nodes/generator.py": "the ROS adapter around the single path to the controller "
+                              "(_send_to_controller, ~/generate, ~/stop and their locks): kept "
+                              "in one module so that path reads in one place; its parameters, "
+                              "planning, answers and stop choices live elsewhere",
+}
+MAX_MODULE_LINES = 600
+#: Longest function body, in lines from ``def`` to its end, the docstring not counted.
+MAX_FUNCTION_LINES = 80
+
+
+def _function_lengths(path: Path):
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            length = node.end_lineno - node.lineno + 1
+            first = node.body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant) \
+                    and isinstance(first.value.value, str):
+                length -= first.end_lineno - first.lineno + 1
+            yield node.name, node.lineno, length
+
+
+def test_modules_and_functions_stay_small():
+    too_long = []
+    for path in SOURCES:
+        rel = str(path.relative_to(PACKAGE))
+        lines = path.read_text(encoding="utf-8").count("\n")
+        if lines > MAX_MODULE_LINES and rel not in MODULE_SIZE_EXCEPTIONS:
+            too_long.append(f"{rel}: {lines} lines (> {MAX_MODULE_LINES})")
+        for name, line, length in _function_lengths(path):
+            if length > MAX_FUNCTION_LINES:
+                too_long.append(f"{rel}:{line} {name}(): {length} lines (> {MAX_FUNCTION_LINES})")
+    assert not too_long, "split these, or name them with a reason:\n  " + "\n  ".join(too_long)
+
+
+def test_every_size_exception_is_still_needed():
+    for rel in MODULE_SIZE_EXCEPTIONS:
+        lines = (PACKAGE / rel).read_text(encoding="utf-8").count("\n")
+        assert lines > MAX_MODULE_LINES, f"{rel} is {lines} lines now: drop its exception"

@@ -252,7 +252,7 @@ def test_manual_start_stop_writes_the_raw_bytes(graph):
         m.position for m in stream.sent[first:]]
     content = BagContent(bag)
     np.testing.assert_allclose(content.positions[-1], stream.q, atol=1e-12)
-    # what the learner reads (core.demos; messages without efforts, as rclpy serialises them)
+    # what the learner reads (data.demos; messages without efforts, as rclpy serialises them)
     from gmmkvs_ros.data.demos import read_demonstration
 
     demo = read_demonstration(bag)

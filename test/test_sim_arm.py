@@ -370,7 +370,7 @@ def test_hand_guided_plays_the_demonstration(graph, tmp_path):
     # (a late first tick on a loaded machine shortens the measured span by its delay)
     assert stamps[moving[-1]] - stamps[moving[0]] == pytest.approx(t[-1] - t[0], abs=0.1)
     np.testing.assert_allclose(played[-1], q[-1], atol=1e-9)
-    # the recorder (auto segmentation) recorded the drag; core.demos reads its bag back
+    # the recorder (auto segmentation) recorded the drag; data.demos reads its bag back
     from gmmkvs_ros.data.demos import read_demonstration
 
     col = rec_status

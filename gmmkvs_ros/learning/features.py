@@ -126,7 +126,7 @@ def check_demonstrations(positions: Any, times: Any) -> tuple[list[np.ndarray], 
         if np.any(np.diff(t) <= 0):
             raise ModelInputError(
                 f"demonstration {i}: time stamps must be strictly increasing; sort the "
-                "samples and drop duplicates (core.demos.preprocess does)"
+                "samples and drop duplicates (gmmkvs_ros.data.preprocess.preprocess does)"
             )
         P.append(p)
         T.append(t)
