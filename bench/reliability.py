@@ -17,7 +17,8 @@ run                        default (make bench)    ``--long`` (issue 7 item 4)
 =========================  ======================  ===========================
 
 Targets: 0 lost everywhere; RSS growth of the recorder over the three demonstrations
-< 5 MiB; every ~/generate answered (successfully).
+< 5 MiB; every ~/generate answered (back to back: successfully; concurrent: planned or
+refused as busy, nothing else).
 
 Run: ``.venv/bin/python bench/reliability.py [--long]``  (the long form takes ~13 minutes
 and is NOT part of ``make bench``).
@@ -248,6 +249,15 @@ def run(args) -> list[dict]:
 
         Collector(c, JointTrajectory, "/joint_trajectory_controller/joint_trajectory", depth=10)
         time.sleep(0.5)
+        # The floods above were other /joint_states publishers: the generator refuses to plan
+        # for state_conflict_window (10 s) after it saw a second stream of the arm's joints
+        # (docs/nodes.md). A driver is one stream; wait that window out before measuring.
+        settle = time.monotonic() + 30.0
+        while time.monotonic() < settle:
+            ok, _msg, _dt = c.call_trigger("/generator/generate", timeout=30)
+            if ok:
+                break
+            time.sleep(1.0)
         clients += [GraphClient(f"bench_rel_client_{i}", DOMAIN) for i in range(1, 5)]
         for cl in clients[1:]:
             cl.wait_for_service("/generator/generate", timeout=30)
@@ -261,11 +271,18 @@ def run(args) -> list[dict]:
             extra={"answered": len(b2b), "failures": g["back_to_back_failures"][:5],
                    "p95_ms": percentile(np.asarray(b2b) * 1e3, 95) if b2b else None}))
         cc = g["concurrent_s"]
+        # ~/generate refuses a request while another is served ("busy", issue 14): with ten
+        # calls at once, a busy refusal is an answer; any other failure is not.
+        busy = [m for m in g["concurrent_failures"] if "busy:" in m]
+        other = [m for m in g["concurrent_failures"] if "busy:" not in m]
         results.append(make_result(
             "reliability_generate_concurrent", "ms", cc if cc else [np.nan], scale=1e3,
-            description="10 ~/generate calls fired at once from 5 client nodes (service round trip)",
-            targets=[Target("answered", "==", 10.0, "all answered successfully")],
-            extra={"answered": len(cc), "clients": len(clients), "failures": g["concurrent_failures"][:5],
+            description="10 ~/generate calls fired at once from 5 client nodes (service round "
+                        "trip of the successful ones; the others must be busy refusals)",
+            targets=[Target("answered", "==", 10.0, "all answered: planned or refused as busy"),
+                     Target("other_failures", "==", 0.0, "no failure but busy")],
+            extra={"answered": len(cc) + len(busy), "succeeded": len(cc), "busy": len(busy),
+                   "other_failures": len(other), "clients": len(clients), "failures": other[:5],
                    "p95_ms": percentile(np.asarray(cc) * 1e3, 95) if cc else None}))
         for name, p in procs.items():
             results.append(make_result(
