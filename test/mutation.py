@@ -113,6 +113,10 @@ EQUIVALENT_LINES = {
          "> and >= differ only at an asymmetry of exactly 1e-9 of the largest entry"),
         ("_read_stabilizer", 'P=data["stabilizer_P"].astype(None)',
          "astype(None) is astype(float64), the same as astype(float)"),
+        ("_check_arrays", "abs(w.sum() - 1.0) >= 1e-6",
+         "the weight sum differs from 1 by exactly 1e-6 only for a float sum no file holds"),
+        ("read_model", "np.load(io.BytesIO(raw), ) as npz",
+         "allow_pickle=False is numpy's default: dropping the argument changes nothing"),
     ],
     "kselect": [
         ("_kmeans_path", "kmeans_plusplus(Xs, k_max, random_state=int(sd), )",
@@ -201,7 +205,8 @@ def report(names: list[str], only: set[str] | None = None) -> bool:
             continue
         killed = sum(v in DETECTED for v in checked.values())
         rate = killed / len(checked)
-        equiv = sum((k in EQUIVALENT or _equivalent(name, k)) and v not in DETECTED for k, v in checked.items())
+        equiv = sum(bool(k in EQUIVALENT or _equivalent(name, k)) and v not in DETECTED
+                    for k, v in checked.items())
         rate_eq = killed / (len(checked) - equiv) if len(checked) > equiv else 1.0
         ok &= rate >= TARGET
         print(f"{name:<10} {len(checked):>8} {killed:>8} {rate:>7.1%} {equiv:>6} {rate_eq:>8.1%}"

@@ -102,7 +102,10 @@ CASES = {
     "metadata_nan": (_set(metadata=np.array('{"x": NaN}')),
                      r"header or metadata holds NaN; the file is corrupt, retrain the model$", ALL),
     "version": (_header(lambda h: h.update(version=FILE_VERSION + 98)),
-                rf"file version {FILE_VERSION + 98} is not supported", ALL),
+                rf"file version {FILE_VERSION + 98} is not supported \(this code reads versions "
+                r"1, 2\); retrain the model with this version of gmmkvs_ros$", ALL),
+    "version1_phase": (_header(lambda h: (h.update(version=1), h["params"].update(mode="phase"))),
+                       r"version-1 file with mode 'phase'$", ("time",)),
     "format": (_header(lambda h: h.update(format="other")), r"not a gmmkvs_ros.TrajectoryModel file", ALL),
     "unknown_param": (_header(lambda h: h["params"].update(evil=1)), r"unknown hyperparameters in header$", ALL),
     "bad_mode": (_header(lambda h: h["params"].update(mode="x")), r"mode='x' is not valid", ALL),
@@ -225,3 +228,20 @@ def test_covariance_symmetry_is_checked_relative_to_its_size(saved, tmp_path, ki
                            match=re.escape(f"{bad}: entry 'covariances' holds non-symmetric matrices")
                            + "$"):
             TrajectoryModel.load(bad)
+
+
+def test_decompressed_size_limit_is_exact(saved, tmp_path, monkeypatch):
+    """A file decompressing to exactly the limit loads; one byte over is refused, with the sizes."""
+    from gmmkvs_ros.learning import model_file
+
+    good, _ = saved["time"]
+    with zipfile.ZipFile(good) as z:
+        total = sum(i.file_size for i in z.infolist())
+    monkeypatch.setattr(model_file, "MAX_UNCOMPRESSED_BYTES", total)
+    TrajectoryModel.load(good)
+    monkeypatch.setattr(model_file, "MAX_UNCOMPRESSED_BYTES", total - 1)
+    with pytest.raises(ModelFileError) as info:
+        TrajectoryModel.load(good)
+    assert str(info.value) == (
+        f"{good}: not a readable model file (entries decompress to {total} bytes (more than "
+        f"the {total - 1} accepted); this is not a model file); re-save or retrain the model")
