@@ -284,7 +284,7 @@ def test_noise_free_joint_demonstrations_fit():
 
 
 def test_spd_inverse_matches_inv_when_well_conditioned():
-    from gmmkvs_ros.learning.kselect import _spd_inverse
+    from gmmkvs_ros.learning.mixture import _spd_inverse
 
     rng = np.random.default_rng(3)
     a = rng.normal(size=(4, 4))

@@ -25,10 +25,10 @@ import numpy as np
 from scipy.special import logsumexp
 from sklearn.cluster import KMeans, kmeans_plusplus
 from sklearn.exceptions import ConvergenceWarning
-from sklearn.mixture import GaussianMixture
 from sklearn.utils import check_random_state
 from threadpoolctl import threadpool_limits
 
+from gmmkvs_ros.learning.mixture import BatchedGaussianMixture
 from gmmkvs_ros.learning.params import K_METHODS, SELECT_K_CONSTRAINTS, validate_params
 from gmmkvs_ros.errors import LearningError
 
@@ -73,7 +73,9 @@ class KSelection:
         The criterion curve: S_MP (kvs; ``inf`` where it overflows float64, use
         ``log_scores``), total SSE (elbow) or BIC (bic).
     sse_total : ndarray, shape (K,)
-        Total k-means SSE for each k, in the scaled space the clustering ran in.
+        Total k-means SSE for each k, in the scaled space the clustering ran in. For bic:
+        of each fitted mixture's hard partition (every row to its most probable
+        component), about the centroids of that partition.
     sse_per_cluster : tuple of K ndarrays, shapes (1,), (2,), ..., (k_max,)
         SSE_i of every cluster for each k.
     method : str
@@ -87,9 +89,11 @@ class KSelection:
     log_scores : ndarray, shape (K,) or None
         log S_MP for kvs (always finite), None otherwise.
     centers : ndarray, shape (k, p)
-        k-means centres of the chosen clustering, in the units of X.
+        k-means centres of the chosen clustering, in the units of X (bic: the means of
+        the chosen mixture).
     labels : ndarray of int, shape (n,)
-        k-means labels of the chosen clustering (not part of :meth:`to_dict`).
+        k-means labels of the chosen clustering (bic: the chosen mixture's hard
+        partition); not part of :meth:`to_dict`.
     """
 
     k: int
@@ -368,7 +372,9 @@ def select_k(
         Candidates are k = 1..k_max; must not exceed the number of distinct rows.
     method : {"kvs", "elbow", "bic"}
         "kvs": the paper's S_MP criterion; "elbow": the slope rule on total SSE;
-        "bic": minimum BIC of a full-covariance GaussianMixture.
+        "bic": minimum BIC of a full-covariance Gaussian mixture, each k fitted as
+        scikit-learn's ``GaussianMixture(k, random_state=random_state)`` fits it
+        (:func:`_bic_path`), so the same k as that plain loop.
     theta : "auto" or float > 0
         KVS scaling weight. "auto" = SSE(k=1) / ``theta_divisor`` (in the scaled
         space), which is invariant to the units of X and to the number of points.
@@ -384,11 +390,12 @@ def select_k(
     theta_divisor : float > 0
         Used by theta="auto".
     n_init : int >= 1
-        k-means restarts per k, each seeded by a prefix of one greedy k-means++
+        (kvs, elbow) k-means restarts per k, each seeded by a prefix of one greedy k-means++
         sequence (see ``_kmeans_path``). The naive loop uses KMeans(n_init=10) per k;
         3 chooses the same k in bench/kselect_speed.py and test_kselect.py.
     max_iter : int
-        k-means iteration cap.
+        k-means iteration cap (kvs, elbow; the BIC mixtures use scikit-learn's EM default,
+        :data:`BIC_EM_MAX_ITER`).
     reg_covar : float
         Covariance regularisation of the BIC mixtures.
     max_threads : int or None
@@ -437,7 +444,10 @@ def limit_threads(max_threads: int | None):
 
 def _select(X, Xs, mean, std, k_max, method, theta, random_state, rule, scale,
             theta_divisor, n_init, max_iter, reg_covar) -> KSelection:
-    sse, centers, labels = _kmeans_path(Xs, k_max, random_state, n_init, max_iter)
+    if method == "bic":
+        sse, centers, labels, bic = _bic_path(Xs, k_max, random_state, reg_covar)
+    else:
+        sse, centers, labels = _kmeans_path(Xs, k_max, random_state, n_init, max_iter)
     sse_total = np.array([s.sum() for s in sse])
     ks = np.arange(1, k_max + 1)
     theta_used: float | None = None
@@ -460,11 +470,7 @@ def _select(X, Xs, mean, std, k_max, method, theta, random_state, rule, scale,
         idx = slope_rule(scores)
         used_rule = "slope"
     else:
-        scores = np.empty(k_max)
-        for i, k in enumerate(ks):
-            # Initialise EM from the k-means run above, as the model itself does.
-            gm = _gmm_from_kmeans(Xs, labels[i], centers[i], reg_covar, random_state)
-            scores[i] = gm.bic(Xs)
+        scores = bic
         idx = int(np.argmin(scores))
         used_rule = None
 
@@ -484,74 +490,42 @@ def _select(X, Xs, mean, std, k_max, method, theta, random_state, rule, scale,
     )
 
 
-def kmeans_init_params(
-    Xs: np.ndarray, labels: np.ndarray, centers: np.ndarray, reg_covar: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """GMM initial parameters from a k-means clustering (the paper's initialisation).
+#: EM iteration cap of the BIC mixtures: scikit-learn's default, as in the naive loop.
+BIC_EM_MAX_ITER = 100
 
-    Returns
-    -------
-    weights : ndarray, shape (k,)
-        Cluster fractions.
-    means : ndarray, shape (k, p)
-        Centroids.
-    precisions : ndarray, shape (k, p, p)
-        Inverses of the per-cluster covariances (+ reg_covar I).
+
+def _bic_path(Xs: np.ndarray, k_max: int, random_state, reg_covar: float):
+    """BIC of a full-covariance mixture for k = 1..k_max; per-k SSE, centres, labels, BIC.
+
+    Each k is fitted exactly as ``GaussianMixture(k, covariance_type="full",
+    reg_covar=reg_covar, random_state=random_state).fit(Xs)`` fits it (scikit-learn's
+    own initialisation: one ``KMeans(k, n_init=1)``, then EM to its default ``tol`` and
+    ``max_iter``), so the BIC curve, and the chosen k, are the plain scikit-learn loop's.
+    Only the E/M kernels differ (:class:`~gmmkvs_ros.learning.mixture.
+    BatchedGaussianMixture`, equal to rounding): that is where the loop spends its time.
+    test_bic_search.py compares the curves with the plain loop's.
     """
-    k, p = centers.shape
-    counts = np.bincount(labels, minlength=k).astype(float)
-    weights = np.maximum(counts, 1.0)
-    weights /= weights.sum()
-    precisions = np.empty((k, p, p))
-    fallback = np.cov(Xs, rowvar=False).reshape(p, p) if Xs.shape[0] > 1 else np.eye(p)
-    for j in range(k):
-        pts = Xs[labels == j]
-        if pts.shape[0] > p:
-            diff = pts - centers[j]
-            cov = diff.T @ diff / pts.shape[0]
-        else:  # too few points for a covariance: borrow the global one, shrunk
-            cov = fallback / max(k, 1)
-        precisions[j] = _spd_inverse(cov, reg_covar)
-    return weights, centers.copy(), precisions
-
-
-def _spd_inverse(cov: np.ndarray, reg_covar: float) -> np.ndarray:
-    """Inverse of ``cov + reg_covar I`` that is symmetric positive-definite by construction.
-
-    ``np.linalg.inv`` of a nearly singular covariance (noise-free demonstrations lie on a
-    curve, so a cluster's covariance is almost rank one) returns a matrix that is neither
-    exactly symmetric nor positive-definite in floating point, and scikit-learn refuses it
-    as ``precisions_init``. The eigen-decomposition with eigenvalues floored at
-    ``reg_covar`` is the same inverse wherever ``inv`` is well conditioned.
-    """
-    sym = 0.5 * (cov + cov.T)
-    evals, evecs = np.linalg.eigh(sym)
-    evals = np.maximum(evals, 0.0) + max(reg_covar, np.finfo(float).tiny)
-    prec = (evecs / evals) @ evecs.T
-    return 0.5 * (prec + prec.T)
-
-
-def initialised_mixture(weights: np.ndarray, means: np.ndarray, precisions: np.ndarray,
-                        reg_covar: float, random_state, max_iter: int) -> GaussianMixture:
-    """An unfitted full-covariance ``GaussianMixture`` whose EM starts at the given parameters.
-
-    ``init_params="random_from_data"``: scikit-learn computes initial responsibilities
-    before it applies ``weights_init`` / ``means_init`` / ``precisions_init``, and with all
-    three given it discards them. Its default ("kmeans") runs one full k-means per fit for
-    nothing; "random_from_data" only draws k row indices. The EM run, and so every fitted
-    parameter, is the same bit for bit (test_bic_search.py).
-    """
-    return GaussianMixture(
-        n_components=means.shape[0], covariance_type="full", reg_covar=reg_covar,
-        weights_init=weights, means_init=means, precisions_init=precisions,
-        random_state=random_state, max_iter=max_iter, init_params="random_from_data",
-    )
-
-
-def _gmm_from_kmeans(Xs, labels, centers, reg_covar, random_state, max_iter=100) -> GaussianMixture:
-    gm = initialised_mixture(*kmeans_init_params(Xs, labels, centers, reg_covar),
-                             reg_covar, random_state, max_iter)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        gm.fit(Xs)
-    return gm
+    sse, centers, labels, bic = [], [], [], np.empty(k_max)
+    for k in range(1, k_max + 1):
+        gm = BatchedGaussianMixture(n_components=k, covariance_type="full",
+                                    reg_covar=reg_covar, random_state=random_state,
+                                    max_iter=BIC_EM_MAX_ITER)
+        with warnings.catch_warnings():
+            # the plain loop's result is what is asked for, converged or not
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            try:
+                lab = gm.fit_predict(Xs)
+            except ValueError as err:
+                raise SelectionInputError(
+                    f"BIC: EM failed with k={k}: {err}; lower k_max or increase reg_covar"
+                ) from err
+        bic[k - 1] = gm.bic(Xs)
+        counts = np.bincount(lab, minlength=k)
+        centroids = np.zeros((k, Xs.shape[1]))
+        np.add.at(centroids, lab, Xs)
+        centroids[counts > 0] /= counts[counts > 0, None]
+        diff = Xs - centroids[lab]
+        sse.append(np.bincount(lab, weights=np.einsum("ij,ij->i", diff, diff), minlength=k))
+        centers.append(gm.means_)
+        labels.append(lab)
+    return sse, centers, labels, bic
