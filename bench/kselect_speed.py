@@ -14,11 +14,20 @@ loop's for >= 9 of 10 seeds. The seeds are the repeats: each seed is timed once 
 both, interleaved.
 
 ``kselect_bic_{set}``: ``select_k(X, 15, "bic")`` vs the naive loop
-``GaussianMixture(k, covariance_type="full").fit(Xs).bic(Xs)`` for k = 1..15 on the
-same scaled data. BIC is expensive (EM per k, 6-20 s per seed single-threaded on the
-System 1 rows on this shared machine), so the default run (``make bench``) does 5
-seeds on the mixture set only and lists System 1 as skipped with that reason;
-``--full`` runs 10 seeds on both sets (several minutes).
+``GaussianMixture(k, covariance_type="full", random_state=s).fit(Xs).bic(Xs)`` for
+k = 1..15 on the same scaled data. select_k fits each k exactly as that loop does, with
+the batched E/M kernels of ``learning/mixture.py``: the same k by construction, and the
+agreement is measured. Targets: >= 3x, same k for >= 9/10 seeds. The System 1 rows are
+slow for the naive loop (EM runs to max_iter at large k, 6-20 s per seed on this
+machine under load), so the default run (``make bench``) does 5 seeds on the mixture
+set only and lists System 1 as skipped with that reason; ``--full`` runs 10 seeds on
+both sets.
+
+``kselect_bic_agreement``: the chosen k of ``select_k(method="bic")`` against the naive
+loop's on 30 further data sets (20 random planted mixtures of 1-7 components in 2-5
+dimensions, 300-3000 rows; 10 state-feature sets of noisy spiral demonstrations), each
+at one seed, with k_max = 10, and the largest relative difference of any BIC value.
+Targets: the same k on every set; BIC equal to 1e-9.
 
 Both sides run under ``threadpool_limits(1)`` by default (``--threads default`` for the
 libraries' own thread counts): see :data:`THREADS`.
@@ -152,6 +161,74 @@ def compare(method: str, X: np.ndarray, desc: str, set_name: str, seeds: int) ->
                "note": "each seed timed once for both (interleaved); seeds are the repeats"})
 
 
+def agreement_sets(n_planted: int = 20, n_spirals: int = 10) -> list[tuple[str, np.ndarray]]:
+    """Seeded data sets for the BIC agreement sweep (see the module docstring)."""
+    from _data import spiral_demos
+
+    out = []
+    for s in range(n_planted):
+        rng = np.random.default_rng(1000 + s)
+        k, d, n = int(rng.integers(1, 8)), int(rng.integers(2, 6)), int(rng.integers(300, 3001))
+        out.append((f"planted-{s} (k={k}, d={d}, n={n})",
+                    random_mixture(n=n, d=d, k=k, seed=1000 + s, separation=4.0)[0]))
+    for s in range(n_spirals):
+        d = 2 + s % 2
+        positions, times = spiral_demos(d, n_demos=5, n_points=200, seed=s)
+        X = state_features(positions, times)
+        X += np.random.default_rng(s).normal(scale=1e-3, size=X.shape)
+        out.append((f"spiral-{s} (d={2 * d}, n={len(X)})", X))
+    return out
+
+
+def agreement_sweep(quick: bool) -> dict:
+    """select_k(method="bic") vs the naive loop on :func:`agreement_sets`, one seed each."""
+    from threadpoolctl import threadpool_limits
+
+    from gmmkvs_ros.learning import kselect
+
+    k_max = 10
+    sets = agreement_sets(6, 3) if quick else agreement_sets()
+    t_ours, t_naive, rows, worst = [], [], [], 0.0
+    limit = None if THREADS == "default" else int(THREADS)
+    for i, (name, X) in enumerate(sets):
+        if INTERRUPTED:
+            break
+        with warnings.catch_warnings(), threadpool_limits(limits=limit):
+            warnings.simplefilter("ignore")
+            t0 = time.perf_counter()
+            sel = kselect.select_k(X, k_max=k_max, method="bic", random_state=i)
+            t1 = time.perf_counter()
+            Xs = kselect.standardize(X)[0]
+            from sklearn.mixture import GaussianMixture
+            naive = np.array([GaussianMixture(k, covariance_type="full", reg_covar=1e-6,
+                                              random_state=i).fit(Xs).bic(Xs)
+                              for k in range(1, k_max + 1)])
+            t2 = time.perf_counter()
+        rel = float(np.max(np.abs(sel.scores - naive) / np.abs(naive)))
+        worst = max(worst, rel)
+        kn = int(np.argmin(naive)) + 1
+        rows.append({"set": name, "seed": i, "k_ours": int(sel.k), "k_naive": kn,
+                     "max_rel_bic_diff": rel})
+        t_ours.append(t1 - t0)
+        t_naive.append(t2 - t1)
+        log(f"kselect bic agreement {name} seed {i}: ours k={sel.k} {t1 - t0:.2f} s, "
+            f"naive k={kn} {t2 - t1:.2f} s, max rel BIC diff {rel:.1e}")
+    if not rows:
+        return make_skipped("kselect_bic_agreement", "interrupted before the first set finished")
+    agree = sum(r["k_ours"] == r["k_naive"] for r in rows)
+    return make_result(
+        "kselect_bic_agreement", "s", t_ours,
+        description=f"select_k(X, k_max={k_max}, method='bic') vs the naive loop on "
+                    f"{len(rows)} planted-mixture and spiral data sets (one seed each)",
+        competitor="sklearn GaussianMixture(k, random_state).fit + bic per k=1..10",
+        competitor_samples=t_naive,
+        targets=[Target("agreement", ">=", len(rows), "the same k on every data set"),
+                 Target("max_rel_bic_diff", "<=", 1e-9, "BIC values equal to rounding")],
+        extra={"sets": len(rows), "agreement": agree, "agreement_text": f"{agree}/{len(rows)}",
+               "max_rel_bic_diff": worst, "rows": rows, "threads": THREADS,
+               "total_ours_s": float(np.sum(t_ours)), "total_naive_s": float(np.sum(t_naive))})
+
+
 def main(argv: list[str] | None = None) -> int:
     p = base_parser(__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, default=10, help="seeds for kvs (default 10)")
@@ -180,12 +257,15 @@ def main(argv: list[str] | None = None) -> int:
             if method == "bic" and name not in bic_sets:
                 results.append(make_skipped(
                     f"kselect_bic_{name}", "not in the default run: BIC EM for k=1..15 on these "
-                    "5,000 rows takes 6-20 s per seed here (both sides); run bench/kselect_speed.py --full"))
+                    "5,000 rows takes 6-20 s per seed for the naive loop here; run "
+                    "bench/kselect_speed.py --full"))
                 continue
             if INTERRUPTED:
                 results.append(make_skipped(f"kselect_{method}_{name}", "interrupted (run_all timeout)"))
                 continue
             results.append(compare(method, X, desc, name, kvs_seeds if method == "kvs" else bic_seeds))
+        if method == "bic":
+            results.append(agreement_sweep(args.quick))
     emit("kselect_speed", results, t0, args.out, interrupted=INTERRUPTED)
     return 0
 

@@ -8,7 +8,7 @@ A timeout counts as killed (the mutant made the code hang, which the tests notic
 "no tests" and "suspicious" count as survivors.
 
     .venv/bin/python test/mutation.py                 # every module
-    .venv/bin/python test/mutation.py --only gate     # one module (gate, bag, model, kselect, braking)
+    .venv/bin/python test/mutation.py --only gate     # one module (gate, bag, model, kselect, mixture, braking)
     .venv/bin/python test/mutation.py --report        # only summarise the last run
     .venv/bin/python test/mutation.py --sample 40     # a fixed random sample per module
 
@@ -54,7 +54,13 @@ MODULES = {
     "kselect": ("gmmkvs_ros/learning/kselect.py", [
         f"gmmkvs_ros.learning.kselect.x_{f}__mutmut_*" for f in (
             "select_k", "_select", "_validate_X", "standardize",
-            "kvs_choose", "smp_log", "_kmeans_path")]),
+            "kvs_choose", "smp_log", "_kmeans_path", "_bic_path")]),
+    "mixture": ("gmmkvs_ros/learning/mixture.py", [
+        *(f"gmmkvs_ros.learning.mixture.x{_S}BatchedGaussianMixture{_S}{m}__mutmut_*" for m in (
+            "fit_predict", "_batched", "_center_and_features", "_log_prob_by_component",
+            "_estimate_log_prob", "_estimate_log_prob_resp", "_m_step", "_initialize",
+            "_moments")),
+        "gmmkvs_ros.learning.mixture.x__quadratic_features__mutmut_*"]),
     "braking": ("gmmkvs_ros/robot/braking.py", ["gmmkvs_ros.robot.braking.*"]),
 }
 DETECTED = {"killed", "timeout", "segfault", "caught by type check"}
@@ -125,9 +131,6 @@ EQUIVALENT_LINES = {
          "None makes kmeans_plusplus use its default, 2 + int(log k_max): the same value"),
         ("_kmeans_path", 'np.einsum("IJ,IJ->I", diff, diff)',
          "einsum labels are case-sensitive letters: IJ,IJ->I is the same contraction"),
-        ("_select", "_gmm_from_kmeans(Xs, labels[i], centers[i], reg_covar, None)",
-         "EM starts from the given k-means parameters and draws nothing at random "
-         "(test_bic_is_reproducible_with_its_random_state passes with it)"),
         ("smp_log", "a = np.asarray(sse_per_cluster, ) / theta",
          "dividing by the float theta gives floats whatever the input dtype"),
         ("_kmeans_path", "n_init=n_init if (k > 1) or True else 1",

@@ -86,6 +86,15 @@ def test_kernels_equal_scikit_learn(seed, k, d, n, offset, tight):
     # upper triangular, as scikit-learn stores (L^-1)^T
     assert np.allclose(np.tril(ours.precisions_cholesky_, -1), 0.0)
 
+    # scikit-learn's initialisation from responsibilities (its k-means labels by default)
+    resp = np.exp(log_resp_ref)
+    ours._initialize(X, resp)
+    ref._initialize(X, resp)
+    np.testing.assert_allclose(ours.weights_, ref.weights_, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(ours.means_, ref.means_, rtol=1e-9, atol=1e-9 * (1 + offset))
+    cov_scale = np.abs(ref.covariances_).max(axis=(1, 2))[:, None, None]
+    assert np.all(np.abs(ours.covariances_ - ref.covariances_) <= tol * (1 + cov_scale))
+
 
 def _planted(seed, n=600):
     rng = np.random.default_rng(seed)

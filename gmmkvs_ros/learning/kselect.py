@@ -520,11 +520,9 @@ def _bic_path(Xs: np.ndarray, k_max: int, random_state, reg_covar: float):
                     f"BIC: EM failed with k={k}: {err}; lower k_max or increase reg_covar"
                 ) from err
         bic[k - 1] = gm.bic(Xs)
-        counts = np.bincount(lab, minlength=k)
-        centroids = np.zeros((k, Xs.shape[1]))
-        np.add.at(centroids, lab, Xs)
-        centroids[counts > 0] /= counts[counts > 0, None]
-        diff = Xs - centroids[lab]
+        counts = np.maximum(np.bincount(lab, minlength=k), 1)
+        centroids = np.stack([np.bincount(lab, weights=col, minlength=k) for col in Xs.T], 1)
+        diff = Xs - (centroids / counts[:, None])[lab]
         sse.append(np.bincount(lab, weights=np.einsum("ij,ij->i", diff, diff), minlength=k))
         centers.append(gm.means_)
         labels.append(lab)

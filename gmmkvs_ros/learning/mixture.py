@@ -143,10 +143,29 @@ class BatchedGaussianMixture(GaussianMixture):
     def _m_step(self, X, log_resp, xp=None):
         if not self._batched(X):
             return super()._m_step(X, log_resp) if xp is None else super()._m_step(X, log_resp, xp=xp)
+        nk, self.means_, self.covariances_, self.precisions_cholesky_ = self._moments(
+            X, np.exp(np.asarray(log_resp).T))
+        self.weights_ = nk / nk.sum()
+
+    def _initialize(self, X, resp, xp=None):
+        # Without given initial parameters scikit-learn's initialisation is one M-step from
+        # the initial responsibilities (k-means labels by default), weights nk / n.
+        given = (self.weights_init, self.means_init, self.precisions_init)
+        if resp is None or not self._batched(X) or any(g is not None for g in given):
+            return super()._initialize(X, resp) if xp is None else super()._initialize(X, resp, xp=xp)
+        nk, self.means_, self.covariances_, self.precisions_cholesky_ = self._moments(
+            X, np.asarray(resp, dtype=np.float64).T)
+        self.weights_ = nk / X.shape[0]
+
+    def _moments(self, X: np.ndarray, resp: np.ndarray):
+        """scikit-learn's full-covariance parameter estimate from responsibilities (k, n).
+
+        Returns nk (k,), means (k, d), covariances (k, d, d) and the upper-triangular
+        precision Cholesky factors (L^-1)^T (k, d, d) as scikit-learn stores them.
+        """
         d = X.shape[1]
         center, phi = self._center_and_features(X)
         iu, ju = _upper_triangle(d)
-        resp = np.exp(np.asarray(log_resp).T)                 # (k, n)
         moments = resp @ phi.T                                # (k, m): [sum r x x^T, sum r x, sum r]
         k = moments.shape[0]
         r_sum, s1 = moments[:, -1], moments[:, iu.size: iu.size + d]
@@ -167,11 +186,7 @@ class BatchedGaussianMixture(GaussianMixture):
             chol = np.linalg.cholesky(cov)
         except np.linalg.LinAlgError:
             raise ValueError(_CHOLESKY_FAILED) from None
-        self.weights_ = nk / nk.sum()
-        self.means_ = means
-        self.covariances_ = cov
-        # precisions_cholesky_ = (L^-1)^T, upper triangular, as scikit-learn stores it
-        self.precisions_cholesky_ = np.ascontiguousarray(np.swapaxes(np.linalg.inv(chol), 1, 2))
+        return nk, means, cov, np.ascontiguousarray(np.swapaxes(np.linalg.inv(chol), 1, 2))
 
 
 def kmeans_init_params(
