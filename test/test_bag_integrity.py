@@ -17,6 +17,7 @@ from __future__ import annotations
 import errno
 import io
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -325,6 +326,36 @@ def test_data_file_gone_or_replaced_is_named(tmp_path, what):
         match = r"b_0\.mcap was replaced by another file while it was being written"
     with pytest.raises(BagWriteError, match=match):
         w.flush()
+    w.abort()
+
+
+@pytest.mark.parametrize("cause", ["deleted", "disk full"])
+def test_failed_chunk_end_inside_a_write_is_reported_once_and_counted(tmp_path, monkeypatch, cause):
+    """A chunk end that fails inside write_raw (the message is already in the chunk): the
+    error names the cause once (no "writing ... failed: writing ... failed" chain), and
+    the topic counts still add up to the file's message count."""
+    bag = tmp_path / "b"
+    w = _open(bag, fsync=False, chunk_size=1 << 30, max_chunk_duration=0.05)
+    stream = _stream(40)
+    for topic, data, log, pub in stream[:5]:  # 5 x 5 ms: the chunk is still open
+        w.write_raw(topic, data, log, pub)
+    if cause == "deleted":
+        (bag / "b_0.mcap").unlink()
+        match = r"^b_0\.mcap was deleted \(or its folder was\) while it was being written"
+    else:
+        def no_space(*a, **kw):
+            raise OSError(28, "No space left on device")
+        monkeypatch.setattr(w._file._writer, "flush", no_space)
+        match = r"^writing .*b_0\.mcap failed: \[Errno 28\] No space left on device$"
+    with pytest.raises(BagWriteError) as info:
+        for topic, data, log, pub in stream[5:]:
+            w.write_raw(topic, data, log, pub)
+    msg = str(info.value).replace(str(bag) + os.sep, "")
+    assert re.search(match, msg), msg
+    assert msg.count("failed") <= 1
+    meta = w._metadata()["rosbag2_bagfile_information"]
+    assert w.message_count == 11  # the 11th message ended the 50 ms chunk
+    assert sum(t["message_count"] for t in meta["topics_with_message_count"]) == w.message_count
     w.abort()
 
 

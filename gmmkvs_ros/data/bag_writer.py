@@ -358,10 +358,22 @@ class Rosbag2McapWriter:
         if log_ns < 0:
             raise BagWriteError(f"log_time_ns must be >= 0, got {log_ns}")
         pub_ns = log_ns if publish_time_ns is None else int(publish_time_ns)
+        before = self._file.message_count
         try:
             self._file.write(info.channel_id, data, log_ns, pub_ns, info.sequence)
         except OSError as err:
+            # The message can be in the chunk when the chunk end that followed it failed:
+            # the topic counts must still sum to the file's count (the metadata of a
+            # recovered bag is rebuilt from the file, the summary of a failure from these).
+            if self._file.message_count > before:
+                self._count(info)
+            if isinstance(err, BagWriteError):  # already names the file and the cause
+                raise
             raise BagWriteError(f"writing {self.data_path} failed: {err}") from err
+        self._count(info)
+
+    @staticmethod
+    def _count(info: _TopicInfo) -> None:
         info.sequence = (info.sequence + 1) & 0xFFFFFFFF
         info.count += 1
 
@@ -377,6 +389,8 @@ class Rosbag2McapWriter:
         self._check_open()
         try:
             self._file.flush()
+        except BagWriteError:
+            raise
         except OSError as err:
             raise BagWriteError(f"flushing {self.data_path} failed: {err}") from err
 
