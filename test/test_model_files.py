@@ -186,6 +186,29 @@ def test_good_files_load_identically(saved, kind):
     assert (m2.stabilizer_ is None) == (kind != "state-stabilized")
 
 
+@pytest.mark.parametrize("kind", KINDS)
+def test_a_version_1_file_loads_with_the_new_hyperparameters_at_their_defaults(saved, tmp_path, kind):
+    """Version-1 files (before mode="phase") held no theta_divisor / offset_blend: they load,
+    with those at their defaults, and the mixture is the saved one."""
+    path, m = saved[kind]
+    data = _arrays(path)
+
+    def to_v1(h):
+        h["version"] = 1
+        for name in ("theta_divisor", "offset_blend"):
+            h["params"].pop(name, None)
+
+    _header(to_v1)(data)
+    _save(tmp_path / "v1.npz", data)
+    m1 = TrajectoryModel.load(tmp_path / "v1.npz")
+    defaults = TrajectoryModel().get_params()
+    assert (m1.theta_divisor, m1.offset_blend) == (defaults["theta_divisor"], defaults["offset_blend"])
+    assert m1.mode == m.mode
+    for a in ("weights_", "means_", "covariances_", "target_"):
+        np.testing.assert_array_equal(getattr(m1, a), getattr(m, a))
+    assert (m1.stabilizer_ is None) == (kind != "state-stabilized")
+
+
 def test_a_one_component_model_loads(tmp_path):
     """k = 1 is the smallest valid mixture: the loader's bound is >= 1, not > 1."""
     P, T = demos()
