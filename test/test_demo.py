@@ -27,6 +27,49 @@ def _pid_alive(pid: int) -> bool:
         return False
 
 
+class _StateOnly:
+    """The part of a demo Session that move_to reads before it sends anything."""
+
+    def __init__(self, q):
+        self.q = q
+        self.events = []
+
+    def state(self):
+        import numpy as np
+
+        return self.q.copy(), np.zeros(6)
+
+
+class _Recorder:
+    def __init__(self):
+        self.sent = []
+
+    def publish(self, msg):
+        self.sent.append(msg)
+
+
+@pytest.mark.parametrize("dq", [[0, 0.8, 0, 0, 0, 0], [1.5, 0, 0, 0, 0, 0]],
+                         ids=["shoulder", "base"])
+def test_jog_leaving_the_workspace_is_refused_before_anything_is_sent(dq):
+    """The demo's jog to a start pose passes the workspace gate like a generated motion:
+    a straight joint move that leaves the keep-in box is refused with the gate's reason and
+    never reaches the controller topic."""
+    import numpy as np
+
+    from gmmkvs_ros.cli._demo_session import DemoFailed, move_to
+    from gmmkvs_ros.robot.skill import MotionSkill
+    from gmmkvs_ros.robot.timing import load_joint_limits
+    from test_skill import demos
+
+    times, pos = demos()
+    skill = MotionSkill(space="cartesian", n_components=3, random_state=0).fit(times, pos)
+    q0 = np.asarray(pos[0][0], float)
+    pub = _Recorder()
+    with pytest.raises(DemoFailed, match=r"rejected by the workspace check: workspace_box: "):
+        move_to(_StateOnly(q0), pub, q0 + np.array(dq), load_joint_limits(), skill)
+    assert pub.sent == []
+
+
 def test_path_comparison_is_by_arc_length_in_mm():
     import numpy as np
 

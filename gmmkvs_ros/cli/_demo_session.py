@@ -231,8 +231,13 @@ class Session(GraphNode):
         self.wait(at_rest, timeout, what)
 
 
-def move_to(session: Session, pub: Any, q_goal: np.ndarray, limits: Any) -> float:
-    """Jog the arm to ``q_goal`` with a validated straight joint-space trajectory; returns s."""
+def move_to(session: Session, pub: Any, q_goal: np.ndarray, limits: Any, skill: Any) -> float:
+    """Jog the arm to ``q_goal`` with a validated straight joint-space trajectory; returns s.
+
+    The jog passes the same gates as a generated motion: limits, start state and timing
+    (:func:`validate_joint_trajectory`), then the skill's workspace and self-collision
+    check with the default settings (the generator's defaults in the demo).
+    """
     from gmmkvs_ros.ros.conversions import trajectory_to_msg
     from gmmkvs_ros.robot.timing import time_parameterize, validate_joint_trajectory
 
@@ -246,6 +251,10 @@ def move_to(session: Session, pub: Any, q_goal: np.ndarray, limits: Any) -> floa
                                        velocity_scaling=0.6, acceleration_scaling=0.6)
     if not report.ok:
         raise DemoFailed("move to the start pose rejected: " + "; ".join(report.reasons))
+    ws = skill.check_workspace(traj, q_now, v_now)
+    if not ws.ok:
+        raise DemoFailed("move to the start pose rejected by the workspace check: "
+                         + "; ".join(ws.reasons))
     t0 = time.monotonic()
     n_events = len(session.events)
     pub.publish(trajectory_to_msg(traj))

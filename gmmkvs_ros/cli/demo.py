@@ -433,7 +433,7 @@ def _trial(session: Session, pub: Any, skill: Any, target: np.ndarray, limits: A
     demo, _ = preprocess(raw)
     q_start = np.asarray(raw.positions[0], float)  # where the person started (at rest)
     demo_xyz = _tool_positions(skill, demo.positions)
-    move_time = move_to(session, pub, q_start, limits)
+    move_time = move_to(session, pub, q_start, limits, skill)
     # wait until the generator's view of the state is fresh and at rest
     session.wait_at_rest(q_start, 1e-3, 5.0, "the arm at rest at the start pose")
     # The generator has its own subscription: give it the same at-rest states too.
