@@ -162,14 +162,21 @@ def test_motion_through_the_table_is_refused_with_time_and_points(gate):
     rep = gate.check(traj, q_now)
     assert not rep.ok and rep.codes == {"workspace_table"}
     text = rep.reasons[0]
-    assert "tool" in text and "table_height 0 m + table_margin 0.03 m" in text
-    # the reported time is where the dense oracle sees the tool reach z = 0.03 m (within a
-    # controller period)
+    assert "table_height 0 m + table_margin 0.03 m" in text
+    # the reported time is where the dense oracle sees the first link body (not exempt)
+    # reach z = 0.03 m (within a controller period), and the reason names those bodies
     t, Q, _ = wo.dense_samples(traj.times, traj.positions, traj.velocities, traj.accelerations,
                                q_now)
-    _, P = wo.checked_points(ARM, wo.link_poses(ARM, Q))
-    t_cross = t[P[:, :, 2].min(axis=1) < 0.03].min()
+    names, P, r = wo.body_points(ARM, wo.link_poses(ARM, Q))
+    low = (P[:, :, 2] - r < 0.03) & ~wo.table_exempt(ARM, 0.03)
+    t_cross = t[low.any(axis=1)].min()
     assert abs(rep.first_violation_time - t_cross) <= 1 / 200 + 1e-9
+    first = {names[c] for c in np.nonzero(low[np.argmin(np.where(low.any(axis=1), t, np.inf))])[0]}
+    assert first and all(n.endswith(" body") for n in first), first
+    assert all(f"{n}" in text.split(" come(s) down")[0] for n in first), (first, text)
+    # the tool point itself crosses later and is named in that sample's reason then
+    t_tool = t[P[:, names.index("tool"), 2] < 0.03].min()
+    assert t_tool > rep.first_violation_time
     assert f"at t={rep.first_violation_time:.3f} s" in text
     verdict = _oracle(traj, q_now, box)
     assert not verdict.ok and "below table_height" in verdict.violations[0]
@@ -186,11 +193,14 @@ def test_forearm_folding_into_the_base_is_refused_with_the_links(gate):
     traj, q_now = _fold_motion()
     rep = gate.check(traj, q_now)
     assert "self_collision" in rep.codes
-    assert all(r.startswith("self_collision: at t=") and "capsule distance" in r
-               for r in rep.reasons)
+    sc = [r for r in rep.reasons if not r.startswith("workspace_table: ")]
+    assert all(r.startswith("self_collision: at t=") and "capsule distance" in r for r in sc)
     # the wrist reaches the shoulder first, then the forearm itself
-    assert any("shoulder_Link and foreArm_Link" in r for r in rep.reasons)
-    assert "shoulder_Link and wrist" in rep.reasons[0]
+    assert any("shoulder_Link and foreArm_Link" in r for r in sc)
+    assert "shoulder_Link and wrist" in sc[0]
+    # and the wrist bodies come down to the table before that (their origins do not)
+    assert rep.reasons[0].startswith("workspace_table: ") and " origin" not in rep.reasons[0]
+    assert "the wrist2_Link body, wrist3_Link body come(s) down" in rep.reasons[0]
     verdict = _oracle(traj, q_now, gate.box)
     assert not verdict.ok and any("foreArm_Link" in v for v in verdict.violations)
     # the workspace part alone does not see it: the refusal is the capsules'
@@ -202,9 +212,20 @@ def _pose_gate(**kw):
     return WorkspaceGate(KIN, settings=WorkspaceSettings(check_self_collision=False, **kw))
 
 
+def _lowest_body(q, table_margin=0.03, eps=1e-6):
+    """Oracle: the lowest checked point (ball bottom z, name, column) at configuration q
+    (6,) that the table check does not exempt when the floor is just above it."""
+    names, P, r = wo.body_points(ARM, wo.link_poses(ARM, q[None]))
+    low = P[0, :, 2] - r
+    for c in np.argsort(low):
+        if not wo.table_exempt(ARM, low[c] + eps)[c]:
+            return float(low[c]), names[c], int(c)
+    raise AssertionError("every point exempt")
+
+
 def test_table_plane_boundary():
     q = READY[None]
-    z_min = float(wo.checked_points(ARM, wo.link_poses(ARM, q))[1][0, :, 2].min())
+    z_min, _, _ = _lowest_body(READY)
     ok = _pose_gate(table_height=z_min - 0.03 - 1e-6).check_samples([0.0], q)
     assert ok.ok, ok.reasons
     bad = _pose_gate(table_height=z_min - 0.03 + 1e-6).check_samples([0.0], q)
@@ -216,8 +237,8 @@ def test_table_plane_boundary():
 @pytest.mark.parametrize("face", range(6))
 def test_box_boundary_on_every_face(face):
     q = READY[None]
-    P = wo.checked_points(ARM, wo.link_poses(ARM, q))[1][0]
-    lo, hi = P.min(axis=0), P.max(axis=0)
+    _, P, r = wo.body_points(ARM, wo.link_poses(ARM, q))
+    lo, hi = (P[0] - r[:, None]).min(axis=0), (P[0] + r[:, None]).max(axis=0)
     box = np.concatenate([lo - 0.2, hi + 0.2])
     ax = face % 3
     for eps, ok in ((1e-6, True), (-1e-6, False)):
@@ -333,7 +354,11 @@ def test_collision_urdf_without_usable_geometry_or_for_another_arm_is_refused(tm
     bare = _strip_collisions(text)
     with pytest.raises(CollisionModelError, match="no <collision> elements"):
         WorkspaceGate(KIN, bare)
-    assert WorkspaceGate(KIN, bare, WorkspaceSettings(check_self_collision=False)).checked_pairs == []
+    # the table and box checks need the envelopes too: no silent fallback to the origins
+    with pytest.raises(CollisionModelError, match="table, keep-in box"):
+        WorkspaceGate(KIN, bare, WorkspaceSettings(check_self_collision=False))
+    off = WorkspaceSettings(check_self_collision=False, check_workspace=False)
+    assert WorkspaceGate(KIN, bare, off).checked_pairs == []
     capsule = text.replace('<cylinder radius="0.045" length="0.376"/>',
                            '<capsule radius="0.045" length="0.376"/>')
     with pytest.raises(CollisionModelError, match=r"\['foreArm_Link'\] could not be loaded"):

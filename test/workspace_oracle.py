@@ -12,6 +12,13 @@ It shares no code with :mod:`gmmkvs_ros.robot.collision` or :mod:`gmmkvs_ros.rob
   waypoint segment with :func:`safety_oracle.sample_motion`, 8 by default: 800 Hz for
   10 ms waypoints), including the segment from the measured state.
 
+Table and box: the link origins, the tool point and the link capsules. A capsule's lowest
+(or farthest) point along an axis is found here by minimising over its surface in closed
+form: the axis coordinate along the segment is linear, so the extreme is at an end, and the
+ball adds the radius. Capsule ends below the table at every one of ``n_random`` random
+configurations (the base on its mounting face) are exempt from the table check (its own
+sampling and seed); the gate documents the same rule.
+
 Which pairs: every two links with collision geometry, except links joined by one joint,
 and pairs whose capsules overlap at every one of ``n_random`` random configurations inside
 the joint limits (its own sampling and seed).
@@ -156,6 +163,29 @@ def checked_points(arm: OracleArm, poses) -> tuple[list[str], np.ndarray]:
     return names, np.stack(pts, axis=1)
 
 
+def body_points(arm: OracleArm, poses) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """:func:`checked_points` (radius 0) then each capsule's two axis ends with its radius.
+
+    Returns names (p,), positions (n, p, 3) and radii (p,).
+    """
+    names, P = checked_points(arm, poses)
+    ends, radii = [], [0.0] * len(names)
+    for link, a, b, rad in _world_capsules(arm, poses):
+        names += [f"{link} body", f"{link} body"]
+        ends += [a, b]
+        radii += [rad, rad]
+    return names, np.concatenate([P, np.stack(ends, axis=1)], axis=1), np.array(radii)
+
+
+def table_exempt(arm: OracleArm, floor: float, n_random: int = 500, seed: int = 7) -> np.ndarray:
+    """Mask (p,) of the :func:`body_points` columns: capsule ends whose ball reaches below
+    ``floor`` at every one of ``n_random`` random configurations inside the limits."""
+    Q = np.random.default_rng(seed).uniform(arm.lower, arm.upper, (n_random, 6))
+    names, P, r = body_points(arm, link_poses(arm, Q))
+    body = np.array([n.endswith(" body") for n in names])
+    return body & np.all(P[:, :, 2] - r < floor, axis=0)
+
+
 # ------------------------------------------------------------------------------- distances
 def segment_distance(p1, q1, p2, q2) -> np.ndarray:
     """Distances (n,) between segments [p1, q1] and [p2, q2] (arrays (n, 3)), closed form.
@@ -228,12 +258,21 @@ def pair_distances(arm: OracleArm, poses, pairs) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------- verdict
-def demonstrated_box(arm: OracleArm, joint_positions: Sequence[np.ndarray], margin: float) -> np.ndarray:
-    """[x_min, y_min, z_min, x_max, y_max, z_max] of the checked points over the demos, grown."""
+def demonstrated_box(arm: OracleArm, joint_positions: Sequence[np.ndarray], margin: float,
+                     bodies: bool = True) -> np.ndarray:
+    """[x_min, y_min, z_min, x_max, y_max, z_max] of the link bodies, origins and tool point
+    (``bodies`` False: the origins and tool point only, as old skill files) over the
+    demos, grown by ``margin``."""
     Q = np.vstack([np.asarray(q, float) for q in joint_positions])
-    _, P = checked_points(arm, link_poses(arm, Q))
-    P = P.reshape(-1, 3)
-    return np.concatenate([P.min(axis=0) - margin, P.max(axis=0) + margin])
+    poses = link_poses(arm, Q)
+    if bodies:
+        _, P, r = body_points(arm, poses)
+    else:
+        P = checked_points(arm, poses)[1]
+        r = np.zeros(P.shape[1])
+    lo = (P - r[:, None]).reshape(-1, 3).min(axis=0)
+    hi = (P + r[:, None]).reshape(-1, 3).max(axis=0)
+    return np.concatenate([lo - margin, hi + margin])
 
 
 @dataclass
@@ -269,13 +308,16 @@ def dense_samples(times, positions, velocities, accelerations, q_now, v_now=None
 
 def check_motion(arm: OracleArm, t: np.ndarray, Q: np.ndarray, family=None, *, box, table_height: float,
                  table_margin: float, self_collision_margin: float, pairs, gate_rate: float = 200.0,
-                 check_workspace: bool = True, check_self_collision: bool = True) -> WorkspaceVerdict:
-    """Judge the dense samples (t, Q) of a motion; see the module docstring for ``tol``."""
+                 check_workspace: bool = True, check_self_collision: bool = True,
+                 box_bodies: bool = True) -> WorkspaceVerdict:
+    """Judge the dense samples (t, Q) of a motion; see the module docstring for ``tol``.
+
+    ``box_bodies`` False: the box applies to the link origins and tool point only (an old
+    skill file's origins box).
+    """
     poses = link_poses(arm, Q)
-    names, P = checked_points(arm, poses)
+    names, allp, rad = body_points(arm, poses)
     # largest point speed: link origins, tool and capsule end points, dense differences
-    ends = [c[1] for c in _world_capsules(arm, poses)] + [c[2] for c in _world_capsules(arm, poses)]
-    allp = np.concatenate([P, np.stack(ends, axis=1)], axis=1)
     family = np.zeros(len(t), dtype=int) if family is None else np.asarray(family)
     speed = 0.0
     for fam in np.unique(family):
@@ -288,10 +330,15 @@ def check_motion(arm: OracleArm, t: np.ndarray, Q: np.ndarray, family=None, *, b
     tol = 1.25 * speed / gate_rate + 1e-9
     v = WorkspaceVerdict(True, False, tol=tol)
     if check_workspace:
-        z = P[:, :, 2] - (table_height + table_margin)
+        floor = table_height + table_margin
+        z = allp[:, :, 2] - rad - floor
+        z[:, table_exempt(arm, floor)] = np.inf
         v.min_table_clearance = float(z.min())
         box = np.asarray(box, float)
-        inside = np.minimum(P - box[:3], box[3:] - P).min(axis=2)
+        R = rad[:, None]
+        inside = np.minimum(allp - R - box[:3], box[3:] - allp - R).min(axis=2)
+        if not box_bodies:
+            inside[:, [n.endswith(" body") for n in names]] = np.inf
         v.min_box_clearance = float(inside.min())
         if v.min_table_clearance < -tol:
             i, c = np.unravel_index(np.argmin(z), z.shape)

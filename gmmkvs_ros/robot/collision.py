@@ -13,13 +13,21 @@ from the measured state included) and each sample is checked for
   are not checked (they touch at their common joint), nor pairs whose envelopes overlap
   at every configuration by construction (found once per model on random configurations
   inside the joint limits, without the margin, so raising the margin never drops a pair);
-* **the table**: every link origin and the tool point keep ``table_margin`` above the
-  plane ``z = table_height`` (base frame);
-* **the keep-in box**: every link origin and the tool point stay inside an axis-aligned
-  box (base frame). By default it is the workspace demonstrated at training time (the
-  bounding box of the same points over every demonstration sample, stored in the skill
-  file) plus ``workspace_margin``; an explicit box replaces it; a skill without a stored
-  workspace gets ``default_workspace_box`` and the report says so.
+* **the table**: every link body (the same envelopes, not grown), every link origin and
+  the tool point keep ``table_margin`` above the plane ``z = table_height`` (base frame).
+  Envelope parts below that at every configuration by construction (the base on its
+  mounting face) are exempt from this check only, listed in ``table_exempt``;
+* **the keep-in box**: every link body, link origin and the tool point stay inside an
+  axis-aligned box (base frame). By default it is the workspace demonstrated at training
+  time (the bounding box of the same bodies and points over every demonstration sample,
+  stored in the skill file) plus ``workspace_margin``; an explicit box replaces it; a
+  skill without a stored workspace gets ``default_workspace_box`` and the report says so;
+  a skill file whose box is of the link origins only (written before the bodies were
+  included) has its box checked at the origins and the tool point, with a note.
+
+A capsule's extent along an axis is its axis end points' extent +- its radius, so the
+table and box checks of the bodies are exact comparisons of those end points
+(:func:`~gmmkvs_ros.robot.link_points.envelope_points`), not samples of the surface.
 
 Self-collision runs as one batch of coal queries over all samples
 (``pinocchio.computeCollisionsInParallel`` on a :class:`pinocchio.GeometryPool`, capsules
@@ -32,8 +40,6 @@ from __future__ import annotations
 
 import math
 import numbers
-import xml.etree.ElementTree as ET
-from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -45,10 +51,11 @@ import pinocchio as pin
 from gmmkvs_ros.robot.kinematics import ArmKinematics, KinematicsError, read_urdf
 from gmmkvs_ros.robot.link_points import (
     CollisionModelError,
+    Envelope,
     _ChainFK,
-    _link_name,
-    _root_placement,
     check_points,
+    envelope_points,
+    load_envelopes,
 )
 from gmmkvs_ros.robot.timing import JointTrajectory, sample_trajectory
 from gmmkvs_ros.errors import RobotError
@@ -106,7 +113,8 @@ class WorkspaceSettings:
     Attributes
     ----------
     check_workspace : bool
-        Table plane and keep-in box for every link origin and the tool point.
+        Table plane and keep-in box for every link body (the collision URDF's
+        envelopes), every link origin and the tool point.
     check_self_collision : bool
         Link capsules against each other.
     workspace_box : tuple of 6 float or None
@@ -119,7 +127,7 @@ class WorkspaceSettings:
     table_height : float
         z (m, base frame) of the table surface; the base frame is the mounting face.
     table_margin : float
-        m every checked point keeps above the table.
+        m every link body, link origin and the tool point keep above the table.
     self_collision_margin : float
         m every pair of checked link capsules keeps from each other.
     sample_rate : float
@@ -212,8 +220,13 @@ def _urdf_text(urdf: str | Path | None) -> str:
         raise CollisionModelError(str(err)) from err
 
 
-def demonstrated_workspace(kin: ArmKinematics, joint_positions: Sequence[np.ndarray]) -> dict:
-    """Bounding box of the checked points over every demonstration sample.
+def demonstrated_workspace(kin: ArmKinematics, joint_positions: Sequence[np.ndarray],
+                           collision_urdf: str | Path | None = None) -> dict:
+    """Bounding box of the link bodies and the tool point over every demonstration sample.
+
+    The box of what the gate checks against it: the link envelopes (their end points
+    +- radius, :func:`~gmmkvs_ros.robot.link_points.envelope_points`), the link origins
+    and the tool point, so that replaying a demonstration never leaves the box it defined.
 
     Parameters
     ----------
@@ -221,22 +234,30 @@ def demonstrated_workspace(kin: ArmKinematics, joint_positions: Sequence[np.ndar
         With the skill's tool offset.
     joint_positions : list of ndarray (n_i, 6)
         Demonstrations (rad), ``kin.joint_names`` order.
+    collision_urdf : str or Path, optional
+        URDF whose ``<collision>`` elements are the link envelopes (default the package's
+        ``config/aubo_c5.urdf``, the gate's default).
 
     Returns
     -------
     dict
-        ``{"min": [x, y, z], "max": [x, y, z], "points": [...], "samples": n}`` (m, base
-        frame), JSON-ready for the skill's metadata.
+        ``{"min": [x, y, z], "max": [x, y, z], "points": [...], "samples": n,
+        "envelopes": True}`` (m, base frame), JSON-ready for the skill's metadata.
+        Files written before the link bodies were included lack ``"envelopes"``: their
+        box is of the link origins and the tool point (see :class:`WorkspaceGate`).
     """
-    pts = check_points(kin)
     rows = [np.asarray(Q, dtype=float).reshape(-1, 6) for Q in joint_positions]
     Q = np.vstack(rows) if rows else np.zeros((0, 6))
     if len(Q) == 0:
         raise WorkspaceError("no demonstration samples to take the workspace from")
+    bodies, radii = envelope_points(load_envelopes(kin.model, _urdf_text(collision_urdf)))
+    pts = check_points(kin) + bodies
+    r = np.concatenate([np.zeros(len(pts) - len(bodies)), radii])[None, :, None]
     Qm = Q if kin._identity_order else np.stack([kin._to_model(q) for q in Q])
-    P = _ChainFK(kin.model, pts, kin._bMo).positions(Qm).reshape(-1, 3)
-    return {"min": P.min(axis=0).tolist(), "max": P.max(axis=0).tolist(),
-            "points": [p[0] for p in pts], "samples": int(len(Q))}
+    P = _ChainFK(kin.model, pts, kin._bMo).positions(Qm)
+    return {"min": (P - r).min(axis=(0, 1)).tolist(), "max": (P + r).max(axis=(0, 1)).tolist(),
+            "points": list(dict.fromkeys(p[0] for p in pts)), "samples": int(len(Q)),
+            "envelopes": True}
 
 
 # ---------------------------------------------------------------------------- gate
@@ -264,13 +285,17 @@ class WorkspaceGate:
         Link pairs checked for self-collision.
     excluded_pairs : dict of (str, str) to str
         Link pairs not checked, with the reason.
+    table_exempt : dict of str to str
+        Links whose envelope (some of its end points) is below the table at every
+        configuration, so the table check skips those end points, with the reason
+        (empty when no link is; their origins and the box check are unaffected).
     notes : list of str
         Repeated in every report (default box, checks switched off).
 
     Raises
     ------
     CollisionModelError
-        Self-collision checking is on and the URDF has no usable collision geometry.
+        A check is on and the URDF has no usable collision geometry.
     """
 
     def __init__(self, kinematics: ArmKinematics, collision_urdf: str | Path | None = None,
@@ -282,19 +307,32 @@ class WorkspaceGate:
         for name in settings.disabled:
             self.notes.append(f"{name} is false: that check is OFF for this motion")
         self.box, self.box_source = self._resolve_box(settings, demonstrated)
+        # an origins-only demonstrated box (old skill files) is checked at the origins only
+        self._box_of_bodies = (settings.workspace_box is not None or demonstrated is None
+                               or bool(demonstrated.get("envelopes")))
+        if settings.check_workspace and not self._box_of_bodies:
+            self.notes.append(
+                "this skill's demonstrated workspace is the box of the link origins (saved "
+                "before the link bodies were recorded): the keep-in box is checked at the "
+                "link origins and the tool point only (the table at the link bodies); "
+                "retrain to check the bodies against the box too")
         model = kinematics.model
         self._model = model
         geom = pin.GeometryModel()
         self.checked_pairs: list[tuple[str, str]] = []
         self.excluded_pairs: dict[tuple[str, str], str] = {}
+        self.table_exempt: dict[str, str] = {}
         self._pair_kind: list[tuple[str, Any, Any]] = []  # per collision pair: its links
         self._links: list[str] = []
-        if settings.check_self_collision:
+        envelopes: list[Envelope] = []
+        if settings.check_self_collision or settings.check_workspace:
             source = collision_urdf if collision_urdf is not None else settings.collision_urdf
-            self._add_links(geom, _urdf_text(source))
+            envelopes = load_envelopes(model, _urdf_text(source))
+        if settings.check_self_collision:
+            self._add_links(geom, envelopes)
         self._points: list = []
         if settings.check_workspace:
-            self._add_workspace()
+            self._add_workspace(envelopes)
         self._geom = geom
         self._gdata = geom.createData()
         self._data = model.createData()
@@ -320,55 +358,22 @@ class WorkspaceGate:
                                  "numbers; retrain the skill")
         return s.default_workspace_box, "default_workspace_box"
 
-    def _add_links(self, geom: pin.GeometryModel, xml: str) -> None:
-        try:
-            cmodel = pin.buildModelFromXML(xml)
-            links = pin.buildGeomFromUrdfString(cmodel, xml, pin.GeometryType.COLLISION)
-        except (RuntimeError, ValueError) as err:
-            raise CollisionModelError(
-                f"the collision URDF cannot be loaded ({err}); the gate needs <cylinder>, "
-                "<sphere> or <box> collision elements (no meshes)") from err
-        expected = Counter()
-        for link in ET.fromstring(xml).iter("link"):
-            expected[link.get("name")] += len(link.findall("collision"))
-        got = Counter(cmodel.frames[o.parentFrame].name for o in links.geometryObjects)
-        missing = sorted(n for n, c in expected.items() if got[n] < c)
-        if missing:
-            raise CollisionModelError(
-                f"collision elements of {missing} could not be loaded (URDF has no capsule "
-                "element; use <cylinder>, <sphere> or <box>, no meshes)")
-        if not links.geometryObjects:
-            raise CollisionModelError(
-                "the collision URDF has no <collision> elements, so self-collision cannot be "
-                "checked; use the package's config/aubo_c5.urdf (link capsules) or add "
-                "<cylinder> collision elements, or set check_self_collision false (not "
-                "recommended)")
+    def _add_links(self, geom: pin.GeometryModel, envelopes: list[Envelope]) -> None:
         model = self._model
-        joint_of, root = self._joint_map(cmodel)
-        for o in links.geometryObjects:  # onto the arm's model, by joint name
-            if o.parentJoint == 0:  # the base: keep its place relative to the first joint
-                o.placement = root * o.placement
-            o.parentJoint = joint_of[o.parentJoint]
-            o.parentFrame = 0
         half = 0.5 * self.settings.self_collision_margin
         objs = []
-        for o in links.geometryObjects:
-            g = o.geometry
+        for env in envelopes:
+            g = env.shape
             if isinstance(g, coal.Cylinder):
                 shape = coal.Capsule(g.radius + half, 2.0 * g.halfLength)
             elif isinstance(g, coal.Sphere):
                 shape = coal.Sphere(g.radius + half)
-            elif isinstance(g, coal.Box):
+            else:
                 # grown by half the margin per side: contains the box rounded by that much
                 shape = coal.Box(*(2.0 * g.halfSide + 2.0 * half))
-            else:
-                raise CollisionModelError(
-                    f"collision geometry {type(g).__name__} of {o.name} is not supported "
-                    "(use <cylinder>, <sphere> or <box>)")
-            link = _link_name(model, o.parentJoint)  # the arm's own link names
             objs.append((geom.addGeometryObject(pin.GeometryObject(
-                f"{link}/{len(objs)}", o.parentJoint, o.parentFrame, o.placement, shape)),
-                link, o.parentJoint))
+                f"{env.link}/{len(objs)}", env.joint, 0, env.placement, shape)),
+                env.link, env.joint))
         # adjacent: the same joint or a parent-child joint pair
         cands = []
         for a in range(len(objs)):
@@ -381,7 +386,7 @@ class WorkspaceGate:
                     self.excluded_pairs[key] = "adjacent links"
                     continue
                 cands.append((ia, ib, key))
-        contact = self._always_in_contact(links, objs, cands)
+        contact = self._always_in_contact(envelopes, objs, cands)
         for (ia, ib, key), always in zip(cands, contact):
             if always:
                 self.excluded_pairs[key] = (
@@ -394,58 +399,28 @@ class WorkspaceGate:
                 self.checked_pairs.append(key)
         self._links = [o[1] for o in objs]
 
-    def _joint_map(self, cmodel: pin.Model) -> tuple[dict[int, int], pin.SE3]:
-        """Joint ids of the collision URDF -> the arm's, and the base placement change.
-
-        Raises CollisionModelError unless both models have the same joints (by name) with
-        the same placements (0.1 mm / 1e-4 rad), i.e. the capsules fit this arm.
-        """
+    def _random_configurations(self) -> np.ndarray:
+        """(_CONTACT_SAMPLES, nq) model-order configurations inside the joint limits, the
+        same every time (the exclusions must not change from one start to the next)."""
         model = self._model
-        out = {}
-        for jc in range(1, cmodel.njoints):
-            name = cmodel.names[jc]
-            if not model.existJointName(name):
-                raise CollisionModelError(
-                    f"the collision URDF has joint {name!r}, the arm has not "
-                    f"({list(model.names)[1:]}); point collision_urdf at this arm's capsules")
-            out[jc] = model.getJointId(name)
-        if len(out) != model.njoints - 1:
-            raise CollisionModelError("the collision URDF and the arm have different joints")
-        root_c = _root_placement(cmodel)
-        root_k = _root_placement(model)
-        for jc, jk in out.items():
-            Mc, Mk = cmodel.jointPlacements[jc], model.jointPlacements[jk]
-            if cmodel.parents[jc] == 0:
-                Mc, Mk = root_c.inverse() * Mc, root_k.inverse() * Mk
-            elif out[cmodel.parents[jc]] != model.parents[jk]:
-                raise CollisionModelError(f"joint {cmodel.names[jc]} has another parent in "
-                                          "the collision URDF than in the arm's")
-            dp = float(np.linalg.norm(Mc.translation - Mk.translation))
-            dr = float(np.linalg.norm(pin.log3(Mc.rotation.T @ Mk.rotation)))
-            if dp > 1e-4 or dr > 1e-4:
-                raise CollisionModelError(
-                    f"joint {cmodel.names[jc]} sits {dp * 1e3:.2f} mm / {dr:.2g} rad elsewhere "
-                    "in the collision URDF than in the arm's: its capsules were made for "
-                    "another arm; point collision_urdf at this arm's")
-        out[0] = 0
-        return out, root_k * root_c.inverse()
+        rng = np.random.default_rng(20261216)
+        return rng.uniform(model.lowerPositionLimit, model.upperPositionLimit,
+                           (_CONTACT_SAMPLES, model.nq))
 
-    def _always_in_contact(self, links, objs, cands) -> list[bool]:
+    def _always_in_contact(self, envelopes, objs, cands) -> list[bool]:
         """Per candidate pair: do the raw envelopes (no margin) overlap at every one of
         ``_CONTACT_SAMPLES`` random configurations inside the joint limits?"""
         if not cands:
             return []
         model = self._model
-        rng = np.random.default_rng(20261216)
-        lo, hi = model.lowerPositionLimit, model.upperPositionLimit
-        Q = np.asfortranarray(rng.uniform(lo, hi, (_CONTACT_SAMPLES, model.nq)).T)
+        Q = np.asfortranarray(self._random_configurations().T)
         raw = pin.GeometryModel()
-        for o in links.geometryObjects:
-            g = o.geometry
+        for k, env in enumerate(envelopes):
+            g = env.shape
             if isinstance(g, coal.Cylinder):
                 g = coal.Capsule(g.radius, 2.0 * g.halfLength)
-            raw.addGeometryObject(pin.GeometryObject(o.name, o.parentJoint, o.parentFrame,
-                                                     o.placement, g))
+            raw.addGeometryObject(pin.GeometryObject(f"{env.link}/{k}", env.joint, 0,
+                                                     env.placement, g))
         first = objs[0][0]  # geometry ids in ``geom`` are offset by the first id
         out = []
         for ia, ib, _ in cands:
@@ -455,9 +430,36 @@ class WorkspaceGate:
             out.append(bool(np.all(pin.computeCollisionsInParallel(1, pool, Q, True, False))))
         return out
 
-    def _add_workspace(self) -> None:
-        self._points = check_points(self.kinematics)
+    def _add_workspace(self, envelopes: list[Envelope]) -> None:
+        """Checked points: link origins and tool (radius 0), then the envelope end points.
+
+        The table check skips the envelope points below ``table_height + table_margin``
+        at every one of the random configurations of the pair exclusions (the base
+        mounted on the table; they would refuse every motion), named in ``table_exempt``;
+        the link origins are checked whatever. An origins-only demonstrated box (old skill
+        files) is checked at the origins and the tool point only (``_box_cols``).
+        """
+        s = self.settings
+        origins = check_points(self.kinematics)
+        bodies, radii = envelope_points(envelopes)
+        self._points = origins + bodies
+        self._radii = np.concatenate([np.zeros(len(origins)), radii])
         self._fk = _ChainFK(self._model, self._points, self.kinematics._bMo)
+        body = np.arange(len(self._points)) >= len(origins)
+        self._box_cols = np.ones(len(self._points), bool) if self._box_of_bodies else ~body
+        floor = s.table_height + s.table_margin
+        low = self._fk.positions(self._random_configurations())[:, :, 2] - self._radii < floor
+        exempt = body & low.all(axis=0)
+        self._table_cols = ~exempt
+        names = np.array([p[0] for p in self._points])
+        for link in dict.fromkeys(n[:-len(" body")] for n in names[exempt]):
+            n_ex = int(np.sum(exempt & (names == f"{link} body")))
+            n_all = int(np.sum(names == f"{link} body"))
+            self.table_exempt[link] = (
+                f"{n_ex} of {n_all} envelope end points below table_height + table_margin "
+                f"({floor:g} m) at all {_CONTACT_SAMPLES} random configurations (by "
+                "construction: the arm is mounted there); exempt from the table check only, "
+                "the link origins are still checked")
 
     # ---------------------------------------------------------------- checking
     def check(self, traj: JointTrajectory, current_positions: np.ndarray,
@@ -518,43 +520,51 @@ class WorkspaceGate:
                    f"last at t={tb.max():.3f} s)")
 
     def _workspace_reasons(self, found: list, t: np.ndarray, P: np.ndarray) -> None:
+        """Table and box verdicts on the checked points P (k, points, 3) with their radii:
+        a point's ball reaches ``p - r`` and ``p + r`` along each axis (exact for the
+        capsules, see :func:`~gmmkvs_ros.robot.link_points.envelope_points`)."""
         s = self.settings
         names = [p[0] for p in self._points]
+        r = self._radii
+        lo, hi = P - r[:, None], P + r[:, None]  # (k, points, 3): each ball's extent
         floor = s.table_height + s.table_margin
-        low = P[:, :, 2] < floor
         box = np.asarray(self.box)
-        checks = [("table", low, None)]
+        checks = [("table", (lo[:, :, 2] < floor) & self._table_cols, (0, 2, "table"))]
         for k, face in enumerate(_FACES):
             ax = k % 3
-            out = P[:, :, ax] < box[k] if k < 3 else P[:, :, ax] > box[k]
-            checks.append(("box", out, (k, ax, face)))
-        for kind, mask, extra in checks:
+            out = lo[:, :, ax] < box[k] if k < 3 else hi[:, :, ax] > box[k]
+            checks.append(("box", out & self._box_cols, (k, ax, face)))
+        for kind, mask, (k, ax, face) in checks:
             rows = np.nonzero(mask.any(axis=1))[0]
             if rows.size == 0:
                 continue
             i, when = self._when(t, rows)
-            which = [names[c] for c in np.nonzero(mask[i])[0]]
-            c = int(np.nonzero(mask[i])[0][0])
-            p = P[i, c]
-            where = f"[{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}] m"
-            pts = ", ".join(which)
+            limit = floor if kind == "table" else box[k]
+            worst = float(np.max(limit - lo[:, :, ax][mask] if k < 3 else
+                                 hi[:, :, ax][mask] - limit))
+            cols = np.nonzero(mask[i])[0]
+            pts = ", ".join(dict.fromkeys(names[c] for c in cols))
+            ext = lo[i, cols, ax] if k < 3 else hi[i, cols, ax]  # the farthest point: its
+            c = int(cols[np.argmin(ext) if k < 3 else np.argmax(ext)])  # ball's extreme
+            v = float(lo[i, c, ax] if k < 3 else hi[i, c, ax])
+            p = P[i, c].copy()
+            p[ax] = v
+            where = f"the {names[c]} at [{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}] m"
             if kind == "table":
-                z = float(P[i, mask[i], 2].min())
                 found.append((float(t[i]),
-                    f"workspace_table: {when} the {pts} come(s) down to z = {z:.3f} m, "
-                    f"{z - s.table_height:.3f} m above the table (table_height "
-                    f"{s.table_height:g} m + table_margin {s.table_margin:g} m required; "
-                    f"{which[0]} at {where}); the motion goes through or too close to the "
+                    f"workspace_table: {when} the {pts} come(s) down to z = {v:.3f} m, "
+                    f"{v - s.table_height:.3f} m above the table, {floor - v:.4f} m too low "
+                    f"(up to {worst:.3f} m in the motion; table_height {s.table_height:g} m + table_margin {s.table_margin:g} m "
+                    f"required; lowest: {where}); the motion goes through or too close to the "
                     "table: start higher, or check table_height"))
             else:
-                k, ax, face = extra
-                vals = P[i, mask[i], ax]
-                v = float(vals.min() if k < 3 else vals.max())
                 found.append((float(t[i]),
                     f"workspace_box: {when} the {pts} leave(s) the keep-in box through its "
-                    f"{face} face ({'xyz'[ax]} = {v:.3f} m, {face} = {box[k]:.3f} m; "
-                    f"{which[0]} at {where}; box from {self.box_source}); keep the motion "
-                    "inside the demonstrated region, or widen workspace_box / workspace_margin"))
+                    f"{face} face by {abs(v - box[k]):.4f} m (up to {worst:.3f} m in the motion; "
+                    f"{'xyz'[ax]} = {v:.3f} m, {face} = "
+                    f"{box[k]:.3f} m; farthest: {where}; box from {self.box_source}); keep "
+                    "the motion inside the demonstrated region, or widen workspace_box / "
+                    "workspace_margin"))
 
     def _self_collision_reasons(self, found: list, t, Qm, bad) -> None:
         """Name the links of each colliding pair at its first refused sample."""

@@ -191,8 +191,10 @@ class MotionSkill:
         Mean final demonstrated joint state.
     workspace_ : dict or None
         Demonstrated workspace (:func:`~gmmkvs_ros.robot.collision.demonstrated_workspace`:
-        bounding box of the link origins and the tool over every demonstration sample, m);
-        None for skill files written before it was recorded.
+        bounding box of the link bodies, the link origins and the tool over every
+        demonstration sample, m); None for skill files written before it was recorded;
+        without ``"envelopes"`` (files written before the bodies were included) it is the
+        box of the origins and the tool, and the gate checks only those against it.
     """
 
     def __init__(
