@@ -274,7 +274,10 @@ class WorkspaceGate:
         names, placements within 0.1 mm / 1e-4 rad); the links may be named differently.
     settings : WorkspaceSettings, optional
     demonstrated : dict, optional
-        :func:`demonstrated_workspace` of the skill, or None (old skill files).
+        :func:`demonstrated_workspace` of the skill, or None (old skill files). One
+        without ``"envelopes"`` (files written before the link bodies were included) is a
+        box of the link origins and the tool point: it is checked at those only, with a
+        note (the link bodies reach past such a box by construction).
 
     Attributes
     ----------
@@ -525,10 +528,15 @@ class WorkspaceGate:
         capsules, see :func:`~gmmkvs_ros.robot.link_points.envelope_points`)."""
         s = self.settings
         names = [p[0] for p in self._points]
-        r = self._radii
-        lo, hi = P - r[:, None], P + r[:, None]  # (k, points, 3): each ball's extent
+        r = self._radii[:, None]
         floor = s.table_height + s.table_margin
         box = np.asarray(self.box)
+        low, high = P.min(axis=0) - r, P.max(axis=0) + r  # (points, 3) over the samples
+        if (np.all(low[self._table_cols, 2] >= floor)
+                and np.all(low[self._box_cols] >= box[:3])
+                and np.all(high[self._box_cols] <= box[3:])):
+            return  # the usual case: nothing crosses, no per-sample masks needed
+        lo, hi = P - r, P + r  # (k, points, 3): each ball's extent along each axis
         checks = [("table", (lo[:, :, 2] < floor) & self._table_cols, (0, 2, "table"))]
         for k, face in enumerate(_FACES):
             ax = k % 3

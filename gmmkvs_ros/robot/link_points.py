@@ -248,7 +248,13 @@ class _ChainFK:
             M = model.jointPlacements[j]
             self.joints.append((model.parents[j], M.rotation.copy(), M.translation.copy(),
                                 axis, model.idx_qs[j]))
-        self.points = [(j, pl.translation.copy()) for _, j, _, pl in points]
+        # points grouped by joint: one (n*3, 3) @ (3, m) product per joint
+        by_joint: dict[int, list[int]] = {}
+        for k, (_, j, _, _) in enumerate(points):
+            by_joint.setdefault(j, []).append(k)
+        self.n_points = len(points)
+        self.groups = [(j, np.array(ks), np.stack([points[k][3].translation for k in ks], 1))
+                       for j, ks in by_joint.items()]
 
     def positions(self, Qm: np.ndarray) -> np.ndarray:
         """Points (n, p, 3) in the base frame for model-order configurations Qm (n, nq)."""
@@ -267,7 +273,10 @@ class _ChainFK:
             # Rodrigues: A Rot(axis, th) = A + sin(th) A K + (1 - cos(th)) A K^2
             R[j] = A + np.sin(th) * times(A, K) + (1.0 - np.cos(th)) * times(A, K @ K)
             T[j] = T[parent] + times(np.ascontiguousarray(R[parent]), Mt)
-        P = np.stack([T[j] + times(R[j], off) for j, off in self.points], axis=1)
+        P = np.empty((n, self.n_points, 3))
+        for j, ks, offs in self.groups:
+            Rj = np.ascontiguousarray(R[j]).reshape(n * 3, 3)
+            P[:, ks, :] = T[j][:, None, :] + (Rj @ offs).reshape(n, 3, -1).transpose(0, 2, 1)
         if self.base.isIdentity(1e-15):
             return P
         return P @ self.base.rotation.T + self.base.translation
