@@ -127,7 +127,8 @@ def train_sample_model(path: str, space: str = "cartesian"):
     joint_positions : list of numpy.ndarray, each shape (n_i, 6)
         The preprocessed demonstrations' joint positions.
     """
-    from gmmkvs_ros.data.demos import preprocess, read_demonstrations  # noqa: PLC0415
+    from gmmkvs_ros.data.demos import read_demonstrations  # noqa: PLC0415
+    from gmmkvs_ros.data.preprocess import preprocess  # noqa: PLC0415
     from gmmkvs_ros.robot.skill import MotionSkill  # noqa: PLC0415
 
     demos = [preprocess(d)[0] for d in read_demonstrations([sample_demo_dir()])]

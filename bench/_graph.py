@@ -218,7 +218,7 @@ class JointStatePublisher:
         from sensor_msgs.msg import JointState
 
         if joint_names is None:
-            from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+            from gmmkvs_ros.data.arm import JOINT_NAMES
             joint_names = tuple(JOINT_NAMES)
         self.client = client
         self.rate = float(rate)

@@ -52,6 +52,7 @@ def tool_path(kin, n: int = 501, duration: float = 5.0) -> tuple[np.ndarray, np.
 
 
 def bench_plan_tail(repeats: int) -> list[dict]:
+    from gmmkvs_ros.robot import gate
     from gmmkvs_ros.robot import timing as tm
     from gmmkvs_ros.robot.kinematics import ArmKinematics
 
@@ -69,7 +70,7 @@ def bench_plan_tail(repeats: int) -> list[dict]:
             raise RuntimeError(f"bench path not solvable at point {res.failed_index}")
         traj = tm.time_parameterize(res.q, lim, method=method)
         t2 = time.perf_counter()
-        rep = tm.validate_joint_trajectory(traj, lim, READY)
+        rep = gate.validate_joint_trajectory(traj, lim, READY)
         t3 = time.perf_counter()
         if not rep.ok:
             raise RuntimeError(f"bench trajectory rejected: {rep.reasons}")

@@ -60,7 +60,8 @@ def _naive_train(X: np.ndarray, seed: int = 0) -> int:
 
 
 def bench_samples(repeats: int) -> list[dict]:
-    from gmmkvs_ros.data.demos import preprocess, read_demonstrations
+    from gmmkvs_ros.data.demos import read_demonstrations
+    from gmmkvs_ros.data.preprocess import preprocess
     from gmmkvs_ros.robot.skill import MotionSkill
 
     demo_dir = sample_demo_dir()

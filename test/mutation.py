@@ -38,7 +38,7 @@ MODULES = {
     "gate": ("gmmkvs_ros/robot/gate.py", [
         f"gmmkvs_ros.robot.gate.x_{f}__mutmut_*" for f in (
             "validate_joint_trajectory", "_well_formed", "_endpoint_reasons", "_motion_reasons",
-            "_motion_bounds", "_segment_bounds", "_cubic_coeffs",
+            "motion_bounds", "_segment_bounds", "_cubic_coeffs",
             "_quintic_coeffs", "_polyval", "_max_abs_quadratic", "_sampled_max")]),
     "bag": (("gmmkvs_ros/data/bag_writer.py", "gmmkvs_ros/data/bag_recovery.py"), [
         f"gmmkvs_ros.data.bag_writer.x{_S}McapFile{_S}*",

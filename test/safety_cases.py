@@ -159,7 +159,7 @@ class CaseResult:
 def run_case(spec: ModelSpec, start_kind: str, start_seed: int, velocity_scaling: float,
              acceleration_scaling: float) -> CaseResult:
     """Plan from a random start with a (cached) model and judge the result independently."""
-    from gmmkvs_ros.robot.skill import PlanningError
+    from gmmkvs_ros.robot.spaces import PlanningError
 
     limits = oracle_limits()
     gate = gate_settings()

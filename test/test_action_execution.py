@@ -142,7 +142,7 @@ def _fields(resp):
 
 def _moving_joint(model) -> tuple[str, float]:
     """The joint the plan from READY moves most, and by how much (rad)."""
-    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+    from gmmkvs_ros.data.arm import JOINT_NAMES
     from gmmkvs_ros.robot.skill import MotionSkill
 
     plan = MotionSkill.load(str(model)).plan(READY, velocity_scaling=0.8, acceleration_scaling=0.8)
@@ -224,8 +224,9 @@ def test_wait_for_result_answers_after_the_motion(nodes, probe, watch):
 
 def test_rejected_goal_fails_generate_with_the_reason(nodes, probe, watch, work):
     """sim_arm in drag-teach mode (like an inactive controller) rejects every goal."""
-    from gmmkvs_ros.data.demos import Demonstration, write_demonstration
-    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+    from gmmkvs_ros.data.demos import write_demonstration
+    from gmmkvs_ros.data.arm import JOINT_NAMES
+    from gmmkvs_ros.data.demonstration import Demonstration
 
     _home(probe, watch)
     bag = work / "still_drag"

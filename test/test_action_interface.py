@@ -73,7 +73,7 @@ def test_goal_carries_the_tolerances_of_the_parameters(control_msgs_env):
     from control_msgs.action import FollowJointTrajectory
 
     from gmmkvs_ros.ros.conversions import trajectory_to_msg
-    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+    from gmmkvs_ros.data.arm import JOINT_NAMES
     from gmmkvs_ros.robot.timing import JointTrajectory
     from gmmkvs_ros.ros.nodes._execution import ExecutionSettings, make_goal
 

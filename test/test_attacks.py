@@ -234,7 +234,7 @@ def test_learner_refuses_a_fifo_as_model_path(tmp_path):
     ("/tmp/a\x00b", "NUL"), ("x" * 5000, "characters long"),
 ])
 def test_string_parameters_refuse_nul_and_overlong_text(value, fragment):
-    from gmmkvs_ros.ros.nodes._common import ParamSpec
+    from gmmkvs_ros.ros.params import ParamSpec
 
     assert fragment in ParamSpec("model_path", "a", "path").validate(value)
     assert fragment in ParamSpec("bag_paths", (), "paths", kind="str_list").validate(["ok", value])

@@ -17,7 +17,8 @@ from gmmkvs_ros.robot.braking import (
     check_braking,
     commanded_state,
 )
-from gmmkvs_ros.robot.timing import JointTrajectory, load_joint_limits, validate_joint_trajectory
+from gmmkvs_ros.robot.timing import JointTrajectory, load_joint_limits
+from gmmkvs_ros.robot.gate import validate_joint_trajectory
 from hypothesis_profiles import examples
 from safety_oracle import load_oracle_limits, sample_motion
 

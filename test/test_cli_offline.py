@@ -12,7 +12,7 @@ import yaml
 from bad_bags import messages_before
 from gmmkvs_ros import cli
 from gmmkvs_ros.data.demos import read_demonstration
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+from gmmkvs_ros.data.arm import JOINT_NAMES
 
 SAMPLES = Path(__file__).resolve().parent.parent / "msg_samples" / "demos"
 MINE = ("train", "generate", "inspect", "evaluate", "make-samples", "recover")

@@ -23,21 +23,17 @@ import pytest
 import workspace_cases as wc
 import workspace_oracle as wo
 from gmmkvs_ros.robot.collision import (
-    CollisionModelError,
     WorkspaceError,
     WorkspaceGate,
     WorkspaceSettings,
-    _ChainFK,
-    check_points,
     demonstrated_workspace,
 )
+from gmmkvs_ros.robot.gate import sample_trajectory
+from gmmkvs_ros.robot.link_points import CollisionModelError, _ChainFK, check_points
+from gmmkvs_ros.robot.spaces import PlanningError
 from gmmkvs_ros.robot.kinematics import ArmKinematics
-from gmmkvs_ros.robot.skill import MotionSkill, PlanningError
-from gmmkvs_ros.robot.timing import (
-    load_joint_limits,
-    sample_trajectory,
-    time_parameterize,
-)
+from gmmkvs_ros.robot.skill import MotionSkill
+from gmmkvs_ros.robot.timing import load_joint_limits, time_parameterize
 from gmmkvs_ros.data.paths import config_path, samples_dir
 
 READY = np.array([0.0, -0.26, 1.74, 0.43, 1.57, 0.0])

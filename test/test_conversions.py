@@ -11,7 +11,7 @@ from trajectory_msgs.msg import JointTrajectoryPoint
 from visualization_msgs.msg import Marker
 
 from gmmkvs_ros.ros import conversions as cv
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+from gmmkvs_ros.data.arm import JOINT_NAMES
 
 
 def test_joint_state_reordered_by_name():

@@ -30,7 +30,7 @@ def _pid_alive(pid: int) -> bool:
 def test_path_comparison_is_by_arc_length_in_mm():
     import numpy as np
 
-    from gmmkvs_ros.cli.demo import compare_paths, resample_by_arc_length
+    from gmmkvs_ros.cli._demo_report import compare_paths, resample_by_arc_length
 
     s = np.linspace(0.0, 1.0, 50)
     path = np.column_stack([s, np.sin(s), 0.0 * s])
@@ -45,7 +45,8 @@ def test_path_comparison_is_by_arc_length_in_mm():
 
 
 def test_out_folder_reused_only_when_written_by_the_demo(tmp_path):
-    from gmmkvs_ros.cli.demo import DemoFailed, _prepare_out
+    from gmmkvs_ros.cli.demo import _prepare_out
+    from gmmkvs_ros.cli._demo_session import DemoFailed
 
     out = tmp_path / "out"
     _prepare_out(out)

@@ -11,17 +11,14 @@ import pytest
 from gmmkvs_ros.data.bag_metadata import jazzy_typestore
 from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 from gmmkvs_ros.data.demos import (
-    JOINT_STATE_TYPE,
-    DemoError,
-    DemoWarning,
-    Demonstration,
     find_bags,
-    preprocess,
     read_demonstration,
     read_demonstrations,
     write_demonstration,
 )
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.data.demonstration import JOINT_STATE_TYPE, DemoError, DemoWarning, Demonstration
+from gmmkvs_ros.data.preprocess import preprocess
 
 T0 = 1_700_000_000_000_000_000
 DT = 5_000_000  # 200 Hz

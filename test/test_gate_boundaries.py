@@ -23,8 +23,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES
-from gmmkvs_ros.robot.timing import JointTrajectory, load_joint_limits, validate_joint_trajectory
+from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.robot.gate import validate_joint_trajectory
+from gmmkvs_ros.robot.timing import JointTrajectory, load_joint_limits
 from hypothesis_profiles import examples
 from safety_oracle import motion_extremes
 

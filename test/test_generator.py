@@ -120,7 +120,8 @@ def _generate(probe, timeout=20.0):
 def _jog(probe, watch, q_goal):
     """Move the simulated arm to q_goal with a validated trajectory (as an operator would)."""
     from gmmkvs_ros.ros.conversions import trajectory_to_msg
-    from gmmkvs_ros.robot.timing import load_joint_limits, time_parameterize, validate_joint_trajectory
+    from gmmkvs_ros.robot.timing import load_joint_limits, time_parameterize
+    from gmmkvs_ros.robot.gate import validate_joint_trajectory
 
     limits = load_joint_limits()
     q_now = _q(watch["states"].last())
@@ -159,7 +160,8 @@ def _controller_pub(probe):
 
 def test_generate_is_executed_by_sim_arm_to_the_target(nodes, probe, watch, models):
     from gmmkvs_ros.ros.conversions import parse_trigger_message
-    from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+    from gmmkvs_ros.robot.kinematics import ArmKinematics
+    from gmmkvs_ros.data.arm import JOINT_NAMES
     from gmmkvs_ros.robot.skill import MotionSkill
 
     skill = MotionSkill.load(str(models["a"]))

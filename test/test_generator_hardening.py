@@ -224,7 +224,7 @@ def test_stop_during_planning_cancels_the_plan(graph_factory, slow_model):
 
 # ------------------------------------------------------------ 2. a second, stale publisher
 def test_second_stale_publisher_refuses_every_plan(graph_factory):
-    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+    from gmmkvs_ros.data.arm import JOINT_NAMES
 
     g = graph_factory()
     g.ready_dry_run()
@@ -341,7 +341,7 @@ def test_stop_brakes_mid_motion_with_a_gripper_stream(graph_factory):
 # ------------------------------------------------- 4. a moving arm without usable velocities
 @pytest.mark.parametrize("velocity", [[], [0.0] * 5], ids=["empty", "five_values"])
 def test_moving_arm_without_velocities_is_not_at_rest(graph_factory, velocity):
-    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+    from gmmkvs_ros.data.arm import JOINT_NAMES
 
     g = graph_factory(sim=False)
     clock = g.probe.node

@@ -8,7 +8,8 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics, KinematicsError
+from gmmkvs_ros.robot.kinematics import ArmKinematics, KinematicsError
+from gmmkvs_ros.data.arm import JOINT_NAMES
 from gmmkvs_ros.data.paths import config_path
 
 

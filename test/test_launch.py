@@ -69,7 +69,7 @@ def _parameter_names(executable: str, kwargs: dict[str, Any]) -> set[str]:
     The node module's own table, plus those of the gmmkvs_ros.ros.nodes modules whose classes
     it uses (the generator's execution parameters live in ros/nodes/_execution.py).
     """
-    from gmmkvs_ros.ros.nodes._common import ParamSpec
+    from gmmkvs_ros.ros.params import ParamSpec
 
     module = importlib.import_module(_console_scripts(kwargs)[executable].split(":")[0])
     related = {module}

@@ -1,4 +1,4 @@
-"""ros/params.py (re-exported by ros/nodes/_common.py): parameter table -> descriptors, validation at start-up and on set.
+"""ros/params.py: parameter table -> descriptors, validation at start-up and on set.
 
 In-process nodes in a private Context (no graph traffic is needed: parameters are set
 through the node's own API, which runs the same callbacks as a remote `ros2 param set`).
@@ -14,7 +14,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from gmmkvs_ros.ros.nodes._common import ParamSpec, ParameterBinding, ParameterError, positive
+from gmmkvs_ros.ros.params import ParamSpec, ParameterBinding, ParameterError, positive
 
 import rosgraph
 
@@ -119,7 +119,7 @@ def test_runtime_sets_validated_then_applied(make):
 def test_settings_class_generated_from_the_table():
     from dataclasses import FrozenInstanceError, fields
 
-    from gmmkvs_ros.ros.nodes._common import check_settings, settings_from
+    from gmmkvs_ros.ros.params import check_settings, settings_from
 
     @settings_from(SPECS)
     class Generated:

@@ -15,7 +15,7 @@ from std_msgs.msg import String
 from gmmkvs_ros.data import demo_store
 from gmmkvs_ros.ros.conversions import joint_state_msg, joint_state_to_arrays, parse_trigger_message
 from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+from gmmkvs_ros.data.arm import JOINT_NAMES
 
 import rosgraph
 

@@ -319,7 +319,7 @@ def test_new_parameters_refuse_abuse(g, name, value):
 # ------------------------------------------------------------------------- no graph
 def test_joint_name_check_is_linear_and_its_message_short():
     from gmmkvs_ros.ros.conversions import joint_name_mismatch
-    from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+    from gmmkvs_ros.data.arm import JOINT_NAMES
 
     n = 200_000  # quadratic names.count() took minutes here; one pass is instant
     names = [f"j{i}" for i in range(n)] + [JOINT_NAMES[0]] * 2

@@ -9,7 +9,8 @@ import pytest
 import yaml
 
 from gmmkvs_ros.data.demos import read_demonstration, read_demonstrations
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.robot.kinematics import ArmKinematics
+from gmmkvs_ros.data.arm import JOINT_NAMES
 from gmmkvs_ros.experiments.samples import (
     PLACE_POSITION,
     SampleError,

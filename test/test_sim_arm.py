@@ -9,8 +9,10 @@ from builtin_interfaces.msg import Duration, Time
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 from trajectory_msgs.msg import JointTrajectoryPoint
 
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
-from gmmkvs_ros.ros.nodes.sim_arm import READY_POSE, Spline, check_trajectory_msg
+from gmmkvs_ros.robot.kinematics import ArmKinematics
+from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.ros.nodes._sim_model import Spline, check_trajectory_msg
+from gmmkvs_ros.ros.nodes.sim_arm import READY_POSE
 
 import rosgraph
 
@@ -332,7 +334,8 @@ def test_hand_guide_with_a_missing_bag_fails_cleanly(graph, tmp_path):
 
 
 def test_hand_guided_plays_the_demonstration(graph, tmp_path):
-    from gmmkvs_ros.data.demos import Demonstration, write_demonstration
+    from gmmkvs_ros.data.demos import write_demonstration
+    from gmmkvs_ros.data.demonstration import Demonstration
 
     probe, states, events = graph["probe"], graph["states"], graph["events"]
     t = np.arange(0, 1.5, 0.005)
@@ -414,7 +417,7 @@ def _goal(path=(), goal=(), goal_time=0.0):
 
 
 def test_goal_tolerances_zero_keeps_default_negative_disables_positive_replaces():
-    from gmmkvs_ros.ros.nodes.sim_arm import goal_tolerances
+    from gmmkvs_ros.ros.nodes._sim_model import goal_tolerances
 
     s = _settings(path_tolerance=0.2, goal_tolerance=0.05, goal_time=1.5)
     tol = goal_tolerances(_goal(path=[_tol("wrist1_joint", position=-1.0),
@@ -431,14 +434,14 @@ def test_goal_tolerances_zero_keeps_default_negative_disables_positive_replaces(
 
 
 def test_goal_tolerance_for_an_unknown_joint_is_a_rejection_reason():
-    from gmmkvs_ros.ros.nodes.sim_arm import goal_tolerances
+    from gmmkvs_ros.ros.nodes._sim_model import goal_tolerances
 
     why = goal_tolerances(_goal(goal=[_tol("elbow", position=0.1)]), JOINT_NAMES, _settings())
     assert isinstance(why, str) and "'elbow'" in why and "goal_tolerance" in why
 
 
 def test_tolerance_violation_names_the_joint_and_quantity():
-    from gmmkvs_ros.ros.nodes.sim_arm import tolerance_violation
+    from gmmkvs_ros.ros.nodes._sim_model import tolerance_violation
 
     tol = np.zeros((3, 6))
     tol[0, 3] = 0.05

@@ -4,10 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.robot.kinematics import ArmKinematics
+from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.robot.spaces import PlanningError
 from gmmkvs_ros.learning.errors import ModelFileError
 from gmmkvs_ros.learning.model import TrajectoryModel
-from gmmkvs_ros.robot.skill import MotionSkill, PlanningError, SkillInputError
+from gmmkvs_ros.robot.skill import MotionSkill, SkillInputError
 from gmmkvs_ros.robot.timing import load_joint_limits
 from gmmkvs_ros.data.paths import config_path
 from safety_oracle import check_trajectory, load_oracle_limits

@@ -8,13 +8,13 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.robot.gate import validate_joint_trajectory
 from gmmkvs_ros.robot.timing import (
     JointTrajectory,
     TimingError,
     load_joint_limits,
     time_parameterize,
-    validate_joint_trajectory,
 )
 from hypothesis_profiles import examples
 

@@ -20,7 +20,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gmmkvs_ros.robot import timing
+from gmmkvs_ros.robot import gate, timing
 from hypothesis_profiles import examples
 from safety_cases import ModelSpec, run_case
 from safety_oracle import DRIVER_JOINTS, LIMITS_YAML, OracleLimits, check_trajectory, load_oracle_limits
@@ -175,7 +175,7 @@ def test_gate_is_not_laxer_than_the_oracle():
     full = dict(velocity_scaling=1.0, acceleration_scaling=1.0)
     base = timing.JointTrajectory(joint_names=DRIVER_JOINTS, times=t, positions=p, velocities=v,
                                   accelerations=a)
-    assert timing.validate_joint_trajectory(base, limits, Q0, **full).ok
+    assert gate.validate_joint_trajectory(base, limits, Q0, **full).ok
     lim = load_oracle_limits()
     bad = []
     v2 = v.copy()
@@ -205,7 +205,7 @@ def test_gate_is_not_laxer_than_the_oracle():
                                   acceleration_scaling=1.0, position_margin=limits.position_margin,
                                   start_tolerance=limits.start_tolerance)
         assert not oracle.ok, f"oracle passed the {label} case"
-        rep = timing.validate_joint_trajectory(tr, limits, q_now, **full)
+        rep = gate.validate_joint_trajectory(tr, limits, q_now, **full)
         assert not rep.ok, label
         assert rep.reasons and all(isinstance(r, str) and r for r in rep.reasons), label
 
@@ -252,7 +252,7 @@ def test_whatever_the_gate_accepts_the_oracle_accepts(seed, duration, period, of
     v = v + rng.normal(0.0, vel_noise, v.shape) * (np.arange(len(t)) < len(t) - 1)[:, None]
     q_now = q0 + rng.normal(0.0, offset, 6)
     tr = timing.JointTrajectory(DRIVER_JOINTS, t, p, v, a if with_acc else None)
-    rep = timing.validate_joint_trajectory(tr, limits, q_now, velocity_scaling=vs,
+    rep = gate.validate_joint_trajectory(tr, limits, q_now, velocity_scaling=vs,
                                            acceleration_scaling=as_)
     if not rep.ok:
         assert rep.reasons and all(r for r in rep.reasons)

@@ -48,7 +48,7 @@ def plan_motion(skill: Any, q0: np.ndarray, v0: np.ndarray, *, velocity_scaling:
 
     Raises
     ------
-    gmmkvs_ros.robot.skill.PlanningError
+    gmmkvs_ros.robot.spaces.PlanningError
         The skill refused (its message says why).
     """
     t0 = time.perf_counter()

@@ -24,7 +24,7 @@ from gmmkvs_ros.data.fileio import atomic_path, jsonable
 from gmmkvs_ros.errors import AppError, StorageError
 
 __all__ = ["TrainingConfig", "TrainingError", "TrainingReport", "import_stack", "install_model",
-           "jsonable", "train_and_install", "train_skill"]
+           "train_and_install", "train_skill"]
 
 
 class TrainingError(AppError, ValueError):
@@ -212,7 +212,8 @@ class TrainingReport:
 
 def _read(config: TrainingConfig, progress: Callable[[str], None]):
     """The usable demonstrations (load_training_set) and the warnings raised reading them."""
-    from gmmkvs_ros.data.demos import DemoError, DemoWarning, load_training_set
+    from gmmkvs_ros.data.demos import load_training_set
+    from gmmkvs_ros.data.demonstration import DemoError, DemoWarning
 
     paths = config.paths
     if not paths:

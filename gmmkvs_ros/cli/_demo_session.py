@@ -234,7 +234,8 @@ class Session(GraphNode):
 def move_to(session: Session, pub: Any, q_goal: np.ndarray, limits: Any) -> float:
     """Jog the arm to ``q_goal`` with a validated straight joint-space trajectory; returns s."""
     from gmmkvs_ros.ros.conversions import trajectory_to_msg
-    from gmmkvs_ros.robot.timing import time_parameterize, validate_joint_trajectory
+    from gmmkvs_ros.robot.timing import time_parameterize
+    from gmmkvs_ros.robot.gate import validate_joint_trajectory
 
     q_now, v_now = session.state()
     if float(np.max(np.abs(q_goal - q_now))) < 1e-4:

@@ -30,14 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from gmmkvs_ros.cli._demo_report import (  # noqa: F401  (compare_paths: the demo's API)
-    compare_paths,
-    fmt,
-    plot_trials,
-    print_table,
-    resample_by_arc_length,
-    write_json,
-)
+from gmmkvs_ros.cli._demo_report import compare_paths, fmt, plot_trials, print_table, write_json
 from gmmkvs_ros.cli._demo_session import NODES, DemoFailed, Session, move_to
 from gmmkvs_ros.ros.graph import NodeGroup, use_loopback
 
@@ -377,7 +370,8 @@ def _generate_all(session: Session, nodes: NodeGroup, clock: _Clock, recorded: l
     """Generate from each held-out start, execute, compare; print and plot the trials."""
     from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 
-    from gmmkvs_ros.data.demos import preprocess, read_demonstration
+    from gmmkvs_ros.data.demos import read_demonstration
+    from gmmkvs_ros.data.preprocess import preprocess
     from gmmkvs_ros.robot.skill import MotionSkill
     from gmmkvs_ros.robot.timing import load_joint_limits
 
@@ -426,7 +420,8 @@ def _generate_at_rest(session: Session) -> tuple[Any, dict]:
 def _trial(session: Session, pub: Any, skill: Any, target: np.ndarray, limits: Any, rec: dict,
            train_xyz: list[np.ndarray], args: argparse.Namespace) -> dict[str, Any]:
     """One held-out demonstration: jog to its start, generate, execute, compare (mm)."""
-    from gmmkvs_ros.data.demos import preprocess, read_demonstration
+    from gmmkvs_ros.data.demos import read_demonstration
+    from gmmkvs_ros.data.preprocess import preprocess
     from gmmkvs_ros.experiments.metrics import nearest_demo_floor, peak_error
 
     raw = read_demonstration(rec["path"])

@@ -33,7 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gmmkvs_ros.data.demos import DemoError, read_demonstrations
+    from gmmkvs_ros.data.demos import read_demonstrations
+    from gmmkvs_ros.data.demonstration import DemoError
     from gmmkvs_ros.experiments.arm import (
         PAPER_TABLE2,
         ArmConfig,

@@ -109,7 +109,8 @@ def write_trajectory_bag(traj, bag_dir: Path) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     from gmmkvs_ros.learning.errors import ModelFileError
-    from gmmkvs_ros.robot.skill import MotionSkill, PlanningError
+    from gmmkvs_ros.robot.skill import MotionSkill
+    from gmmkvs_ros.robot.spaces import PlanningError
 
     try:
         q0 = float_list(",".join(args.start), 6, "--start")

@@ -28,7 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _bag_info(path: Path, topic: str) -> dict[str, Any]:
     """Topics and counts of a bag (rosbags), plus the demonstration on ``topic``."""
     from gmmkvs_ros.data.bag_metadata import is_partial_bag
-    from gmmkvs_ros.data.demos import DemoError, DemoWarning, read_demonstration
+    from gmmkvs_ros.data.demos import read_demonstration
+    from gmmkvs_ros.data.demonstration import DemoError, DemoWarning
 
     info: dict[str, Any] = {"path": str(path), "kind": "bag"}
     partial = is_partial_bag(path)
@@ -103,7 +104,8 @@ def _model_info(path: Path) -> dict[str, Any]:
 
 def inspect_path(path: Path, topic: str) -> list[dict[str, Any]]:
     """Info dicts for ``path``; ValueError (DemoError, ModelFileError) when unusable."""
-    from gmmkvs_ros.data.demos import DemoError, find_bags
+    from gmmkvs_ros.data.demos import find_bags
+    from gmmkvs_ros.data.demonstration import DemoError
     from gmmkvs_ros.learning.errors import ModelFileError
 
     if not path.exists():

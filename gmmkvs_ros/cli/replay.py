@@ -78,7 +78,8 @@ class _Bag:
 
 
 def _expand(paths: list[Path]) -> list[Path]:
-    from gmmkvs_ros.data.demos import DemoError, find_bags
+    from gmmkvs_ros.data.demos import find_bags
+    from gmmkvs_ros.data.demonstration import DemoError
 
     out: list[Path] = []
     for p in paths:

@@ -7,12 +7,11 @@ by a crash is read chunk by chunk up to the cut (what was lost is reported in
 with rosbags' Jazzy typestore and goes through :class:`gmmkvs_ros.data.bag_writer.Rosbag2McapWriter`,
 the project's single bag writer.
 
-Every problem with a file raises :class:`DemoError` (a ``ValueError``) whose message
-names the file, the problem and what to do.
+Every problem with a file raises :class:`~gmmkvs_ros.data.demonstration.DemoError` (a
+``ValueError``) whose message names the file, the problem and what to do.
 
 The record itself is :mod:`gmmkvs_ros.data.demonstration`, message decoding
-:mod:`gmmkvs_ros.data.joint_states`, preprocessing :mod:`gmmkvs_ros.data.preprocess`; their
-public names are re-exported here.
+:mod:`gmmkvs_ros.data.joint_states`, preprocessing :mod:`gmmkvs_ros.data.preprocess`.
 """
 from __future__ import annotations
 
@@ -35,20 +34,14 @@ from gmmkvs_ros.data.bag_metadata import (
 from gmmkvs_ros.data.bag_writer import Rosbag2McapWriter
 from gmmkvs_ros.data.demonstration import JOINT_STATE_TYPE, DemoError, Demonstration, DemoWarning
 from gmmkvs_ros.data.joint_states import _assemble, _read_messages
-from gmmkvs_ros.data.preprocess import preprocess, repair_nonfinite
+from gmmkvs_ros.data.preprocess import preprocess
 
 __all__ = [
-    "DemoError",
-    "DemoWarning",
-    "Demonstration",
-    "JOINT_STATE_TYPE",
     "TrainingSet",
     "find_bags",
     "load_training_set",
-    "preprocess",
     "read_demonstration",
     "read_demonstrations",
-    "repair_nonfinite",
     "write_demonstration",
 ]
 
@@ -145,8 +138,9 @@ def read_demonstration(
     keep_nonfinite : bool, default False
         Keep samples whose positions hold NaN/inf (a bag is a record: the recorder
         stores them raw) and count them in ``stats["nonfinite_samples"]``, for
-        :func:`preprocess` to repair or refuse. By default they are an error, since the
-        other readers (replay, evaluation) use the samples as they are.
+        :func:`~gmmkvs_ros.data.preprocess.preprocess` to repair or refuse. By default
+        they are an error, since the other readers (replay, evaluation) use the samples
+        as they are.
 
     Returns
     -------
@@ -229,7 +223,7 @@ class TrainingSet:
     demos : list of Demonstration
         Preprocessed.
     reports : list of dict
-        One :func:`preprocess` report per demonstration.
+        One :func:`~gmmkvs_ros.data.preprocess.preprocess` report per demonstration.
     skipped : list of dict
         ``{"path": str, "reason": str}`` per bag left out, in path order.
     unfinished : list of str
@@ -291,8 +285,9 @@ def load_training_set(
 
     The one read path of the learner node and ``gmmkvs train``. A bag that cannot be
     used (unreadable, e.g. metadata.yaml without its data; wrong topic; too much
-    non-finite; standing still...) is *skipped* with a :class:`DemoWarning` naming it
-    and the reason, instead of refusing the whole folder, when ``skip`` allows it:
+    non-finite; standing still...) is *skipped* with a
+    :class:`~gmmkvs_ros.data.demonstration.DemoWarning` naming it and the reason, instead
+    of refusing the whole folder, when ``skip`` allows it:
 
     * ``"found"``: bags found by searching a folder argument are skipped; a bag given
       by its own path is an error (it was asked for explicitly).
@@ -307,7 +302,8 @@ def load_training_set(
     **kwargs
         ``topic``, ``joint_names``, ``use_header_stamp``, ``min_samples`` go to
         :func:`read_demonstration` (always with ``keep_nonfinite=True``: preprocessing
-        repairs or refuses non-finite samples); the rest to :func:`preprocess`.
+        repairs or refuses non-finite samples); the rest to
+        :func:`~gmmkvs_ros.data.preprocess.preprocess`.
 
     Returns
     -------

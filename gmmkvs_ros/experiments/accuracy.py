@@ -301,11 +301,12 @@ def arm_tool_demos(demo_dir: str | None = None, rate: float = 100.0
                    ) -> tuple[list[str], list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
     """The sample demonstrations as names, times (s), tool positions (m, FK) and joints (rad).
 
-    Preprocessed as the learner does (:func:`gmmkvs_ros.data.demos.preprocess`).
+    Preprocessed as the learner does (:func:`gmmkvs_ros.data.preprocess.preprocess`).
     """
     from pathlib import Path
 
-    from gmmkvs_ros.data.demos import preprocess, read_demonstrations
+    from gmmkvs_ros.data.demos import read_demonstrations
+    from gmmkvs_ros.data.preprocess import preprocess
     from gmmkvs_ros.robot.kinematics import ArmKinematics
 
     if demo_dir is None:
@@ -423,7 +424,8 @@ def run_far_starts(times: Sequence[np.ndarray], joints: Sequence[np.ndarray],
     timing and workspace checks of the validation gate) and ends within 1 mm of the goal.
     """
     from gmmkvs_ros.robot.kinematics import ArmKinematics
-    from gmmkvs_ros.robot.skill import MotionSkill, PlanningError
+    from gmmkvs_ros.robot.skill import MotionSkill
+    from gmmkvs_ros.robot.spaces import PlanningError
 
     kin = ArmKinematics()
     rng = np.random.default_rng(seed)

@@ -76,7 +76,7 @@ class ArmConfig:
     learn_every : int
         Every n-th sample is learned from (first and last always).
     motion_threshold : float
-        rad, idle trimming of :func:`gmmkvs_ros.data.demos.preprocess`.
+        rad, idle trimming of :func:`gmmkvs_ros.data.preprocess.preprocess`.
     test : tuple of int or None
         0-based indices of the test demonstrations (None: first, middle, last).
     k_max : int

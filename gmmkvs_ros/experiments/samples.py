@@ -38,9 +38,11 @@ from typing import Any
 
 import numpy as np
 
-from gmmkvs_ros.data.demos import Demonstration, write_demonstration
+from gmmkvs_ros.data.demos import write_demonstration
+from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.data.demonstration import Demonstration
 from gmmkvs_ros.data.msg_yaml import joint_state_yaml, joint_trajectory_yaml
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.robot.kinematics import ArmKinematics
 from gmmkvs_ros.errors import ExperimentsError
 
 __all__ = [

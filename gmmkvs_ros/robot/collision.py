@@ -1,7 +1,7 @@
 """Workspace and self-collision checks of the validation gate (Pinocchio + coal, no ROS).
 
 Every trajectory that reaches the controller is sampled as the controller interpolates it
-(:func:`gmmkvs_ros.robot.timing.sample_trajectory`, 200 Hz by default, the approach segment
+(:func:`gmmkvs_ros.robot.gate.sample_trajectory`, 200 Hz by default, the approach segment
 from the measured state included) and each sample is checked for
 
 * **self-collision**: the ``<collision>`` cylinders of the collision URDF (default the
@@ -50,11 +50,11 @@ from gmmkvs_ros.robot.link_points import (
     _root_placement,
     check_points,
 )
-from gmmkvs_ros.robot.timing import JointTrajectory, sample_trajectory
+from gmmkvs_ros.robot.timing import JointTrajectory
+from gmmkvs_ros.robot.gate import sample_trajectory
 from gmmkvs_ros.errors import RobotError
 
 __all__ = [
-    "CollisionModelError",
     "WorkspaceError",
     "WorkspaceGate",
     "WorkspaceReport",

@@ -4,8 +4,8 @@ It re-derives what joint_trajectory_controller will execute (cubic Hermite per s
 with positions+velocities, quintic with accelerations, plus the segment from the measured
 state to the first point) and bounds it rigorously. It is the only gate to the controller:
 it returns every reason it rejects. The polynomial helpers here are the controller's
-interpolation model; :mod:`gmmkvs_ros.robot.timing` uses them to measure the peaks of
-the motions it times and to sample them. No ROS imports.
+interpolation model; :mod:`gmmkvs_ros.robot.timing` measures the peaks of the motions it
+times with :func:`motion_bounds`. No ROS imports.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from gmmkvs_ros.data.arm import JOINT_NAMES
 if TYPE_CHECKING:  # types only: timing imports this module's interpolation helpers
     from gmmkvs_ros.robot.timing import JointLimits, JointTrajectory
 
-__all__ = ["ValidationReport", "sample_trajectory", "validate_joint_trajectory"]
+__all__ = ["ValidationReport", "motion_bounds", "sample_trajectory", "validate_joint_trajectory"]
 
 
 @dataclass
@@ -151,10 +151,42 @@ def _segment_bounds(coeffs, h, p_lo_ok, p_hi_ok, vmax, n_sub):
     return Vb, A, p_lo, p_hi
 
 
-def _motion_bounds(t, P, V, A, q_now, v_now, lo, hi, vmax, n_sub):
-    """Peaks of the controller's motion: vpeak (6,), apeak (6,), worst position excess
-    beyond [lo, hi] (the first segment may stay where the arm already is), and the
-    closest approach to [lo, hi]'s outside as (p_lo_min (6,), p_hi_max (6,))."""
+def motion_bounds(t, P, V, A, q_now, v_now, lo, hi, vmax, n_sub):
+    """Rigorous peaks of the motion the controller interpolates from the measured state.
+
+    Used by the gate and by :mod:`gmmkvs_ros.robot.timing` (which measures the motions it
+    times with the same model), so both bound the same interpolation.
+
+    Parameters
+    ----------
+    t : ndarray, shape (m,)
+        Point times from the start of execution (s), strictly increasing; ``t[0]`` is
+        the duration of the segment from the measured state.
+    P, V : ndarray, shape (m, n)
+        Point positions (rad) and velocities (rad/s).
+    A : ndarray, shape (m, n), or None
+        Point accelerations (rad/s^2); None means cubic Hermite segments, else quintic.
+    q_now, v_now : ndarray, shape (n,)
+        Measured position (rad) and velocity (rad/s) the first segment starts from.
+    lo, hi : ndarray, shape (n,)
+        Position bounds (rad) whose excess is measured; ``-inf``/``inf`` for none.
+    vmax : ndarray, shape (n,)
+        Velocity limits (rad/s): segments whose cheap velocity enclosure stays below them
+        are not sampled.
+    n_sub : int
+        Samples per segment where an enclosure touches a limit.
+
+    Returns
+    -------
+    vpeak, apeak : ndarray, shape (n,)
+        Peak absolute velocity (rad/s) and acceleration (rad/s^2) per joint (upper
+        bounds, never below the true peaks).
+    excess : float
+        Worst position excess beyond [lo, hi] (rad; negative inside). The first segment
+        may stay where the arm already is (its bounds widen to include ``q_now``).
+    (p_min, p_max) : tuple of ndarray, shape (n,)
+        Lowest and highest position reached per joint (rad).
+    """
     nj = P.shape[1]
     h0 = np.array([t[0]])
     batches = [(_cubic_coeffs(q_now[None], v_now[None], P[:1], V[:1], h0), h0, True)]
@@ -256,7 +288,7 @@ def _motion_reasons(t, P, V, A, q_now, v_now, limits, vmax, amax, margin, want, 
     min_dist = float("nan")
     pos_worst = float(np.max(np.maximum(P - hi, lo - P)))
     if timed:
-        vpeak, apeak, excess, (p_min, p_max) = _motion_bounds(
+        vpeak, apeak, excess, (p_min, p_max) = motion_bounds(
             t, P, V, A, q_now, v_now, lo, hi, vmax * (1.0 + rel_tol), n_sub)
         pos_worst = max(pos_worst, excess)
         min_dist = float(min(np.min(p_min - limits.lower), np.min(limits.upper - p_max)))

@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 import pinocchio as pin
 
-from gmmkvs_ros.data.arm import JOINT_NAMES  # noqa: F401  (part of this module's API)
+from gmmkvs_ros.data.arm import JOINT_NAMES
 from gmmkvs_ros.errors import RobotError
 from gmmkvs_ros.robot import ik as _ik
 from gmmkvs_ros.robot.ik import IKResult, PathIKResult
@@ -29,11 +29,8 @@ from gmmkvs_ros.robot.ik import IKResult, PathIKResult
 __all__ = [
     "DEFAULT_BASE_FRAME",
     "DEFAULT_TOOL_FRAME",
-    "JOINT_NAMES",
     "ArmKinematics",
-    "IKResult",
     "KinematicsError",
-    "PathIKResult",
     "RobotDescription",
     "load_robot_description",
     "read_urdf",

@@ -11,8 +11,9 @@ measured start state -> model space -> rollout to the goal (the learned target o
 the limits) -> timing (:func:`~gmmkvs_ros.robot.timing.time_parameterize`) -> the gate
 (:func:`~gmmkvs_ros.robot.gate.validate_joint_trajectory`, then the workspace and
 self-collision check of :class:`~gmmkvs_ros.robot.collision.WorkspaceGate` on every sample
-of the interpolated motion). A failed stage raises :class:`PlanningError` with the reason;
-a partial trajectory is never returned. The file format is in
+of the interpolated motion). A failed stage raises
+:class:`~gmmkvs_ros.robot.spaces.PlanningError` with the reason; a partial trajectory is never
+returned. The file format is in
 :mod:`gmmkvs_ros.robot.skill_file`. No ROS here.
 """
 from __future__ import annotations
@@ -29,24 +30,24 @@ from typing import Any, Sequence
 import numpy as np
 
 from gmmkvs_ros.robot.collision import (
-    CollisionModelError,
     WorkspaceError,
     WorkspaceGate,
     WorkspaceReport,
     WorkspaceSettings,
     demonstrated_workspace,
 )
+from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.robot.gate import ValidationReport, validate_joint_trajectory
+from gmmkvs_ros.robot.link_points import CollisionModelError
 from gmmkvs_ros.robot.kinematics import (
     DEFAULT_BASE_FRAME,
     DEFAULT_TOOL_FRAME,
-    JOINT_NAMES,
     ArmKinematics,
     KinematicsError,
 )
 from gmmkvs_ros.learning.errors import ModelFileError
 from gmmkvs_ros.learning.model import DEFAULT_MAX_STEPS, TrajectoryModel
 from gmmkvs_ros.robot.skill_file import (
-    SKILL_FORMAT,
     check_model,
     check_same_arm,
     held_orientation,
@@ -66,14 +67,12 @@ from gmmkvs_ros.robot.timing import (
     JointLimits,
     JointTrajectory,
     TimingError,
-    ValidationReport,
     load_joint_limits,
     time_parameterize,
-    validate_joint_trajectory,
 )
 from gmmkvs_ros.errors import RobotError
 
-__all__ = ["MotionSkill", "Plan", "PlanningError", "SkillInputError", "SKILL_FORMAT"]
+__all__ = ["MotionSkill", "Plan", "SkillInputError"]
 
 _MODES = ("phase", "state")
 _ORIENTATIONS = ("demonstrated", "start")

@@ -18,7 +18,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from gmmkvs_ros.errors import RobotError
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.robot.kinematics import ArmKinematics
+from gmmkvs_ros.data.arm import JOINT_NAMES
 from gmmkvs_ros.robot.timing import JointLimits
 
 __all__ = ["SPACES", "CartesianSpace", "JointSpace", "PlanningError", "check_margin",

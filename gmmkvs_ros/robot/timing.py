@@ -12,9 +12,11 @@
   budget between path acceleration and curvature, then averaged over a short moving
   window so the acceleration is continuous. ``"toppra"`` uses the toppra library
   (TOPP-RA) on the same spline; docs/kinematics.md compares the two with figures.
-The gate every trajectory passes before the arm, :func:`validate_joint_trajectory`, and
-:func:`sample_trajectory` (the controller's interpolated motion) live in
-:mod:`gmmkvs_ros.robot.gate`; they are re-exported here, where their callers found them.
+The gate every trajectory passes before the arm,
+:func:`~gmmkvs_ros.robot.gate.validate_joint_trajectory`, and
+:func:`~gmmkvs_ros.robot.gate.sample_trajectory` (the controller's interpolated motion) live
+in :mod:`gmmkvs_ros.robot.gate`; timing uses the gate's
+:func:`~gmmkvs_ros.robot.gate.motion_bounds` to keep its output inside the limits as executed.
 """
 from __future__ import annotations
 
@@ -26,24 +28,17 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from gmmkvs_ros.robot.gate import (  # noqa: F401 (re-exported: their callers import them here)
-    ValidationReport,
-    _motion_bounds,
-    sample_trajectory,
-    validate_joint_trajectory,
-)
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES, ArmKinematics
+from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.robot.gate import motion_bounds
+from gmmkvs_ros.robot.kinematics import ArmKinematics
 from gmmkvs_ros.errors import RobotError
 
 __all__ = [
     "JointLimits",
     "JointTrajectory",
     "TimingError",
-    "ValidationReport",
     "load_joint_limits",
-    "sample_trajectory",
     "time_parameterize",
-    "validate_joint_trajectory",
 ]
 
 _METHODS = ("spline", "toppra")
@@ -574,6 +569,6 @@ def _interpolated_peaks(traj, q_now, v_now, vmax, amax):
     """(velocity ratio, acceleration ratio) of the executed motion."""
     nj = traj.positions.shape[1]
     big = np.full(nj, np.inf)
-    vpeak, apeak, _, _ = _motion_bounds(traj.times, traj.positions, traj.velocities,
-                                        traj.accelerations, q_now, v_now, -big, big, vmax, 48)
+    vpeak, apeak, _, _ = motion_bounds(traj.times, traj.positions, traj.velocities,
+                                       traj.accelerations, q_now, v_now, -big, big, vmax, 48)
     return float(np.max(vpeak / vmax)), float(np.max(apeak / amax))

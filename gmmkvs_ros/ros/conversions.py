@@ -27,11 +27,11 @@ from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 from trajectory_msgs.msg import JointTrajectoryPoint
 from visualization_msgs.msg import Marker, MarkerArray
 
-from gmmkvs_ros.robot.kinematics import DEFAULT_BASE_FRAME, JOINT_NAMES
+from gmmkvs_ros.robot.kinematics import DEFAULT_BASE_FRAME
+from gmmkvs_ros.data.arm import JOINT_NAMES
 from gmmkvs_ros.errors import RosError
 
 __all__ = [
-    "JOINT_NAMES",
     "JointNameError",
     "JointStateSample",
     "joint_name_mismatch",

@@ -1,7 +1,8 @@
-"""Shared plumbing of the gmmkvs_ros nodes: parameters, diagnostics and ``main()``.
+"""Shared plumbing of the gmmkvs_ros nodes: diagnostics and ``main()``.
 
-The parameter table (:class:`ParamSpec`, :class:`ParameterBinding`, :func:`settings_from`)
-lives in :mod:`gmmkvs_ros.ros.params` and is re-exported here, where the nodes import it.
+The parameter table (:class:`~gmmkvs_ros.ros.params.ParamSpec`,
+:class:`~gmmkvs_ros.ros.params.ParameterBinding`, :func:`~gmmkvs_ros.ros.params.settings_from`)
+is :mod:`gmmkvs_ros.ros.params`.
 
 :func:`run_node` is the body of every node's ``main()``: a bad parameter prints its
 message and exits 2, SIGINT/SIGTERM end the process with exit status 0.
@@ -18,23 +19,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 
-from gmmkvs_ros.ros.params import (  # noqa: F401 - re-exported: the nodes import them from here
-    MAX_LIST_LENGTH,
-    MAX_STRING_LENGTH,
-    ParameterBinding,
-    ParameterError,
-    ParamSpec,
-    check_settings,
-    positive,
-    settings_from,
-)
+from gmmkvs_ros.ros.params import ParameterError
 
 __all__ = [
-    "ParamSpec",
-    "ParameterError",
-    "ParameterBinding",
-    "settings_from",
-    "check_settings",
     "DiagnosticsPublisher",
     "OK",
     "WARN",

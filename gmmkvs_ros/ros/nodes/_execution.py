@@ -22,7 +22,7 @@ Every goal's life goes to the latched ``~/execution`` topic (std_msgs/String, JS
 log, and to /diagnostics (through :meth:`~ControllerExecution.diagnostic_values` and the
 ``on_outcome`` callback).
 
-The node exits at start-up (:class:`~gmmkvs_ros.ros.nodes._common.ParameterError`) when
+The node exits at start-up (:class:`~gmmkvs_ros.ros.params.ParameterError`) when
 ``execution: action`` is set and control_msgs is not importable, naming the fix.
 """
 from __future__ import annotations
@@ -42,7 +42,7 @@ from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory as JointTrajectoryMsg
 
 from gmmkvs_ros.ros.conversions import duration_from_seconds, seconds_from_duration, uuid_text
-from gmmkvs_ros.ros.nodes._common import ParameterBinding, ParameterError, ParamSpec, settings_from
+from gmmkvs_ros.ros.params import ParameterBinding, ParameterError, ParamSpec, settings_from
 from gmmkvs_ros.errors import RosError
 
 __all__ = ["EXECUTION_PARAMS", "ControllerExecution", "ExecutionError", "ExecutionSettings",

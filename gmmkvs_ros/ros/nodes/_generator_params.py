@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from gmmkvs_ros.robot.kinematics import DEFAULT_BASE_FRAME, DEFAULT_TOOL_FRAME
-from gmmkvs_ros.ros.nodes._common import ParamSpec, positive, settings_from
+from gmmkvs_ros.ros.params import ParamSpec, positive, settings_from
 
 
 #: Coarse reach check of goal_position (m from the base origin); the plan checks the goal

@@ -59,23 +59,13 @@ from gmmkvs_ros.ros.conversions import (
     trajectory_to_msg,
     trigger_message,
 )
-from gmmkvs_ros.robot.kinematics import (
-    JOINT_NAMES,
-    KinematicsError,
-    load_robot_description,
-)
+from gmmkvs_ros.robot.kinematics import KinematicsError, load_robot_description
+from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.ros.params import ParameterBinding, ParameterError
 from gmmkvs_ros.app import generation
 from gmmkvs_ros.app.skill_slot import MODEL_LOAD_WAIT, SkillSlot
 from gmmkvs_ros.robot.state_monitor import JointStateMonitor, MotionState, StateError
-from gmmkvs_ros.ros.nodes._common import (
-    ERROR,
-    OK,
-    WARN,
-    DiagnosticsPublisher,
-    ParameterBinding,
-    ParameterError,
-    run_node,
-)
+from gmmkvs_ros.ros.nodes._common import ERROR, OK, WARN, DiagnosticsPublisher, run_node
 from gmmkvs_ros.ros.nodes._generator_params import PARAMS, GeneratorConfig
 from gmmkvs_ros.ros.nodes._execution import (
     EXECUTION_PARAMS,
@@ -340,7 +330,7 @@ class GeneratorNode(Node):
 
     def _check_workspace(self, traj: Any, q_now: np.ndarray, v_now: np.ndarray) -> Any:
         """The workspace / self-collision verdict of the planning skill; raises when refused."""
-        from gmmkvs_ros.robot.skill import PlanningError
+        from gmmkvs_ros.robot.spaces import PlanningError
 
         try:
             report = self._planned_skill.check_workspace(
@@ -354,7 +344,7 @@ class GeneratorNode(Node):
 
     # -- planning ---------------------------------------------------------------------
     def _validate(self, traj: Any, q_now: np.ndarray, v_now: np.ndarray) -> None:
-        from gmmkvs_ros.robot.timing import validate_joint_trajectory
+        from gmmkvs_ros.robot.gate import validate_joint_trajectory
 
         cfg = self.config
         report = validate_joint_trajectory(
@@ -365,7 +355,7 @@ class GeneratorNode(Node):
 
     def plan(self) -> tuple[Any, np.ndarray, dict[str, float]]:
         """Plan from the newest good state; returns (Plan, tool path (n, 3), timings)."""
-        from gmmkvs_ros.robot.skill import PlanningError
+        from gmmkvs_ros.robot.spaces import PlanningError
 
         cfg = self.config
         # A model just announced is being loaded: plan with it, not with the old one.

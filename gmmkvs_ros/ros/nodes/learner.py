@@ -36,21 +36,14 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from gmmkvs_ros.app.training import TrainingConfig, TrainingError, TrainingReport, jsonable
+from gmmkvs_ros.app.training import TrainingConfig, TrainingError, TrainingReport
+from gmmkvs_ros.data.fileio import jsonable
+from gmmkvs_ros.ros.params import ParameterBinding, ParamSpec, check_settings, settings_from
 from gmmkvs_ros.app.worker import Worker, WorkerCrashed, WorkerTimeout
 from gmmkvs_ros.ros.conversions import trigger_message
 from gmmkvs_ros.learning.params import K_METHODS as MODEL_K_METHODS
 from gmmkvs_ros.learning.params import TRAINING_CONSTRAINTS, TRAJECTORY_MODEL_CONSTRAINTS, coerce
-from gmmkvs_ros.ros.nodes._common import (
-    OK,
-    WARN,
-    DiagnosticsPublisher,
-    ParameterBinding,
-    ParamSpec,
-    check_settings,
-    run_node,
-    settings_from,
-)
+from gmmkvs_ros.ros.nodes._common import OK, WARN, DiagnosticsPublisher, run_node
 from gmmkvs_ros.errors import RosError
 
 NODE_NAME = "learner"

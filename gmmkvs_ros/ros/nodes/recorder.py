@@ -49,18 +49,9 @@ from gmmkvs_ros.data.recording import (
     open_recording,
 )
 from gmmkvs_ros.data.segmentation import DISCARD, FINISH, MotionSegmenter, SegmentationSettings
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES
-from gmmkvs_ros.ros.nodes._common import (
-    ERROR,
-    OK,
-    WARN,
-    DiagnosticsPublisher,
-    ParameterBinding,
-    ParamSpec,
-    positive,
-    run_node,
-    settings_from,
-)
+from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.ros.params import ParameterBinding, ParamSpec, positive, settings_from
+from gmmkvs_ros.ros.nodes._common import ERROR, OK, WARN, DiagnosticsPublisher, run_node
 
 __all__ = ["Recorder", "RecorderSettings", "main"]
 

@@ -72,18 +72,11 @@ from gmmkvs_ros.ros.conversions import (
     trigger_message,
     uuid_text,
 )
-from gmmkvs_ros.robot.kinematics import JOINT_NAMES
-from gmmkvs_ros.ros.nodes._common import (
-    OK,
-    WARN,
-    DiagnosticsPublisher,
-    ParameterBinding,
-    ParamSpec,
-    run_node,
-    settings_from,
-)
+from gmmkvs_ros.data.arm import JOINT_NAMES
+from gmmkvs_ros.ros.params import ParameterBinding, ParamSpec, settings_from
+from gmmkvs_ros.ros.nodes._common import OK, WARN, DiagnosticsPublisher, run_node
 from gmmkvs_ros.ros.nodes._execution import import_follow_joint_trajectory
-from gmmkvs_ros.ros.nodes._sim_model import (  # noqa: F401  (part of this module's API)
+from gmmkvs_ros.ros.nodes._sim_model import (
     CANCELED_TEXT,
     PREEMPTED_TEXT,
     SUCCESS_TEXT,
@@ -96,7 +89,7 @@ from gmmkvs_ros.ros.nodes._sim_model import (  # noqa: F401  (part of this modul
     tolerance_violation,
 )
 
-__all__ = ["READY_POSE", "SimArm", "Spline", "check_trajectory_msg", "goal_tolerances", "main"]
+__all__ = ["READY_POSE", "SimArm", "main"]
 
 #: Default start pose (rad): elbow bent, wrist2 at 90 deg, tool about (0.55, -0.12, 0.27) m;
 #: manipulability 0.083, whereas all zeros is the stretched singular pose of this arm.
