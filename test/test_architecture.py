@@ -7,6 +7,7 @@ form no cycle. A new module or import that breaks the layering fails here, named
 from __future__ import annotations
 
 import ast
+import functools
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -44,24 +45,30 @@ def _module_name(path: Path) -> str:
 
 def _imports(path: Path):
     """(imported module name, line, module-level?) for every import in ``path``."""
-    name = _module_name(path)
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-    package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
     toplevel = {id(n) for n in tree.body}
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
                 yield alias.name, node.lineno, id(node) in toplevel
         elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:
-                anchor = package[: len(package) - node.level + 1]
-                base = ".".join(anchor + ([base] if base else []))
+            base = _from_module(node, path)
             yield base, node.lineno, id(node) in toplevel
             for alias in node.names:  # `from pkg import module`
                 candidate = f"{base}.{alias.name}"
                 if _is_module(candidate):
                     yield candidate, node.lineno, id(node) in toplevel
+
+
+def _from_module(node: ast.ImportFrom, path: Path) -> str:
+    """The absolute module name a ``from ... import`` statement in ``path`` reads from."""
+    base = node.module or ""
+    if node.level:
+        name = _module_name(path)
+        package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+        anchor = package[: len(package) - node.level + 1]
+        base = ".".join(anchor + ([base] if base else []))
+    return base
 
 
 def _is_module(dotted: str) -> bool:
@@ -206,3 +213,188 @@ def test_every_size_exception_is_still_needed():
     for rel in MODULE_SIZE_EXCEPTIONS:
         lines = (PACKAGE / rel).read_text(encoding="utf-8").count("\n")
         assert lines > MAX_MODULE_LINES, f"{rel} is {lines} lines now: drop its exception"
+
+
+# ------------------------------------------------------------------------- re-export shims
+#: The only modules whose job is to name what lives elsewhere (documented API), with the
+#: reason. Everywhere else a name is imported from the module that defines it, so the
+#: layout says where code lives.
+FACADES = {
+    "core/__init__.py": "the public ROS-free API in one import (lazy, from its _EXPORTS table)",
+}
+#: Code outside the package whose imports of the package are checked as well.
+IMPORTERS = sorted(p for folder in ("test", "bench", "docs")
+                   for p in (PACKAGE.parent / folder).rglob("*.py"))
+
+
+@functools.lru_cache(maxsize=None)
+def _tree(path: Path) -> ast.Module:
+    return ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+
+
+def _module_path(dotted: str) -> Path | None:
+    if dotted != "gmmkvs_ros" and not _is_module(dotted):
+        return None
+    rel = Path(*dotted.split(".")[1:])
+    py = (PACKAGE / rel).with_suffix(".py")
+    return py if dotted != "gmmkvs_ros" and py.is_file() else PACKAGE / rel / "__init__.py"
+
+
+def _defined(tree: ast.Module) -> set[str]:
+    """Names a module binds itself at module level (def, class, assignment), not by import."""
+    names: set[str] = set()
+    todo = list(tree.body)
+    while todo:
+        node = todo.pop()
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign, ast.AugAssign)):
+            for target in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                names.update(n.id for n in ast.walk(target) if isinstance(n, ast.Name))
+        elif isinstance(node, ast.If):
+            todo += node.body + node.orelse
+        elif isinstance(node, ast.Try):
+            todo += node.body + node.orelse + node.finalbody
+            todo += [stmt for handler in node.handlers for stmt in handler.body]
+    return names
+
+
+def _used(tree: ast.Module) -> set[str]:
+    """Names the module's code reads, quoted annotations included (``__all__`` is no use)."""
+    used = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            a = node.args
+            annotations = [node.returns] + [arg.annotation for arg in
+                                            a.posonlyargs + a.args + a.kwonlyargs + [a.vararg, a.kwarg]
+                                            if arg is not None]
+        elif isinstance(node, ast.AnnAssign):
+            annotations = [node.annotation]
+        else:
+            continue
+        for part in (p for ann in annotations if ann is not None for p in ast.walk(ann)):
+            if isinstance(part, ast.Constant) and isinstance(part.value, str):
+                try:
+                    quoted = ast.parse(part.value, mode="eval")
+                except SyntaxError:
+                    continue
+                used.update(n.id for n in ast.walk(quoted) if isinstance(n, ast.Name))
+    return used
+
+
+def _dunder_all(tree: ast.Module) -> list[str] | None:
+    """The names in ``__all__`` ([] without one; None when it is not a literal list)."""
+    for node in tree.body:
+        targets = node.targets if isinstance(node, ast.Assign) else \
+            [node.target] if isinstance(node, ast.AnnAssign) else []
+        if any(isinstance(t, ast.Name) and t.id == "__all__" for t in targets):
+            try:
+                return list(ast.literal_eval(node.value))
+            except ValueError:
+                return None
+    return []
+
+
+def _home(module: str, name: str, depth: int = 0) -> str | None:
+    """The module that defines ``name`` as ``module`` sees it (following its imports)."""
+    path = _module_path(module)
+    if path is None or depth > 20:
+        return None
+    tree = _tree(path)
+    if name in _defined(tree):
+        return module
+    for node in tree.body:
+        if isinstance(node, ast.ImportFrom):
+            for alias in node.names:
+                if (alias.asname or alias.name) == name:
+                    return _home(_from_module(node, path), alias.name, depth + 1)
+    return None
+
+
+def _re_exports(path: Path) -> list[str]:
+    """A package module's re-export shims: imported package names it does not use, and
+    ``__all__`` names it does not define."""
+    tree = _tree(path)
+    used, bad = _used(tree), []
+    for node in tree.body:
+        if isinstance(node, ast.ImportFrom) and _from_module(node, path).startswith("gmmkvs_ros"):
+            source = _from_module(node, path)
+            bad += [f"line {node.lineno}: {alias.asname or alias.name} is imported from {source} "
+                    f"and not used here" for alias in node.names
+                    if (alias.asname or alias.name) not in used]
+    names = _dunder_all(tree)
+    if names is None:
+        bad.append("__all__ is not a literal list of names, so it cannot be checked")
+    defined, me = _defined(tree), _module_name(path)
+    bad += [f"__all__ lists {name}, which this module does not define" for name in names or ()
+            if name not in defined and not _is_module(f"{me}.{name}")]
+    return bad
+
+
+def _misplaced_imports(path: Path) -> list[str]:
+    """``from gmmkvs_ros.X import name`` (module level or lazy) where X does not define name."""
+    bad = []
+    for node in ast.walk(_tree(path)):
+        if not isinstance(node, ast.ImportFrom):
+            continue
+        source = _from_module(node, path)
+        target = _module_path(source) if source.startswith("gmmkvs_ros") else None
+        if target is None or str(target.relative_to(PACKAGE)) in FACADES:
+            continue
+        defined = _defined(_tree(target))
+        for alias in node.names:
+            if alias.name not in defined and not _is_module(f"{source}.{alias.name}"):
+                home = _home(source, alias.name)
+                bad.append(f"line {node.lineno}: {alias.name} is imported from {source}, which does "
+                           f"not define it" + (f" ({home} does)" if home else ""))
+    return bad
+
+
+@pytest.mark.parametrize("path", [p for p in SOURCES if str(p.relative_to(PACKAGE)) not in FACADES],
+                         ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_no_module_re_exports(path):
+    bad = _re_exports(path)
+    assert not bad, (f"{path.relative_to(PACKAGE.parent)} re-exports (let its users import from "
+                     f"the defining module, or list it in FACADES with a reason):\n  " + "\n  ".join(bad))
+
+
+@pytest.mark.parametrize("path", SOURCES + IMPORTERS, ids=lambda p: str(p.relative_to(PACKAGE.parent)))
+def test_imports_name_the_defining_module(path):
+    bad = _misplaced_imports(path)
+    assert not bad, f"{path.relative_to(PACKAGE.parent)}:\n  " + "\n  ".join(bad)
+
+
+def test_the_facade_names_the_defining_modules():
+    """core/__init__.py's table points at the module defining each name, not at a shim."""
+    tree = _tree(PACKAGE / "core" / "__init__.py")
+    table = next(ast.literal_eval(n.value) for n in tree.body if isinstance(n, ast.AnnAssign | ast.Assign)
+                 and any(isinstance(t, ast.Name) and t.id == "_EXPORTS"
+                         for t in (n.targets if isinstance(n, ast.Assign) else [n.target])))
+    bad = [f"{name}: {module} does not define it ({_home(module, name)} does)"
+           for name, module in table.items() if name not in _defined(_tree(_module_path(module)))]
+    assert not bad, "core._EXPORTS:\n  " + "\n  ".join(bad)
+
+
+def test_the_checker_sees_a_planted_shim(tmp_path, monkeypatch):
+    """The shim checks can fail: a planted re-export and an import through it are reported,
+    while the same name imported from its home and used passes."""
+    pkg = tmp_path / "gmmkvs_ros"
+    (pkg / "data").mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "data" / "__init__.py").write_text("")
+    files = {"home": "X = 1\n",
+             "shim": "from gmmkvs_ros.data.home import X\n__all__ = ['X']\n",
+             "user": "def f():\n    from gmmkvs_ros.data.shim import X\n    return X\n",
+             "fine": "from gmmkvs_ros.data.home import X\n\nY: 'list[X]' = []\n"}
+    for name, text in files.items():
+        (pkg / "data" / f"{name}.py").write_text(text)
+    monkeypatch.setattr(sys.modules[__name__], "PACKAGE", pkg)
+    with pytest.raises(AssertionError, match=r"line 1: X is imported from gmmkvs_ros\.data\.home "
+                                             r"and not used here\n\s*__all__ lists X, which"):
+        test_no_module_re_exports(pkg / "data" / "shim.py")
+    with pytest.raises(AssertionError, match=r"line 2: X is imported from gmmkvs_ros\.data\.shim, "
+                                             r"which does not define it \(gmmkvs_ros\.data\.home does\)"):
+        test_imports_name_the_defining_module(pkg / "data" / "user.py")
+    for name in ("home", "fine"):
+        test_no_module_re_exports(pkg / "data" / f"{name}.py")
+        test_imports_name_the_defining_module(pkg / "data" / f"{name}.py")
