@@ -113,3 +113,36 @@ def test_the_skill_uses_its_space_and_a_loaded_skill_gets_the_same_one(space, tm
         assert back.held_orientation_ is None
     a, b = skill.plan(Q[0][0]), back.plan(Q[0][0])
     np.testing.assert_array_equal(a.trajectory.positions, b.trajectory.positions)
+
+
+@pytest.mark.parametrize("space, unit, axes, scale", [
+    ("cartesian", "mm", ("x", "y", "z"), 1000.0),
+    ("joint", "rad", ("shoulder", "upperArm", "foreArm"), 1.0),
+])
+def test_the_training_plot_draws_what_the_space_says(space, unit, axes, scale, tmp_path, monkeypatch):
+    """app/plots.py takes units, axes and scale from the space (it has no space branch):
+    tool paths in mm, or the first three joints in rad."""
+    from gmmkvs_ros.app import plots
+    from gmmkvs_ros.data.arm import JOINT_NAMES
+    from gmmkvs_ros.data.demonstration import Demonstration
+
+    T, Q = _demos()
+    skill = MotionSkill(space=space, n_components=2, tool_offset=(0.0, 0.0, 0.1)).fit(T, Q)
+    assert (skill.space_.plot_unit, skill.space_.plot_axes, skill.space_.plot_scale) == (unit, axes, scale)
+    figures = {}
+    real_save = plots.save_figure
+
+    def keep(fig, path):  # the real save, keeping the figure to read its axes
+        figures[path.name] = fig
+        return real_save(fig, path)
+
+    monkeypatch.setattr(plots, "save_figure", keep)
+    demos = [Demonstration(times=t, joint_names=JOINT_NAMES, positions=q) for t, q in zip(T, Q)]
+    written = plots.plot_training(skill, demos, tmp_path)
+    assert [p.name for p in written] == ["reproductions_3d.png"] and written[0].stat().st_size > 0
+    ax = figures["reproductions_3d.png"].axes[0]
+    assert (ax.get_xlabel(), ax.get_ylabel(), ax.get_zlabel()) == tuple(f"{a} [{unit}]" for a in axes)
+    first = ax.lines[0]  # the first demonstration, grey
+    expected = skill.space_.to_model(Q[0])[:, :3] * scale
+    np.testing.assert_allclose(first.get_data_3d()[0], expected[:, 0])
+    np.testing.assert_allclose(first.get_data_3d()[2], expected[:, 2])

@@ -102,23 +102,21 @@ def plot_training(skill: Any, demos: Sequence[Any], folder: Path) -> list[Path]:
     -------
     list of Path
         ``k_selection.png`` (when k was selected) and ``reproductions_3d.png``: the
-        demonstrations and a rollout from each one's start, tool paths in mm (cartesian)
-        or the first three joints in rad (joint space).
+        demonstrations and a rollout from each one's start in model space, drawn as the
+        skill's space says (``plot_scale``, ``plot_unit``, ``plot_axes`` of
+        :mod:`gmmkvs_ros.robot.spaces`: tool paths in mm, or the first three joints in rad).
     """
-    model = skill.model_
+    model, space = skill.model_, skill.space_
     out = []
     if model.selection_ is not None:
         out.append(plot_selection(model.selection_, folder / "k_selection.png"))
-    if skill.space == "cartesian":
-        paths = [skill.kinematics_.fk_positions(d.positions) for d in demos]
-        scale, unit, labels = 1000.0, "mm", ("x", "y", "z")
-    else:
-        paths = [np.asarray(d.positions) for d in demos]
-        scale, unit, labels = 1.0, "rad", ("shoulder", "upperArm", "foreArm")
+    paths = [np.asarray(space.to_model(d.positions)) for d in demos]
+    scale = space.plot_scale
     # every mode rolls out to the goal from the demonstration's first point
     repro = [model.generate(p[0], dt=0.01, max_duration=60.0)[:, :3] * scale for p in paths]
     out.append(plot_paths_3d(
         folder / "reproductions_3d.png", [p[:, :3] * scale for p in paths], {"model": repro},
         f"demonstrations and reproductions from their starts (k = {model.n_components_})",
-        unit=unit, target=np.asarray(model.target_[:3]) * scale, axis_labels=labels))
+        unit=space.plot_unit, target=np.asarray(model.target_[:3]) * scale,
+        axis_labels=space.plot_axes))
     return out

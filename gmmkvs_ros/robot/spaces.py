@@ -92,6 +92,11 @@ class _Space:
     default_path_step: float
     #: What to do when the joint path jumps between consecutive points.
     jump_hint: str
+    #: How plots draw model points (app/plots.py): the factor from model units to the
+    #: plotted unit, that unit, and the names of the first three model coordinates.
+    plot_scale: float
+    plot_unit: str
+    plot_axes: tuple[str, str, str]
 
     def __init__(self, kinematics: ArmKinematics, limits: JointLimits, limit_margin: float) -> None:
         self.kinematics = kinematics
@@ -132,6 +137,7 @@ class CartesianSpace(_Space):
 
     name, dim, default_path_step = "cartesian", 3, 0.005
     jump_hint = "the IK switched branch near a singularity: start elsewhere"
+    plot_scale, plot_unit, plot_axes = 1000.0, "mm", ("x", "y", "z")  # the tool path in mm
     _goal_words = "[x, y, z] in m (base frame)"
 
     def __init__(self, kinematics: ArmKinematics, limits: JointLimits, limit_margin: float, *,
@@ -239,6 +245,8 @@ class JointSpace(_Space):
 
     name, dim, default_path_step = "joint", 6, 0.02
     jump_hint = "lower path_step"
+    plot_scale, plot_unit = 1.0, "rad"  # the first three joints, as they are
+    plot_axes = ("shoulder", "upperArm", "foreArm")
     _goal_words = f"6 joint positions in rad ({JOINT_NAMES})"
     held_orientation = None
 
