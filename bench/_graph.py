@@ -23,7 +23,6 @@ import numpy as np
 
 from _common import REPO_ROOT
 from gmmkvs_ros.ros import graph
-from gmmkvs_ros.ros.graph import fastdds_shm_clean as clean_shm  # noqa: F401  (bench API)
 
 try:
     import psutil
