@@ -48,7 +48,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/run_all.py --out bench/results.json
 
 # Mutation testing of the gate, the stop braking function, the bag writer and recovery, the
-# model loader and select_k (mutmut, setup.cfg [mutmut]); not in CI: it takes long.
+# model loader, select_k and the EM kernels (mutmut, setup.cfg [mutmut]); not in CI: it takes long.
 # Prints the kill rate per module (target >= 90 %) and the surviving mutants.
 mutation: $(STAMP)
 	$(BIN)/python -c "import mutmut" 2>/dev/null || $(BIN)/python -m pip install --quiet -e ".[mutation]"
