@@ -112,8 +112,8 @@ def plot_trials(path: Path, trials: list[dict], recorded: list[dict], held: list
 
 
 def write_json(path: Path, data: dict) -> None:
-    """Write ``data`` as JSON atomically (numpy values as numbers, anything else as text)."""
-    from gmmkvs_ros.data.fileio import atomic_write_text
-    from gmmkvs_ros.ros.conversions import _json_default
+    """Write ``data`` as JSON atomically (numpy values as numbers, NaN / inf as null, paths
+    and anything else as text: :func:`~gmmkvs_ros.data.fileio.jsonable`)."""
+    from gmmkvs_ros.data.fileio import atomic_write_text, jsonable
 
-    atomic_write_text(path, json.dumps(data, indent=2, default=_json_default), fsync=False)
+    atomic_write_text(path, json.dumps(jsonable(data), indent=2, allow_nan=False), fsync=False)
