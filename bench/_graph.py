@@ -23,7 +23,6 @@ import numpy as np
 
 from _common import REPO_ROOT
 from gmmkvs_ros.ros import graph
-from gmmkvs_ros.ros.graph import fastdds_shm_clean as clean_shm  # noqa: F401  (bench API)
 
 try:
     import psutil
@@ -218,7 +217,7 @@ class JointStatePublisher:
         from sensor_msgs.msg import JointState
 
         if joint_names is None:
-            from gmmkvs_ros.robot.kinematics import JOINT_NAMES
+            from gmmkvs_ros.data.arm import JOINT_NAMES
             joint_names = tuple(JOINT_NAMES)
         self.client = client
         self.rate = float(rate)
