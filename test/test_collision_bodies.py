@@ -224,3 +224,27 @@ def test_an_old_origins_only_workspace_is_checked_at_the_origins_with_a_note(sam
     plan = skill.plan(sample_demos[2].positions[0])
     assert plan.workspace.ok and any("box of the link origins" in n
                                      for n in plan.workspace.notes)
+
+
+def test_a_skill_for_an_arm_the_capsules_do_not_fit_still_fits_with_an_origins_box(tmp_path):
+    from gmmkvs_ros.data.paths import config_path
+    from gmmkvs_ros.robot.spaces import PlanningError
+
+    longer = config_path("aubo_c5.urdf").read_text().replace('<origin xyz="0.376 0 0"',
+                                                              '<origin xyz="0.386 0 0"')
+    (tmp_path / "longer.urdf").write_text(longer)
+    path = np.linspace(READY, READY + 0.3, 50)
+    skill = MotionSkill(space="joint", n_components=2, urdf=str(tmp_path / "longer.urdf")).fit(
+        [np.linspace(0, 2, 50)], [path])
+    assert "envelopes" not in skill.workspace_  # the origins box, as an old file's
+    kin = ArmKinematics(longer)
+    np.testing.assert_allclose(skill.workspace_["min"],
+                               demonstrated_workspace(kin, [path], bodies=False)["min"])
+    # planning needs this arm's capsules: refused with the reason, never unchecked
+    with pytest.raises(PlanningError, match="capsules were made for another arm"):
+        skill.plan(READY)
+    # with them (here: the arm's own URDF, its collision elements moved along) it plans,
+    # the box at the origins with the note
+    plan = skill.plan(READY, workspace=WorkspaceSettings(
+        collision_urdf=str(tmp_path / "longer.urdf")))
+    assert plan.workspace.ok and any("box of the link origins" in n for n in plan.workspace.notes)

@@ -25,9 +25,8 @@ from the measured state included) and each sample is checked for
   a skill file whose box is of the link origins only (written before the bodies were
   included) has its box checked at the origins and the tool point, with a note.
 
-A capsule's extent along an axis is its axis end points' extent +- its radius, so the
-table and box checks of the bodies are exact comparisons of those end points
-(:func:`~gmmkvs_ros.robot.link_points.envelope_points`), not samples of the surface.
+A capsule's extent along an axis is its axis end points' extent +- its radius, so the body
+checks are exact comparisons of those (:func:`~gmmkvs_ros.robot.link_points.envelope_points`).
 
 Self-collision runs as one batch of coal queries over all samples
 (``pinocchio.computeCollisionsInParallel`` on a :class:`pinocchio.GeometryPool`, capsules
@@ -221,7 +220,8 @@ def _urdf_text(urdf: str | Path | None) -> str:
 
 
 def demonstrated_workspace(kin: ArmKinematics, joint_positions: Sequence[np.ndarray],
-                           collision_urdf: str | Path | None = None) -> dict:
+                           collision_urdf: str | Path | None = None,
+                           bodies: bool = True) -> dict:
     """Bounding box of the link bodies and the tool point over every demonstration sample.
 
     The box of what the gate checks against it: the link envelopes (their end points
@@ -237,6 +237,9 @@ def demonstrated_workspace(kin: ArmKinematics, joint_positions: Sequence[np.ndar
     collision_urdf : str or Path, optional
         URDF whose ``<collision>`` elements are the link envelopes (default the package's
         ``config/aubo_c5.urdf``, the gate's default).
+    bodies : bool
+        False: the box of the link origins and the tool point only (as old skill files;
+        the gate checks only those against it), for an arm the capsules do not fit.
 
     Returns
     -------
@@ -250,14 +253,15 @@ def demonstrated_workspace(kin: ArmKinematics, joint_positions: Sequence[np.ndar
     Q = np.vstack(rows) if rows else np.zeros((0, 6))
     if len(Q) == 0:
         raise WorkspaceError("no demonstration samples to take the workspace from")
-    bodies, radii = envelope_points(load_envelopes(kin.model, _urdf_text(collision_urdf)))
-    pts = check_points(kin) + bodies
-    r = np.concatenate([np.zeros(len(pts) - len(bodies)), radii])[None, :, None]
+    ends, radii = envelope_points(load_envelopes(kin.model, _urdf_text(collision_urdf))) \
+        if bodies else ([], np.zeros(0))
+    pts = check_points(kin) + ends
+    r = np.concatenate([np.zeros(len(pts) - len(ends)), radii])[None, :, None]
     Qm = Q if kin._identity_order else np.stack([kin._to_model(q) for q in Q])
     P = _ChainFK(kin.model, pts, kin._bMo).positions(Qm)
-    return {"min": (P - r).min(axis=(0, 1)).tolist(), "max": (P + r).max(axis=(0, 1)).tolist(),
-            "points": list(dict.fromkeys(p[0] for p in pts)), "samples": int(len(Q)),
-            "envelopes": True}
+    out = {"min": (P - r).min(axis=(0, 1)).tolist(), "max": (P + r).max(axis=(0, 1)).tolist(),
+           "points": list(dict.fromkeys(p[0] for p in pts)), "samples": int(len(Q))}
+    return {**out, "envelopes": True} if bodies else out
 
 
 # ---------------------------------------------------------------------------- gate
@@ -275,9 +279,8 @@ class WorkspaceGate:
     settings : WorkspaceSettings, optional
     demonstrated : dict, optional
         :func:`demonstrated_workspace` of the skill, or None (old skill files). One
-        without ``"envelopes"`` (files written before the link bodies were included) is a
-        box of the link origins and the tool point: it is checked at those only, with a
-        note (the link bodies reach past such a box by construction).
+        without ``"envelopes"`` (older files) is a box of the link origins and the tool
+        point: checked at those only, with a note (the bodies reach past it by construction).
 
     Attributes
     ----------
@@ -434,14 +437,9 @@ class WorkspaceGate:
         return out
 
     def _add_workspace(self, envelopes: list[Envelope]) -> None:
-        """Checked points: link origins and tool (radius 0), then the envelope end points.
-
-        The table check skips the envelope points below ``table_height + table_margin``
-        at every one of the random configurations of the pair exclusions (the base
-        mounted on the table; they would refuse every motion), named in ``table_exempt``;
-        the link origins are checked whatever. An origins-only demonstrated box (old skill
-        files) is checked at the origins and the tool point only (``_box_cols``).
-        """
+        """Checked points: link origins and tool (radius 0), then the envelope end points;
+        the table skips end points below it at all the random configurations of the pair
+        exclusions (``table_exempt``: they would refuse every motion), never an origin."""
         s = self.settings
         origins = check_points(self.kinematics)
         bodies, radii = envelope_points(envelopes)
@@ -562,9 +560,9 @@ class WorkspaceGate:
                 found.append((float(t[i]),
                     f"workspace_table: {when} the {pts} come(s) down to z = {v:.3f} m, "
                     f"{v - s.table_height:.3f} m above the table, {floor - v:.4f} m too low "
-                    f"(up to {worst:.3f} m in the motion; table_height {s.table_height:g} m + table_margin {s.table_margin:g} m "
-                    f"required; lowest: {where}); the motion goes through or too close to the "
-                    "table: start higher, or check table_height"))
+                    f"(up to {worst:.3f} m in the motion; table_height {s.table_height:g} m + "
+                    f"table_margin {s.table_margin:g} m required; lowest: {where}); the motion "
+                    "goes through or too close to the table: start higher, or check table_height"))
             else:
                 found.append((float(t[i]),
                     f"workspace_box: {when} the {pts} leave(s) the keep-in box through its "

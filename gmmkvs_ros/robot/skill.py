@@ -357,7 +357,11 @@ class MotionSkill:
         kin = self.kinematics_
         finals = np.array([q[-1] for q in Q])
         self.target_joints_ = finals.mean(axis=0)
-        self.workspace_ = demonstrated_workspace(kin, Q)
+        try:
+            self.workspace_ = demonstrated_workspace(kin, Q)
+        except CollisionModelError:  # the package's capsules are another arm's: the box of
+            # the origins (checked at those only; plan() needs collision_urdf for this arm)
+            self.workspace_ = demonstrated_workspace(kin, Q, bodies=False)
         data = self.space_.features(Q)
         model = TrajectoryModel(
             n_components=self.n_components, k_max=self.k_max, theta=self.theta, mode=self.mode,
