@@ -318,10 +318,11 @@ class WorkspaceGate:
                                or bool(demonstrated.get("envelopes")))
         if settings.check_workspace and not self._box_of_bodies:
             self.notes.append(
-                "this skill's demonstrated workspace is the box of the link origins (saved "
-                "before the link bodies were recorded): the keep-in box is checked at the "
-                "link origins and the tool point only (the table at the link bodies); "
-                "retrain to check the bodies against the box too")
+                "this skill's demonstrated workspace is the box of the link origins (a file "
+                "from before the link bodies were included, or an arm the package's capsules "
+                "do not fit): the keep-in box is checked at the link origins and the tool "
+                "point only (the table at the link bodies); retrain to check the bodies "
+                "against the box too")
         model = kinematics.model
         self._model = model
         geom = pin.GeometryModel()
@@ -521,9 +522,8 @@ class WorkspaceGate:
                    f"last at t={tb.max():.3f} s)")
 
     def _workspace_reasons(self, found: list, t: np.ndarray, P: np.ndarray) -> None:
-        """Table and box verdicts on the checked points P (k, points, 3) with their radii:
-        a point's ball reaches ``p - r`` and ``p + r`` along each axis (exact for the
-        capsules, see :func:`~gmmkvs_ros.robot.link_points.envelope_points`)."""
+        """Table and box verdicts on the checked points P (k, points, 3) (m): a point's ball
+        reaches ``p -+ r`` along each axis (exact for capsules, see ``envelope_points``)."""
         s = self.settings
         names = [p[0] for p in self._points]
         r = self._radii[:, None]
