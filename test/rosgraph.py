@@ -50,3 +50,31 @@ def node_group(domain_id: int, log_dir: str | os.PathLike, **kwargs: Any) -> Nod
     """A :class:`NodeGroup` whose nodes load ``config/gmmkvs.yaml`` (then their overrides)."""
     kwargs.setdefault("params_file", CONFIG)
     return NodeGroup(domain_id, log_dir=log_dir, **kwargs)
+
+
+def generator_state_age(diagnostics: list[Any], node: str = "/generator") -> float | None:
+    """The newest ``joint_state_age`` (s) the generator reported on /diagnostics, or None."""
+    for msg in reversed(diagnostics):
+        for status in msg.status:
+            if status.name.endswith(node):
+                values = {kv.key: kv.value for kv in status.values}
+                age = values.get("joint_state_age", "none")
+                return None if age == "none" else float(age)
+    return None
+
+
+def wait_generator_has_states(diagnostics: Collector, node: str = "/generator",
+                              max_age: float = 0.3, timeout: float = 20.0) -> float:
+    """Wait until the generator's own /diagnostics report a joint state younger than max_age.
+
+    A probe receiving sim_arm's /joint_states does not mean the generator does yet: its
+    subscription is matched by discovery on its own schedule, and a ``~/generate`` or
+    ``~/stop`` before that is rightly answered "no joint states". ``diagnostics`` is a
+    probe's Collector on /diagnostics (published every ``diagnostics_period``, 1 s).
+    """
+    def fresh(msgs):
+        age = generator_state_age(msgs, node)
+        return age is not None and age <= max_age
+
+    diagnostics.wait_for(fresh, timeout=timeout, what=f"{node} reporting fresh joint states")
+    return generator_state_age(diagnostics.messages, node)

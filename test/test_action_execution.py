@@ -67,6 +67,7 @@ def nodes(domain, probe, model, work, watch, control_msgs_env):
         "execution": "action", "server_timeout": 5.0})
     group.wait_ready(probe, ["/generator/generate"], timeout=30.0)
     watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
+    rg.wait_generator_has_states(watch["diag"])  # its own subscription, matched on its own time
     assert "NOT served" not in sim.output()
     with group:
         yield {"sim": sim, "gen": gen}

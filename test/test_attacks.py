@@ -510,6 +510,7 @@ def test_generate_requests_queued_before_a_stop_do_not_move_the_arm(tmp_path, go
     were published and the arm moved 0.59 rad to the target. Fixed: a ~/generate that
     arrives while one is served is refused as busy instead of queued."""
     import rosgraph as rg
+    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
     from trajectory_msgs.msg import JointTrajectory
@@ -518,6 +519,7 @@ def test_generate_requests_queued_before_a_stop_do_not_move_the_arm(tmp_path, go
     with rg.Probe(dom, "attack_queue_probe") as probe:
         traj = probe.subscribe(JointTrajectory, "/joint_trajectory_controller/joint_trajectory", 50)
         states = probe.subscribe(JointState, "/joint_states", 5000)
+        diag = probe.subscribe(DiagnosticArray, "/diagnostics", 100)
         sim = rg.NodeProcess("sim_arm", dom, log_dir=tmp_path / "logs")
         gen = rg.NodeProcess("generator", dom, log_dir=tmp_path / "logs",
                              params={"model_path": str(good_model), "waypoint_period": 0.002,
@@ -525,8 +527,13 @@ def test_generate_requests_queued_before_a_stop_do_not_move_the_arm(tmp_path, go
         try:
             cli = probe.client(Trigger, "/generator/generate", timeout=30.0)
             states.wait_for(20, timeout=20.0, what="sim_arm states")
+            rg.wait_generator_has_states(diag)  # else every call is answered "no joint states"
             futures = [cli.call_async(Trigger.Request()) for _ in range(10)]
-            traj.wait_for(1, timeout=30.0, what="the first trajectory")
+            try:
+                traj.wait_for(1, timeout=30.0, what="the first trajectory")
+            except TimeoutError as err:
+                answers = [f.result().message.split(" | ")[0] for f in futures if f.done()]
+                raise AssertionError(f"{err}; answers so far: {answers}") from err
             time.sleep(0.3)
             answer = probe.call(Trigger, "/generator/stop", timeout=10.0)
             assert answer.success, answer.message

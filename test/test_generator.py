@@ -77,6 +77,7 @@ def nodes(domain, probe, models, work, watch):
         "execution": "topic"})
     group.wait_ready(probe, ["/generator/generate", "/sim_arm/hand_guide"], timeout=30.0)
     watch["states"].wait_for(1, timeout=15.0, what="/joint_states from sim_arm")
+    rg.wait_generator_has_states(watch["diag"])  # its own subscription, matched on its own time
     print(f"\nsim_arm + generator up in {time.monotonic() - t0:.2f} s")
     with group:
         yield {"sim": sim, "gen": gen}

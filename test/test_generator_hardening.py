@@ -71,6 +71,7 @@ class Graph:
             self.group.wait_ready(self.probe, ["/generator/stop"], timeout=30.0)
             if sim:
                 self.states.wait_for(1, timeout=20.0, what="/joint_states from sim_arm")
+                rg.wait_generator_has_states(self.diag)
             # The first call of a new service client can wait seconds for discovery of
             # its reply path: pay that here, not in the middle of a motion (the arm is at
             # rest, so this stop holds it, or has no state and says so).
