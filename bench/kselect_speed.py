@@ -98,21 +98,24 @@ def naive_kvs(X: np.ndarray, seed: int, sel_ref) -> int:
     return int(np.argmin(log_scores)) + 1
 
 
-def naive_bic(X: np.ndarray, seed: int, sel_ref) -> int:
+def naive_bic_curve(Xs: np.ndarray, seed: int, k_max: int = K_MAX) -> np.ndarray:
+    """BIC of the plain scikit-learn loop for k = 1..k_max on the scaled rows Xs."""
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.mixture import GaussianMixture
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        return np.array([GaussianMixture(n_components=k, covariance_type="full", reg_covar=1e-6,
+                                         random_state=seed).fit(Xs).bic(Xs)
+                         for k in range(1, k_max + 1)])
+
+
+def naive_bic(X: np.ndarray, seed: int, sel_ref) -> int:
     from gmmkvs_ros.learning import kselect
 
     scale = getattr(sel_ref, "scale", "standard")
     Xs = kselect.standardize(X)[0] if scale == "standard" else X
-    bics = []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        for k in range(1, K_MAX + 1):
-            gm = GaussianMixture(n_components=k, covariance_type="full", reg_covar=1e-6,
-                                 random_state=seed).fit(Xs)
-            bics.append(gm.bic(Xs))
-    return int(np.argmin(bics)) + 1
+    return int(np.argmin(naive_bic_curve(Xs, seed))) + 1
 
 
 def compare(method: str, X: np.ndarray, desc: str, set_name: str, seeds: int) -> dict:
@@ -198,11 +201,7 @@ def agreement_sweep(quick: bool) -> dict:
             t0 = time.perf_counter()
             sel = kselect.select_k(X, k_max=k_max, method="bic", random_state=i)
             t1 = time.perf_counter()
-            Xs = kselect.standardize(X)[0]
-            from sklearn.mixture import GaussianMixture
-            naive = np.array([GaussianMixture(k, covariance_type="full", reg_covar=1e-6,
-                                              random_state=i).fit(Xs).bic(Xs)
-                              for k in range(1, k_max + 1)])
+            naive = naive_bic_curve(kselect.standardize(X)[0], i, k_max)
             t2 = time.perf_counter()
         rel = float(np.max(np.abs(sel.scores - naive) / np.abs(naive)))
         worst = max(worst, rel)

@@ -54,7 +54,7 @@ MODULES = {
     "kselect": ("gmmkvs_ros/learning/kselect.py", [
         f"gmmkvs_ros.learning.kselect.x_{f}__mutmut_*" for f in (
             "select_k", "_select", "_validate_X", "standardize",
-            "kvs_choose", "smp_log", "_kmeans_path", "_bic_path")]),
+            "kvs_choose", "smp_log", "_kmeans_path", "_bic_path", "_cluster_sse")]),
     "mixture": ("gmmkvs_ros/learning/mixture.py", [
         *(f"gmmkvs_ros.learning.mixture.x{_S}BatchedGaussianMixture{_S}{m}__mutmut_*" for m in (
             "fit_predict", "_batched", "_center_and_features", "_log_prob_by_component",
@@ -129,7 +129,7 @@ EQUIVALENT_LINES = {
          "n_trials = 2 + int(log k_max) is scikit-learn's own default for n_local_trials"),
         ("_kmeans_path", "n_trials = None",
          "None makes kmeans_plusplus use its default, 2 + int(log k_max): the same value"),
-        ("_kmeans_path", 'np.einsum("IJ,IJ->I", diff, diff)',
+        ("_cluster_sse", 'np.einsum("IJ,IJ->I", diff, diff)',
          "einsum labels are case-sensitive letters: IJ,IJ->I is the same contraction"),
         ("smp_log", "a = np.asarray(sse_per_cluster, ) / theta",
          "dividing by the float theta gives floats whatever the input dtype"),

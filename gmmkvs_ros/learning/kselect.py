@@ -298,6 +298,13 @@ def _validate_X(X: Any, k_max: Any) -> tuple[np.ndarray, int]:
     return X, k_max
 
 
+def _cluster_sse(Xs: np.ndarray, labels: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """SSE_i of every cluster, shape (k,): squared distances of its rows to its centre."""
+    diff = Xs - centers[labels]
+    return np.bincount(labels, weights=np.einsum("ij,ij->i", diff, diff),
+                       minlength=centers.shape[0])
+
+
 def _kmeans_path(Xs: np.ndarray, k_max: int, random_state, n_init: int, max_iter: int):
     """k-means for k = 1..k_max; returns per-k SSE_i arrays, centres and labels.
 
@@ -336,9 +343,7 @@ def _kmeans_path(Xs: np.ndarray, k_max: int, random_state, n_init: int, max_iter
             warnings.simplefilter("ignore", ConvergenceWarning)
             best.fit(Xs)
         lab = best.labels_
-        diff = Xs - best.cluster_centers_[lab]
-        d2 = np.einsum("ij,ij->i", diff, diff)
-        sse.append(np.bincount(lab, weights=d2, minlength=k))
+        sse.append(_cluster_sse(Xs, lab, best.cluster_centers_))
         centers.append(best.cluster_centers_)
         labels.append(lab)
     return sse, centers, labels
@@ -522,8 +527,7 @@ def _bic_path(Xs: np.ndarray, k_max: int, random_state, reg_covar: float):
         bic[k - 1] = gm.bic(Xs)
         counts = np.maximum(np.bincount(lab, minlength=k), 1)
         centroids = np.stack([np.bincount(lab, weights=col, minlength=k) for col in Xs.T], 1)
-        diff = Xs - (centroids / counts[:, None])[lab]
-        sse.append(np.bincount(lab, weights=np.einsum("ij,ij->i", diff, diff), minlength=k))
+        sse.append(_cluster_sse(Xs, lab, centroids / counts[:, None]))
         centers.append(gm.means_)
         labels.append(lab)
     return sse, centers, labels, bic

@@ -44,6 +44,12 @@ _CHOLESKY_FAILED = (
 )
 
 
+def _xp(xp) -> dict:
+    """The array-namespace argument for scikit-learn's own kernels: its releases before 1.6
+    (Ubuntu 24.04's python3-sklearn is 1.4) take none."""
+    return {} if xp is None else {"xp": xp}
+
+
 @functools.lru_cache(maxsize=None)
 def _upper_triangle(d: int) -> tuple[np.ndarray, np.ndarray]:
     return np.triu_indices(d)
@@ -122,13 +128,12 @@ class BatchedGaussianMixture(GaussianMixture):
 
     def _estimate_log_prob(self, X, xp=None):
         if not self._batched(X):
-            return super()._estimate_log_prob(X) if xp is None else super()._estimate_log_prob(X, xp=xp)
+            return super()._estimate_log_prob(X, **_xp(xp))
         return self._log_prob_by_component(X).T
 
     def _estimate_log_prob_resp(self, X, xp=None):
         if not self._batched(X):
-            return (super()._estimate_log_prob_resp(X) if xp is None
-                    else super()._estimate_log_prob_resp(X, xp=xp))
+            return super()._estimate_log_prob_resp(X, **_xp(xp))
         # (k, n) layout: the log-sum-exp over components reduces along the first axis,
         # which numpy does as whole-row operations.
         w = self._log_prob_by_component(X)
@@ -142,7 +147,7 @@ class BatchedGaussianMixture(GaussianMixture):
 
     def _m_step(self, X, log_resp, xp=None):
         if not self._batched(X):
-            return super()._m_step(X, log_resp) if xp is None else super()._m_step(X, log_resp, xp=xp)
+            return super()._m_step(X, log_resp, **_xp(xp))
         nk, self.means_, self.covariances_, self.precisions_cholesky_ = self._moments(
             X, np.exp(np.asarray(log_resp).T))
         self.weights_ = nk / nk.sum()
@@ -152,7 +157,7 @@ class BatchedGaussianMixture(GaussianMixture):
         # the initial responsibilities (k-means labels by default), weights nk / n.
         given = (self.weights_init, self.means_init, self.precisions_init)
         if resp is None or not self._batched(X) or any(g is not None for g in given):
-            return super()._initialize(X, resp) if xp is None else super()._initialize(X, resp, xp=xp)
+            return super()._initialize(X, resp, **_xp(xp))
         nk, self.means_, self.covariances_, self.precisions_cholesky_ = self._moments(
             X, np.asarray(resp, dtype=np.float64).T)
         self.weights_ = nk / X.shape[0]
