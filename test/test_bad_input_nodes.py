@@ -189,12 +189,21 @@ def _generate_until(probe, pattern: str, timeout: float = 10.0, success: bool = 
     """Call ~/generate until it answers ``success`` with a headline matching ``pattern``.
 
     Polling is how the test learns that the graph delivered the input (a state, a model
-    announcement); only the human headline (before the JSON fields) is matched.
+    announcement); only the human headline (before the JSON fields) is matched. A refusal
+    sends nothing, so while one is awaited a call whose answer does not come within 5 s is
+    simply made again: the first answer on a new client's reply path can be lost to
+    discovery (seen once in a full run: 15 s without an answer from a node that refuses
+    everything). An awaited success is never re-sent.
     """
     last = []
 
     def attempt():
-        r = probe.trigger(f"/{node}/generate", timeout=15.0)
+        try:
+            r = probe.trigger(f"/{node}/generate", timeout=15.0 if success else 5.0)
+        except TimeoutError:
+            if success:
+                raise
+            return None
         last.append(r)
         headline = r.message.split(" | {", 1)[0]
         return r if (r.success == success and re.search(pattern, headline, re.IGNORECASE)) else None
